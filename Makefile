@@ -1,0 +1,36 @@
+# One command each: `make demo` (the paper's comparison end to end) and `make test`.
+# Both run `make setup` first: an idempotent venv in .venv with pinned dependencies and the
+# hydro packages in editable mode (console scripts in .venv/bin).
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+PKGS := hydro_common hydro_trajectory hydro_plant hydro_controller hydro_bringup
+STAMP := $(VENV)/.hydro-setup
+OUT ?= out/demo
+
+.PHONY: setup test demo lint bench clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/package.xml)
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	@touch $(STAMP)
+
+test: setup
+	$(BIN)/python -m pytest -q test
+
+lint: setup
+	$(BIN)/ruff check src test benchmarks
+
+demo: setup
+	$(BIN)/hydro-demo --config config/wrist_3dof.yaml --out $(OUT)
+
+bench: setup
+	$(BIN)/python benchmarks/bench_core.py
+
+clean:
+	rm -rf $(VENV) out build install log

@@ -1,0 +1,129 @@
+"""``hydro-sim``: plant, trajectory and controller in one process, without ROS.
+
+The loop, per control period ``k`` (the ROS lockstep mode runs the same order):
+measure at ``t_k = k / rate``, sample the reference at ``t_k``, ``u = controller.update(...)``,
+then ``plant.step(u)`` holds ``u`` for one period.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hydro_bringup.metrics import format_table, tracking_metrics, write_metrics
+from hydro_common.errors import HydroError
+from hydro_common.params_file import read_params_file, node_params
+from hydro_controller.factory import make_controller
+from hydro_controller.params import CONTROLLER_TYPES
+from hydro_plant.plant import HydraulicManipulatorPlant, joint_count, measure
+from hydro_trajectory.trajectories import trajectory_from_params
+
+
+@dataclass
+class RunResult:
+    """Time series of one run; arrays are ``(N, n)`` unless noted."""
+
+    controller: str
+    joint_names: list[str]
+    t: np.ndarray  # (N,) s
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, Any]:
+        return tracking_metrics(self.controller, self.t, self.series["position"], self.series["reference"],
+                                self.joint_names)
+
+    def save(self, out: Path) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out / "timeseries.npz", t=self.t, joint_names=np.array(self.joint_names),
+                            **self.series)
+        write_metrics(out / "metrics.json", self.metrics())
+
+
+def simulate(config: str | Path, controller_type: str | None, duration: float, progress: bool = False,
+             overrides: dict[str, dict[str, Any]] | None = None) -> RunResult:
+    """Run the closed loop for ``duration`` [s] and return every signal sampled at each period.
+
+    ``overrides`` maps a node name (``plant``, ``controller``, ``/**``) to parameters that replace
+    the file's.
+    """
+    sections = read_params_file(config)
+    for node, values in (overrides or {}).items():
+        sections.setdefault(node, {}).update(values)
+    plant_values = node_params(sections, "plant")
+    ctrl_values = node_params(sections, "controller")
+    plant = HydraulicManipulatorPlant(plant_values)
+    n = joint_count(plant_values)
+    trajectory = trajectory_from_params(node_params(sections, "trajectory"), n)
+    controller = make_controller(ctrl_values, controller_type)
+    dt = plant.control_period
+    steps = int(round(duration / dt))
+    series: dict[str, np.ndarray] = {
+        name: np.empty((steps, n))
+        for name in ("position", "velocity", "effort", "pressure_1", "pressure_2", "reference",
+                     "reference_velocity", "reference_acceleration", "command")
+    }
+    signals: dict[str, np.ndarray] = {}
+    t = np.arange(steps) * dt
+    wall0 = time.perf_counter()
+    next_report = 0.1
+    for k in range(steps):
+        tk = k * dt
+        meas = measure(plant)
+        ref = trajectory.sample(tk)
+        u = controller.update(tk, meas, ref)
+        series["position"][k] = meas.position
+        series["velocity"][k] = meas.velocity
+        series["effort"][k] = meas.effort
+        series["pressure_1"][k] = meas.pressure_1
+        series["pressure_2"][k] = meas.pressure_2
+        series["reference"][k] = ref.position
+        series["reference_velocity"][k] = ref.velocity
+        series["reference_acceleration"][k] = ref.acceleration
+        series["command"][k] = u
+        for name, value in controller.signals.items():
+            if name not in signals:
+                signals[name] = np.zeros((steps, n))
+            signals[name][k] = value
+        if not np.all(np.isfinite(plant.x)):
+            raise HydroError(f"the simulation diverged at t = {tk:.3f} s (non-finite state)")
+        plant.step(u)
+        if progress and (k + 1) / steps >= next_report:
+            wall = time.perf_counter() - wall0
+            print(f"  {controller.name}: {100 * (k + 1) / steps:3.0f} %  t = {(k + 1) * dt:6.2f} s  "
+                  f"({(k + 1) * dt / wall:5.1f}x real time)", file=sys.stderr, flush=True)
+            next_report += 0.1
+    for name, value in signals.items():
+        series[f"signal.{name}"] = value
+    return RunResult(controller.name, list(plant.joint_names), t, series)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hydro-sim", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="ROS 2 params file (e.g. config/wrist_3dof.yaml)")
+    parser.add_argument("--controller", choices=CONTROLLER_TYPES, default=None,
+                        help="overrides the params file's controller_type")
+    parser.add_argument("--duration", type=float, default=40.0, help="simulated seconds (default 40)")
+    parser.add_argument("--out", required=True, type=Path, help="output folder: metrics.json, timeseries.npz")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    args = parser.parse_args(argv)
+    if not args.duration > 0.0:
+        parser.error("--duration must be positive")
+    try:
+        result = simulate(args.config, args.controller, args.duration, progress=not args.quiet)
+    except HydroError as exc:
+        print(f"hydro-sim: {exc}", file=sys.stderr)
+        return 2
+    result.save(args.out)
+    print(format_table([result.metrics()]))
+    print(f"wrote {args.out / 'metrics.json'} and {args.out / 'timeseries.npz'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

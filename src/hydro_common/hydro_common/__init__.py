@@ -1,0 +1,1 @@
+"""Shared, ROS-free utilities of the hydro stack: parameter specs, params files, errors."""

@@ -1,0 +1,45 @@
+"""Build the controller a params file asks for (``controller_type``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hydro_common.params import parse_params
+from hydro_controller.backstepping import BacksteppingController
+from hydro_controller.base import Controller
+from hydro_controller.params import controller_specs
+from hydro_controller.pid import PidController
+from hydro_plant.hydraulics import HydraulicModel
+from hydro_plant.plant import joint_count
+from hydro_plant.rigid_body import RigidBodyModel, resolve_urdf
+
+#: controller_type -> (use_nn, use_rise) of the backstepping law
+BACKSTEPPING_VARIANTS = {
+    "mrbfnn_rise": (True, True),  # C1
+    "feedback_linearization": (False, False),  # C2
+    "rise_only": (False, True),
+    "nn_only": (True, False),
+}
+
+
+def make_controller(values: dict[str, Any], controller_type: str | None = None, section: str = "controller"
+                    ) -> Controller:
+    """A controller from the flat parameters of the ``controller`` node (``/**`` merged in).
+
+    ``controller_type`` overrides the parameter of that name. Raises
+    :class:`~hydro_common.errors.ConfigError` naming the key at fault.
+    """
+    values = dict(values)
+    if controller_type is not None:
+        values["controller_type"] = controller_type
+    n = joint_count(values)
+    p = parse_params(controller_specs(), values, n, section)
+    dt = 1.0 / p["control_rate_hz"]
+    kind = p["controller_type"]
+    if kind == "pid":
+        return PidController(p, n, dt)
+    rb = RigidBodyModel(resolve_urdf(p["robot_description_file"]), p["joint_names"], p["payload.mass"],
+                        p["payload.frame"])
+    hyd = HydraulicModel(values, n, section)
+    use_nn, use_rise = BACKSTEPPING_VARIANTS[kind]
+    return BacksteppingController(kind, p, rb, hyd, dt, use_nn, use_rise)

@@ -1,0 +1,81 @@
+"""Parameters of the controllers (the ``controller`` section of a params file)."""
+
+from __future__ import annotations
+
+from hydro_common.params import PER_JOINT, ParamSpec
+from hydro_plant.hydraulics import OIL_SPECS
+from hydro_plant.plant import COMMON_SPECS
+from hydro_plant.hydraulics import GEOMETRY_SPECS
+
+CONTROLLER_TYPES = ("mrbfnn_rise", "feedback_linearization", "rise_only", "nn_only", "pid")
+
+
+def _gain(name: str, what: str, unit: str) -> ParamSpec:
+    return ParamSpec(f"gains.{name}", float, what, unit, length=PER_JOINT, low=0.0)
+
+
+#: Gains of eqs. (29)-(33); run-time changeable. Defaults are the paper's C1 gains (section 5).
+GAIN_SPECS: tuple[ParamSpec, ...] = (
+    _gain("k1", "k1 of eq. (29)", "1/s"),
+    _gain("k2", "k2 of eq. (29)", "1/s"),
+    _gain("k3", "k3 of eq. (29)", "1/s"),
+    _gain("kr1", "k_r1 of eq. (30)", "N*m*s/rad"),
+    _gain("kr2", "k_r2 of eq. (33)", "1/s"),
+    _gain("ks", "k_s of eq. (30)", "N*m*s/rad"),
+    _gain("beta1", "beta_1 of eq. (30)", "N*m/s"),
+    _gain("beta2", "beta_2 of eq. (33)", "N/s^2 (N*m/s^2 for a motor)"),
+)
+
+NN_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("nn1.nodes", int, "H, nodes of network 1 (input chi = [1, y, y_dot, y_ddot])", low=1, default=16),
+    ParamSpec("nn1.grid", int, "centres of network 1 on a grid: points along y, y_dot, y_ddot", length=3,
+              low=1, default=[4, 2, 2]),
+    ParamSpec("nn1.position_range", float, "network 1 normalisation of y (centres span +-range)", "rad",
+              length=PER_JOINT, low=0.0, low_open=True, default=0.3),
+    ParamSpec("nn1.velocity_range", float, "network 1 normalisation of y_dot", "rad/s", length=PER_JOINT,
+              low=0.0, low_open=True, default=0.15),
+    ParamSpec("nn1.acceleration_range", float, "network 1 normalisation of y_ddot", "rad/s^2",
+              length=PER_JOINT, low=0.0, low_open=True, default=0.1),
+    ParamSpec("nn1.width", float, "Gaussian width b of network 1, normalised units", low=0.0, low_open=True,
+              default=1.0),
+    ParamSpec("nn1.gamma", float, "Gamma_1 of eq. (23)", length=PER_JOINT, low=0.0, default=25.0),
+    ParamSpec("nn1.weight_bound", float, "projection box of network 1 weights, |W| <= bound", "N*m",
+              length=PER_JOINT, low=0.0, low_open=True, default=500.0),
+    ParamSpec("nn1.rate_bound", float, "sat_M bound on the norm of dW1/dt", "N*m/s", length=PER_JOINT,
+              low=0.0, low_open=True, default=1.0e4),
+    ParamSpec("nn2.nodes", int, "L, nodes of network 2 (input y)", low=1, default=12),
+    ParamSpec("nn2.position_range", float, "network 2 centres span +-range", "rad", length=PER_JOINT,
+              low=0.0, low_open=True, default=0.3),
+    ParamSpec("nn2.width", float, "Gaussian width b of network 2, normalised units", low=0.0, low_open=True,
+              default=0.2),
+    ParamSpec("nn2.gamma", float, "Gamma_2 of eq. (23)", length=PER_JOINT, low=0.0, default=20.0),
+    ParamSpec("nn2.weight_bound", float, "projection box of network 2 weights", "N/s (N*m/s for a motor)",
+              length=PER_JOINT, low=0.0, low_open=True, default=1.0e5),
+    ParamSpec("nn2.rate_bound", float, "sat_M bound on the norm of dW2/dt", "N/s^2", length=PER_JOINT,
+              low=0.0, low_open=True, default=1.0e6),
+)
+
+PID_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("pid.kp", float, "proportional gain", "1/rad", length=PER_JOINT, low=0.0, default=1.0),
+    ParamSpec("pid.ki", float, "integral gain", "1/(rad*s)", length=PER_JOINT, low=0.0, default=0.0),
+    ParamSpec("pid.kd", float, "derivative gain (on the velocity error)", "s/rad", length=PER_JOINT, low=0.0,
+              default=0.0),
+    ParamSpec("pid.velocity_feedforward", float, "valve command per unit reference velocity", "s/rad",
+              length=PER_JOINT, low=0.0, default=0.0),
+    ParamSpec("pid.integral_limit", float, "anti-windup clamp of the integral term's contribution", "1",
+              length=PER_JOINT, low=0.0, default=0.5),
+)
+
+CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("controller_type", str, "control law", choices=CONTROLLER_TYPES, default="mrbfnn_rise"),
+    ParamSpec("payload.mass", float, "nominal payload at payload.frame", "kg", low=0.0, default=0.0),
+    ParamSpec("payload.frame", str, "URDF frame of the nominal payload", default="tool_flange"),
+)
+
+
+def controller_specs() -> tuple[ParamSpec, ...]:
+    """Every parameter the controller reads, shared ones included."""
+    from hydro_trajectory.trajectories import REFERENCE_SPECS  # noqa: PLC0415
+
+    return (COMMON_SPECS + CONTROLLER_SPECS + GAIN_SPECS + NN_SPECS + PID_SPECS + GEOMETRY_SPECS + OIL_SPECS
+            + REFERENCE_SPECS)

@@ -1,0 +1,60 @@
+"""Per-joint PID position controller with velocity feedforward: the industrial baseline.
+
+``u = kp e + ki int(e) + kd e_dot + kv x1d_dot`` with ``e = x1d - y`` [rad]; the integral is
+clamped (anti-windup) so that its contribution stays within ``integral_limit``. The velocity
+feedforward is what a hydraulics engineer adds first: valve flow is roughly proportional to
+actuator speed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from hydro_common.errors import ConfigError
+from hydro_common.params import check_value
+from hydro_common.signals import Measurement
+from hydro_controller.params import PID_SPECS
+from hydro_trajectory.trajectories import ReferenceSample
+
+
+class PidController:
+    """Independent-joint PID; ``update`` follows the :class:`~hydro_controller.base.Controller` API."""
+
+    name = "pid"
+
+    def __init__(self, params: dict[str, Any], n: int, dt: float) -> None:
+        self.n = n
+        self.dt = float(dt)
+        self._apply(params)
+        self.reset()
+
+    def _apply(self, p: dict[str, Any]) -> None:
+        self.kp, self.ki, self.kd = p["pid.kp"], p["pid.ki"], p["pid.kd"]
+        self.kv, self.integral_limit = p["pid.velocity_feedforward"], p["pid.integral_limit"]
+
+    def reset(self) -> None:
+        self.integral = np.zeros(self.n)
+        self.signals: dict[str, np.ndarray] = {"z1": np.zeros(self.n), "integral": np.zeros(self.n)}
+
+    def set_gains(self, values: dict[str, Any]) -> None:
+        """Change PID gains at run time; all are validated before any is applied."""
+        specs = {s.name: s for s in PID_SPECS}
+        current = {"pid.kp": self.kp, "pid.ki": self.ki, "pid.kd": self.kd, "pid.velocity_feedforward": self.kv,
+                   "pid.integral_limit": self.integral_limit}
+        for key, value in values.items():
+            if key not in specs:
+                raise ConfigError(key, f"not a run-time gain of pid; one of {', '.join(sorted(specs))}")
+            current[key] = check_value(specs[key], value, self.n)
+        self._apply(current)
+
+    def update(self, t: float, state: Measurement, reference: ReferenceSample) -> np.ndarray:
+        e = reference.position - state.position
+        e_dot = reference.velocity - state.velocity
+        self.integral = self.integral + self.dt * e
+        limit = np.where(self.ki > 0.0, self.integral_limit / np.where(self.ki > 0.0, self.ki, 1.0), 0.0)
+        self.integral = np.clip(self.integral, -limit, limit)
+        u = self.kp * e + self.ki * self.integral + self.kd * e_dot + self.kv * reference.velocity
+        self.signals = {"z1": -e, "integral": self.integral.copy()}
+        return np.clip(u, -1.0, 1.0)

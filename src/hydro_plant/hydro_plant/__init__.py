@@ -1,0 +1,1 @@
+"""Hydraulic manipulator simulator: rigid-body dynamics, actuators, servo valves (ROS-free core)."""

@@ -1,0 +1,114 @@
+"""Compiled per-joint kernels of the actuator equations (numba), one function per equation.
+
+The plant integrates these at every RK4 stage and the controllers evaluate ``f1``, ``f2``, ``f3``
+with them, so the hot paths make one compiled call instead of dozens of small numpy operations.
+The classes in :mod:`hydro_plant.actuators` and :mod:`hydro_plant.hydraulics` are the documented,
+unit-bearing entry points; these kernels take plain float arrays in SI units.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def actuator_kinematics(is_cylinder, y, l1, l2, y0, l0):  # pragma: no cover - compiled
+    """Eqs. (9)-(13): ``x_s``, ``S(y)`` and ``dS/dy`` per joint (motor: ``x_s = y``, ``S = 1``)."""
+    n = y.size
+    xs = np.empty(n)
+    S = np.empty(n)
+    dS = np.empty(n)
+    for i in range(n):
+        if is_cylinder[i]:
+            ang = y0[i] + y[i]
+            k = l1[i] * l2[i]
+            length = math.sqrt(l1[i] * l1[i] + l2[i] * l2[i] - 2.0 * k * math.cos(ang))  # eq. (9)
+            xs[i] = length - l0[i]  # eq. (11)
+            s = k * math.sin(ang) / length  # eq. (13)
+            S[i] = s
+            dS[i] = k * math.cos(ang) / length - s * s / length
+        else:
+            xs[i] = y[i]
+            S[i] = 1.0
+            dS[i] = 0.0
+    return xs, S, dS
+
+
+@njit(cache=True)
+def chamber_volumes(xs, A1, A2, V01, V02):  # pragma: no cover - compiled
+    """Eq. (3): ``V1 = V01 + A1 x_s``, ``V2 = V02 - A2 x_s`` [m^3], for scalars or arrays."""
+    return V01 + A1 * xs, V02 - A2 * xs
+
+
+@njit(cache=True)
+def flow_factor_pair(u, p1, p2, ps, pr):  # pragma: no cover - compiled
+    """Eq. (8) as corrected, for one joint: ``R1``, ``R2`` [sqrt(Pa)] chosen by the sign of ``u``."""
+    if u >= 0.0:
+        return math.sqrt(max(ps - p1, 0.0)), math.sqrt(max(p2 - pr, 0.0))
+    return math.sqrt(max(p1 - pr, 0.0)), math.sqrt(max(ps - p2, 0.0))
+
+
+@njit(cache=True)
+def pressure_rates(spool, p1, p2, xs, xs_dot, A1, A2, V01, V02, kt, ps, pr, beta, Ct, d1, d2
+                   ):  # pragma: no cover - compiled
+    """Eqs. (2)-(4), (7) as corrected in NOTES.md: ``p1_dot``, ``p2_dot`` [Pa/s] per joint."""
+    n = p1.size
+    p1_dot = np.empty(n)
+    p2_dot = np.empty(n)
+    for i in range(n):
+        r1, r2 = flow_factor_pair(spool[i], p1[i], p2[i], ps, pr)
+        q1 = kt[i] * spool[i] * r1  # eq. (7)
+        q2 = kt[i] * spool[i] * r2
+        V1, V2 = chamber_volumes(xs[i], A1[i], A2[i], V01[i], V02[i])
+        leak = Ct[i] * (p1[i] - p2[i])
+        p1_dot[i] = beta / V1 * (q1 - A1[i] * xs_dot[i] - leak) + d1[i]
+        # eq. (2), chamber 2: +A2*xs_dot (V2 shrinks as xs grows) and +C_t (p1 - p2)
+        p2_dot[i] = beta / V2 * (-q2 + A2[i] * xs_dot[i] + leak) - d2[i]
+    return p1_dot, p2_dot
+
+
+@njit(cache=True)
+def force_dynamics_terms(u_sign, xs, S, y_dot, p1, p2, A1, A2, V01, V02, kt, ps, pr, beta, Ct
+                         ):  # pragma: no cover - compiled
+    """``f1``, ``f2``, ``f3`` of eq. (15) (NOTES.md section 2) per joint."""
+    n = p1.size
+    f1 = np.empty(n)
+    f2 = np.empty(n)
+    f3 = np.empty(n)
+    for i in range(n):
+        r1, r2 = flow_factor_pair(u_sign[i], p1[i], p2[i], ps, pr)
+        V1, V2 = chamber_volumes(xs[i], A1[i], A2[i], V01[i], V02[i])
+        a1v1 = A1[i] / V1
+        a2v2 = A2[i] / V2
+        f1[i] = beta * kt[i] * (a1v1 * r1 + a2v2 * r2)
+        f2[i] = beta * (A1[i] * a1v1 + A2[i] * a2v2) * S[i] * y_dot[i]
+        f3[i] = beta * Ct[i] * (a1v1 + a2v2) * (p1[i] - p2[i])
+    return f1, f2, f3
+
+
+@njit(cache=True)
+def plant_rates(x, spool, is_cylinder, l1, l2, y0, l0, A1, A2, V01, V02, kt, ps, pr, beta, Ct,
+                dt1, dt2, viscous, coulomb, v_smooth):  # pragma: no cover - compiled
+    """Hydraulic part of the plant's ``dx/dt``: pressure rates and the net joint torque [N*m].
+
+    ``x = [y, y_dot, p1, p2, xv]``. The torque is eq. (14) plus ``Delta_t1`` minus friction; the
+    caller turns it into accelerations with pinocchio. ``Delta_t2`` enters eq. (2) as
+    ``d1 = Delta_t2 / (2 A1)``, ``d2 = Delta_t2 / (2 A2)``, so that ``A1 d1 + A2 d2 = Delta_t2``.
+    """
+    n = spool.size
+    y = x[:n]
+    v = x[n:2 * n]
+    p1 = x[2 * n:3 * n]
+    p2 = x[3 * n:4 * n]
+    xs, S, _ = actuator_kinematics(is_cylinder, y, l1, l2, y0, l0)
+    d1 = 0.5 * dt2 / A1
+    d2 = 0.5 * dt2 / A2
+    p1_dot, p2_dot = pressure_rates(spool, p1, p2, xs, S * v, A1, A2, V01, V02, kt, ps, pr, beta, Ct, d1, d2)
+    tau = np.empty(n)
+    for i in range(n):
+        tau[i] = (S[i] * (A1[i] * p1[i] - A2[i] * p2[i]) + dt1[i]
+                  - viscous[i] * v[i] - coulomb[i] * math.tanh(v[i] / v_smooth))
+    return p1_dot, p2_dot, tau

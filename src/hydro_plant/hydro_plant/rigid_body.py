@@ -1,0 +1,104 @@
+"""Rigid-body dynamics ``M(y) y_ddot + C(y, y_dot) y_dot + G(y) = tau`` (eq. 1) from a URDF.
+
+Everything is computed by pinocchio from the URDF shipped in ``hydro_plant/urdf``, the one source
+of kinematics and inertia. A payload (a point mass at a named frame) can be added on top, so the
+plant's true load and the controller's nominal one come from the same file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from hydro_common.errors import ConfigError
+
+URDF_DIR = Path(__file__).resolve().parent / "urdf"
+DEFAULT_URDF = "wrist_3dof.urdf"
+
+
+def default_urdf_path() -> Path:
+    """The URDF of the paper's 3-DOF wrist, installed with the package (package data)."""
+    return URDF_DIR / DEFAULT_URDF
+
+
+def resolve_urdf(path: str) -> Path:
+    """A URDF path from a parameter: empty means the shipped wrist, relative names look in urdf/."""
+    if not path:
+        return default_urdf_path()
+    p = Path(path)
+    if not p.is_absolute() and not p.exists():
+        p = default_urdf_path().parent / path
+    if not p.exists():
+        raise ConfigError("robot_description_file", f"URDF not found: {path}")
+    return p
+
+
+class RigidBodyModel:
+    """Joint-space dynamics of a serial arm, with one revolute joint per named joint [rad, N*m]."""
+
+    def __init__(self, urdf_path: str | Path, joint_names: list[str], payload_mass: float = 0.0,
+                 payload_frame: str = "tool_flange") -> None:
+        try:
+            model = pin.buildModelFromUrdf(str(urdf_path))
+        except (RuntimeError, ValueError) as exc:
+            raise ConfigError("robot_description_file", f"cannot load URDF {urdf_path}: {exc}") from exc
+        urdf_joints = [str(name) for name in model.names[1:]]
+        if urdf_joints != list(joint_names):
+            raise ConfigError("joint_names", f"must equal the URDF's movable joints in order, {urdf_joints}; "
+                              f"got {list(joint_names)}")
+        if model.nq != model.nv or model.nv != len(joint_names):
+            raise ConfigError("robot_description_file", "only serial arms of revolute joints are supported")
+        if payload_mass > 0.0:
+            if not model.existFrame(payload_frame):
+                raise ConfigError("payload.frame", f"no frame {payload_frame!r} in the URDF")
+            frame = model.frames[model.getFrameId(payload_frame)]
+            point = pin.Inertia(payload_mass, np.zeros(3), np.zeros((3, 3)))
+            model.inertias[frame.parentJoint] += frame.placement.act(point)
+        self.model = model
+        self.data = model.createData()
+        self.n = model.nv
+        self.joint_names = list(joint_names)
+        self.lower_limit = np.array(model.lowerPositionLimit, dtype=float)
+        self.upper_limit = np.array(model.upperPositionLimit, dtype=float)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """``M(q)`` [kg*m^2], symmetric (pinocchio fills only the upper triangle)."""
+        M = pin.crba(self.model, self.data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``C(q, v)`` [N*m*s/rad], the factorisation with ``M_dot - 2C`` skew-symmetric."""
+        return pin.computeCoriolisMatrix(self.model, self.data, q, v).copy()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """``G(q)`` [N*m]."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def nonlinear_effects(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``C(q, v) v + G(q)`` [N*m]."""
+        return pin.nonLinearEffects(self.model, self.data, q, v).copy()
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """``M a + C v + G`` [N*m] (RNEA)."""
+        return pin.rnea(self.model, self.data, q, v, a).copy()
+
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """``M^-1 (tau - C v - G)`` [rad/s^2] (ABA)."""
+        return pin.aba(self.model, self.data, q, v, tau).copy()
+
+    def inverse_dynamics_derivatives(self, q: np.ndarray, v: np.ndarray, a: np.ndarray
+                                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``tau = M a + C v + G`` and its partial derivatives w.r.t. q and v, and ``M``."""
+        dq, dv, M = pin.computeRNEADerivatives(self.model, self.data, q, v, a)
+        M = np.triu(M) + np.triu(M, 1).T
+        return self.data.tau.copy(), dq.copy(), dv.copy(), M
+
+    def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
+        """``0.5 v^T M v`` [J]."""
+        return float(pin.computeKineticEnergy(self.model, self.data, q, v))
+
+    def potential_energy(self, q: np.ndarray) -> float:
+        """Gravitational potential energy [J] (zero at the base frame's height)."""
+        return float(pin.computePotentialEnergy(self.model, self.data, q))

@@ -1,0 +1,159 @@
+"""Joint reference trajectories with analytic derivatives up to the third (Assumption 3).
+
+Every trajectory returns a :class:`ReferenceSample`: position [rad], velocity [rad/s],
+acceleration [rad/s^2] and jerk [rad/s^3], one entry per joint. The controllers need the jerk for
+``alpha2_dot`` (eq. 33), which is why it is analytic here and not differentiated numerically.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from hydro_common.errors import ConfigError
+from hydro_common.params import PER_JOINT, ParamSpec, parse_params
+
+KINDS = ("paper_sine", "min_jerk", "hold")
+
+#: Parameters of the reference, under ``reference.`` in the ``/**`` section of a params file (the
+#: plant reads them too, for the ``x1d_dot`` term of the disturbance of eq. 43).
+REFERENCE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("reference.kind", str, "trajectory shape", choices=KINDS),
+    ParamSpec("reference.amplitude", float, "paper_sine: amplitude A_i of eq. (44)", "rad",
+              length=PER_JOINT, default=0.0),
+    ParamSpec("reference.frequency", float, "paper_sine: angular frequency of eq. (44)", "rad/s",
+              low=0.0, default=0.5),
+    ParamSpec("reference.ramp_rate", float, "paper_sine: c in the start-up ramp 1 - exp(-c t^3)",
+              "1/s^3", low=0.0, default=0.01),
+    ParamSpec("reference.offset", float, "constant added to paper_sine; position of hold", "rad",
+              length=PER_JOINT, default=0.0),
+    ParamSpec("reference.goal", float, "min_jerk: end position", "rad", length=PER_JOINT, default=0.0),
+    ParamSpec("reference.start_time", float, "min_jerk: time the move starts", "s", low=0.0,
+              default=0.0),
+    ParamSpec("reference.move_time", float, "min_jerk: duration of the move", "s", low=0.0,
+              low_open=True, default=1.0),
+)
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """Desired joint motion at one instant: ``x1d`` and its first three time derivatives."""
+
+    position: np.ndarray  # rad
+    velocity: np.ndarray  # rad/s
+    acceleration: np.ndarray  # rad/s^2
+    jerk: np.ndarray  # rad/s^3
+
+
+class Trajectory(Protocol):
+    """Anything that gives a :class:`ReferenceSample` at a time in seconds."""
+
+    n_joints: int
+
+    def sample(self, t: float) -> ReferenceSample: ...
+
+    def velocity(self, t: float) -> np.ndarray: ...
+
+
+class PaperSine:
+    """Eq. (44): ``x1d_i = A_i sin(w t) (1 - exp(-c t^3)) + offset_i``."""
+
+    def __init__(self, amplitude: np.ndarray, frequency: float = 0.5, ramp_rate: float = 0.01,
+                 offset: np.ndarray | None = None) -> None:
+        self.amplitude = np.asarray(amplitude, dtype=float)
+        self.n_joints = self.amplitude.size
+        self.frequency = float(frequency)
+        self.ramp_rate = float(ramp_rate)
+        self.offset = np.zeros(self.n_joints) if offset is None else np.asarray(offset, dtype=float)
+
+    def shape(self, t: float) -> tuple[float, float, float, float]:
+        """The scalar ``sin(w t) g(t)`` and its first three derivatives (per unit amplitude)."""
+        w, c = self.frequency, self.ramp_rate
+        e = math.exp(-c * t**3)
+        g = 1.0 - e
+        g1 = 3.0 * c * t**2 * e
+        g2 = (6.0 * c * t - 9.0 * c**2 * t**4) * e
+        g3 = (6.0 * c - 54.0 * c**2 * t**3 + 27.0 * c**3 * t**6) * e
+        s, co = math.sin(w * t), math.cos(w * t)
+        s1, s2, s3 = w * co, -(w**2) * s, -(w**3) * co
+        return (
+            s * g,
+            s1 * g + s * g1,
+            s2 * g + 2.0 * s1 * g1 + s * g2,
+            s3 * g + 3.0 * s2 * g1 + 3.0 * s1 * g2 + s * g3,
+        )
+
+    def velocity(self, t: float) -> np.ndarray:
+        """``x1d_dot`` alone [rad/s] (the plant's disturbance needs only this)."""
+        w, c = self.frequency, self.ramp_rate
+        e = math.exp(-c * t**3)
+        return self.amplitude * (w * math.cos(w * t) * (1.0 - e) + math.sin(w * t) * 3.0 * c * t**2 * e)
+
+    def sample(self, t: float) -> ReferenceSample:
+        f0, f1, f2, f3 = self.shape(t)
+        a = self.amplitude
+        return ReferenceSample(a * f0 + self.offset, a * f1, a * f2, a * f3)
+
+
+class MinimumJerk:
+    """Smooth point-to-point move (quintic, zero velocity and acceleration at both ends)."""
+
+    def __init__(self, start: np.ndarray, goal: np.ndarray, start_time: float, move_time: float) -> None:
+        self.start = np.asarray(start, dtype=float)
+        self.goal = np.asarray(goal, dtype=float)
+        self.n_joints = self.start.size
+        self.start_time = float(start_time)
+        self.move_time = float(move_time)
+
+    def sample(self, t: float) -> ReferenceSample:
+        tau = min(max((t - self.start_time) / self.move_time, 0.0), 1.0)
+        inside = 0.0 < tau < 1.0
+        T = self.move_time
+        s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+        s1 = (30.0 * tau**2 - 60.0 * tau**3 + 30.0 * tau**4) / T if inside else 0.0
+        s2 = (60.0 * tau - 180.0 * tau**2 + 120.0 * tau**3) / T**2 if inside else 0.0
+        s3 = (60.0 - 360.0 * tau + 360.0 * tau**2) / T**3 if inside else 0.0
+        d = self.goal - self.start
+        return ReferenceSample(self.start + d * s, d * s1, d * s2, d * s3)
+
+    def velocity(self, t: float) -> np.ndarray:
+        """``x1d_dot`` alone [rad/s]."""
+        return self.sample(t).velocity
+
+
+class Hold:
+    """Constant position."""
+
+    def __init__(self, position: np.ndarray) -> None:
+        self.position = np.asarray(position, dtype=float)
+        self.n_joints = self.position.size
+        self._zero = np.zeros(self.n_joints)
+
+    def sample(self, t: float) -> ReferenceSample:
+        return ReferenceSample(self.position.copy(), self._zero.copy(), self._zero.copy(), self._zero.copy())
+
+    def velocity(self, t: float) -> np.ndarray:
+        """``x1d_dot`` alone [rad/s]."""
+        return self._zero.copy()
+
+
+def trajectory_from_params(values: dict[str, Any], n_joints: int) -> Trajectory:
+    """Build the trajectory a params file describes (``reference.*`` keys; others are ignored).
+
+    Raises :class:`ConfigError` naming the key at fault.
+    """
+    ref = {k: v for k, v in values.items() if k.startswith("reference.")}
+    p = parse_params(REFERENCE_SPECS, ref, n_joints)
+    kind = p["reference.kind"]
+    if kind == "paper_sine":
+        return PaperSine(p["reference.amplitude"], p["reference.frequency"], p["reference.ramp_rate"],
+                         p["reference.offset"])
+    if kind == "min_jerk":
+        return MinimumJerk(p["reference.offset"], p["reference.goal"], p["reference.start_time"],
+                           p["reference.move_time"])
+    if kind == "hold":
+        return Hold(p["reference.offset"])
+    raise ConfigError("reference.kind", f"unknown trajectory kind {kind!r}")  # unreachable: choices

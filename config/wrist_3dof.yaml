@@ -52,7 +52,7 @@ plant:
     valve:
       time_constant: [0.0, 0.0, 0.0]          # s; Assumption 1: proportional valves
     integration:
-      substeps: 4
+      substeps: 2
     initial:
       position: [0.0, 0.0, 0.0]               # rad
       pressure_2: [5.0e+6, 5.0e+6, 5.0e+6]       # Pa; p1 balances the load

@@ -17,3 +17,50 @@ class ConfigError(HydroError, ValueError):
         super().__init__(f"{key}: {message}")
         self.key = key
         self.message = message
+
+
+class OutputExistsError(HydroError, FileExistsError):
+    """A tool was asked to write where something already is, without permission to replace it.
+
+    ``path`` is the existing file or folder; ``hint`` names the option that allows replacing it.
+    """
+
+    def __init__(self, path: str, hint: str) -> None:
+        super().__init__(f"{path} exists already and is not empty; not overwriting ({hint})")
+        self.path = path
+        self.hint = hint
+
+
+class BagError(HydroError):
+    """A rosbag2 bag cannot be written or read as asked. ``path`` is the bag (folder or file)."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(f"{path}: {message}")
+        self.path = path
+        self.message = message
+
+
+class BagExistsError(BagError, FileExistsError):
+    """The output bag exists already and overwriting it was not requested (or it is not a bag)."""
+
+
+class CorruptBagError(BagError):
+    """A bag's files are not a readable rosbag2 bag: bad magic, bad records, unreadable metadata."""
+
+
+class TruncatedBagError(BagError):
+    """A bag was cut short (its recorder did not finalise it) and holds no complete chunk to read."""
+
+
+class MissingTopicsError(BagError):
+    """A bag lacks topics a tool needs. ``missing`` lists them; ``available`` lists the bag's topics."""
+
+    def __init__(self, path: str, missing: list[str], available: list[str]) -> None:
+        have = ", ".join(available) if available else "none"
+        super().__init__(path, f"missing topic(s) {', '.join(missing)} (the bag has: {have})")
+        self.missing = list(missing)
+        self.available = list(available)
+
+
+class TruncatedBagWarning(UserWarning):
+    """A bag was cut short; it is read up to its last complete chunk (or commit)."""

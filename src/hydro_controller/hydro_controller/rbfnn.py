@@ -2,88 +2,138 @@
 
 Inputs are normalised before the Gaussian: each input coordinate ``x_k`` is divided by a range
 ``r_k``, so one width ``b`` (in normalised units) serves inputs of different units. Eqs. (18)-(19)
-are read with the width meaning of NOTES.md: ``h_j = exp(-||(x - c_j)/r||^2 / (2 b^2))``.
+are read with the width meaning of NOTES.md: ``h_j = exp(-||x/r - c_j||^2 / (2 b^2))``, with the
+centres ``c_j`` in normalised units.
+
+The functions are compiled (numba) so the control law can call them from its compiled kernel;
+:class:`GaussianLayer` and :class:`AdaptiveWeights` are the documented wrappers.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
+from numba import njit
 
 
-class GaussianLayer:
-    """``h(x)`` for every joint at once: inputs ``(n, d)``, centres ``(H, d)`` normalised,
-    ranges ``(n, d)`` in input units; output ``(n, H)``."""
+@njit(cache=True)
+def gaussian_activations(x, x_dot, centres, ranges, inv_2b2):  # pragma: no cover - compiled
+    """Eqs. (18)/(19) for every joint: ``h`` ``(n, H)`` and ``dh/dt = (dh/dx) x_dot``.
 
-    def __init__(self, centres: np.ndarray, ranges: np.ndarray, width: float) -> None:
-        self.centres = np.asarray(centres, dtype=float)
-        self.ranges = np.asarray(ranges, dtype=float)
-        self.inv_2b2 = 1.0 / (2.0 * width * width)
-        self.inv_b2 = 1.0 / (width * width)
+    ``x``, ``x_dot``, ``ranges``: ``(n, d)``; ``centres``: ``(H, d)``.
+    """
+    n, d = x.shape
+    H = centres.shape[0]
+    h = np.empty((n, H))
+    h_dot = np.empty((n, H))
+    for i in range(n):
+        for j in range(H):
+            s = 0.0
+            sd = 0.0
+            for k in range(d):
+                diff = x[i, k] / ranges[i, k] - centres[j, k]
+                s += diff * diff
+                sd += diff * x_dot[i, k] / ranges[i, k]
+            hij = math.exp(-inv_2b2 * s)
+            h[i, j] = hij
+            # d/dt exp(-|diff|^2 / (2 b^2)) = -h (diff . x_dot / r) / b^2
+            h_dot[i, j] = -hij * 2.0 * inv_2b2 * sd
+    return h, h_dot
 
-    @property
-    def nodes(self) -> int:
-        return self.centres.shape[0]
 
-    def _diff(self, x: np.ndarray) -> np.ndarray:
-        return (x / self.ranges)[:, None, :] - self.centres[None, :, :]  # (n, H, d)
+@njit(cache=True)
+def adaptive_rate(W, tau, gamma, bound, rate_bound):  # pragma: no cover - compiled
+    """Eq. (23): ``W_dot = sat_M(Proj_W(Gamma tau))`` per joint (NOTES.md definitions).
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        """Eqs. (18)/(19): activations ``(n, H)``."""
-        d = self._diff(x)
-        return np.exp(-self.inv_2b2 * np.einsum("nhd,nhd->nh", d, d))
+    ``Proj`` zeroes a component that would push a weight sitting on its bound ``+-bound``
+    further out; ``sat_M`` scales a joint's whole rate vector down to norm ``rate_bound``.
+    """
+    n, H = W.shape
+    r = np.empty((n, H))
+    for i in range(n):
+        norm2 = 0.0
+        for j in range(H):
+            rij = gamma[i] * tau[i, j]
+            if (W[i, j] >= bound[i] and rij > 0.0) or (W[i, j] <= -bound[i] and rij < 0.0):
+                rij = 0.0
+            r[i, j] = rij
+            norm2 += rij * rij
+        norm = math.sqrt(norm2)
+        if norm > rate_bound[i]:
+            scale = rate_bound[i] / norm
+            for j in range(H):
+                r[i, j] *= scale
+    return r
 
-    def with_rate(self, x: np.ndarray, x_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Activations and their time derivative ``dh/dt = (dh/dx) x_dot``, both ``(n, H)``."""
-        d = self._diff(x)
-        h = np.exp(-self.inv_2b2 * np.einsum("nhd,nhd->nh", d, d))
-        # d/dt of -|d|^2/(2b^2) = -(d . x_dot/r)/b^2
-        h_dot = -h * self.inv_b2 * np.einsum("nhd,nd->nh", d, x_dot / self.ranges)
-        return h, h_dot
+
+@njit(cache=True)
+def integrate_weights(W, W_dot, dt, bound):  # pragma: no cover - compiled
+    """``W += dt W_dot`` in place (explicit Euler), clipped to the projection box."""
+    n, H = W.shape
+    for i in range(n):
+        for j in range(H):
+            w = W[i, j] + dt * W_dot[i, j]
+            W[i, j] = min(max(w, -bound[i]), bound[i])
 
 
 def grid_centres(levels: list[int], dims_offset: int = 0) -> np.ndarray:
     """Centres on a regular grid in ``[-1, 1]^d`` with ``levels[k]`` points along axis ``k``.
 
-    ``dims_offset`` prepends that many zero coordinates (for constant inputs such as the 1 of
-    ``chi``, whose normalised difference is then always zero).
+    ``dims_offset`` prepends that many zero coordinates: for the constant 1 of ``chi``, whose
+    normalised difference to a centre coordinate of 1 is always zero (the range is set to 1 and
+    the centre coordinate to 1 by :class:`GaussianLayer`).
     """
     axes = [np.linspace(-1.0, 1.0, m) if m > 1 else np.zeros(1) for m in levels]
     pts = np.array(list(itertools.product(*axes)), dtype=float)
     if dims_offset:
-        pts = np.hstack([np.zeros((pts.shape[0], dims_offset)), pts])
+        pts = np.hstack([np.ones((pts.shape[0], dims_offset)), pts])
     return pts
 
 
-class AdaptiveWeights:
-    """Weights ``W`` ``(n, H)`` adapted by eq. (23): ``W_dot = sat_M(Proj_W(Gamma tau))``.
+class GaussianLayer:
+    """One network per joint with shared normalised centres ``(H, d)`` and per-joint input
+    ranges ``(n, d)`` in input units; ``width`` is ``b`` in normalised units."""
 
-    ``Proj`` zeroes a component that would push a weight sitting on its bound ``+-bound`` further
-    out; ``sat_M`` scales the whole rate vector of a joint down to norm ``rate_bound`` (NOTES.md).
-    Integrated with explicit Euler at the control period.
-    """
+    def __init__(self, centres: np.ndarray, ranges: np.ndarray, width: float) -> None:
+        self.centres = np.ascontiguousarray(centres, dtype=float)
+        self.ranges = np.ascontiguousarray(ranges, dtype=float)
+        self.width = float(width)
+        self.inv_2b2 = 1.0 / (2.0 * width * width)
+
+    @property
+    def nodes(self) -> int:
+        return self.centres.shape[0]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Activations ``(n, H)`` for inputs ``(n, d)``."""
+        x = np.ascontiguousarray(x, dtype=float)
+        return gaussian_activations(x, np.zeros_like(x), self.centres, self.ranges, self.inv_2b2)[0]
+
+    def with_rate(self, x: np.ndarray, x_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Activations and their time derivative for input rates ``x_dot``, both ``(n, H)``."""
+        return gaussian_activations(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(x_dot, dtype=float),
+                                    self.centres, self.ranges, self.inv_2b2)
+
+
+class AdaptiveWeights:
+    """Weights ``W`` ``(n, H)`` adapted by eqs. (23)-(24), starting at zero."""
 
     def __init__(self, n: int, nodes: int, gamma: np.ndarray, bound: np.ndarray, rate_bound: np.ndarray
                  ) -> None:
         self.W = np.zeros((n, nodes))
-        self.gamma = np.asarray(gamma, dtype=float)[:, None]
-        self.bound = np.asarray(bound, dtype=float)[:, None]
+        self.gamma = np.asarray(gamma, dtype=float)
+        self.bound = np.asarray(bound, dtype=float)
         self.rate_bound = np.asarray(rate_bound, dtype=float)
 
     def rate(self, tau: np.ndarray) -> np.ndarray:
-        """``W_dot`` for the adaptive function ``tau`` ``(n, H)`` (eq. 24)."""
-        r = self.gamma * tau
-        blocked = ((self.W >= self.bound) & (r > 0.0)) | ((self.W <= -self.bound) & (r < 0.0))
-        r = np.where(blocked, 0.0, r)
-        norm = np.sqrt(np.einsum("nh,nh->n", r, r))
-        scale = np.where(norm > self.rate_bound, self.rate_bound / np.maximum(norm, 1e-300), 1.0)
-        return r * scale[:, None]
+        """``W_dot`` for the adaptive function ``tau`` ``(n, H)`` (eq. 24: ``h z``)."""
+        return adaptive_rate(self.W, np.ascontiguousarray(tau, dtype=float), self.gamma, self.bound, self.rate_bound)
 
     def integrate(self, w_dot: np.ndarray, dt: float) -> None:
-        """``W += dt W_dot``, then clip to the box (the projection's invariant)."""
-        self.W += dt * w_dot
-        np.clip(self.W, -self.bound, self.bound, out=self.W)
+        """``W += dt W_dot``, clipped to the box."""
+        integrate_weights(self.W, np.ascontiguousarray(w_dot, dtype=float), float(dt), self.bound)
 
     def estimate(self, h: np.ndarray) -> np.ndarray:
         """Eqs. (21)/(22): ``W_i^T h_i`` per joint."""

@@ -53,18 +53,49 @@ class Disturbance:
         if np.any(self.t_ref_gain != 0.0):
             self.reference = trajectory_from_params(values, n_joints)
         self._zero = np.zeros(n_joints)
+        self._zero_tables: dict[tuple[int, int], np.ndarray] = {}
+        self._t_sine = bool(np.any(self.t_amp != 0.0))
+        self._f_sine = bool(np.any(self.f_amp != 0.0))
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(Delta_t1(t), Delta_t2(t))``."""
+        return self.torque(t), self.force_rate(t)
+
+    def over(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``Delta_t1`` and ``Delta_t2`` at several times at once, each ``(len(times), n)``.
+
+        The same values as :meth:`torque` and :meth:`force_rate` (used by the integrator, which
+        needs them at every RK4 stage time of a control period).
+        """
+        times = np.asarray(times, dtype=float)
+        shape = (times.size, self._zero.size)
+        if not self.enabled:
+            zero = np.zeros(shape)
+            return zero, zero
+        col = times[:, None]
+        d1 = self.t_offset + self.t_amp * np.sin(self.t_freq * col) if self._t_sine else self.t_offset
+        if self.reference is not None:
+            d1 = d1 + self.t_ref_gain * self.reference.velocities(times)
+        d2 = self.f_offset + self.f_amp * np.sin(self.f_freq * col) if self._f_sine else self.f_offset
+        zero = self._zero_tables.get(shape)
+        if zero is None:
+            zero = self._zero_tables.setdefault(shape, np.zeros(shape))
+        # adding zeros is the cheapest broadcast for these tiny tables (np.broadcast_to is slower)
+        return (d1 if np.shape(d1) == shape else d1 + zero), (d2 if np.shape(d2) == shape else d2 + zero)
 
     def torque(self, t: float) -> np.ndarray:
         """``Delta_t1(t)`` [N*m]."""
         if not self.enabled:
             return self._zero
-        d = self.t_offset + self.t_amp * np.sin(self.t_freq * t)
+        d = self.t_offset + self.t_amp * np.sin(self.t_freq * t) if self._t_sine else self.t_offset
         if self.reference is not None:
-            d = d + self.t_ref_gain * self.reference.velocity(t)
+            d = d + self.t_ref_gain * self.reference.velocities(np.array([t]))[0]
         return d
 
     def force_rate(self, t: float) -> np.ndarray:
         """``Delta_t2(t)`` [N/s, N*m/s for a motor]."""
         if not self.enabled:
             return self._zero
+        if not self._f_sine:
+            return self.f_offset
         return self.f_offset + self.f_amp * np.sin(self.f_freq * t)

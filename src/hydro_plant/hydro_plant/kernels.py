@@ -89,26 +89,52 @@ def force_dynamics_terms(u_sign, xs, S, y_dot, p1, p2, A1, A2, V01, V02, kt, ps,
     return f1, f2, f3
 
 
-@njit(cache=True)
-def plant_rates(x, spool, is_cylinder, l1, l2, y0, l0, A1, A2, V01, V02, kt, ps, pr, beta, Ct,
-                dt1, dt2, viscous, coulomb, v_smooth):  # pragma: no cover - compiled
-    """Hydraulic part of the plant's ``dx/dt``: pressure rates and the net joint torque [N*m].
+#: Rows of the plant's packed per-joint parameter table (see :func:`stage_rates`).
+TABLE_ROWS = ("l1", "l2", "y0", "l0", "A1", "A2", "V01", "V02", "kt", "Ct", "viscous", "coulomb", "inv_tau", "lag")
 
-    ``x = [y, y_dot, p1, p2, xv]``. The torque is eq. (14) plus ``Delta_t1`` minus friction; the
-    caller turns it into accelerations with pinocchio. ``Delta_t2`` enters eq. (2) as
-    ``d1 = Delta_t2 / (2 A1)``, ``d2 = Delta_t2 / (2 A2)``, so that ``A1 d1 + A2 d2 = Delta_t2``.
+
+@njit(cache=True)
+def stage_rates(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt2):  # pragma: no cover
+    """One RK4 stage of the plant, all but the rigid-body solve.
+
+    Evaluates at the stage state ``x = x0 + c k`` (``x = [y, y_dot, p1, p2, xv]``) and returns
+    ``x`` and ``dx/dt`` whose acceleration slot holds the net joint torque [N*m]: eq. (14) plus
+    ``Delta_t1`` minus friction, which the caller turns into accelerations with pinocchio's ABA.
+    ``Delta_t2`` enters eq. (2) as ``d1 = Delta_t2 / (2 A1)``, ``d2 = Delta_t2 / (2 A2)``, so that
+    ``A1 d1 + A2 d2 = Delta_t2``. ``table`` rows are :data:`TABLE_ROWS`.
     """
-    n = spool.size
+    n = u.size
+    x = x0 + c * k
+    l1, l2, y0, l0 = table[0], table[1], table[2], table[3]
+    A1, A2, V01, V02, kt, Ct = table[4], table[5], table[6], table[7], table[8], table[9]
+    viscous, coulomb, inv_tau, lag = table[10], table[11], table[12], table[13]
     y = x[:n]
     v = x[n:2 * n]
     p1 = x[2 * n:3 * n]
     p2 = x[3 * n:4 * n]
-    xs, S, _ = actuator_kinematics(is_cylinder, y, l1, l2, y0, l0)
-    d1 = 0.5 * dt2 / A1
-    d2 = 0.5 * dt2 / A2
-    p1_dot, p2_dot = pressure_rates(spool, p1, p2, xs, S * v, A1, A2, V01, V02, kt, ps, pr, beta, Ct, d1, d2)
-    tau = np.empty(n)
+    xv = x[4 * n:]
+    spool = np.empty(n)
     for i in range(n):
-        tau[i] = (S[i] * (A1[i] * p1[i] - A2[i] * p2[i]) + dt1[i]
-                  - viscous[i] * v[i] - coulomb[i] * math.tanh(v[i] / v_smooth))
-    return p1_dot, p2_dot, tau
+        spool[i] = xv[i] if lag[i] > 0.0 else u[i]
+    xs, S, _ = actuator_kinematics(is_cylinder, y, l1, l2, y0, l0)
+    p1_dot, p2_dot = pressure_rates(spool, p1, p2, xs, S * v, A1, A2, V01, V02, kt, ps, pr, beta, Ct,
+                                    0.5 * dt2 / A1, 0.5 * dt2 / A2)
+    dx = np.empty(5 * n)
+    for i in range(n):
+        dx[i] = v[i]
+        dx[n + i] = (S[i] * (A1[i] * p1[i] - A2[i] * p2[i]) + dt1[i]
+                     - viscous[i] * v[i] - coulomb[i] * math.tanh(v[i] / v_smooth))
+        dx[2 * n + i] = p1_dot[i]
+        dx[3 * n + i] = p2_dot[i]
+        dx[4 * n + i] = (u[i] - xv[i]) * inv_tau[i]
+    return x, dx
+
+
+@njit(cache=True)
+def rk4_combine(x0, k1, k2, k3, k4, h, pr, ps):  # pragma: no cover - compiled
+    """Classical RK4 update, then chamber pressures clipped to ``[pr, ps]`` (relief, cavitation)."""
+    x = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    n = x.size // 5
+    for i in range(2 * n, 4 * n):
+        x[i] = min(max(x[i], pr), ps)
+    return x

@@ -20,7 +20,7 @@ from hydro_common.params import PER_JOINT, ParamSpec, parse_params
 from hydro_common.signals import Measurement
 from hydro_plant.disturbances import DISTURBANCE_SPECS, Disturbance
 from hydro_plant.hydraulics import MODEL_SPECS, HydraulicModel
-from hydro_plant.kernels import plant_rates
+from hydro_plant.kernels import TABLE_ROWS, rk4_combine, stage_rates
 from hydro_plant.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_trajectory.trajectories import REFERENCE_SPECS
 
@@ -44,7 +44,7 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               low=0.0, low_open=True, default=0.01),
     ParamSpec("valve.time_constant", float, "first-order spool lag; 0 for a proportional valve", "s",
               length=PER_JOINT, low=0.0, default=0.0),
-    ParamSpec("integration.substeps", int, "RK4 substeps per control period", low=1, high=1000, default=4),
+    ParamSpec("integration.substeps", int, "RK4 substeps per control period", low=1, high=1000, default=2),
     ParamSpec("initial.position", float, "initial joint angles", "rad", length=PER_JOINT, default=0.0),
     ParamSpec("initial.pressure_2", float, "initial chamber-2 pressure; p1 is set for static equilibrium",
               "Pa", length=PER_JOINT, low=0.0, default=5.0e6),
@@ -93,6 +93,7 @@ class HydraulicManipulatorPlant:
         self.joint_names: list[str] = list(p["joint_names"])
         self.control_period = 1.0 / p["control_rate_hz"]
         self.substeps: int = p["integration.substeps"]
+        self._half_steps = 0.5 * np.arange(2 * self.substeps + 1)
         self.rigid_body = RigidBodyModel(resolve_urdf(p["robot_description_file"]), self.joint_names,
                                          p["payload.mass"], p["payload.frame"])
         self.hydraulics = HydraulicModel(values, n, section)
@@ -103,8 +104,14 @@ class HydraulicManipulatorPlant:
         self.smoothing_velocity = p["friction.smoothing_velocity"]
         self.valve_tau = p["valve.time_constant"]
         self._lag = self.valve_tau > 0.0
-        self._any_lag = bool(self._lag.any())
+        self._no_lag = ~self._lag
         self._inv_tau = np.where(self._lag, 1.0 / np.where(self._lag, self.valve_tau, 1.0), 0.0)
+        h = self.hydraulics
+        lk = h.linkage
+        columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
+                   "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": self.viscous, "coulomb": self.coulomb,
+                   "inv_tau": self._inv_tau, "lag": self._lag.astype(float)}
+        self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
         self._initial_position = p["initial.position"]
         self._initial_p2 = p["initial.pressure_2"]
         self.reset()
@@ -149,18 +156,18 @@ class HydraulicManipulatorPlant:
     # -- dynamics --------------------------------------------------------------------------
     def derivative(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``dx/dt`` at time ``t`` [s] for the saturated valve command ``u`` held constant."""
-        return self._rates(x, u, self.disturbance.torque(t), self.disturbance.force_rate(t))
+        dt1, dt2 = self.disturbance.at(t)
+        return self._stage(x, x, 0.0, u, dt1, dt2)
 
-    def _rates(self, x: np.ndarray, u: np.ndarray, dt1: np.ndarray, dt2: np.ndarray) -> np.ndarray:
+    def _stage(self, x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, dt1: np.ndarray, dt2: np.ndarray
+               ) -> np.ndarray:
+        """``dx/dt`` at ``x0 + c k``."""
         n = self.n
         h = self.hydraulics
-        lk = h.linkage
-        spool = np.where(self._lag, x[4 * n:], u) if self._any_lag else u
-        p1_dot, p2_dot, tau = plant_rates(
-            x, spool, lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0, h.A1, h.A2, h.V01, h.V02, h.kt, h.ps, h.pr,
-            h.beta, h.Ct, dt1, dt2, self.viscous, self.coulomb, self.smoothing_velocity)
-        a = pin.aba(self.rigid_body.model, self.rigid_body.data, x[:n], x[n:2 * n], tau)
-        return np.concatenate((x[n:2 * n], a, p1_dot, p2_dot, (u - x[4 * n:]) * self._inv_tau))
+        x, dx = stage_rates(x0, k, c, u, self._table, h.linkage.is_cylinder, h.ps, h.pr, h.beta,
+                            self.smoothing_velocity, dt1, dt2)
+        dx[n:2 * n] = pin.aba(self.rigid_body.model, self.rigid_body.data, x[:n], x[n:2 * n], dx[n:2 * n])
+        return dx
 
     def clip(self, x: np.ndarray) -> np.ndarray:
         """Keep pressures within ``[p_r, p_s]`` (relief valve, cavitation), in place."""
@@ -169,26 +176,23 @@ class HydraulicManipulatorPlant:
         return x
 
     def step(self, u: np.ndarray) -> None:
-        """Advance one control period with ``u`` held (zero-order hold)."""
+        """Advance one control period with ``u`` held (zero-order hold), by RK4 substeps."""
         u = np.clip(np.asarray(u, dtype=float), -1.0, 1.0)
-        spool = self.x[4 * self.n:]
-        spool[~self._lag] = u[~self._lag]  # a proportional valve follows the command at once
+        np.copyto(self.x[4 * self.n:], u, where=self._no_lag)  # a proportional valve follows at once
         h = self.control_period / self.substeps
         t0, x = self.t, self.x
-        rates = self._rates
+        stage = self._stage
         dist = self.disturbance
-        d_start = (dist.torque(t0), dist.force_rate(t0))
+        pr, ps = self.hydraulics.pr, self.hydraulics.ps
+        # Delta_t1, Delta_t2 at every stage time t0 + j h / 2, j = 0 .. 2 substeps
+        d1, d2 = dist.over(t0 + self._half_steps * h)
         for k in range(self.substeps):
-            t_mid = t0 + (k + 0.5) * h
-            t_end = t0 + (k + 1) * h
-            d_mid = (dist.torque(t_mid), dist.force_rate(t_mid))
-            d_end = (dist.torque(t_end), dist.force_rate(t_end))
-            k1 = rates(x, u, *d_start)
-            k2 = rates(x + (0.5 * h) * k1, u, *d_mid)
-            k3 = rates(x + (0.5 * h) * k2, u, *d_mid)
-            k4 = rates(x + h * k3, u, *d_end)
-            x = self.clip(x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
-            d_start = d_end
+            j = 2 * k
+            k1 = stage(x, x, 0.0, u, d1[j], d2[j])
+            k2 = stage(x, k1, 0.5 * h, u, d1[j + 1], d2[j + 1])
+            k3 = stage(x, k2, 0.5 * h, u, d1[j + 1], d2[j + 1])
+            k4 = stage(x, k3, h, u, d1[j + 2], d2[j + 2])
+            x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
         self.x = x
         self.steps += 1
         self.t = self.steps * self.control_period  # no accumulated round-off in the clock

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from numba import njit
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import PER_JOINT, ParamSpec, parse_params
@@ -57,6 +58,19 @@ class Trajectory(Protocol):
 
     def velocity(self, t: float) -> np.ndarray: ...
 
+    def velocities(self, times: np.ndarray) -> np.ndarray: ...
+
+
+@njit(cache=True)
+def paper_sine_rate(times, w, c):  # pragma: no cover - compiled
+    """``d/dt [sin(w t) (1 - exp(-c t^3))]`` at each time (eq. 44 per unit amplitude) [1/s]."""
+    out = np.empty(times.size)
+    for k in range(times.size):
+        t = times[k]
+        e = math.exp(-c * t**3)
+        out[k] = w * math.cos(w * t) * (1.0 - e) + math.sin(w * t) * 3.0 * c * t * t * e
+    return out
+
 
 class PaperSine:
     """Eq. (44): ``x1d_i = A_i sin(w t) (1 - exp(-c t^3)) + offset_i``."""
@@ -88,9 +102,12 @@ class PaperSine:
 
     def velocity(self, t: float) -> np.ndarray:
         """``x1d_dot`` alone [rad/s] (the plant's disturbance needs only this)."""
-        w, c = self.frequency, self.ramp_rate
-        e = math.exp(-c * t**3)
-        return self.amplitude * (w * math.cos(w * t) * (1.0 - e) + math.sin(w * t) * 3.0 * c * t**2 * e)
+        return self.velocities(np.array([t]))[0]
+
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """``x1d_dot`` [rad/s] at several times, ``(len(times), n)``."""
+        rate = paper_sine_rate(np.asarray(times, dtype=float), self.frequency, self.ramp_rate)
+        return self.amplitude * rate[:, None]
 
     def sample(self, t: float) -> ReferenceSample:
         f0, f1, f2, f3 = self.shape(t)
@@ -123,6 +140,10 @@ class MinimumJerk:
         """``x1d_dot`` alone [rad/s]."""
         return self.sample(t).velocity
 
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """``x1d_dot`` [rad/s] at several times, ``(len(times), n)``."""
+        return np.array([self.sample(float(t)).velocity for t in np.asarray(times, dtype=float)])
+
 
 class Hold:
     """Constant position."""
@@ -138,6 +159,10 @@ class Hold:
     def velocity(self, t: float) -> np.ndarray:
         """``x1d_dot`` alone [rad/s]."""
         return self._zero.copy()
+
+    def velocities(self, times: np.ndarray) -> np.ndarray:
+        """``x1d_dot`` [rad/s] at several times, ``(len(times), n)``."""
+        return np.zeros((len(times), self.n_joints))
 
 
 def trajectory_from_params(values: dict[str, Any], n_joints: int) -> Trajectory:

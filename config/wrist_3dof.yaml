@@ -9,7 +9,7 @@
 # paper's source [18] is not given. Supply 21 MPa and bulk modulus ~700 MPa as NOTES.md suggests;
 # joint 1 a low-speed high-torque motor of 628 cm^3/rev (1e-4 m^3/rad); joints 2, 3 cylinders of
 # 40 mm bore / 25 mm rod (A1 = 1.257e-3 m^2, A2 = 7.66e-4 m^2) on a 0.5 m / 0.15 m linkage; valves
-# of ~19 L/min (motor) and ~7 L/min (cylinders) at 10 MPa drop. Chamber dead volumes include hoses.
+# of ~38 L/min (motor) and ~7 L/min (cylinders) at 10 MPa drop. Chamber dead volumes include hoses.
 /**:
   ros__parameters:
     joint_names: [joint1, joint2, joint3]
@@ -32,7 +32,7 @@
       y0: [0.0, 1.5708, 1.5708]               # rad
       l0: [0.0, 0.38, 0.38]                   # m, shorter than the length at the lower joint limit
     valve:
-      flow_gain: [1.0e-7, 3.8e-8, 3.8e-8]     # m^3/(s sqrt(Pa)) at u = 1
+      flow_gain: [2.0e-7, 3.8e-8, 3.8e-8]     # m^3/(s sqrt(Pa)) at u = 1
     hydraulics:
       supply_pressure: 21.0e+6                 # Pa
       return_pressure: 0.5e+6                  # Pa
@@ -88,8 +88,12 @@ controller:
     nn2:                                      # L = 12, Gamma_2 = 20
       nodes: 12
       gamma: [20.0, 20.0, 20.0]
-    pid:
-      kp: [1.0, 10.0, 10.0]
-      ki: [1.0, 10.0, 10.0]
-      kd: [0.0, 0.0, 0.0]
-      velocity_feedforward: [0.35, 1.7, 1.7]
+    pid:                                      # tuned by a sweep on this scenario (README)
+      kp: [30.0, 10.0, 10.0]                  # 1/rad
+      ki: [400.0, 10.0, 10.0]                 # 1/(rad s)
+      kd: [3.0, 0.0, 0.0]                     # s/rad; derivative action destabilises joints 2, 3
+      velocity_feedforward: [0.18, 1.7, 1.7]  # s/rad: 1 / (no-load speed at u = 1)
+      integral_limit: [1.0, 0.5, 0.5]
+    acceleration:                             # y_ddot for network 1 and alpha2_dot
+      source: differentiated
+      filter_time_constant: 0.002             # s

@@ -60,6 +60,9 @@ class BacksteppingController:
         self.net2 = GaussianLayer(grid_centres([params["nn2.nodes"]]), params["nn2.position_range"][:, None],
                                   params["nn2.width"])
         self._nn_params = params
+        self.acceleration_source = params["acceleration.source"]
+        tau = params["acceleration.filter_time_constant"]
+        self._alpha = self.dt / (tau + self.dt)
         self.reset()
 
     # -- parameters ------------------------------------------------------------------------
@@ -88,6 +91,8 @@ class BacksteppingController:
         self.w2 = AdaptiveWeights(n, self.net2.nodes, p["nn2.gamma"], p["nn2.weight_bound"], p["nn2.rate_bound"])
         self.integrals = np.zeros((2, n))  # alpha2s2 of eq. (30) [N, N*m], u_s2 of eq. (33) [N/s, N*m/s]
         self.delta_t1_hat = np.zeros(n)
+        self._v_prev: np.ndarray | None = None
+        self._a_filtered = np.zeros(n)
         self._signals = np.zeros((len(SIGNAL_NAMES), n))
 
     @property
@@ -100,14 +105,30 @@ class BacksteppingController:
         """The same signals as one ``(len(SIGNAL_NAMES), n)`` array (a view: copy to keep)."""
         return self._signals
 
+    def _acceleration(self, q: np.ndarray, v: np.ndarray, S: np.ndarray, p1: np.ndarray, p2: np.ndarray
+                      ) -> np.ndarray:
+        """Estimate of ``y_ddot`` [rad/s^2] (``x2_dot``, not measured)."""
+        if self.acceleration_source == "model":
+            # nominal model with the previous hat Delta_t1 (and, with RISE, the integral -alpha2s2,
+            # which converges to the lumped torque uncertainty the model misses)
+            lumped = self.delta_t1_hat - self.integrals[0] if self.use_rise else self.delta_t1_hat
+            hyd, rb = self.hyd, self.rb
+            return pin.aba(rb.model, rb.data, q, v, S * (hyd.A1 * p1 - hyd.A2 * p2) + lumped).copy()
+        # backward difference of the measured velocity through a first-order low-pass
+        if self._v_prev is None:
+            self._v_prev = v.copy()
+        raw = (v - self._v_prev) / self.dt
+        self._v_prev = v.copy()
+        self._a_filtered = self._a_filtered + self._alpha * (raw - self._a_filtered)
+        return self._a_filtered
+
     # -- the law ---------------------------------------------------------------------------
     def update(self, t: float, state: Measurement, reference: ReferenceSample) -> np.ndarray:
         """Valve command for one control period (eqs. 29-33), then the integrals advance by ``dt``."""
         rb, hyd, g = self.rb, self.hyd, self.gains
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
         xs, S, dS = hyd.linkage.kinematics(q)
-        # x2_dot estimate from the nominal model, with the previous hat Delta_t1
-        y_ddot = pin.aba(rb.model, rb.data, q, v, S * (hyd.A1 * p1 - hyd.A2 * p2) + self.delta_t1_hat).copy()
+        y_ddot = self._acceleration(q, v, S, p1, p2)
         z1, z1_dot, z2, a_ref = errors(q, v, reference.position, reference.velocity, reference.acceleration, g[0],
                                        g[1])
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)

@@ -67,6 +67,11 @@ PID_SPECS: tuple[ParamSpec, ...] = (
 )
 
 CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("acceleration.source", str, "how y_ddot (network 1 input, alpha2_dot) is estimated: "
+              "'differentiated' measured velocity through a low-pass, or 'model' (nominal dynamics)",
+              choices=("differentiated", "model"), default="differentiated"),
+    ParamSpec("acceleration.filter_time_constant", float, "low-pass of the differentiated velocity", "s",
+              low=0.0, default=0.002),
     ParamSpec("controller_type", str, "control law", choices=CONTROLLER_TYPES, default="mrbfnn_rise"),
     ParamSpec("payload.mass", float, "nominal payload at payload.frame", "kg", low=0.0, default=0.0),
     ParamSpec("payload.frame", str, "URDF frame of the nominal payload", default="tool_flange"),

@@ -42,7 +42,7 @@ def test_lever_arm_is_derivative_of_actuator_displacement(plant_values):
     assert lk.kinds == ["motor", "cylinder", "cylinder"]
     h = 1e-6
     for q in workspace_samples(plant, 50):
-        xs, S, dS = lk.kinematics(q)
+        _xs, S, dS = lk.kinematics(q)
         fd = (lk.displacement(q + h) - lk.displacement(q - h)) / (2 * h)
         assert np.allclose(S, fd, rtol=1e-7, atol=1e-10)
         S_p = lk.kinematics(q + h)[1]

@@ -18,7 +18,7 @@ import numpy as np
 
 from hydro_bringup.metrics import format_table, tracking_metrics, write_metrics
 from hydro_common.errors import HydroError
-from hydro_common.params_file import read_params_file, node_params
+from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
 from hydro_plant.plant import HydraulicManipulatorPlant, joint_count, measure
@@ -45,14 +45,18 @@ class RunResult:
         write_metrics(out / "metrics.json", self.metrics())
 
 
-def simulate(config: str | Path, controller_type: str | None, duration: float, progress: bool = False,
-             overrides: dict[str, dict[str, Any]] | None = None) -> RunResult:
+def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: str | None, duration: float,
+             progress: bool = False, overrides: dict[str, dict[str, Any]] | None = None) -> RunResult:
     """Run the closed loop for ``duration`` [s] and return every signal sampled at each period.
 
-    ``overrides`` maps a node name (``plant``, ``controller``, ``/**``) to parameters that replace
-    the file's.
+    ``config`` is a params file or its sections (``{node: {dotted.name: value}}``, as
+    :func:`~hydro_common.params_file.read_params_file` returns). ``overrides`` maps a node name
+    (``plant``, ``controller``, ``/**``) to parameters that replace the file's.
     """
-    sections = read_params_file(config)
+    if isinstance(config, dict):
+        sections = {node: dict(values) for node, values in config.items()}
+    else:
+        sections = read_params_file(config)
     for node, values in (overrides or {}).items():
         sections.setdefault(node, {}).update(values)
     plant_values = node_params(sections, "plant")
@@ -62,7 +66,7 @@ def simulate(config: str | Path, controller_type: str | None, duration: float, p
     trajectory = trajectory_from_params(node_params(sections, "trajectory"), n)
     controller = make_controller(ctrl_values, controller_type)
     dt = plant.control_period
-    steps = int(round(duration / dt))
+    steps = round(duration / dt)
     series: dict[str, np.ndarray] = {
         name: np.empty((steps, n))
         for name in ("position", "velocity", "effort", "pressure_1", "pressure_2", "reference",

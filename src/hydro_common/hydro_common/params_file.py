@@ -52,7 +52,7 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     except OSError as exc:
         raise ConfigError(str(path), f"cannot read params file: {exc.strerror}") from exc
     try:
-        doc = yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
+        doc = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         raise ConfigError(str(path), f"not valid YAML: {exc}") from exc
     if not isinstance(doc, dict):

@@ -4,16 +4,26 @@ One law, eqs. (29)-(33), with two switches: ``use_nn`` (the network estimates ``
 ``hat Delta_t2`` of eqs. 21-24) and ``use_rise`` (the integrals ``alpha2s2`` of eq. 30 and
 ``u_s2`` of eq. 33). C1 has both; C2 has neither (NOTES.md); the ablations one each.
 
-``y_ddot`` and ``alpha2_dot`` (NOTES.md section 2) are computed from the nominal model:
-``y_ddot_hat = M^-1 (S x3 - C y_dot - G + hat Delta_t1)`` (pinocchio ABA, with the previous
-update's ``hat Delta_t1``, which breaks the loop through network 1's input), and
-``alpha2_dot = alpha2_dot_c`` is the exact time derivative of ``alpha2`` with ``x2_dot`` replaced by
-``y_ddot_hat`` and the unknown jerk in ``chi_dot`` set to zero; what that leaves out is the
-``alpha2_dot_u`` the robust terms must absorb. Write ``alpha2 = S^-1 a`` with
+``y_ddot`` (the input of network 1 and part of ``alpha2_dot``, NOTES.md section 2) is not
+measured. Two estimates, chosen by ``acceleration.source``:
+
+- ``differentiated`` (default): the backward difference of the measured velocity through a
+  first-order low-pass (``acceleration.filter_time_constant``). In simulation it is within 1 % of
+  the true acceleration (test_controllers.py measures it).
+- ``model``: ``M^-1 (S x3 - C y_dot - G + hat Delta_t1)`` on the nominal model, as NOTES.md
+  suggests, with the previous update's ``hat Delta_t1`` (which breaks the loop through network 1's
+  input) and, when the RISE integral is on, ``-alpha2s2`` added to it: that integral converges to
+  the lumped torque uncertainty. Without it the estimate is off by the whole model error (payload,
+  friction, disturbance: several rad/s^2 on the paper scenario), which ``k1 k2 M`` then magnifies in
+  ``alpha2_dot``.
+
+``alpha2_dot`` is the exact time derivative of ``alpha2`` with ``x2_dot`` replaced by that
+estimate and the unknown jerk in ``chi_dot`` set to zero (what is left out is the
+``alpha2_dot_u`` the robust terms absorb). Write ``alpha2 = S^-1 a`` with
 ``a = tau_ref - hat Delta_t1 - (k_r1 + k_s) z2 + alpha2s2`` and
-``tau_ref = M a_ref + C y_dot + G`` (RNEA at ``a_ref = x1d_ddot - k1 z1_dot - k2 z2``), so
+``tau_ref = M a_ref + C y_dot + G`` (RNEA at ``a_ref = x1d_ddot - k1 z1_dot - k2 z2``); then
 ``a_dot = dtau/dq y_dot + dtau/dv y_ddot + M a_ref_dot - hat Delta_t1_dot - (k_r1 + k_s) z2_dot
-+ alpha2s2_dot`` with pinocchio's RNEA derivatives, and ``alpha2_dot = (a_dot - alpha2 S' y_dot)/S``.
++ alpha2s2_dot`` with pinocchio's RNEA derivatives, and ``alpha2_dot = (a_dot - alpha2 S' y_dot) / S``.
 """
 
 from __future__ import annotations

@@ -73,6 +73,9 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
                      "reference_velocity", "reference_acceleration", "command")
     }
     signals: dict[str, np.ndarray] = {}
+    # controllers with a packed signal array are recorded without building a dict per update
+    names = list(controller.signals) if hasattr(controller, "signal_array") else []
+    signal_table = np.zeros((steps, len(names), n)) if names else None
     t = np.arange(steps) * dt
     wall0 = time.perf_counter()
     next_report = 0.1
@@ -90,10 +93,11 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
         series["reference_velocity"][k] = ref.velocity
         series["reference_acceleration"][k] = ref.acceleration
         series["command"][k] = u
-        for name, value in controller.signals.items():
-            if name not in signals:
-                signals[name] = np.zeros((steps, n))
-            signals[name][k] = value
+        if signal_table is not None:
+            signal_table[k] = controller.signal_array
+        else:
+            for name, value in controller.signals.items():
+                signals.setdefault(name, np.zeros((steps, n)))[k] = value
         if not np.all(np.isfinite(plant.x)):
             raise HydroError(f"the simulation diverged at t = {tk:.3f} s (non-finite state)")
         plant.step(u)
@@ -102,6 +106,8 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
             print(f"  {controller.name}: {100 * (k + 1) / steps:3.0f} %  t = {(k + 1) * dt:6.2f} s  "
                   f"({(k + 1) * dt / wall:5.1f}x real time)", file=sys.stderr, flush=True)
             next_report += 0.1
+    if signal_table is not None:
+        signals = {name: signal_table[:, i, :] for i, name in enumerate(names)}
     for name, value in signals.items():
         series[f"signal.{name}"] = value
     return RunResult(controller.name, list(plant.joint_names), t, series)

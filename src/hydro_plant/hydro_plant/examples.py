@@ -37,9 +37,14 @@ def serial_chain_urdf(n: int, link_length: float = 0.4, link_mass: float = 20.0)
     return "\n".join(parts) + "\n"
 
 
-def serial_chain_sections(n: int, urdf_path: str | Path, base: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def serial_chain_sections(n: int, urdf_path: str | Path, base: dict[str, dict[str, Any]],
+                          displacement_scale: float = 1.0) -> dict[str, dict[str, Any]]:
     """Params-file sections for an ``n``-joint motor-driven chain, reusing ``base``'s per-joint
-    values of joint 1 (the wrist's motor) for every joint, and ``base``'s scalars."""
+    values of joint 1 (the wrist's motor) for every joint, and ``base``'s scalars.
+
+    ``displacement_scale`` multiplies the motor displacement, chamber volumes and valve flow gain
+    (a bigger motor for a longer, heavier chain)."""
+    scaled = {"actuator.area_1", "actuator.area_2", "actuator.volume_1", "actuator.volume_2", "valve.flow_gain"}
     out: dict[str, dict[str, Any]] = {}
     for node, values in base.items():
         new: dict[str, Any] = {}
@@ -51,7 +56,7 @@ def serial_chain_sections(n: int, urdf_path: str | Path, base: dict[str, dict[st
             elif key == "nn1.grid":
                 new[key] = value
             elif isinstance(value, list) and value and not isinstance(value[0], str):
-                new[key] = [value[0]] * n
+                new[key] = [value[0] * (displacement_scale if key in scaled else 1.0)] * n
             else:
                 new[key] = value
         out[node] = new

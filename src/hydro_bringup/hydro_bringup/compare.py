@@ -1,0 +1,53 @@
+"""``hydro-compare``: several controllers on one scenario, in-process, and the Markdown table.
+
+The README's comparison table comes from
+``hydro-compare --config config/wrist_3dof.yaml --duration 40 --out out/compare``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from hydro_bringup.metrics import format_table
+from hydro_bringup.sim import simulate
+from hydro_common.errors import HydroError
+from hydro_controller.params import CONTROLLER_TYPES
+
+DEFAULT_CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hydro-compare", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="ROS 2 params file")
+    parser.add_argument("--controllers", nargs="+", choices=CONTROLLER_TYPES, default=list(DEFAULT_CONTROLLERS))
+    parser.add_argument("--duration", type=float, default=40.0, help="simulated seconds per run (default 40)")
+    parser.add_argument("--out", required=True, type=Path, help="folder: one sub-folder per run, table.md, all.json")
+    args = parser.parse_args(argv)
+    runs = []
+    try:
+        for kind in args.controllers:
+            wall = time.perf_counter()
+            result = simulate(args.config, kind, args.duration, progress=True)
+            wall = time.perf_counter() - wall
+            result.save(args.out / kind)
+            metrics = result.metrics()
+            metrics["wall_time_s"] = wall
+            runs.append(metrics)
+            print(f"{kind}: {args.duration:g} s simulated in {wall:.1f} s", file=sys.stderr)
+    except HydroError as exc:
+        print(f"hydro-compare: {exc}", file=sys.stderr)
+        return 2
+    table = format_table(runs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(table + "\n")
+    (args.out / "all.json").write_text(json.dumps(runs, indent=2) + "\n")
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -27,7 +27,7 @@ lint: setup
 	$(BIN)/ruff check src test benchmarks
 
 demo: setup
-	$(BIN)/hydro-demo --config config/wrist_3dof.yaml --out $(OUT)
+	$(BIN)/hydro-demo --config config/wrist_3dof.yaml --out $(OUT) --force
 
 bench: setup
 	$(BIN)/python benchmarks/bench_core.py

@@ -19,6 +19,13 @@ setup(
     entry_points={
         "console_scripts": [
             "hydro-sim = hydro_bringup.sim:main",
+            "hydro-compare = hydro_bringup.compare:main",
+            "hydro-stack = hydro_bringup.stack:main",
+            "hydro-record = hydro_bringup.recorder_node:cli_main",
+            "recorder_node = hydro_bringup.recorder_node:main",
+            "hydro-replay = hydro_bringup.replay_node:cli_main",
+            "replay_node = hydro_bringup.replay_node:main",
+            "hydro-report = hydro_bringup.report:main",
         ],
     },
 )

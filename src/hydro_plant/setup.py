@@ -22,6 +22,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "plant_node = hydro_plant.plant_node:main",
         ],
     },
 )

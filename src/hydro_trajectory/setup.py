@@ -18,6 +18,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "trajectory_node = hydro_trajectory.trajectory_node:main",
         ],
     },
 )

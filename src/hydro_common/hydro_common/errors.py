@@ -64,3 +64,19 @@ class MissingTopicsError(BagError):
 
 class TruncatedBagWarning(UserWarning):
     """A bag was cut short; it is read up to its last complete chunk (or commit)."""
+
+
+class MessageError(HydroError):
+    """A received ROS message is malformed (wrong joint names or lengths, NaN or inf, off-grid stamp).
+
+    ``reason`` is a short key the drop counters group by (``names``, ``length``, ``non_finite``, ...).
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
+        self.message = message
+
+
+class StackError(HydroError):
+    """The node stack could not start, a node process failed, or the run stalled."""

@@ -1,0 +1,254 @@
+"""Decode a recorded run (the topics of docs/interfaces.md) into numpy time series.
+
+:func:`load_run` reads ``joint_states`` and ``reference`` (required) and pairs them by
+``header.stamp`` (exact): sample ``k`` is the ``joint_states`` message stamped ``t_k`` with the
+``reference`` stamped ``t_k``, ``t`` is that stamp in seconds -- the series ``hydro-sim`` computes
+its metrics on. Optional topics add series with their own time axes: ``actuator_pressures``
+(its stamps), ``valve_command`` and ``controller/signals`` (no header: their bag times, moved onto
+the stamp time line by the median offset between the bag times and stamps of ``joint_states``).
+The controller's name comes from ``/diagnostics`` (key ``controller_type``), else the bag's
+``custom_data`` ``controller_type``, else the bag's name. Any number of joints, in
+``joint_states.name`` order (other topics are reordered by their joint names where they have them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.serde import SerdeError
+
+from hydro_bringup.bagio import Bag, open_bag
+from hydro_bringup.bagtopics import REPORT_REQUIRED_TOPICS
+from hydro_bringup.recorder import default_typestore
+from hydro_common.errors import CorruptBagError
+
+OPTIONAL_TOPICS = ("actuator_pressures", "valve_command", "controller/signals", "/diagnostics")
+
+
+@dataclass
+class TimedSeries:
+    """Samples of one signal: ``t`` [s] ``(M,)`` and ``values`` ``(M, n)``."""
+
+    t: np.ndarray
+    values: np.ndarray
+
+
+@dataclass
+class BagRun:
+    """A run read from a bag. Paired series are ``(N, n)`` on ``t`` ``(N,)`` [s]."""
+
+    bag: str
+    name: str
+    controller: str
+    controller_source: str  # "diagnostics", "custom_data" or "bag name"
+    joint_names: list[str]
+    t: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+    reference: np.ndarray
+    reference_velocity: np.ndarray
+    reference_acceleration: np.ndarray
+    pressure_1: TimedSeries | None = None
+    pressure_2: TimedSeries | None = None
+    command: TimedSeries | None = None
+    signals: dict[str, TimedSeries] = field(default_factory=dict)
+    unpaired: int = 0  # joint_states samples without a reference of the same stamp
+    unused_references: int = 0  # reference points without a sample (e.g. published ahead of the run's end)
+    duplicates: int = 0
+    truncation: str | None = None
+    counts: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+def _stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def _as_row(values: Any, n: int) -> np.ndarray:
+    row = np.asarray(values, dtype=float)
+    return row if row.size == n else np.full(n, np.nan)
+
+
+def _reorder(names: list[str], joints: list[str], what: str) -> np.ndarray | None:
+    """Column index mapping ``names`` onto ``joints`` (``None``: same order or no names)."""
+    if not names or names == joints:
+        return None
+    if not set(names) >= set(joints):
+        raise CorruptBagError("", f"{what}: joint names {names} do not cover the joint_states joints {joints}")
+    return np.array([names.index(j) for j in joints])
+
+
+@dataclass
+class _Collected:
+    """What one pass over the bag keeps of each topic (decoded rows, not messages)."""
+
+    names: list[str] | None = None
+    states: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    duplicates: int = 0
+    refs: dict[int, tuple[list[str], np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    pressures: list[tuple[int, list[str], np.ndarray, np.ndarray]] = field(default_factory=list)
+    commands: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    signals: list[tuple[int, list[str], int, int, np.ndarray]] = field(default_factory=list)
+    controller: str | None = None
+
+
+def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
+    """Decode every message of ``topics`` (role -> bag topic) in one pass over the bag."""
+    store = default_typestore()
+    role = {topic: name for name, topic in topics.items()}
+    out = _Collected()
+    label = str(bag.path)
+    for raw in bag.messages(list(role)):
+        what = role[raw.topic]
+        try:
+            msg = store.deserialize_cdr(raw.data, raw.msgtype)
+        except (SerdeError, ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:
+            raise CorruptBagError(label, f"{what}: a message at bag time {raw.timestamp} ns does not decode as "
+                                         f"{raw.msgtype}: {exc}") from exc
+        if what == "joint_states":
+            names = list(msg.name)
+            if out.names is None:
+                if not names:
+                    raise CorruptBagError(label, "joint_states: the first message names no joints")
+                out.names = names
+            elif names != out.names:
+                raise CorruptBagError(label, f"joint_states: joint names change from {out.names} to {names}")
+            stamp = _stamp_ns(msg)
+            if stamp in out.states:
+                out.duplicates += 1
+                continue
+            n = len(names)
+            out.states[stamp] = (raw.timestamp, _as_row(msg.position, n), _as_row(msg.velocity, n),
+                                 _as_row(msg.effort, n))
+        elif what == "reference":
+            stamp = _stamp_ns(msg)
+            if stamp not in out.refs and msg.points:
+                p = msg.points[0]
+                names = list(msg.joint_names)
+                m = len(names) or len(p.positions)
+                out.refs[stamp] = (names, _as_row(p.positions, m), _as_row(p.velocities, m),
+                                   _as_row(p.accelerations, m))
+        elif what == "actuator_pressures":
+            names = list(msg.name)
+            m = len(names) or len(msg.position)
+            out.pressures.append((_stamp_ns(msg), names, _as_row(msg.position, m), _as_row(msg.velocity, m)))
+        elif what == "valve_command":
+            out.commands.append((raw.timestamp, np.asarray(msg.data, dtype=float)[int(msg.layout.data_offset):]))
+        elif what == "controller/signals":
+            dims = msg.layout.dim
+            if len(dims) >= 2:
+                names = [x.strip() for x in str(dims[0].label).split(",")]
+                data = np.asarray(msg.data, dtype=float)[int(msg.layout.data_offset):]
+                out.signals.append((raw.timestamp, names, int(dims[0].size), int(dims[1].size), data))
+        elif what == "/diagnostics" and out.controller is None:
+            for status in msg.status:
+                for kv in status.values:
+                    if kv.key == "controller_type" and kv.value and out.controller is None:
+                        out.controller = str(kv.value)
+    return out
+
+
+def load_run(path: str | Path, bag: Bag | None = None) -> BagRun:
+    """Read the run recorded in the bag at ``path`` (or the open ``bag``).
+
+    Raises :class:`~hydro_common.errors.MissingTopicsError` if ``joint_states`` or ``reference``
+    is absent, :class:`~hydro_common.errors.CorruptBagError` if they cannot be decoded or share no
+    stamp, and the errors of :func:`~hydro_bringup.bagio.open_bag`.
+    """
+    own = bag is None
+    if bag is None:
+        bag = open_bag(path, warn=False)
+    try:
+        return _load(bag)
+    except CorruptBagError as exc:
+        if exc.path:
+            raise
+        raise CorruptBagError(str(bag.path), exc.message) from exc
+    finally:
+        if own:
+            bag.close()
+
+
+def _load(bag: Bag) -> BagRun:
+    topics = dict(bag.require(REPORT_REQUIRED_TOPICS))
+    topics.update({name: t for name in OPTIONAL_TOPICS if (t := bag.resolve(name)) is not None})
+    c = _collect(bag, topics)
+    label = str(bag.path)
+    assert c.names is not None  # require() saw joint_states messages
+    joints, n = c.names, len(c.names)
+    stamps = sorted(s for s in c.states if s in c.refs)
+    if not stamps:
+        raise CorruptBagError(label, "joint_states and reference share no header.stamp; nothing to pair")
+    cols: dict[str, np.ndarray] = {k: np.empty((len(stamps), n)) for k in
+                                   ("position", "velocity", "effort", "reference", "reference_velocity",
+                                    "reference_acceleration")}
+    for k, stamp in enumerate(stamps):
+        _, cols["position"][k], cols["velocity"][k], cols["effort"][k] = c.states[stamp]
+        names, pos, vel, acc = c.refs[stamp]
+        idx = _reorder(names, joints, "reference")
+        if idx is not None:
+            pos, vel, acc = pos[idx], vel[idx], acc[idx]
+        elif pos.size != n:
+            pos, vel, acc = (np.full(n, np.nan),) * 3
+        cols["reference"][k], cols["reference_velocity"][k], cols["reference_acceleration"][k] = pos, vel, acc
+    if c.controller:
+        controller, source = c.controller, "diagnostics"
+    elif bag.custom_data.get("controller_type"):
+        controller, source = bag.custom_data["controller_type"], "custom_data"
+    else:
+        controller, source = bag.name, "bag name"
+    run = BagRun(label, bag.name, controller, source, joints, np.asarray(stamps, dtype=float) / 1e9,
+                 unpaired=len(c.states) - len(stamps), unused_references=len(c.refs) - len(stamps),
+                 duplicates=c.duplicates,
+                 truncation=bag.truncation, counts={topic: info.count for topic, info in bag.topics.items()},
+                 **cols)
+    offset = int(np.median([bag_ns - stamp for stamp, (bag_ns, *_) in c.states.items()]))
+    _pressures(c, run)
+    if c.commands:
+        t = np.array([ts - offset for ts, _ in c.commands], dtype=float) / 1e9
+        run.command = TimedSeries(t, np.array([_as_row(u, n) for _, u in c.commands]))
+    _signals(c, run, offset)
+    return run
+
+
+def _pressures(c: _Collected, run: BagRun) -> None:
+    if not c.pressures:
+        return
+    try:
+        rows = []
+        for _, names, p1, p2 in c.pressures:
+            idx = _reorder(names, run.joint_names, "actuator_pressures")
+            rows.append((p1, p2) if idx is None else (p1[idx], p2[idx]))
+    except CorruptBagError as exc:
+        run.notes.append(f"actuator_pressures skipped: {exc.message}")
+        return
+    n = len(run.joint_names)
+    t = np.array([stamp for stamp, *_ in c.pressures], dtype=float) / 1e9
+    run.pressure_1 = TimedSeries(t, np.array([_as_row(p1, n) for p1, _ in rows]))
+    run.pressure_2 = TimedSeries(t, np.array([_as_row(p2, n) for _, p2 in rows]))
+
+
+def _signals(c: _Collected, run: BagRun, offset: int) -> None:
+    if not c.signals:
+        return
+    n = len(run.joint_names)
+    names = c.signals[0][1]
+    t: list[int] = []
+    rows: list[np.ndarray] = []
+    for ts, these, count, joints, data in c.signals:
+        if these != names:
+            run.notes.append(f"controller/signals: signal names change at bag time {ts} ns; later messages skipped")
+            break
+        if joints != n or count != len(names) or data.size < count * n:
+            run.notes.append(f"controller/signals skipped: layout {count} x {joints} for {len(names)} names, "
+                             f"{data.size} values, n = {n}")
+            return
+        t.append(ts - offset)
+        rows.append(data[: count * n].reshape(count, n))
+    ts_s = np.asarray(t, dtype=float) / 1e9
+    stacked = np.array(rows)  # (M, count, n)
+    run.signals = {name: TimedSeries(ts_s, stacked[:, i, :]) for i, name in enumerate(names)}

@@ -1,0 +1,51 @@
+"""The topics of the contract (docs/interfaces.md) as the recorder, replay and report see them."""
+
+from __future__ import annotations
+
+#: Topic (as the nodes name it: relative unless absolute) -> ROS 2 message type.
+CONTRACT_TOPICS: dict[str, str] = {
+    "joint_states": "sensor_msgs/msg/JointState",
+    "actuator_pressures": "sensor_msgs/msg/JointState",
+    "reference": "trajectory_msgs/msg/JointTrajectory",
+    "valve_command": "std_msgs/msg/Float64MultiArray",
+    "controller/signals": "std_msgs/msg/Float64MultiArray",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+
+#: Topics whose publishers are transient-local (docs/ros_stack.md): ``reference`` is published ahead
+#: of time, so a late subscriber gets its history.
+TRANSIENT_LOCAL_TOPICS: frozenset[str] = frozenset({"reference"})
+
+#: Topics ``hydro-report`` cannot do without; the others only add figures.
+REPORT_REQUIRED_TOPICS: tuple[str, ...] = ("joint_states", "reference")
+
+
+def contract_type(topic: str) -> str | None:
+    """Message type the contract gives ``topic`` (relative or resolved, e.g. ``/ns/joint_states``)."""
+    if topic in CONTRACT_TOPICS:
+        return CONTRACT_TOPICS[topic]
+    for name, msgtype in CONTRACT_TOPICS.items():
+        if name.startswith("/"):
+            if topic == name:
+                return msgtype
+        elif topic == "/" + name or topic.endswith("/" + name):
+            return msgtype
+    return None
+
+
+def contract_latched(topic: str) -> bool:
+    """Whether the contract's publishers of ``topic`` (relative or resolved) are transient-local."""
+    return any(topic == name or topic.endswith("/" + name) for name in TRANSIENT_LOCAL_TOPICS)
+
+
+def split_namespace(topic: str, name: str) -> str | None:
+    """The namespace that resolves relative ``name`` to ``topic`` (``/ns/joint_states`` -> ``/ns``).
+
+    ``""`` for the root namespace, ``None`` if ``topic`` is not ``name`` in any namespace.
+    """
+    if topic == "/" + name:
+        return ""
+    if topic.endswith("/" + name) and topic.startswith("/"):
+        return topic[: -len(name) - 1]
+    return None

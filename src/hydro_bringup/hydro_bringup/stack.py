@@ -1,0 +1,644 @@
+"""``hydro-stack``: the plant, trajectory and controller nodes as processes, run and measured.
+
+Starts each node as its own process, as ``ros2 launch`` would (``python -m <node module>
+--ros-args --params-file F -p ...``), waits for the ROS graph to connect (no fixed sleeps), runs
+``--duration`` simulated seconds, stops every process by PID (SIGINT, then SIGKILL after a grace
+period) and exits non-zero if any node failed. A monitor node inside ``hydro-stack`` subscribes to
+``joint_states``, ``reference`` and ``/diagnostics``; ``DIR/metrics.json`` (the schema of
+``hydro-sim``) and ``DIR/timeseries.npz`` are computed from those messages, ``DIR/run.json`` holds
+the loop statistics and the nodes' last diagnostics, ``DIR/logs/`` each node's output.
+
+``--mode lockstep`` gives the same result as ``hydro-sim`` to the last bit; ``--mode realtime``
+runs on the wall clock. ``--in-process`` runs the three nodes in this process, on one executor.
+``--bag DIR`` adds ``hydro_bringup.recorder_node`` as one more process (see :func:`plan`).
+ROS_DOMAIN_ID is taken from the environment; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from hydro_bringup.metrics import format_table, tracking_metrics, write_metrics
+from hydro_common.errors import HydroError, MessageError, StackError
+from hydro_common.params_file import node_params, read_params_file
+from hydro_common.ros_cdr import JointStateCodec, ReferenceCodec
+from hydro_common.ros_executor import LeanExecutor
+from hydro_common.ros_msgs import (
+    ACTUATOR_PRESSURES,
+    CLOCK,
+    CONTROLLER_SIGNALS,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    REFERENCE,
+    VALVE_COMMAND,
+    SampleGrid,
+)
+from hydro_common.ros_node import DIAGNOSTICS_QOS, qos
+from hydro_controller.params import CONTROLLER_TYPES
+
+MODES = ("lockstep", "realtime")
+NODE_NAMES = ("plant", "trajectory", "controller")
+MONITOR_NAME = "stack_monitor"
+#: Every topic of docs/interfaces.md (what ``--bag`` records).
+RECORDED_TOPICS = (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE, VALVE_COMMAND, CONTROLLER_SIGNALS, CLOCK,
+                   DIAGNOSTICS)
+RECORDER_MODULE = "hydro_bringup.recorder_node"
+#: Niceness in realtime, where 2 cores are shared: the plant and the controller (the loop) first, the
+#: trajectory (points 0.2 s ahead) as usual, this monitor last.
+REALTIME_NICE = {"plant": -5, "controller": -5, "trajectory": 0, "recorder": 0}
+MONITOR_NICE = 5
+#: Seconds the monitor lets messages queue between takes (it keeps 5000 per topic).
+MONITOR_BATCH = 0.01
+
+
+@dataclass(frozen=True)
+class NodeLaunch:
+    """One node process: its graph name, the module whose ``main()`` runs it, its ``-p`` parameters."""
+
+    name: str
+    module: str
+    params: dict[str, Any] = field(default_factory=dict)
+    params_file: bool = True
+    nice: int | None = None  # absolute niceness of the process (None: inherited); ignored if not allowed
+    fifo_priority: int = 0  # > 0: SCHED_FIFO at this priority (realtime, --fifo-priority); ignored if refused
+
+    def command(self, config: Path) -> list[str]:
+        """The command line, with the venv's python (the one running ``hydro-stack``).
+
+        Parameters are given as ``-p node:name:=value``: rcl treats a plain ``-p name:=value`` as a
+        ``/**`` value, and the node's own section of the params file would win over it.
+        """
+        cmd = [sys.executable, "-m", self.module, "--ros-args"]
+        if self.params_file:
+            cmd += ["--params-file", str(config)]
+        for key, value in self.params.items():
+            # node-qualified: a plain ``-p`` is a ``/**`` value, which the file's node section overrides
+            cmd += ["-p", f"{self.name}:{key}:={ros_arg(value)}"]
+        return cmd
+
+    def overrides(self) -> list[Parameter]:
+        """The ``-p`` parameters as rclpy overrides (for the in-process stack)."""
+        return [Parameter(key, value=list(v) if isinstance(v, tuple) else v) for key, v in self.params.items()]
+
+
+def ros_arg(value: Any) -> str:
+    """A ``-p name:=value`` value as rcl reads it (YAML): strings quoted, floats with a decimal point."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple, str)):
+        return json.dumps(list(value) if isinstance(value, tuple) else value)
+    return str(value)
+
+
+@dataclass
+class StackOptions:
+    """What ``hydro-stack`` was asked to run."""
+
+    config: Path
+    controller: str | None = None
+    mode: str = "lockstep"
+    duration: float = 40.0
+    out: Path | None = None
+    bag: Path | None = None
+    in_process: bool = False
+    fifo_priority: int = 0
+    startup_timeout: float = 60.0
+    stall_timeout: float = 30.0
+    progress: bool = True
+
+
+def plan(opts: StackOptions) -> list[NodeLaunch]:
+    """The node processes of a run, with the start barriers sized to the subscribers that will exist.
+
+    The plant publishes its first sample once ``joint_states`` has the controller, this monitor, the
+    trajectory (realtime: it takes its time origin from the first sample) and the recorder matched
+    (and ``actuator_pressures``, ``/clock`` theirs); the trajectory publishes its first points once
+    ``reference`` has the controller, the monitor and the recorder; the controller sends its first
+    command once ``valve_command`` has the plant and the recorder (and ``controller/signals`` the
+    recorder). So a recorder misses nothing. Adding a node is adding a :class:`NodeLaunch`.
+    """
+    lockstep = opts.mode == "lockstep"
+    recorder = opts.bag is not None
+    sim = {"use_sim_time": lockstep}
+    joint_states_subscribers = 2 + (0 if lockstep else 1) + recorder
+    # the plant is the clock source: it stamps with sample times and needs no /clock subscription
+    plant = NodeLaunch("plant", "hydro_plant.plant_node", {
+        "mode": opts.mode, "duration": float(opts.duration),
+        "start.joint_states_subscribers": joint_states_subscribers,
+        "start.actuator_pressures_subscribers": 1 + recorder, "start.command_publishers": 1,
+        "start.clock_subscribers": 2 + recorder if lockstep else 0})  # trajectory, controller, recorder
+    # realtime does not wait for the reference subscribers: the plant is already running, and the
+    # controller and this monitor read transient-local history (a volatile recorder still needs the wait)
+    reference_subscribers = 2 + recorder if lockstep or recorder else 0
+    trajectory = NodeLaunch("trajectory", "hydro_trajectory.trajectory_node",
+                            {**sim, "start.reference_subscribers": reference_subscribers})
+    controller = NodeLaunch("controller", "hydro_controller.controller_node", {
+        **sim, "start.command_subscribers": 1 + recorder, "start.signals_subscribers": int(recorder),
+        **({"controller_type": opts.controller} if opts.controller else {})})
+    launches = [plant, trajectory, controller]
+    if not lockstep:  # on 2 cores the loop's two nodes get the CPU first, the monitor (this process) last
+        launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name],
+                                  "fifo_priority": opts.fifo_priority if launch.name in ("plant", "controller") else 0})
+                    for launch in launches]
+    if opts.bag is not None:
+        recorder = recorder_launch(opts.bag, lockstep)
+        if not lockstep:
+            recorder = NodeLaunch(**{**recorder.__dict__, "nice": REALTIME_NICE["recorder"]})
+        launches.append(recorder)
+    return launches
+
+
+def recorder_available() -> bool:
+    """True if ``hydro_bringup.recorder_node`` is installed."""
+    return importlib.util.find_spec(RECORDER_MODULE) is not None
+
+
+def recorder_launch(bag: Path, use_sim_time: bool) -> NodeLaunch:
+    """The recorder process of ``--bag`` (raises :class:`StackError` if the module is not installed)."""
+    if not recorder_available():
+        raise StackError(f"--bag needs the recorder node ({RECORDER_MODULE}), which is not installed")
+    return NodeLaunch("recorder", RECORDER_MODULE,
+                      {"use_sim_time": use_sim_time, "bag": str(bag), "topics": list(RECORDED_TOPICS)},
+                      params_file=False)
+
+
+# -- the monitor -------------------------------------------------------------------------------
+class Monitor(Node):
+    """Collects the run from the messages: every ``joint_states`` and ``reference`` sample, by stamp."""
+
+    def __init__(self, names: Sequence[str], rate_hz: float, steps: int, lockstep: bool, **kwargs: Any) -> None:
+        super().__init__(MONITOR_NAME, **kwargs)
+        self.names = list(names)
+        self.rate_hz = rate_hz
+        self.steps = steps
+        self.lockstep = lockstep
+        self.grid: SampleGrid | None = SampleGrid(rate_hz) if lockstep else None
+        n = len(names)
+        self.series = {key: np.full((steps, n), np.nan) for key in (
+            "position", "velocity", "effort", "reference", "reference_velocity", "reference_acceleration")}
+        self.have_state = np.zeros(steps, dtype=bool)
+        self.have_reference = np.zeros(steps, dtype=bool)
+        self.arrival = np.full(steps, np.nan)  # perf_counter() at reception of each joint_states sample
+        self.duplicates = 0
+        self.malformed = 0
+        self.last_index = -1
+        self._early_refs: list[bytes] = []
+        self.diagnostics: dict[str, dict[str, str]] = {}
+        self.diagnostic_messages: dict[str, str] = {}
+        self.diagnostic_count: dict[str, int] = {}
+        self._js_codec = JointStateCodec(self.names)
+        self._ref_codec = ReferenceCodec(self.names)
+        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_state, qos(5000), raw=True)
+        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference,
+                                                qos(5000, transient_local=True), raw=True)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
+
+    def _index(self, stamp: int) -> int | None:
+        assert self.grid is not None
+        try:
+            k = self.grid.index(stamp)
+        except MessageError:
+            self.malformed += 1
+            return None
+        return k if k < self.steps else None
+
+    def _on_state(self, msg: bytes) -> None:
+        try:
+            stamp, q, v, tau = self._js_codec.decode(msg)
+        except MessageError:
+            self.malformed += 1
+            return
+        if self.grid is None:  # realtime: the plant's grid starts at its first sample
+            self.grid = SampleGrid(self.rate_hz, stamp)
+            early, self._early_refs = self._early_refs, []
+            for ref in early:
+                self._on_reference(ref)
+        k = self._index(stamp)
+        if k is None:
+            return
+        if self.have_state[k]:
+            self.duplicates += 1
+            return
+        self.arrival[k] = time.perf_counter()
+        self.series["position"][k], self.series["velocity"][k], self.series["effort"][k] = q, v, tau
+        self.have_state[k] = True
+        self.last_index = max(self.last_index, k)
+
+    def _on_reference(self, msg: bytes) -> None:
+        if self.grid is None:
+            self._early_refs.append(msg)
+            return
+        try:
+            stamp, x, xd, xdd, _ = self._ref_codec.decode(msg)
+        except MessageError:
+            self.malformed += 1
+            return
+        k = self._index(stamp)
+        if k is None or self.have_reference[k]:
+            return
+        self.series["reference"][k], self.series["reference_velocity"][k] = x, xd
+        self.series["reference_acceleration"][k] = xdd
+        self.have_reference[k] = True
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            node = status.hardware_id or status.name
+            self.diagnostics[node] = {kv.key: kv.value for kv in status.values}
+            self.diagnostic_messages[node] = status.message
+            self.diagnostic_count[node] = self.diagnostic_count.get(node, 0) + 1
+
+    def connected(self) -> bool:
+        """The nodes are in the graph and their publishers matched our subscriptions."""
+        names = {name for name, _ in self.get_node_names_and_namespaces()}
+        return (all(n in names for n in NODE_NAMES) and self.js_sub.get_publisher_count() >= 1
+                and self.ref_sub.get_publisher_count() >= 1)
+
+    def complete(self) -> bool:
+        """Every sample of the run and its reference arrived (realtime: the last sample arrived)."""
+        if self.lockstep:
+            return bool(self.have_state.all() and self.have_reference.all())
+        return self.last_index >= self.steps - 1 or self.diagnostics.get("plant", {}).get("state") == "finished"
+
+
+# -- processes ---------------------------------------------------------------------------------
+class NodeProcess:
+    """A node process with its log file; stopped by PID only."""
+
+    def __init__(self, launch: NodeLaunch, config: Path, log_dir: Path, env: dict[str, str]) -> None:
+        self.launch = launch
+        self.log_path = log_dir / f"{launch.name}.log"
+        self._log: TextIO = self.log_path.open("w")
+        nice, fifo = launch.nice, launch.fifo_priority
+
+        def scheduling() -> None:  # in the child, before exec: its threads inherit it
+            if nice is not None:
+                set_niceness(nice)
+            if fifo > 0:
+                set_fifo(fifo)
+
+        self.proc = subprocess.Popen(launch.command(config), stdout=self._log, stderr=subprocess.STDOUT, env=env,
+                                     stdin=subprocess.DEVNULL,
+                                     preexec_fn=scheduling if nice is not None or fifo > 0 else None)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def interrupt(self) -> None:
+        if self.proc.poll() is None:
+            if self.launch.fifo_priority > 0:
+                normal_scheduling(self.pid)  # a FIFO thread spinning at shutdown could starve the others
+            self.proc.send_signal(signal.SIGINT)
+
+    def wait(self, grace: float) -> int:
+        """Wait for the exit after :meth:`interrupt`; SIGKILL after ``grace`` seconds."""
+        try:
+            code = self.proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(OSError):
+                self.proc.send_signal(signal.SIGUSR1)  # the node prints its threads' stacks to its log
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout=1.0)
+            self.proc.kill()
+            code = self.proc.wait()
+        self._log.close()
+        return code
+
+    def tail(self, lines: int = 15) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        try:
+            text = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + line for line in text[-lines:])
+
+
+def set_niceness(value: int) -> bool:
+    """Set this process's niceness (below 0 needs CAP_SYS_NICE); False if refused. Threads started
+    afterwards (the middleware's) inherit it."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, value)
+    except OSError:
+        return False
+    return True
+
+
+def set_fifo(priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` for this process (needs CAP_SYS_NICE); False if refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        return False
+    return True
+
+
+def normal_scheduling(pid: int) -> None:
+    """Put every thread of process ``pid`` back on the normal scheduler (SCHED_OTHER)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return
+    for tid in tids:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+def stop_all(processes: Sequence[NodeProcess], grace: float = 10.0) -> dict[str, int]:
+    """SIGINT every process (by PID), then wait; SIGKILL what is still running after ``grace`` s."""
+    for p in processes:
+        p.interrupt()
+    deadline = time.monotonic() + grace
+    return {p.launch.name: p.wait(max(0.1, deadline - time.monotonic())) for p in processes}
+
+
+def stack_environment() -> dict[str, str]:
+    """The environment of the node processes: ours, unbuffered output, localhost discovery by default."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    return env
+
+
+# -- a run -------------------------------------------------------------------------------------
+@dataclass
+class StackResult:
+    """What a run gave: the monitor's series and the statistics of the loop."""
+
+    controller: str
+    mode: str
+    joint_names: list[str]
+    t: np.ndarray
+    series: dict[str, np.ndarray]
+    valid: np.ndarray  # samples with both a state and a reference
+    exit_codes: dict[str, int]
+    run: dict[str, Any]
+
+    def metrics(self) -> dict[str, Any]:
+        """``metrics.json`` as ``hydro-sim`` writes it, from the samples the monitor received."""
+        v = self.valid
+        return tracking_metrics(self.controller, self.t[v], self.series["position"][v],
+                                self.series["reference"][v], self.joint_names)
+
+    @property
+    def ok(self) -> bool:
+        return all(code == 0 for code in self.exit_codes.values()) and not self.run.get("error")
+
+    def save(self, out: Path) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_metrics(out / "metrics.json", self.metrics())
+        np.savez_compressed(out / "timeseries.npz", t=self.t, joint_names=np.array(self.joint_names),
+                            valid=self.valid, **self.series)
+        (out / "run.json").write_text(json.dumps(self.run, indent=2, default=str) + "\n")
+
+
+class StackRun:
+    """One run of the stack; :meth:`run` returns a :class:`StackResult` (exit codes included)."""
+
+    def __init__(self, opts: StackOptions) -> None:
+        if opts.mode not in MODES:
+            raise StackError(f"unknown mode {opts.mode!r}; expected one of {', '.join(MODES)}")
+        if not opts.duration > 0.0:
+            raise StackError("--duration must be positive")
+        self.opts = opts
+        sections = read_params_file(opts.config)
+        plant = node_params(sections, "plant")
+        try:
+            self.names = [str(n) for n in plant["joint_names"]]
+            self.rate = float(plant["control_rate_hz"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StackError(f"{opts.config}: joint_names and control_rate_hz are needed ({exc})") from exc
+        self.controller_name = opts.controller or str(
+            node_params(sections, "controller").get("controller_type", CONTROLLER_TYPES[0]))
+        self.steps = round(opts.duration * self.rate)
+        self.launches = plan(opts)
+
+    def log(self, text: str) -> None:
+        if self.opts.progress:
+            print(f"hydro-stack: {text}", file=sys.stderr, flush=True)
+
+    def run(self) -> StackResult:
+        niceness = os.getpriority(os.PRIO_PROCESS, 0)
+        if self.opts.mode == "realtime" and not self.opts.in_process:
+            set_niceness(MONITOR_NICE)  # before rclpy.init: the middleware's threads inherit it
+        try:
+            return self._run()
+        finally:
+            set_niceness(niceness)
+
+    def _run(self) -> StackResult:
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        context = Context()
+        args = ["--ros-args", "--params-file", str(self.opts.config)] if self.opts.in_process else []
+        rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        executor = LeanExecutor(context=context)
+        nodes: list[Node] = []
+        processes: list[NodeProcess] = []
+        exit_codes: dict[str, int] = {}
+        error = None
+        monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep", context=context)
+        executor.add_node(monitor)
+        wall0 = time.perf_counter()
+        try:
+            if self.opts.in_process:
+                nodes = self._make_nodes(context)
+                for node in nodes:
+                    executor.add_node(node)
+            else:
+                processes = self._start(self.opts.out / "logs" if self.opts.out else None)
+            self._loop(executor, monitor, processes, nodes)
+            wall = time.perf_counter() - wall0
+        except (HydroError, KeyboardInterrupt) as exc:
+            error = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
+            wall = time.perf_counter() - wall0
+        finally:
+            if processes:
+                exit_codes = stop_all(processes)
+                for p in processes:
+                    if exit_codes[p.launch.name] != 0:
+                        self.log(f"{p.launch.name} exited with {exit_codes[p.launch.name]}:\n{p.tail()}")
+            for node in nodes:
+                executor.remove_node(node)
+                node.destroy_node()
+            executor.remove_node(monitor)
+            result = self._result(monitor, exit_codes, error, wall)
+            monitor.destroy_node()
+            executor.shutdown()
+            rclpy.try_shutdown(context=context)
+        return result
+
+    def _make_nodes(self, context: Context) -> list[Node]:
+        """The three nodes in this process (the in-process stack and its test)."""
+        from hydro_controller.controller_node import ControllerNode
+        from hydro_plant.plant_node import PlantNode
+        from hydro_trajectory.trajectory_node import TrajectoryNode
+
+        classes = {"plant": PlantNode, "trajectory": TrajectoryNode, "controller": ControllerNode}
+        nodes = []
+        for launch in self.launches:
+            if launch.name not in classes:
+                raise StackError(f"{launch.name} cannot run in-process")
+            nodes.append(classes[launch.name](context=context, parameter_overrides=launch.overrides()))
+        return nodes
+
+    def _start(self, log_dir: Path | None) -> list[NodeProcess]:
+        if log_dir is None:
+            log_dir = Path(tempfile.mkdtemp(prefix="hydro-stack-logs-"))
+        log_dir.mkdir(parents=True, exist_ok=True)
+        env = stack_environment()
+        processes = []
+        for launch in self.launches:
+            processes.append(NodeProcess(launch, self.opts.config, log_dir, env))
+            self.log(f"started {launch.name} (pid {processes[-1].pid})")
+        return processes
+
+    def _check(self, processes: Sequence[NodeProcess], nodes: Sequence[Node]) -> None:
+        for p in processes:
+            code = p.poll()
+            if code is not None:
+                raise StackError(f"{p.launch.name} (pid {p.pid}) exited with {code} during the run:\n{p.tail()}")
+        for node in nodes:
+            failure = getattr(node, "failure", None)
+            if failure:
+                raise StackError(f"{node.get_name()} failed: {failure}")
+
+    def _loop(self, executor: LeanExecutor, monitor: Monitor, processes: Sequence[NodeProcess],
+              nodes: Sequence[Node]) -> None:
+        opts = self.opts
+
+        def spin(timeout: float) -> None:
+            executor.spin_once(timeout_sec=timeout)
+
+        deadline = time.monotonic() + opts.startup_timeout
+        while not monitor.connected():
+            self._check(processes, nodes)
+            if time.monotonic() > deadline:
+                raise StackError(f"the nodes did not connect within {opts.startup_timeout} s")
+            spin(0.05)
+        self.log(f"graph connected: {', '.join(NODE_NAMES)}; running {opts.duration} s "
+                 f"({self.steps} steps, {opts.mode}, {self.controller_name})")
+        started = time.perf_counter()
+        last_progress, last_count, last_change = -1, -1, time.monotonic()
+        while not monitor.complete():
+            spin(0.05)
+            if processes:  # not in the loop: take the messages in batches (fewer wake-ups, less CPU)
+                time.sleep(MONITOR_BATCH)
+            self._check(processes, nodes)
+            count = int(monitor.have_state.sum())
+            if count != last_count:
+                last_count, last_change = count, time.monotonic()
+            elif time.monotonic() - last_change > opts.stall_timeout:
+                raise StackError(f"no new joint_states sample for {opts.stall_timeout} s at sample {count}")
+            tenth = 10 * count // self.steps
+            if tenth > last_progress and count:
+                last_progress = tenth
+                wall = time.perf_counter() - started
+                sim = count / self.rate
+                self.log(f"{100 * count // self.steps:3d} %  t = {sim:6.2f} s  ({sim / wall:5.2f}x real time)")
+        # the plant's and controller's last status (published when the plant finishes / every second)
+        seen = dict(monitor.diagnostic_count)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and any(
+                monitor.diagnostic_count.get(n, 0) <= seen.get(n, 0) for n in ("plant", "controller")):
+            spin(0.05)
+            self._check(processes, nodes)
+
+    def _result(self, monitor: Monitor, exit_codes: dict[str, int], error: str | None, wall: float) -> StackResult:
+        t = np.arange(self.steps) * (1.0 / self.rate)
+        valid = monitor.have_state & monitor.have_reference
+        arrivals = monitor.arrival[monitor.have_state]
+        span = float(arrivals.max() - arrivals.min()) if arrivals.size > 1 else float("nan")
+        run = {
+            "mode": self.opts.mode, "controller": self.controller_name, "duration_s": self.opts.duration,
+            "steps": self.steps, "samples_received": int(monitor.have_state.sum()),
+            "references_received": int(monitor.have_reference.sum()), "samples_valid": int(valid.sum()),
+            "duplicate_samples": monitor.duplicates, "malformed_messages": monitor.malformed,
+            "wall_time_s": wall, "steps_per_wall_second": (arrivals.size - 1) / span if span > 0 else float("nan"),
+            "exit_codes": exit_codes, "in_process": self.opts.in_process, "error": error,
+            "domain_id": os.environ.get("ROS_DOMAIN_ID", "0"),
+            "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
+        }
+        return StackResult(self.controller_name, self.opts.mode, self.names, t, dict(monitor.series), valid,
+                           exit_codes, run)
+
+
+def run_stack(opts: StackOptions) -> StackResult:
+    """Run the stack as ``opts`` says, write ``opts.out`` if given, and return the result."""
+    result = StackRun(opts).run()
+    if opts.out is not None:
+        result.save(opts.out)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hydro-stack", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, type=Path, help="ROS 2 params file (e.g. config/wrist_3dof.yaml)")
+    parser.add_argument("--controller", choices=CONTROLLER_TYPES, default=None,
+                        help="overrides the params file's controller_type")
+    parser.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
+    parser.add_argument("--duration", type=float, default=40.0, help="simulated seconds (default 40)")
+    parser.add_argument("--out", required=True, type=Path, help="output folder: metrics.json, timeseries.npz, "
+                        "run.json, logs/")
+    parser.add_argument("--bag", type=Path, default=None, help="also record every topic into this bag folder "
+                        f"(needs {RECORDER_MODULE})")
+    parser.add_argument("--in-process", action="store_true", help="the three nodes in this process, one executor")
+    parser.add_argument("--fifo-priority", type=int, default=0, metavar="N",
+                        help="realtime: run the plant and the controller SCHED_FIFO at priority N (1-99; needs "
+                        "CAP_SYS_NICE; default 0 = the normal scheduler, at niceness -5)")
+    parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds for the graph to connect")
+    parser.add_argument("--stall-timeout", type=float, default=30.0, help="seconds without a new sample = failure")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    args = parser.parse_args(argv)
+    if not args.duration > 0.0:
+        parser.error("--duration must be positive")
+    if args.bag is not None and args.in_process:
+        parser.error("--bag runs the recorder as a process; it does not combine with --in-process")
+    opts = StackOptions(config=args.config, controller=args.controller, mode=args.mode, duration=args.duration,
+                        out=args.out, bag=args.bag, in_process=args.in_process, fifo_priority=args.fifo_priority,
+                        startup_timeout=args.startup_timeout, stall_timeout=args.stall_timeout,
+                        progress=not args.quiet)
+    try:
+        result = run_stack(opts)
+    except HydroError as exc:
+        print(f"hydro-stack: {exc}", file=sys.stderr)
+        return 2
+    if result.run["samples_valid"]:
+        print(format_table([result.metrics()]))
+    print(f"wrote {args.out / 'metrics.json'}, timeseries.npz and run.json")
+    if not result.ok:
+        failed = {name: code for name, code in result.exit_codes.items() if code != 0}
+        print(f"hydro-stack: run failed: {result.run.get('error') or ''} {failed or ''}".rstrip(), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,280 @@
+"""A lean single-threaded executor for the hydro nodes (a drop-in for what they use of rclpy's).
+
+rclpy's ``SingleThreadedExecutor`` rebuilds its wait set from every entity of every node on each
+wake, wraps every callback in a ``Task`` and triggers its own guard condition around each one, so
+each callback costs a second wake: on this 2-core machine that is 200-300 us per wake, more than a
+plant step or a controller update. :class:`LeanExecutor` keeps the entity lists and the entered
+handles between wakes (rebuilt when a node adds or removes an entity), takes every ready entity of
+a wake in one pass, drains ready subscriptions and calls the callbacks directly. Services, clients
+and waitables (parameter requests, QoS events) are waited on at most every ``SLOW_PERIOD``.
+
+It serves subscriptions, timers, services (the parameter services), clients, guard conditions and
+waitables (QoS event handlers). Callbacks run one at a time, so callback groups need no checking;
+coroutine callbacks must finish without awaiting (none of the hydro callbacks is a coroutine). A
+callback that raises propagates out of :meth:`spin_once`, as with rclpy's executors.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from collections.abc import Callable
+from contextlib import ExitStack, suppress
+from typing import Any
+
+from rclpy.context import Context
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import ExternalShutdownException
+from rclpy.guard_condition import GuardCondition
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerGuardCondition
+from rclpy.subscription import Subscription
+from rclpy.utilities import get_default_context
+
+#: Messages taken from one ready subscription per wake before the others get their turn.
+DRAIN_LIMIT = 64
+#: Services, clients and waitables (the parameter services, QoS event handlers) are waited on at
+#: most this often [s]: every entity in a wait set costs on each wake, and these are rarely ready.
+SLOW_PERIOD = 0.05
+
+
+def _finish(result: Any) -> Any:
+    """Run a coroutine that does not await to its end; return plain values as they are."""
+    if not inspect.iscoroutine(result):
+        return result
+    try:
+        result.send(None)
+    except StopIteration as stop:
+        return stop.value
+    result.close()
+    raise RuntimeError("LeanExecutor runs callbacks that do not await; this one awaited")
+
+
+class LeanExecutor:
+    """Single-threaded executor: ``add_node``, ``spin_once``, ``spin``, ``spin_until``, ``shutdown``."""
+
+    def __init__(self, context: Context | None = None) -> None:
+        self._context = get_default_context() if context is None else context
+        self._nodes: list[Node] = []
+        self._guard = GuardCondition(callback=None, callback_group=None, context=self._context)
+        self._sigint = SignalHandlerGuardCondition(self._context)
+        self._signature: tuple[int, ...] | None = None
+        self._stack = ExitStack()
+        self._wait_set: Any = None
+        self._subs: list[Subscription] = []
+        self._timers: list[Any] = []
+        self._services: list[Any] = []
+        self._clients: list[Any] = []
+        self._guards: list[GuardCondition] = []
+        self._waitables: list[Any] = []
+        self._is_shutdown = False
+        self._dirty = True
+        self._next_slow = 0.0
+
+    # -- nodes -------------------------------------------------------------------------------
+    @property
+    def context(self) -> Context:
+        return self._context
+
+    def add_node(self, node: Node) -> bool:
+        if node in self._nodes:
+            return False
+        self._nodes.append(node)
+        node.executor = self  # rclpy's Node asks its executor to wake() when entities change
+        self.wake()
+        return True
+
+    def remove_node(self, node: Node) -> None:
+        if node in self._nodes:
+            self._nodes.remove(node)
+            self.wake()
+
+    def get_nodes(self) -> list[Node]:
+        return list(self._nodes)
+
+    def wake(self) -> None:
+        """Interrupt a wait (entities were added or removed): the next wake rebuilds the wait set."""
+        self._dirty = True
+        with suppress(InvalidHandle):
+            self._guard.trigger()
+
+    # -- the wait set --------------------------------------------------------------------------
+    def _entity_signature(self) -> tuple[int, ...]:
+        ids: list[int] = []
+        for node in self._nodes:
+            for entities in (node._subscriptions, node._timers, node._services, node._clients, node._guards):
+                ids.extend(id(e) for e in entities)
+                ids.append(-1)
+            ids.extend(id(w) for w in node.waitables)
+            ids.append(-2)
+        return tuple(ids)
+
+    def _rebuild(self) -> None:
+        self._stack.close()
+        self._stack = ExitStack()
+        subs, timers, services, clients, guards, waitables = [], [], [], [], [], []
+        for node in self._nodes:
+            subs += node._subscriptions
+            timers += node._timers
+            services += node._services
+            clients += node._clients
+            guards += node._guards
+            waitables += list(node.waitables)
+        entered: list[list[Any]] = [[], [], [], [], []]
+        for target, entities in zip(entered, (subs, timers, services, clients, guards), strict=True):
+            for entity in entities:
+                try:
+                    self._stack.enter_context(entity.handle)
+                except InvalidHandle:
+                    continue
+                target.append(entity)
+        self._subs, self._timers, self._services, self._clients, self._guards = entered
+        self._waitables = []
+        events = 0
+        extra_subs = extra_gcs = extra_timers = extra_clients = extra_services = 0
+        for waitable in waitables:
+            try:
+                self._stack.enter_context(waitable)
+            except InvalidHandle:
+                continue
+            n = waitable.get_num_entities()
+            events += n.num_events
+            extra_subs += n.num_subscriptions
+            extra_gcs += n.num_guard_conditions
+            extra_timers += n.num_timers
+            extra_clients += n.num_clients
+            extra_services += n.num_services
+            self._waitables.append(waitable)
+        self._stack.enter_context(self._guard.handle)
+        self._stack.enter_context(self._sigint.handle)
+        self._stack.enter_context(self._context.handle)
+        self._wait_set = _rclpy.WaitSet(
+            len(self._subs) + extra_subs, len(self._guards) + 2 + extra_gcs, len(self._timers) + extra_timers,
+            len(self._clients) + extra_clients, len(self._services) + extra_services, events,
+            self._context.handle)
+
+    # -- spinning ----------------------------------------------------------------------------
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        """Wait for work (at most ``timeout_sec``; forever if None) and do all of it that is ready."""
+        if self._is_shutdown:
+            return
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        if self._dirty:
+            self._dirty = False
+            signature = self._entity_signature()
+            if signature != self._signature:
+                self._rebuild()
+                self._signature = signature
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self._subs:
+            ws.add_subscription(sub.handle)
+        for gc in self._guards:
+            ws.add_guard_condition(gc.handle)
+        ws.add_guard_condition(self._guard.handle)
+        ws.add_guard_condition(self._sigint.handle)
+        for tmr in self._timers:
+            ws.add_timer(tmr.handle)
+        timeout_ns = -1 if timeout_sec is None or timeout_sec < 0 else int(timeout_sec * 1e9)
+        now = time.monotonic()
+        slow = now >= self._next_slow
+        if slow:
+            self._next_slow = now + SLOW_PERIOD
+            for cli in self._clients:
+                ws.add_client(cli.handle)
+            for srv in self._services:
+                ws.add_service(srv.handle)
+            for waitable in self._waitables:
+                waitable.add_to_wait_set(ws)
+        else:  # do not sleep past the next look at the slow entities
+            until_slow = int((self._next_slow - now) * 1e9) + 1
+            timeout_ns = until_slow if timeout_ns < 0 else min(timeout_ns, until_slow)
+        ws.wait(timeout_ns)
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        subs_ready = ws.get_ready_entities("subscription")
+        timers_ready = ws.get_ready_entities("timer")
+        guards_ready = ws.get_ready_entities("guard_condition")
+        services_ready = ws.get_ready_entities("service") if slow else None
+        clients_ready = ws.get_ready_entities("client") if slow else None
+        ready_waitables = [w for w in self._waitables if w.is_ready(ws)] if slow else []
+
+        if subs_ready:
+            ready = set(subs_ready)
+            for sub in self._subs:
+                if sub.handle.pointer in ready:
+                    self._take_subscription(sub)
+        if timers_ready:
+            ready = set(timers_ready)
+            for tmr in self._timers:
+                if tmr.handle.pointer in ready and tmr.handle.is_timer_ready():
+                    tmr.handle.call_timer()
+                    _finish(tmr.callback())
+        if services_ready:
+            ready = set(services_ready)
+            for srv in self._services:
+                if srv.handle.pointer in ready:
+                    request, header = srv.handle.service_take_request(srv.srv_type.Request)
+                    if header is not None:
+                        response = _finish(srv.callback(request, srv.srv_type.Response()))
+                        srv.send_response(response, header)
+        if clients_ready:
+            ready = set(clients_ready)
+            for cli in self._clients:
+                if cli.handle.pointer in ready:
+                    header, response = cli.handle.take_response(cli.srv_type.Response)
+                    if header is not None:
+                        try:
+                            future = cli.get_pending_request(header.request_id.sequence_number)
+                        except KeyError:
+                            continue
+                        future.set_result(response)
+        if guards_ready:
+            ready = set(guards_ready)
+            for gc in self._guards:
+                if gc.handle.pointer in ready and gc.callback is not None:
+                    _finish(gc.callback())
+        for waitable in ready_waitables:
+            _finish(waitable.execute(waitable.take_data()))
+
+    @staticmethod
+    def _take_subscription(sub: Subscription) -> None:
+        for _ in range(DRAIN_LIMIT):
+            msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+            if msg_info is None:
+                return
+            if sub._callback_type is Subscription.CallbackType.MessageOnly:
+                _finish(sub.callback(msg_info[0]))
+            else:
+                _finish(sub.callback(*msg_info))
+
+    def spin(self) -> None:
+        """Spin until the context shuts down (SIGINT) or :meth:`shutdown`."""
+        while not self._is_shutdown and self._context.ok():
+            self.spin_once(0.5)
+
+    def spin_until(self, done: Callable[[], bool], timeout_sec: float | None = None, poll: float = 0.1) -> bool:
+        """Spin until ``done()`` is true; False if ``timeout_sec`` passed first."""
+        deadline = None if timeout_sec is None else time.monotonic() + timeout_sec
+        while not done():
+            if self._is_shutdown:
+                return False
+            left = poll if deadline is None else min(poll, deadline - time.monotonic())
+            if left <= 0:
+                return False
+            self.spin_once(left)
+        return True
+
+    def shutdown(self) -> None:
+        """Release the handles; the nodes stay usable (destroy them after this)."""
+        self._is_shutdown = True
+        for node in list(self._nodes):
+            self.remove_node(node)
+        self._wait_set = None  # destroyed while its handles and the context are still held
+        self._stack.close()
+        self._signature = None
+        with suppress(InvalidHandle, ValueError):
+            self._sigint.destroy()
+        self._guard.destroy()

@@ -1,0 +1,167 @@
+"""The topic contract of docs/interfaces.md: topic names, sample stamps, and the messages as objects.
+
+The nodes write and read the loop's topics as CDR bytes (:mod:`hydro_common.ros_cdr`, which also
+checks them); the builders here give the same messages as rclpy objects, for tools and tests that
+publish or inspect them the ordinary way. Float64 arrays go into messages as raw IEEE-754 bytes
+(``array('d')`` from ``ndarray.tobytes()``), so every value crosses ROS unchanged.
+
+Sample times: sample ``k`` of a run is stamped ``origin + k * dt_ns`` with ``dt_ns`` the control
+period in integer nanoseconds (:class:`SampleGrid`); the index ``k`` is recovered exactly from the
+stamp, and the time the core sees is ``k * dt`` with ``dt = 1.0 / control_rate_hz``, the float
+``hydro-sim`` uses.
+"""
+
+from __future__ import annotations
+
+from array import array
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from hydro_common.errors import MessageError
+
+# Topic names (relative ones follow the node's namespace), as in docs/interfaces.md.
+JOINT_STATES = "joint_states"
+ACTUATOR_PRESSURES = "actuator_pressures"
+REFERENCE = "reference"
+VALVE_COMMAND = "valve_command"
+CONTROLLER_SIGNALS = "controller/signals"
+CLOCK = "/clock"
+DIAGNOSTICS = "/diagnostics"
+
+#: Label of the joint dimension of ``valve_command`` and ``controller/signals``.
+JOINTS_LABEL = "joints"
+#: Name of the last row of ``controller/signals``: wall time of the update [s].
+COMPUTE_TIME = "compute_time"
+
+
+def to_array(values: np.ndarray | Sequence[float]) -> array:
+    """``array('d')`` with the exact bytes of ``values`` (the message setters' fast path)."""
+    return array("d", np.ascontiguousarray(values, dtype=np.float64).tobytes())
+
+
+def from_array(values: array | Sequence[float]) -> np.ndarray:
+    """A float64 ndarray (a copy) with the exact values of a message array."""
+    if isinstance(values, array) and values.typecode == "d":
+        return np.frombuffer(values, dtype=np.float64).copy()
+    return np.asarray(values, dtype=np.float64).copy()
+
+
+# -- time stamps ----------------------------------------------------------------------------
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` as integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """Integer nanoseconds as ``builtin_interfaces/Time`` (exact)."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+@dataclass(frozen=True)
+class SampleGrid:
+    """Sample times of a run: sample ``k`` is stamped ``origin_ns + k * dt_ns``.
+
+    ``dt`` is the control period as the core computes it (``1.0 / rate``); ``dt_ns`` the same period
+    rounded to integer nanoseconds (exact for 1 kHz). The core's time of sample ``k`` is ``k * dt``.
+    """
+
+    rate_hz: float
+    origin_ns: int = 0
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def dt_ns(self) -> int:
+        return max(1, round(1e9 / self.rate_hz))
+
+    def stamp_ns(self, k: int) -> int:
+        return self.origin_ns + k * self.dt_ns
+
+    def time(self, k: int) -> float:
+        """The core's time of sample ``k`` [s], computed as ``hydro-sim`` does."""
+        return k * self.dt
+
+    def index(self, stamp_ns: int) -> int:
+        """The sample index of a stamp; raises :class:`MessageError` for a stamp off the grid."""
+        k, rest = divmod(stamp_ns - self.origin_ns, self.dt_ns)
+        if rest != 0 or k < 0:
+            raise MessageError("stamp", f"stamp {stamp_ns} ns is not on the sample grid "
+                                        f"{self.origin_ns} + k * {self.dt_ns} ns")
+        return int(k)
+
+    def with_origin(self, origin_ns: int) -> SampleGrid:
+        return SampleGrid(self.rate_hz, origin_ns)
+
+
+# -- joint_states / actuator_pressures ---------------------------------------------------------
+def joint_state(names: Sequence[str], stamp_ns: int, position: np.ndarray, velocity: np.ndarray,
+                effort: np.ndarray) -> JointState:
+    """A ``sensor_msgs/JointState`` with the exact values given."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = list(names)
+    msg.position = to_array(position)
+    msg.velocity = to_array(velocity)
+    msg.effort = to_array(effort)
+    return msg
+
+
+# -- reference ----------------------------------------------------------------------------------
+def reference_msg(names: Sequence[str], stamp_ns: int, position: np.ndarray, velocity: np.ndarray,
+                  acceleration: np.ndarray, jerk: np.ndarray) -> JointTrajectory:
+    """``trajectory_msgs/JointTrajectory`` with one point; ``effort`` carries the jerk."""
+    msg = JointTrajectory()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.joint_names = list(names)
+    point = JointTrajectoryPoint()
+    point.positions = to_array(position)
+    point.velocities = to_array(velocity)
+    point.accelerations = to_array(acceleration)
+    point.effort = to_array(jerk)
+    point.time_from_start = Duration(sec=0, nanosec=0)
+    msg.points = [point]
+    return msg
+
+
+# -- valve_command --------------------------------------------------------------------------------
+def command_msg(u: np.ndarray) -> Float64MultiArray:
+    """``std_msgs/Float64MultiArray`` as forward_command_controller takes it: ``data`` = u per joint."""
+    msg = Float64MultiArray()
+    n = len(u)
+    msg.layout.dim = [MultiArrayDimension(label=JOINTS_LABEL, size=n, stride=n)]
+    msg.data = to_array(u)
+    return msg
+
+
+# -- controller/signals -----------------------------------------------------------------------------
+def signals_msg(signals: Mapping[str, np.ndarray], n: int, compute_time: float) -> Float64MultiArray:
+    """``controller/signals``: rows ``[signal][joint]``, names in ``dim[0].label``, last ``compute_time``."""
+    names = [*signals, COMPUTE_TIME]
+    rows = [np.asarray(v, dtype=np.float64).reshape(n) for v in signals.values()]
+    rows.append(np.full(n, compute_time))
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=",".join(names), size=len(names), stride=len(names) * n),
+                      MultiArrayDimension(label=JOINTS_LABEL, size=n, stride=n)]
+    msg.data = to_array(np.concatenate(rows) if rows else np.zeros(0))
+    return msg
+
+
+def read_signals(msg: Float64MultiArray) -> dict[str, np.ndarray]:
+    """``{name: values per joint}`` of a ``controller/signals`` message."""
+    if len(msg.layout.dim) != 2:
+        raise MessageError("layout", f"signals need 2 dimensions, got {len(msg.layout.dim)}")
+    names = msg.layout.dim[0].label.split(",") if msg.layout.dim[0].label else []
+    n = msg.layout.dim[1].size
+    data = from_array(msg.data)
+    if len(names) != msg.layout.dim[0].size or data.size != len(names) * n:
+        raise MessageError("length", f"signals layout {len(names)} x {n} does not match {data.size} values")
+    return {name: data[i * n:(i + 1) * n] for i, name in enumerate(names)}

@@ -1,0 +1,244 @@
+"""What every hydro node shares on the ROS side: QoS, drop counting, diagnostics, the main loop.
+
+QoS of the topic contract (docs/ros_stack.md has the table):
+
+- ``joint_states``, ``actuator_pressures``: reliable, volatile, keep-last :data:`STATE_DEPTH`.
+- ``reference``: reliable, transient-local, keep-last :data:`REFERENCE_DEPTH` on both sides; the
+  trajectory node publishes points ahead of time, a late subscriber gets the history.
+- ``valve_command``: reliable, volatile, keep-last 10.
+- ``controller/signals``, ``/diagnostics``: reliable, volatile, keep-last 100 / 10.
+- ``/clock``: reliable, volatile, keep-last 1 (rclpy's time source subscribes best effort).
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import gc
+import signal
+import sys
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+
+from hydro_common.errors import HydroError
+from hydro_common.ros_executor import LeanExecutor
+from hydro_common.ros_params import describe_error
+
+#: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
+STATE_DEPTH = 100
+#: Keep-last depth of ``reference`` on both sides; the trajectory node keeps its horizon below half.
+REFERENCE_DEPTH = 1000
+
+
+def qos(depth: int, transient_local: bool = False, reliable: bool = True) -> QoSProfile:
+    """A keep-last profile."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE)
+
+
+STATE_QOS = qos(STATE_DEPTH)
+REFERENCE_QOS = qos(REFERENCE_DEPTH, transient_local=True)
+COMMAND_QOS = qos(10)
+SIGNALS_QOS = qos(100)
+CLOCK_QOS = qos(1)
+DIAGNOSTICS_QOS = qos(10)
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+
+
+def steady_clock() -> Clock:
+    """A monotonic clock for wall-time timers (they tick in lockstep, where the node clock is sim time)."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class DropCounter:
+    """Counts dropped messages by reason and warns about them, at most once per ``period`` seconds.
+
+    The first drop warns at once; later ones are summed into the next warning. ``counts`` and
+    ``total`` go into ``/diagnostics``.
+    """
+
+    def __init__(self, warn: Callable[[str], None], what: str, period: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._warn = warn
+        self.what = what
+        self.period = period
+        self._clock = clock
+        self.counts: dict[str, int] = {}
+        self.total = 0
+        self._last_warn: float | None = None
+        self._since_warn = 0
+
+    def drop(self, reason: str, detail: str) -> None:
+        """Count one dropped message; warn if the last warning is older than ``period``."""
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        self.total += 1
+        self._since_warn += 1
+        now = self._clock()
+        if self._last_warn is None or now - self._last_warn >= self.period:
+            more = f" (+{self._since_warn - 1} more since the last warning)" if self._since_warn > 1 else ""
+            self._warn(f"dropped {self.what} message, {reason}: {detail}{more}; dropped so far: {self.counts}")
+            self._last_warn = now
+            self._since_warn = 0
+
+
+class Histogram:
+    """Fixed-bin histogram of durations in microseconds: constant memory and cost per sample.
+
+    Percentiles are exact to ``resolution_us`` (the bin width) for values below
+    ``resolution_us * bins``; larger values land in the last bin (``max`` stays exact).
+    """
+
+    def __init__(self, resolution_us: float = 5.0, bins: int = 20000) -> None:
+        self.resolution_us = resolution_us
+        self.counts = np.zeros(bins, dtype=np.int64)
+        self.count = 0
+        self.max = float("nan")
+        self._sum = 0.0
+
+    def add(self, value_us: float) -> None:
+        i = int(value_us / self.resolution_us) if value_us > 0.0 else 0
+        self.counts[min(i, self.counts.size - 1)] += 1
+        self.count += 1
+        self._sum += value_us
+        if not value_us <= self.max:  # also the first sample (max is NaN)
+            self.max = value_us
+
+    @property
+    def mean(self) -> float:
+        return self._sum / self.count if self.count else float("nan")
+
+    def percentile(self, q: float) -> float:
+        """The upper edge of the bin holding the ``q``-th percentile [us] (NaN when empty)."""
+        if self.count == 0:
+            return float("nan")
+        rank = max(1, int(np.ceil(q / 100.0 * self.count)))
+        i = int(np.searchsorted(np.cumsum(self.counts), rank))
+        return min((i + 1) * self.resolution_us, self.max)
+
+    def share_below(self, limit_us: float) -> float:
+        """Share of the samples below ``limit_us`` (to the bin width)."""
+        if self.count == 0:
+            return float("nan")
+        i = int(limit_us / self.resolution_us)
+        return float(self.counts[:i].sum()) / self.count
+
+    def summary(self, prefix: str) -> dict[str, float]:
+        """``{prefix_p50_us, prefix_p99_us, prefix_max_us, prefix_count}`` for diagnostics."""
+        return {f"{prefix}_p50_us": self.percentile(50.0), f"{prefix}_p99_us": self.percentile(99.0),
+                f"{prefix}_max_us": self.max, f"{prefix}_count": self.count}
+
+
+def diagnostics(node: Node, level: bytes, message: str, values: Mapping[str, Any]) -> DiagnosticArray:
+    """One ``DiagnosticArray`` with one status named after the node, values as strings."""
+    status = DiagnosticStatus(level=level, name=node.get_fully_qualified_name().lstrip("/"), message=message,
+                              hardware_id=node.get_name())
+    status.values = [KeyValue(key=str(k), value=_text(v)) for k, v in values.items()]
+    msg = DiagnosticArray()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.status = [status]
+    return msg
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, Mapping):
+        return ",".join(f"{k}={v}" for k, v in value.items())
+    return str(value)
+
+
+class HydroNode(Node):
+    """An rclpy node with a ``done`` future: set to an exit code when the node fails at run time.
+
+    ``fail(message)`` logs the error, publishes it on ``/diagnostics`` (the subclass's
+    :meth:`publish_diagnostics`) and ends :func:`run_node`'s spin with exit code 1.
+    """
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        self.done: Future = Future()
+        self.failure: str | None = None
+
+    def fail(self, message: str) -> None:
+        if self.failure is None:
+            self.failure = message
+            self.get_logger().error(message)
+            self.publish_diagnostics()
+            if not self.done.done():
+                self.done.set_result(1)
+
+    def publish_diagnostics(self) -> None:
+        """Publish the node's health; subclasses override."""
+
+
+def freeze_heap() -> None:
+    """Collect, then move every object so far out of the collector's generations (``gc.freeze``).
+
+    The nodes call it once their models are built, before they create their subscriptions: later
+    collections then only walk the objects of the loop, and the pause does not fall on a sample.
+    """
+    gc.collect()
+    gc.freeze()
+
+
+def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str) -> int:
+    """``main()`` of a node executable: init, build the node, spin until SIGINT/SIGTERM or failure.
+
+    Exit codes: 0 after SIGINT/SIGTERM, 1 if the node failed at run time, 2 if it could not start
+    (a bad parameter: the message names it). The signals only set a flag that the spin loop polls
+    (every 0.1 s): the node, the executor and the context are then torn down in this thread, in
+    order, never under a callback or a wait (rclpy's own handler shuts the context down from
+    another thread). SIGUSR1 prints every thread's Python stack (to find a hang; ``hydro-stack``
+    sends it before it kills a node that did not stop).
+    """
+    argv = sys.argv if args is None else args
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    stop: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signum)
+
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl reports a bad params file or argument this way
+        print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
+        return 2
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    node: HydroNode | None = None
+    executor: LeanExecutor | None = None
+    try:
+        try:
+            node = factory()
+        except HydroError as exc:
+            print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
+            return 2
+        executor = LeanExecutor()
+        executor.add_node(node)
+        done = node.done
+        try:
+            executor.spin_until(lambda: bool(stop) or done.done(), poll=0.1)
+        except ExternalShutdownException:
+            return 0
+        return int(done.result()) if done.done() and not stop else 0
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,351 @@
+"""``controller_node``: the controller chosen by ``controller_type`` as a ROS 2 node.
+
+It pairs ``joint_states``, ``actuator_pressures`` and ``reference`` by exact stamp, never mixing
+samples, and for each complete set calls the core controller's ``update`` once and publishes
+exactly one ``valve_command``, then the update's internal signals on ``controller/signals``. Until
+a complete, valid set exists it publishes nothing. A message with wrong joint names or lengths, NaN
+or inf, or (with sim time) a stamp off the sample grid is dropped, counted and warned about
+(throttled); a stamp older than the last set answered is dropped as stale. The first command goes
+out once ``valve_command`` (and ``controller/signals``) have the ``start.*`` subscribers matched.
+
+Time: with ``use_sim_time`` (lockstep) the core sees ``t_k = k * dt`` with ``k`` recovered exactly
+from the stamp (``k * dt_ns``); with wall time (realtime) ``k`` counts periods from the first set
+answered; only the newest sample is answered (an older one waiting for its partner is dropped).
+``gains.*`` (backstepping laws) and ``pid.*`` can be changed at run time with
+``set_parameters``: the controller's ``set_gains`` validates them, and a refused change returns its
+reason. Every other parameter is read-only.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from hydro_common.errors import ConfigError, MessageError
+from hydro_common.params import ParamSpec, parse_params
+from hydro_common.ros_cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
+from hydro_common.ros_msgs import (
+    ACTUATOR_PRESSURES,
+    COMPUTE_TIME,
+    CONTROLLER_SIGNALS,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    REFERENCE,
+    VALVE_COMMAND,
+    SampleGrid,
+)
+from hydro_common.ros_node import (
+    COMMAND_QOS,
+    DIAGNOSTICS_QOS,
+    ERROR,
+    OK,
+    REFERENCE_DEPTH,
+    REFERENCE_QOS,
+    SIGNALS_QOS,
+    WARN,
+    DropCounter,
+    Histogram,
+    HydroNode,
+    diagnostics,
+    freeze_heap,
+    qos,
+    run_node,
+    steady_clock,
+)
+from hydro_common.ros_params import declare_and_read, parameters_to_dict, set_result
+from hydro_common.signals import Measurement
+from hydro_controller.factory import make_controller
+from hydro_controller.params import controller_specs
+from hydro_trajectory.trajectories import ReferenceSample
+
+NODE_NAME = "controller"
+RUNTIME_PREFIXES = ("gains.", "pid.")
+#: Unanswered state samples kept while their partner message or reference is missing.
+MAX_PENDING = 50
+
+CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("publish_signals", bool, "publish the update's internal signals on controller/signals",
+              default=True),
+    ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
+              low=0.0, low_open=True, default=1.0),
+    ParamSpec("start.command_subscribers", int, "matched valve_command subscriptions awaited before the first "
+              "command (the plant; a recorder)", low=0, default=1),
+    ParamSpec("start.signals_subscribers", int, "matched controller/signals subscriptions awaited before the "
+              "first command", low=0, default=0),
+)
+
+
+def is_runtime_parameter(name: str) -> bool:
+    """Gains that ``set_parameters`` may change while the controller runs."""
+    return name.startswith(RUNTIME_PREFIXES)
+
+
+class ControllerNode(HydroNode):
+    """The controller in a node; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        specs = controller_specs() + CONTROLLER_NODE_SPECS
+        values = declare_and_read(self, specs, NODE_NAME, runtime=is_runtime_parameter)
+        core_names = {s.name for s in controller_specs()}
+        self.controller = make_controller({k: v for k, v in values.items() if k in core_names}, section=NODE_NAME)
+        self.names: list[str] = list(values["joint_names"])
+        self.n = len(self.names)
+        self._warm_up(values)
+        own = parse_params(CONTROLLER_NODE_SPECS, {k: v for k, v in values.items() if k not in core_names},
+                           self.n, NODE_NAME)
+        self.publish_signals: bool = own["publish_signals"]
+        self.sim_time: bool = self.get_parameter("use_sim_time").value
+        self.grid: SampleGrid | None = SampleGrid(values["control_rate_hz"]) if self.sim_time else None
+        self._rate = values["control_rate_hz"]
+
+        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        depth = 10 if self.sim_time else 1  # realtime: only the newest sample matters
+        # the loop's topics go as CDR bytes (hydro_common.ros_cdr): the same messages, without the object cost
+        self._js_codec = JointStateCodec(self.names, JOINT_STATES)
+        self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
+        self._ref_codec = ReferenceCodec(self.names)
+        self._cmd_codec = CommandCodec(self.n)
+        self._sig_codec: SignalsCodec | None = None
+        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, qos(depth),
+                                               raw=True)
+        self.ap_sub = self.create_subscription(JointState, ACTUATOR_PRESSURES, self._on_pressures, qos(depth),
+                                               raw=True)
+        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, REFERENCE_QOS,
+                                                raw=True)
+        self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND, COMMAND_QOS)
+        self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS, SIGNALS_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        warn = self.get_logger().warning
+        self.drops = {topic: DropCounter(warn, topic) for topic in (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE)}
+
+        self._states: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._pressures: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._refs: dict[int, ReferenceSample] = {}
+        self.last_stamp: int | None = None  # stamp of the last set answered
+        self.updates = 0
+        self.unpaired = 0
+        self.bad_commands = 0
+        self.gain_changes = 0
+        self.refused_gain_changes = 0
+        self.compute = Histogram(resolution_us=1.0)
+        self.latency = Histogram()  # wall mode: sample stamp -> command published [us]
+        self.input_age = Histogram()  # wall mode: sample stamp -> its set complete here [us]
+        self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.create_timer(own["diagnostics_period"], self.publish_diagnostics, clock=steady_clock())
+        self._start_counts = (own["start.command_subscribers"], own["start.signals_subscribers"])
+        self.started = False
+        self._start_timer = self.create_timer(0.005, self._try_start, clock=steady_clock())
+        self.get_logger().info(f"{self.controller.name} controller, {self.n} joints, "
+                               + ("sim time" if self.sim_time else "wall time"))
+
+    def _warm_up(self, values: dict[str, Any]) -> None:
+        """One update on a resting state, then ``reset()``: compiles the law before the first sample."""
+        n = self.n
+        zero = np.zeros(n)
+        mid = np.full(n, 0.5 * (values["hydraulics.supply_pressure"] + values["hydraulics.return_pressure"]))
+        with np.errstate(all="ignore"):
+            try:
+                self.controller.update(0.0, Measurement(zero, zero, zero, mid, mid),
+                                       ReferenceSample(zero, zero, zero, zero))
+            except Exception as exc:
+                self.get_logger().debug(f"warm-up update failed: {exc}")
+        self.controller.reset()
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _stale(self, stamp: int) -> bool:
+        return self.last_stamp is not None and stamp <= self.last_stamp
+
+    def _check_stamp(self, stamp: int) -> None:
+        if self.grid is not None:
+            self.grid.index(stamp)  # raises MessageError off the grid
+
+    def _on_joint_states(self, msg: bytes) -> None:
+        try:
+            stamp, q, v, tau = self._js_codec.decode(msg)
+            self._check_stamp(stamp)
+        except MessageError as exc:
+            self.drops[JOINT_STATES].drop(exc.reason, exc.message)
+            return
+        if self._stale(stamp):
+            self.drops[JOINT_STATES].drop("stale", f"stamp {stamp} ns is not after the last answered one")
+            return
+        self._states[stamp] = (q, v, tau)
+        self._trim(self._states, stamp)
+        self._try(stamp)
+
+    def _on_pressures(self, msg: bytes) -> None:
+        try:
+            stamp, p1, p2, _ = self._ap_codec.decode(msg)
+            self._check_stamp(stamp)
+        except MessageError as exc:
+            self.drops[ACTUATOR_PRESSURES].drop(exc.reason, exc.message)
+            return
+        if self._stale(stamp):
+            self.drops[ACTUATOR_PRESSURES].drop("stale", f"stamp {stamp} ns is not after the last answered one")
+            return
+        self._pressures[stamp] = (p1, p2)
+        self._trim(self._pressures, stamp)
+        self._try(stamp)
+
+    def _on_reference(self, msg: bytes) -> None:
+        try:
+            stamp, x, xd, xdd, xddd = self._ref_codec.decode(msg)
+            self._check_stamp(stamp)
+        except MessageError as exc:
+            self.drops[REFERENCE].drop(exc.reason, exc.message)
+            return
+        if self._stale(stamp):
+            return  # a point for a sample already answered (e.g. transient-local history): not needed
+        self._refs[stamp] = ReferenceSample(x, xd, xdd, xddd)
+        if len(self._refs) > 2 * REFERENCE_DEPTH:
+            self._refs.pop(next(iter(self._refs)))
+            self.drops[REFERENCE].drop("overflow", f"more than {2 * REFERENCE_DEPTH} points ahead buffered")
+        self._try(stamp)
+
+    def _trim(self, pending: dict[int, Any], newest: int) -> None:
+        """Bound the unanswered samples; with wall time keep only the newest (never answer stale data)."""
+        if not self.sim_time:
+            for old in [s for s in pending if s < newest]:
+                del pending[old]
+                self.unpaired += 1
+        while len(pending) > MAX_PENDING:
+            pending.pop(min(pending))
+            self.unpaired += 1
+
+    # -- the update --------------------------------------------------------------------------
+    def _try(self, stamp: int) -> None:
+        if self.started and stamp in self._states and stamp in self._pressures and stamp in self._refs:
+            self._answer(stamp)
+
+    def _try_start(self) -> None:
+        """Answer nothing before the command's subscribers (``start.*``) have matched: none misses one."""
+        commands, signals = self._start_counts
+        if self.cmd_pub.get_subscription_count() < commands or self.sig_pub.get_subscription_count() < signals:
+            return
+        self.started = True
+        self._start_timer.cancel()
+        self.destroy_timer(self._start_timer)
+        for stamp in sorted(self._states):
+            self._try(stamp)
+
+    def _answer(self, stamp: int) -> None:
+        q, v, tau = self._states.pop(stamp)
+        p1, p2 = self._pressures.pop(stamp)
+        ref = self._refs.pop(stamp)
+        if self.grid is None:  # wall time: count periods from the first set answered
+            self.grid = SampleGrid(self._rate, stamp)
+        try:
+            t = self.grid.time(self.grid.index(stamp))
+        except MessageError:
+            t = (stamp - self.grid.origin_ns) * 1e-9
+        if not self.sim_time:
+            self.input_age.add((self._system.now().nanoseconds - stamp) * 1e-3)
+        t0 = time.perf_counter()
+        try:
+            u = self.controller.update(t, Measurement(q, v, tau, p1, p2), ref)
+        except Exception as exc:
+            self.fail(f"{self.controller.name}.update failed at t = {t:.4f} s: {type(exc).__name__}: {exc}")
+            return
+        compute = time.perf_counter() - t0
+        self._forget(stamp)
+        if not np.all(np.isfinite(u)):
+            self.bad_commands += 1
+            self.get_logger().warning(f"non-finite valve command at t = {t:.4f} s not published: {u.tolist()}",
+                                      throttle_duration_sec=2.0)
+            return
+        self.cmd_pub.publish(self._cmd_codec.encode(u))
+        if not self.sim_time:
+            self.latency.add((self._system.now().nanoseconds - stamp) * 1e-3)
+        self.updates += 1
+        self.compute.add(compute * 1e6)
+        if self.publish_signals:
+            self._publish_signals(compute)
+
+    def _publish_signals(self, compute: float) -> None:
+        signals = self.controller.signals
+        if self._sig_codec is None or self._sig_codec.names[:-1] != list(signals):
+            self._sig_codec = SignalsCodec([*signals, COMPUTE_TIME], self.n)
+        rows = np.empty((len(signals) + 1, self.n))
+        for i, values in enumerate(signals.values()):
+            rows[i] = values
+        rows[-1] = compute
+        self.sig_pub.publish(self._sig_codec.encode(rows))
+
+    def _forget(self, stamp: int) -> None:
+        """Mark ``stamp`` answered and drop everything buffered for it or earlier."""
+        self.last_stamp = stamp
+        for pending in (self._states, self._pressures):
+            for old in [s for s in pending if s <= stamp]:
+                del pending[old]
+                self.unpaired += 1
+        refs = self._refs
+        while refs:
+            first = next(iter(refs))
+            if first > stamp:
+                break
+            del refs[first]
+
+    # -- parameters --------------------------------------------------------------------------
+    def _on_set_parameters(self, params: list[Parameter]) -> Any:
+        gains = {name: value for name, value in parameters_to_dict(params).items() if is_runtime_parameter(name)}
+        if not gains:
+            return set_result(True)
+        try:
+            self.controller.set_gains(gains)
+        except ConfigError as exc:
+            self.refused_gain_changes += 1
+            self.get_logger().warning(f"gain change refused: {exc}")
+            return set_result(False, str(exc))
+        self.gain_changes += 1
+        self.get_logger().info(f"gains changed: {', '.join(sorted(gains))}")
+        return set_result(True)
+
+    # -- health ------------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """Counters and timing (the values of the ``/diagnostics`` status)."""
+        values: dict[str, Any] = {
+            "controller_type": self.controller.name, "updates": self.updates,
+            "unpaired_samples": self.unpaired, "non_finite_commands": self.bad_commands,
+            "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
+            **self.compute.summary("compute"),
+        }
+        if not self.sim_time:
+            values.update(self.latency.summary("latency"))
+            values.update(self.input_age.summary("input_age"))
+        for topic, counter in self.drops.items():
+            values[f"dropped_{topic}"] = counter.total
+            if counter.counts:
+                values[f"dropped_{topic}_by_reason"] = counter.counts
+        return values
+
+    def publish_diagnostics(self) -> None:
+        dropped = sum(c.total for c in self.drops.values())
+        if self.failure is not None:
+            level, message = ERROR, self.failure
+        elif self.updates == 0:
+            level, message = OK, "waiting for a complete state and reference"
+        elif dropped or self.bad_commands:
+            level, message = WARN, f"{dropped} messages dropped, {self.bad_commands} non-finite commands"
+        else:
+            level, message = OK, "running"
+        self.diag_pub.publish(diagnostics(self, level, message, self.stats()))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run hydro_controller controller_node --ros-args --params-file config/wrist_3dof.yaml``."""
+    return run_node(ControllerNode, args, NODE_NAME)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

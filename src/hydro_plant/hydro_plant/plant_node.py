@@ -1,0 +1,360 @@
+"""``plant_node``: the simulated hydraulic arm as a ROS 2 node (wraps :class:`HydraulicManipulatorPlant`).
+
+Publishes ``joint_states`` and ``actuator_pressures`` (one sample, one stamp), applies
+``valve_command`` (zero-order hold), publishes ``/clock`` in lockstep and its health on
+``/diagnostics``. Two modes (parameter ``mode``):
+
+- ``lockstep``: the plant owns simulated time. Sample ``k`` is stamped ``k * dt`` (integer ns), then
+  the plant waits for the valve command computed from it: the next ``valve_command`` message (the
+  controller answers each complete sample exactly once, and the plant has one sample outstanding),
+  steps one period with it, and publishes sample ``k + 1`` and ``/clock``. The order is
+  ``hydro-sim``'s, so the run is deterministic and equals it. No command, no step: after
+  ``lockstep_warn_after`` seconds it warns (and says so on ``/diagnostics``) but keeps waiting.
+- ``realtime``: a steady-clock timer at ``control_rate_hz``. Each tick publishes the current sample
+  (wall-clock stamp on the grid ``epoch + k * dt``), then steps one period holding the latest
+  command (zero-order hold): the command computed from sample ``k`` arrives during period ``k``
+  and acts from tick ``k + 1``, one period of actuation delay, as on a machine whose controller
+  needs time to answer. A period is on time when the command arrived before the next tick. A
+  command older than ``command_timeout_periods`` periods puts the valves to null (u = 0) until
+  commands come back, with a warning and a WARN status. Until the first command the physics holds
+  still (the arm rests, valves closed) while samples go out; its simulated time starts then.
+
+The first sample goes out once the expected subscribers and command publisher have matched
+(``start.*`` parameters), so nobody misses it. ``duration`` > 0 stops the run after that many
+simulated seconds (the node keeps running, idle, until it is stopped). No mathematics here beyond
+``x3 = A1 p1 - A2 p2`` for the ``actuator_pressures`` effort field.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from hydro_common.errors import MessageError
+from hydro_common.params import ParamSpec, parse_params
+from hydro_common.ros_cdr import CommandCodec, JointStateCodec, encode_clock
+from hydro_common.ros_msgs import ACTUATOR_PRESSURES, CLOCK, DIAGNOSTICS, JOINT_STATES, VALVE_COMMAND, SampleGrid
+from hydro_common.ros_node import (
+    CLOCK_QOS,
+    COMMAND_QOS,
+    DIAGNOSTICS_QOS,
+    ERROR,
+    OK,
+    STATE_QOS,
+    WARN,
+    DropCounter,
+    Histogram,
+    HydroNode,
+    diagnostics,
+    freeze_heap,
+    run_node,
+    steady_clock,
+)
+from hydro_common.ros_params import declare_and_read
+from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs
+
+NODE_NAME = "plant"
+MODES = ("lockstep", "realtime")
+
+#: Parameters of the node itself (the model's are :func:`~hydro_plant.plant.plant_specs`).
+PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("mode", str, "lockstep: wait for each command, publish /clock; realtime: wall-clock timer",
+              choices=MODES, default="realtime"),
+    ParamSpec("duration", float, "simulated time after which the plant stops stepping; 0 runs until stopped",
+              "s", low=0.0, default=0.0),
+    ParamSpec("command_timeout_periods", int, "realtime: valves to null when the last command is older "
+              "than this many control periods", low=1, high=1000000, default=5),
+    ParamSpec("lockstep_warn_after", float, "lockstep: warn when a command is awaited longer than this",
+              "s", low=0.0, low_open=True, default=2.0),
+    ParamSpec("start.joint_states_subscribers", int,
+              "matched joint_states subscriptions awaited before the first sample", low=0, default=1),
+    ParamSpec("start.actuator_pressures_subscribers", int,
+              "matched actuator_pressures subscriptions awaited before the first sample", low=0, default=1),
+    ParamSpec("start.command_publishers", int, "matched valve_command publishers awaited before the first "
+              "sample", low=0, default=1),
+    ParamSpec("start.clock_subscribers", int, "lockstep: matched /clock subscriptions awaited before the first "
+              "sample", low=0, default=0),
+    ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
+              low=0.0, low_open=True, default=1.0),
+)
+
+_US = 1e-3  # ns -> us
+
+
+class PlantNode(HydroNode):
+    """The plant in a node; see the module docstring for the protocol."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        specs = plant_specs() + PLANT_NODE_SPECS
+        values = declare_and_read(self, specs, NODE_NAME)
+        core_names = {s.name for s in plant_specs()}
+        self.plant = HydraulicManipulatorPlant({k: v for k, v in values.items() if k in core_names}, NODE_NAME)
+        own = parse_params(PLANT_NODE_SPECS, {k: v for k, v in values.items() if k not in core_names},
+                           self.plant.n, NODE_NAME)
+        self.mode: str = own["mode"]
+        self.names = list(self.plant.joint_names)
+        self.n = self.plant.n
+        self.grid = SampleGrid(values["control_rate_hz"])
+        dt = self.plant.control_period
+        self.max_steps = max(1, round(own["duration"] / dt)) if own["duration"] > 0.0 else None
+        self.timeout_ns = own["command_timeout_periods"] * self.grid.dt_ns
+        self.warn_after_ns = int(own["lockstep_warn_after"] * 1e9)
+        self.start_counts = (own["start.joint_states_subscribers"], own["start.actuator_pressures_subscribers"],
+                             own["start.command_publishers"], own["start.clock_subscribers"])
+        self._A1, self._A2 = self.plant.hydraulics.A1, self.plant.hydraulics.A2
+        self.plant.step(np.zeros(self.n))  # compiles the integrator before the first sample
+        self.plant.reset()
+
+        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        self.js_pub = self.create_publisher(JointState, JOINT_STATES, STATE_QOS)
+        self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, STATE_QOS)
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        # the hot topics go as CDR bytes (hydro_common.ros_cdr): the same messages, without the object cost
+        self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, self._on_command, COMMAND_QOS,
+                                                raw=True)
+        self._js_codec = JointStateCodec(self.names, JOINT_STATES)
+        self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
+        self._cmd_codec = CommandCodec(self.n)
+        self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
+
+        self._steady = steady_clock()
+        self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
+        self.state = "waiting"  # waiting -> running -> finished | failed
+        self.k = 0  # index of the sample published last (or to publish next, before the start)
+        self.u = np.zeros(self.n)  # the held command
+        self.published = 0
+        self.commands = 0
+        self.unexpected = 0
+        # lockstep
+        self._awaiting = False
+        self._await_since = 0
+        self.stalls = 0
+        self._stalled = False
+        # realtime
+        self._tick_timer = None
+        self._epoch_steady = 0
+        self._last_cmd: int | None = None
+        self._published_at = 0
+        self._timed_out = False
+        self.on_time = 0
+        self.late = 0
+        self.missed_ticks = 0
+        self.startup_periods = 0
+        self.timeouts = 0
+        self.null_periods = 0
+        self.lateness = Histogram()
+        self.round_trip = Histogram()
+
+        self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
+        self.create_timer(0.1, self._watchdog, clock=self._steady)
+        self.create_timer(own["diagnostics_period"], self.publish_diagnostics, clock=self._steady)
+        self.get_logger().info(
+            f"{self.mode} plant, {self.n} joints at {values['control_rate_hz']} Hz"
+            + (f", {self.max_steps} steps" if self.max_steps else "") + "; waiting for subscribers "
+            f"(joint_states {self.start_counts[0]}, actuator_pressures {self.start_counts[1]}, "
+            f"valve_command publishers {self.start_counts[2]})")
+
+    # -- start -------------------------------------------------------------------------------
+    def ready(self) -> bool:
+        """True once the ``start.*`` subscribers and publishers have matched."""
+        js, ap, cmd, clock = self.start_counts
+        return (self.js_pub.get_subscription_count() >= js and self.ap_pub.get_subscription_count() >= ap
+                and self.cmd_sub.get_publisher_count() >= cmd
+                and (self.clock_pub is None or self.clock_pub.get_subscription_count() >= clock))
+
+    def _try_start(self) -> None:
+        if self.state != "waiting" or not self.ready():
+            return
+        self._start_timer.cancel()
+        self.destroy_timer(self._start_timer)
+        self.state = "running"
+        self.get_logger().info("subscribers matched: running")
+        if self.mode == "lockstep":
+            self._publish_sample(self.grid.stamp_ns(0))
+            self._await()
+        else:
+            self.grid = self.grid.with_origin(self._system.now().nanoseconds)
+            self._epoch_steady = self._steady.now().nanoseconds
+            self._tick_timer = self.create_timer(self.grid.dt, self._tick, clock=self._steady)
+            self._tick()
+
+    # -- samples -----------------------------------------------------------------------------
+    def _publish_sample(self, stamp_ns: int) -> None:
+        self.published += 1
+        m = measure(self.plant)
+        self.js_pub.publish(self._js_codec.encode(stamp_ns, m.position, m.velocity, m.effort))
+        x3 = self._A1 * m.pressure_1 - self._A2 * m.pressure_2
+        self.ap_pub.publish(self._ap_codec.encode(stamp_ns, m.pressure_1, m.pressure_2, x3))
+        if self.clock_pub is not None:
+            self.clock_pub.publish(encode_clock(stamp_ns))
+
+    def _step(self, u: np.ndarray) -> bool:
+        """One period with ``u`` held; False (and the node failed) if the state is no longer finite."""
+        self.plant.step(u)
+        if not np.all(np.isfinite(self.plant.x)):
+            self.state = "failed"
+            self.fail(f"the simulation diverged at t = {self.plant.t:.4f} s (non-finite state)")
+            return False
+        return True
+
+    def _advance(self) -> bool:
+        """Step one period with the held command; False when the run is over (finished or failed).
+
+        In realtime the physics holds still until the first valve command arrives (the machine rests
+        with its valves closed while the controller starts); the sample grid goes on meanwhile.
+        """
+        if (self.mode == "lockstep" or self.commands) and not self._step(self.u):
+            return False
+        self.k += 1
+        if self.max_steps is not None and self.k >= self.max_steps:
+            self._finish()
+            return False
+        return True
+
+    def _finish(self) -> None:
+        self.state = "finished"
+        self._awaiting = False
+        if self._tick_timer is not None:
+            self._tick_timer.cancel()
+        self.get_logger().info(f"finished: {self.published} samples, last t = {self.grid.time(self.k - 1):.4f} s")
+        self.publish_diagnostics()
+
+    # -- lockstep ----------------------------------------------------------------------------
+    def _await(self) -> None:
+        self._awaiting = True
+        self._await_since = self._steady.now().nanoseconds
+
+    def _on_command(self, msg: bytes) -> None:
+        try:
+            u = self._cmd_codec.decode(msg)
+        except MessageError as exc:
+            self.drops.drop(exc.reason, exc.message)
+            return
+        if self.mode == "lockstep":
+            if not self._awaiting:
+                self.unexpected += 1
+                self.drops.drop("unexpected", f"no sample awaits a command (state {self.state}); not applied")
+                return
+            self._awaiting = False
+            self.commands += 1
+            if self._stalled:
+                self._stalled = False
+                self.get_logger().info("valve command arrived: lockstep continues")
+            self.u = u
+            if self._advance():
+                self._publish_sample(self.grid.stamp_ns(self.k))
+                self._await()
+        else:
+            now = self._steady.now().nanoseconds
+            self.u = u
+            self.commands += 1
+            self._last_cmd = now
+            if self._timed_out:
+                self._timed_out = False
+                self.get_logger().info("valve commands are back")
+            if self._awaiting and self.state == "running":  # the first command since the sample went out
+                self._awaiting = False
+                self.on_time += 1
+                self.round_trip.add((now - self._published_at) * _US)
+
+    def _watchdog(self) -> None:
+        if self.mode != "lockstep" or not self._awaiting:
+            return
+        waited = self._steady.now().nanoseconds - self._await_since
+        if waited > self.warn_after_ns and not self._stalled:
+            self._stalled = True
+            self.stalls += 1
+            self.get_logger().warning(f"lockstep: no valve command for sample {self.k} "
+                                      f"(t = {self.grid.time(self.k):.4f} s) after {waited * 1e-9:.1f} s; waiting")
+            self.publish_diagnostics()
+
+    # -- realtime ----------------------------------------------------------------------------
+    def _tick(self) -> None:
+        """Publish the current sample, then step one period holding the latest command."""
+        if self.state != "running":
+            return
+        now = self._steady.now().nanoseconds
+        if self.published:
+            if self._awaiting:  # no command came during the last period
+                if self.commands:
+                    self.late += 1
+                else:
+                    self.startup_periods += 1  # the controller has not answered yet
+            due = (now - self._epoch_steady) // self.grid.dt_ns
+            while self.k < due:  # the executor skipped ticks: the physics does not wait
+                self.missed_ticks += 1
+                self._check_timeout(now)
+                if not self._advance():
+                    return
+        self.lateness.add((now - (self._epoch_steady + self.k * self.grid.dt_ns)) * _US)
+        self._publish_sample(self.grid.stamp_ns(self.k))
+        self._published_at = now
+        self._awaiting = True
+        self._check_timeout(now)
+        self._advance()
+
+    def _check_timeout(self, now: int) -> None:
+        """Valves to null when the last command is older than the timeout."""
+        if self._last_cmd is None or now - self._last_cmd <= self.timeout_ns:
+            return
+        if not self._timed_out:
+            self._timed_out = True
+            self.timeouts += 1
+            self.get_logger().warning(f"no valve command for {(now - self._last_cmd) * 1e-6:.1f} ms "
+                                      f"(timeout {self.timeout_ns * 1e-6:.1f} ms): valves to null")
+        self.u = np.zeros(self.n)
+        self.null_periods += 1
+
+    # -- health ------------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """Counters and timing of the run so far (the values of the ``/diagnostics`` status)."""
+        values: dict[str, Any] = {
+            "mode": self.mode, "state": self.state, "samples": self.published,
+            "sim_time": self.grid.time(max(self.published - 1, 0)),
+            "commands": self.commands, "dropped_commands": self.drops.total,
+            "dropped_by_reason": self.drops.counts, "unexpected_commands": self.unexpected,
+            "command_publishers": self.cmd_sub.get_publisher_count(),
+        }
+        if self.mode == "lockstep":
+            values["stalls"] = self.stalls
+        else:
+            periods = self.on_time + self.late
+            values.update({
+                "periods": periods, "on_time": self.on_time, "late": self.late,
+                "on_time_share": self.on_time / periods if periods else float("nan"),
+                "startup_periods": self.startup_periods, "missed_ticks": self.missed_ticks,
+                "timeouts": self.timeouts, "null_periods": self.null_periods,
+                **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
+            })
+        return values
+
+    def publish_diagnostics(self) -> None:
+        if self.failure is not None:
+            level, message = ERROR, self.failure
+        elif self._stalled:
+            level, message = WARN, f"lockstep stalled: waiting for the valve command of sample {self.k}"
+        elif self._timed_out:
+            level, message = WARN, "valve command timeout: valves at null"
+        elif self.state == "waiting":
+            level, message = OK, "waiting for subscribers"
+        else:
+            level, message = OK, self.state
+        self.diag_pub.publish(diagnostics(self, level, message, self.stats()))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run hydro_plant plant_node --ros-args --params-file config/wrist_3dof.yaml``."""
+    return run_node(PlantNode, args, NODE_NAME)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

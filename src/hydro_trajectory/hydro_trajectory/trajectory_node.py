@@ -1,0 +1,175 @@
+"""``trajectory_node``: publishes the reference ahead of time, off the control loop's critical path.
+
+Every sample time ``t_k`` of the run gets one ``reference`` message (``JointTrajectory``, one point:
+position, velocity, acceleration, and the jerk in ``effort``), stamped with the stamp of the
+``joint_states`` sample it is for. The node publishes the points whose stamp is at most
+``horizon`` seconds ahead of its clock, topping up from a wall-clock timer every
+``publish_period``; the controller buffers them by stamp, so a control step never waits for it.
+``reference`` is reliable and transient-local with a deep history, so a late subscriber gets the
+points already published.
+
+- With ``use_sim_time`` (lockstep) the grid starts at 0: point ``k`` is stamped ``k * dt`` and
+  sampled at ``t = k * dt`` (the float ``hydro-sim`` uses), ahead of the ``/clock`` the plant
+  publishes. The first points go out once ``start.reference_subscribers`` have matched.
+- With wall time (realtime) the grid starts at the stamp of the first ``joint_states`` sample
+  received (the plant publishes its first sample once this node's subscription has matched), and
+  ``t = 0`` there.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from hydro_common.errors import ConfigError, MessageError
+from hydro_common.params import PER_JOINT, ParamSpec, parse_params
+from hydro_common.ros_cdr import JointStateCodec, ReferenceCodec
+from hydro_common.ros_msgs import DIAGNOSTICS, JOINT_STATES, REFERENCE, SampleGrid
+from hydro_common.ros_node import (
+    DIAGNOSTICS_QOS,
+    OK,
+    REFERENCE_DEPTH,
+    REFERENCE_QOS,
+    DropCounter,
+    HydroNode,
+    diagnostics,
+    freeze_heap,
+    qos,
+    run_node,
+    steady_clock,
+)
+from hydro_common.ros_params import declare_and_read
+from hydro_trajectory.trajectories import REFERENCE_SPECS, trajectory_from_params
+
+NODE_NAME = "trajectory"
+#: Wall time: a first joint_states stamp farther than this from the node's clock is not taken as the origin.
+MAX_CLOCK_GAP_S = 60.0
+
+#: The shared parameters the trajectory reads: the same specs as ``hydro_plant.plant.COMMON_SPECS``
+#: (not imported: this package does not depend on the plant; a test checks they agree).
+SHARED_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("joint_names", str, "joint names, in URDF order", length=PER_JOINT),
+    ParamSpec("control_rate_hz", float, "control rate: one plant step and one controller update per period",
+              "Hz", low=0.0, low_open=True, high=100000.0),
+)
+
+TRAJECTORY_NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("horizon", float, "how far ahead of the clock reference points are published", "s",
+              low=0.0, low_open=True, default=0.2),
+    ParamSpec("publish_period", float, "period of the wall-clock timer that tops the horizon up", "s",
+              low=0.0, low_open=True, default=0.01),
+    ParamSpec("start.reference_subscribers", int, "matched reference subscriptions awaited before the first "
+              "point", low=0, default=1),
+    ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
+              low=0.0, low_open=True, default=1.0),
+)
+
+
+class TrajectoryNode(HydroNode):
+    """The reference generator in a node; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        specs = SHARED_SPECS + REFERENCE_SPECS + TRAJECTORY_NODE_SPECS
+        # not strict: the /** section also holds the model parameters the other nodes read
+        values = declare_and_read(self, specs, NODE_NAME, strict=False)
+        names = values.get("joint_names")
+        n = len(names) if isinstance(names, list) else None
+        p = parse_params(specs, values, n, NODE_NAME)
+        if not n:
+            raise ConfigError(f"{NODE_NAME}.joint_names", "expected a non-empty list of joint names")
+        self.names: list[str] = list(p["joint_names"])
+        self.trajectory = trajectory_from_params(values, len(self.names))
+        self.grid = SampleGrid(p["control_rate_hz"])
+        self.horizon_ns = int(p["horizon"] * 1e9)
+        ahead = self.horizon_ns // self.grid.dt_ns
+        if ahead > REFERENCE_DEPTH // 2:
+            raise ConfigError(f"{NODE_NAME}.horizon", f"{p['horizon']} s is {ahead} points ahead; at most "
+                              f"{REFERENCE_DEPTH // 2} fit the reference QoS history ({REFERENCE_DEPTH})")
+        self.trajectory.sample(0.0)  # compiles the trajectory before the first point
+        self.start_subscribers: int = p["start.reference_subscribers"]
+        self.max_points = REFERENCE_DEPTH // 2  # per top-up
+        self.sim_time: bool = self.get_parameter("use_sim_time").value
+
+        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        self.ref_pub = self.create_publisher(JointTrajectory, REFERENCE, REFERENCE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.drops = DropCounter(self.get_logger().warning, JOINT_STATES)
+        self._codec = ReferenceCodec(self.names)  # points go out as CDR bytes (hydro_common.ros_cdr)
+        self._js_codec = JointStateCodec(self.names)
+        self.next_k = 0
+        self.origin_known = self.sim_time
+        self._js_sub = None
+        if not self.sim_time:
+            # deep: the first sample must still be there when this node first spins
+            self._js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_first_sample,
+                                                    qos(REFERENCE_DEPTH), raw=True)
+        steady = steady_clock()
+        self.create_timer(p["publish_period"], self.top_up, clock=steady)
+        self.create_timer(p["diagnostics_period"], self.publish_diagnostics, clock=steady)
+        self.get_logger().info(f"{self.trajectory.__class__.__name__} reference, {p['horizon']} s ahead, "
+                               + ("sim time from 0" if self.sim_time else "wall time from the first joint_states"))
+
+    def _on_first_sample(self, msg: bytes) -> None:
+        if self.origin_known:
+            return
+        try:
+            stamp, _, _, _ = self._js_codec.decode(msg)
+        except MessageError as exc:
+            self.drops.drop(exc.reason, exc.message)
+            return
+        gap = abs(stamp - self.get_clock().now().nanoseconds) * 1e-9
+        if gap > MAX_CLOCK_GAP_S:
+            self.drops.drop("clock", f"joint_states stamp {stamp * 1e-9:.3f} s is {gap:.0f} s from this node's wall "
+                            "clock: a lockstep plant (sim time) needs use_sim_time:=true here")
+            return
+        self.grid = self.grid.with_origin(stamp)
+        self.origin_known = True
+        if self._js_sub is not None:
+            self.destroy_subscription(self._js_sub)
+            self._js_sub = None
+        self.top_up()
+
+    def top_up(self) -> None:
+        """Publish every point whose stamp is at most ``horizon`` ahead of the node's clock."""
+        if not self.origin_known:
+            return
+        if self.next_k == 0 and self.ref_pub.get_subscription_count() < self.start_subscribers:
+            return
+        end = max(self.get_clock().now().nanoseconds, self.grid.origin_ns) + self.horizon_ns
+        for _ in range(self.max_points):  # bounded: a clock jump must not turn into a publishing loop
+            if self.grid.stamp_ns(self.next_k) > end:
+                break
+            self.publish_point(self.next_k)
+            self.next_k += 1
+
+    def publish_point(self, k: int) -> None:
+        """Publish the reference for sample ``k``."""
+        s = self.trajectory.sample(self.grid.time(k))
+        self.ref_pub.publish(self._codec.encode(self.grid.stamp_ns(k), s.position, s.velocity, s.acceleration,
+                                                s.jerk))
+
+    def publish_diagnostics(self) -> None:
+        if not self.origin_known:
+            message = "waiting for the first joint_states sample"
+        elif self.next_k == 0:
+            message = "waiting for reference subscribers"
+        else:
+            message = "publishing"
+        values = {"points": self.next_k, "last_time": self.grid.time(max(self.next_k - 1, 0)),
+                  "horizon": self.horizon_ns * 1e-9, "sim_time": self.sim_time,
+                  "dropped_joint_states": self.drops.total}
+        self.diag_pub.publish(diagnostics(self, OK, message, values))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run hydro_trajectory trajectory_node --ros-args --params-file config/wrist_3dof.yaml``."""
+    return run_node(TrajectoryNode, args, NODE_NAME)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

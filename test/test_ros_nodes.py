@@ -1,0 +1,506 @@
+"""The ROS node layer in one process: lockstep integration, message codecs, bad input, parameters.
+
+Every test runs its nodes on a private ROS domain with one :class:`LeanExecutor`; the only
+processes started here are those of the bad-parameter test (a node must exit with a message).
+"""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, ParameterType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message, serialize_message
+from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, spin_until
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory
+
+from hydro_bringup.sim import simulate
+from hydro_common.errors import ConfigError, MessageError
+from hydro_common.params_file import node_params, read_params_file
+from hydro_common.ros_cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec, encode_clock
+from hydro_common.ros_executor import LeanExecutor
+from hydro_common.ros_msgs import (
+    SampleGrid,
+    command_msg,
+    from_array,
+    joint_state,
+    ns_to_stamp,
+    read_signals,
+    reference_msg,
+    signals_msg,
+    stamp_to_ns,
+)
+from hydro_common.ros_node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, DropCounter, Histogram, qos
+from hydro_common.signals import Measurement
+from hydro_controller.controller_node import ControllerNode
+from hydro_controller.factory import make_controller
+from hydro_plant.plant import COMMON_SPECS, HydraulicManipulatorPlant, measure
+from hydro_plant.plant_node import PlantNode
+from hydro_trajectory.trajectories import trajectory_from_params
+from hydro_trajectory.trajectory_node import SHARED_SPECS, TrajectoryNode
+
+NAMES = ["joint1", "joint2", "joint3"]
+DT_NS = 1_000_000
+
+
+def params(**values: Any) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+class Probe:
+    """A test node: records joint_states and reference by stamp, valve commands in order."""
+
+    def __init__(self, context: Any, executor: LeanExecutor) -> None:
+        self.node = Node("probe", context=context)
+        executor.add_node(self.node)
+        self.states: dict[int, tuple[np.ndarray, ...]] = {}
+        self.refs: dict[int, tuple[np.ndarray, ...]] = {}
+        self.commands: list[np.ndarray] = []
+        self.pressures: dict[int, tuple[np.ndarray, ...]] = {}
+        js, ref = JointStateCodec(NAMES), ReferenceCodec(NAMES)
+        ap = JointStateCodec(NAMES, "actuator_pressures")
+        cmd = CommandCodec(len(NAMES))
+
+        def on_state(data: bytes) -> None:
+            stamp, *arrays = js.decode(data)
+            self.states[stamp] = tuple(arrays)
+
+        def on_pressures(data: bytes) -> None:
+            stamp, *arrays = ap.decode(data)
+            self.pressures[stamp] = tuple(arrays)
+
+        def on_ref(data: bytes) -> None:
+            stamp, *arrays = ref.decode(data)
+            self.refs[stamp] = tuple(arrays)
+
+        self.node.create_subscription(JointState, "joint_states", on_state, qos(5000), raw=True)
+        self.node.create_subscription(JointState, "actuator_pressures", on_pressures, qos(5000), raw=True)
+        self.node.create_subscription(JointTrajectory, "reference", on_ref, qos(5000, transient_local=True), raw=True)
+        self.node.create_subscription(Float64MultiArray, "valve_command", lambda d: self.commands.append(cmd.decode(d)),
+                                      qos(5000), raw=True)
+
+
+# -- the three nodes in one executor, lockstep -------------------------------------------------------
+DURATION = 2.5
+
+
+@pytest.fixture(scope="module")
+def lockstep_in_process() -> Iterator[dict[str, Any]]:
+    """Plant, trajectory and controller (C1) in one executor, lockstep, DURATION simulated seconds."""
+    steps = round(DURATION * 1000)
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        probe = Probe(ctx, executor)
+        nodes = [
+            PlantNode(context=ctx, parameter_overrides=params(
+                mode="lockstep", duration=DURATION, **{"start.joint_states_subscribers": 2,
+                                                       "start.actuator_pressures_subscribers": 2})),
+            TrajectoryNode(context=ctx, parameter_overrides=params(
+                use_sim_time=True, **{"start.reference_subscribers": 2})),
+            ControllerNode(context=ctx, parameter_overrides=params(use_sim_time=True, controller_type="mrbfnn_rise")),
+        ]
+        for node in nodes:
+            executor.add_node(node)
+        try:
+            spin_until(executor, lambda: len(probe.states) >= steps and all(
+                k * DT_NS in probe.refs for k in range(steps)), 120.0, f"{steps} lockstep samples")
+            plant = nodes[0]
+            spin_until(executor, lambda: plant.state == "finished", 10.0, "the plant to finish")
+            yield {"probe": probe, "plant": plant, "controller": nodes[2], "steps": steps}
+        finally:
+            executor.shutdown()
+            for node in [*nodes, probe.node]:
+                node.destroy_node()
+
+
+def test_in_process_lockstep_equals_hydro_sim_and_tracks(lockstep_in_process: dict[str, Any]) -> None:
+    probe, steps = lockstep_in_process["probe"], lockstep_in_process["steps"]
+    stamps = [k * DT_NS for k in range(steps)]
+    assert sorted(probe.states) == stamps  # one sample per period, none twice, none missing
+    assert len(probe.commands) == steps  # exactly one command per sample
+    position = np.array([probe.states[s][0] for s in stamps])
+    reference = np.array([probe.refs[s][0] for s in stamps])
+    sim = simulate(CONFIG, "mrbfnn_rise", DURATION)
+    assert np.array_equal(position, sim.series["position"])
+    assert np.array_equal(np.array([probe.states[s][1] for s in stamps]), sim.series["velocity"])
+    assert np.array_equal(np.array([probe.states[s][2] for s in stamps]), sim.series["effort"])
+    assert np.array_equal(np.array([probe.pressures[s][0] for s in stamps]), sim.series["pressure_1"])
+    assert np.array_equal(reference, sim.series["reference"])
+    assert np.array_equal(np.array(probe.commands), sim.series["command"])
+    err = np.abs(position - reference)
+    assert np.all(err.max(axis=0) < 2e-3), err.max(axis=0)  # C1 start-up: measured 0.03-0.3 mrad
+    assert np.all(np.sqrt(np.mean(err**2, axis=0)) < 1e-3)
+
+
+def test_in_process_diagnostics(lockstep_in_process: dict[str, Any]) -> None:
+    plant, controller = lockstep_in_process["plant"], lockstep_in_process["controller"]
+    stats = plant.stats()
+    assert stats["state"] == "finished" and stats["samples"] == lockstep_in_process["steps"]
+    assert stats["dropped_commands"] == 0 and stats["unexpected_commands"] == 0 and stats["stalls"] == 0
+    c = controller.stats()
+    assert c["updates"] == lockstep_in_process["steps"] and c["controller_type"] == "mrbfnn_rise"
+    assert all(c[f"dropped_{t}"] == 0 for t in ("joint_states", "actuator_pressures", "reference"))
+
+
+# -- codecs against rclpy's serialization -----------------------------------------------------------
+@pytest.mark.parametrize("names", [NAMES, ["a"], ["abcd", "e", "fgh", "ijklm", "x"]])
+def test_codecs_write_and_read_the_standard_messages(names: list[str]) -> None:
+    rng = np.random.default_rng(len(names))
+    n = len(names)
+    x, y, z, w = (rng.normal(size=n) * 10.0 ** rng.integers(-300, 300, size=n) for _ in range(4))
+    js = JointStateCodec(names)
+    m = deserialize_message(js.encode(12_345_678_901, x, y, z), JointState)
+    assert list(m.name) == names and (m.header.stamp.sec, m.header.stamp.nanosec) == (12, 345_678_901)
+    assert np.array_equal(m.position, x) and np.array_equal(m.velocity, y) and np.array_equal(m.effort, z)
+    for frame in ("", "base_link"):  # bytes from rclpy (padding not zeroed) take the generic reader
+        msg = joint_state(names, 987_654_321, x, y, z)
+        msg.header.frame_id = frame
+        stamp, *arrays = js.decode(serialize_message(msg))
+        assert stamp == 987_654_321 and all(np.array_equal(a, b) for a, b in zip(arrays, (x, y, z), strict=True))
+    ref = ReferenceCodec(names)
+    m = deserialize_message(ref.encode(42, x, y, z, w), JointTrajectory)
+    p = m.points[0]
+    assert list(m.joint_names) == names and len(m.points) == 1 and p.time_from_start.sec == 0
+    assert all(np.array_equal(a, b) for a, b in zip((p.positions, p.velocities, p.accelerations, p.effort),
+                                                    (x, y, z, w), strict=True))
+    stamp, *arrays = ref.decode(serialize_message(reference_msg(names, 42, x, y, z, w)))
+    assert stamp == 42 and all(np.array_equal(a, b) for a, b in zip(arrays, (x, y, z, w), strict=True))
+    cmd = CommandCodec(n)
+    m = deserialize_message(cmd.encode(x), Float64MultiArray)
+    assert np.array_equal(m.data, x) and [(d.label, d.size, d.stride) for d in m.layout.dim] == [("joints", n, n)]
+    assert np.array_equal(cmd.decode(serialize_message(command_msg(x))), x)
+    assert np.array_equal(cmd.decode(serialize_message(Float64MultiArray(data=list(x)))), x)  # data only
+    sig = SignalsCodec(["z1", "z2", "compute_time"], n)
+    rows = np.vstack([x, y, np.full(n, 1e-4)])
+    decoded = read_signals(deserialize_message(sig.encode(rows), Float64MultiArray))
+    assert list(decoded) == ["z1", "z2", "compute_time"] and np.array_equal(decoded["z2"], y)
+    expected = signals_msg({"z1": x, "z2": y}, n, 1e-4)
+    assert deserialize_message(sig.encode(rows), Float64MultiArray) == expected
+    clock = deserialize_message(encode_clock(5_000_000_007), Clock)
+    assert (clock.clock.sec, clock.clock.nanosec) == (5, 7)
+
+
+def test_codecs_reject_what_breaks_the_contract() -> None:
+    js, ref, cmd = JointStateCodec(NAMES), ReferenceCodec(NAMES), CommandCodec(3)
+    x = np.array([0.1, 0.2, 0.3])
+    cases = [
+        (js, serialize_message(joint_state(["joint1", "joint2", "jointX"], 0, x, x, x)), "names"),
+        (js, serialize_message(joint_state(NAMES, 0, x[:2], x, x)), "length"),
+        (js, js.encode(0, x, np.array([0.0, np.nan, 0.0]), x), "non_finite"),
+        (js, js.encode(0, x, x, np.array([0.0, 0.0, np.inf])), "non_finite"),
+        (js, b"\x00\x01\x00\x00\x01", "encoding"),
+        (js, b"garbage!", "encoding"),
+        (ref, serialize_message(JointTrajectory(joint_names=NAMES)), "points"),
+        (ref, ref.encode(0, x, x, x, np.array([np.nan, 0.0, 0.0])), "non_finite"),
+        (cmd, cmd.encode(np.array([0.1, -np.inf, 0.0])), "non_finite"),
+        (cmd, serialize_message(Float64MultiArray(data=[0.1, 0.2])), "length"),
+        (cmd, serialize_message(command_msg(np.zeros(4))), "layout"),
+    ]
+    wrong_label = command_msg(x)
+    wrong_label.layout.dim = [MultiArrayDimension(label="valves", size=3, stride=3)]
+    cases.append((cmd, serialize_message(wrong_label), "layout"))
+    for codec, data, reason in cases:
+        with pytest.raises(MessageError) as info:
+            codec.decode(data)
+        assert info.value.reason == reason, (reason, info.value)
+
+
+def test_sample_grid_is_exact_and_rejects_off_grid_stamps() -> None:
+    grid = SampleGrid(1000.0)
+    assert grid.dt_ns == DT_NS and grid.stamp_ns(123_456) == 123_456_000_000
+    assert grid.index(123_456_000_000) == 123_456 and grid.time(123_456) == 123_456 * (1.0 / 1000.0)
+    with pytest.raises(MessageError, match="not on the sample grid"):
+        grid.index(1_500_000)
+    assert SampleGrid(1000.0, origin_ns=77).index(77 + 5 * DT_NS) == 5
+
+
+def test_drop_counter_throttles_and_counts() -> None:
+    warnings: list[str] = []
+    now = [0.0]
+    counter = DropCounter(warnings.append, "joint_states", period=2.0, clock=lambda: now[0])
+    for _ in range(5):
+        counter.drop("names", "wrong")
+    now[0] = 2.5
+    counter.drop("non_finite", "nan")
+    assert counter.counts == {"names": 5, "non_finite": 1} and counter.total == 6
+    assert len(warnings) == 2 and "+4 more" in warnings[1]
+
+
+def test_histogram_percentiles() -> None:
+    h = Histogram(resolution_us=10.0, bins=100)
+    for v in range(1, 1001):
+        h.add(float(v))  # 1 .. 1000 us
+    assert h.count == 1000 and h.max == 1000.0
+    assert 490.0 <= h.percentile(50.0) <= 510.0 and 980.0 <= h.percentile(99.0) <= 1000.0
+    assert h.share_below(500.0) == pytest.approx(0.499, abs=0.002)
+
+
+def test_trajectory_specs_agree_with_the_plant() -> None:
+    common = {s.name: s for s in COMMON_SPECS}
+    for spec in SHARED_SPECS:
+        assert spec == common[spec.name]
+
+
+# -- one node at a time, fed by the test ---------------------------------------------------------------
+@pytest.fixture
+def ros() -> Iterator[tuple[Any, LeanExecutor, Any]]:
+    """A context on a private domain (the params file loaded), an executor, and a test node."""
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        tester = Node("tester", context=ctx)
+        executor.add_node(tester)
+        try:
+            yield ctx, executor, tester
+        finally:
+            executor.shutdown()
+            for node in [*executor.get_nodes(), tester]:
+                node.destroy_node()
+
+
+def _sample(k: int = 0) -> tuple[Any, Any, Any]:
+    """Messages for sample k of the paper scenario: joint_states, actuator_pressures, reference."""
+    sections = read_params_file(CONFIG)
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    m = measure(plant)
+    x3 = plant.hydraulics.A1 * m.pressure_1 - plant.hydraulics.A2 * m.pressure_2
+    r = trajectory_from_params(node_params(sections, "trajectory"), 3).sample(k * 1e-3)
+    stamp = k * DT_NS
+    return (joint_state(NAMES, stamp, m.position, m.velocity, m.effort),
+            joint_state(NAMES, stamp, m.pressure_1, m.pressure_2, x3),
+            reference_msg(NAMES, stamp, r.position, r.velocity, r.acceleration, r.jerk))
+
+
+def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    ctx, executor, tester = ros
+    controller = ControllerNode(context=ctx, parameter_overrides=params(use_sim_time=True))
+    executor.add_node(controller)
+    js_pub = tester.create_publisher(JointState, "joint_states", STATE_QOS)
+    ap_pub = tester.create_publisher(JointState, "actuator_pressures", STATE_QOS)
+    ref_pub = tester.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+    commands: list[np.ndarray] = []
+    tester.create_subscription(Float64MultiArray, "valve_command", lambda m: commands.append(np.array(m.data)),
+                               COMMAND_QOS)
+    spin_until(executor, lambda: all(s.get_publisher_count() for s in (controller.js_sub, controller.ap_sub,
+               controller.ref_sub)) and controller.cmd_pub.get_subscription_count(), 10.0, "matching")
+    js, ap, ref = _sample(0)
+
+    def bad_state(**change: Any) -> JointState:
+        msg = deserialize_message(serialize_message(js), JointState)
+        for key, value in change.items():
+            setattr(msg, key, value)
+        return msg
+
+    nan = [0.0, float("nan"), 0.0]
+    js_pub.publish(bad_state(name=["joint1", "joint2", "jointX"]))
+    js_pub.publish(bad_state(position=[0.0, 0.0]))
+    js_pub.publish(bad_state(velocity=nan))
+    off_grid = bad_state()
+    off_grid.header.stamp.nanosec = 500_000  # half a period
+    js_pub.publish(off_grid)
+    ap_bad = deserialize_message(serialize_message(ap), JointState)
+    ap_bad.effort = [float("inf"), 0.0, 0.0]
+    ap_pub.publish(ap_bad)
+    ref_bad = deserialize_message(serialize_message(ref), JointTrajectory)
+    ref_bad.points = [ref_bad.points[0], ref_bad.points[0]]
+    ref_pub.publish(ref_bad)
+    ref_names = deserialize_message(serialize_message(ref), JointTrajectory)
+    ref_names.joint_names = ["a", "b", "c"]
+    ref_pub.publish(ref_names)
+    drops = controller.drops
+    spin_until(executor, lambda: drops["joint_states"].total == 4 and drops["actuator_pressures"].total == 1
+               and drops["reference"].total == 2, 10.0, "the malformed messages to be dropped")
+    assert drops["joint_states"].counts == {"names": 1, "length": 1, "non_finite": 1, "stamp": 1}
+    assert drops["actuator_pressures"].counts == {"non_finite": 1}
+    assert drops["reference"].counts == {"points": 1, "names": 1}
+    js_pub.publish(js)
+    ref_pub.publish(ref)  # state and reference, but no pressures yet: an incomplete set
+    executor.spin_until(lambda: False, timeout_sec=0.3)
+    assert commands == [] and controller.updates == 0
+
+    ap_pub.publish(ap)
+    spin_until(executor, lambda: len(commands) == 1, 10.0, "the command for the complete set")
+    sections = read_params_file(CONFIG)
+    expected = make_controller(node_params(sections, "controller"))
+    meas_ref = trajectory_from_params(node_params(sections, "trajectory"), 3).sample(0.0)
+    u = expected.update(0.0, Measurement(from_array(js.position), from_array(js.velocity), from_array(js.effort),
+                                         from_array(ap.position), from_array(ap.velocity)), meas_ref)
+    assert np.array_equal(commands[0], u)  # the values crossed ROS unchanged, both ways
+    js_pub.publish(js)  # the same sample again: stale, not answered twice
+    spin_until(executor, lambda: drops["joint_states"].counts.get("stale") == 1, 10.0, "the stale sample")
+    executor.spin_until(lambda: False, timeout_sec=0.2)
+    assert len(commands) == 1 and controller.updates == 1
+
+
+def test_plant_drops_bad_commands_and_steps_on_a_good_one(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="lockstep", **{"start.actuator_pressures_subscribers": 0}))
+    executor.add_node(plant)
+    states: list[JointState] = []
+    tester.create_subscription(JointState, "joint_states", states.append, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: len(states) == 1, 10.0, "sample 0")
+    wrong = command_msg(np.zeros(3))
+    wrong.layout.dim[0].label = "valves"
+    offset = command_msg(np.zeros(3))
+    offset.layout.data_offset = 1
+    for msg in (Float64MultiArray(data=[0.1, 0.2]), Float64MultiArray(data=[0.1, float("nan"), 0.0]),
+                wrong, offset, command_msg(np.array([0.0, float("inf"), 0.0]))):
+        cmd_pub.publish(msg)
+    spin_until(executor, lambda: plant.drops.total == 5, 10.0, "the bad commands to be dropped")
+    assert plant.drops.counts == {"length": 1, "non_finite": 2, "layout": 2}
+    assert plant.k == 0 and len(states) == 1  # nothing applied, no step
+    u = np.array([0.2, -0.1, 0.05])
+    cmd_pub.publish(command_msg(u))
+    spin_until(executor, lambda: len(states) == 2, 10.0, "sample 1")
+    reference = HydraulicManipulatorPlant(node_params(read_params_file(CONFIG), "plant"))
+    reference.step(u)
+    m = measure(reference)
+    assert (states[1].header.stamp.sec, states[1].header.stamp.nanosec) == (0, DT_NS)
+    assert np.array_equal(states[1].position, m.position) and np.array_equal(states[1].effort, m.effort)
+
+
+def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="realtime", command_timeout_periods=5, **{"start.actuator_pressures_subscribers": 0}))
+    executor.add_node(plant)
+    diags: list[Any] = []
+    tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
+    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
+    assert np.array_equal(plant.u, [0.3, 0.3, 0.3])
+    spin_until(executor, lambda: plant.timeouts == 1, 5.0, "the command timeout")
+    assert np.array_equal(plant.u, np.zeros(3)) and plant.null_periods >= 1
+    plant.publish_diagnostics()
+    spin_until(executor, lambda: any("timeout" in d.status[0].message for d in diags), 5.0, "a WARN status")
+    warn = next(d.status[0] for d in diags if "timeout" in d.status[0].message)
+    assert warn.level == warn.WARN and dict((kv.key, kv.value) for kv in warn.values)["timeouts"] == "1"
+    cmd_pub.publish(command_msg(np.array([0.1, 0.1, 0.1])))
+    spin_until(executor, lambda: plant.commands == 2, 5.0, "the command after the timeout")
+    assert not plant._timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
+
+
+def test_trajectory_publishes_ahead_by_sim_time(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    ctx, executor, tester = ros
+    node = TrajectoryNode(context=ctx, parameter_overrides=params(use_sim_time=True, horizon=0.1))
+    executor.add_node(node)
+    refs: dict[int, JointTrajectory] = {}
+    tester.create_subscription(JointTrajectory, "reference", lambda m: refs.__setitem__(stamp_to_ns(m.header.stamp), m),
+                               REFERENCE_QOS)
+    spin_until(executor, lambda: len(refs) == 101, 10.0, "the first 0.1 s of points")
+    executor.spin_until(lambda: False, timeout_sec=0.1)
+    assert sorted(refs) == [k * DT_NS for k in range(101)]  # nothing beyond the horizon
+    clock = tester.create_publisher(Clock, "/clock", 10)
+    spin_until(executor, lambda: clock.get_subscription_count() >= 1, 10.0, "the time source to subscribe")
+    clock.publish(Clock(clock=ns_to_stamp(50 * DT_NS)))
+    spin_until(executor, lambda: len(refs) == 151, 10.0, "points up to /clock + horizon")
+    traj = trajectory_from_params(node_params(read_params_file(CONFIG), "trajectory"), 3)
+    for k in (0, 1, 77, 150):
+        p, s = refs[k * DT_NS].points[0], traj.sample(k * (1.0 / 1000.0))
+        assert np.array_equal(p.positions, s.position) and np.array_equal(p.velocities, s.velocity)
+        assert np.array_equal(p.accelerations, s.acceleration) and np.array_equal(p.effort, s.jerk)
+        assert p.time_from_start.sec == 0 and p.time_from_start.nanosec == 0
+
+
+# -- parameters ------------------------------------------------------------------------------------------
+def test_parameters_are_declared_with_descriptors(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    ctx = ros[0]
+    plant = PlantNode(context=ctx)
+    controller = ControllerNode(context=ctx)
+    bulk = plant.describe_parameter("hydraulics.bulk_modulus")
+    assert bulk.type == ParameterType.PARAMETER_DOUBLE and bulk.read_only
+    assert "[Pa]" in bulk.description and bulk.floating_point_range == [
+        FloatingPointRange(from_value=0.0, to_value=float("inf"), step=0.0)]
+    sub = plant.describe_parameter("integration.substeps")
+    assert sub.type == ParameterType.PARAMETER_INTEGER and (sub.integer_range[0].from_value,
+                                                            sub.integer_range[0].to_value) == (1, 1000)
+    assert plant.describe_parameter("actuator.kind").type == ParameterType.PARAMETER_STRING_ARRAY
+    assert plant.get_parameter("hydraulics.bulk_modulus").value == 600.0e6  # the plant section of the file
+    assert controller.get_parameter("hydraulics.bulk_modulus").value == 700.0e6  # the controller's
+    k1 = controller.describe_parameter("gains.k1")
+    assert k1.type == ParameterType.PARAMETER_DOUBLE_ARRAY and not k1.read_only
+    kind = controller.describe_parameter("controller_type")
+    assert kind.read_only and "feedback_linearization" in kind.additional_constraints
+
+
+@pytest.mark.parametrize(("overrides", "named"), [
+    ({"hydraulics.bulk_modulus": -5.0}, "plant.hydraulics.bulk_modulus"),  # ROS range
+    ({"hydraulics.bulk_modulus": 0.0}, "plant.hydraulics.bulk_modulus"),  # open bound: the core's check
+    ({"friction.viscous": [1.0, -2.0, 3.0]}, "plant.friction.viscous[1]"),
+    ({"payload.mass": 10}, "plant.payload.mass"),  # an integer where a double is declared
+    ({"frction.viscous": [1.0, 1.0, 1.0]}, "plant.frction.viscous"),  # misspelt
+    ({"mode": "fast"}, "plant.mode"),
+])
+def test_a_bad_plant_parameter_stops_construction_naming_it(ros: tuple[Any, LeanExecutor, Any],
+                                                           overrides: dict[str, Any], named: str) -> None:
+    ctx, _, _ = ros
+    with pytest.raises(ConfigError) as info:
+        PlantNode(context=ctx, parameter_overrides=params(**overrides))
+    assert info.value.key == named, info.value
+
+
+def test_bad_parameters_stop_the_node_processes_with_a_message() -> None:
+    env = ros_env(ros_domain())
+    # node-qualified -p (a plain -p is a /** value: the file's node section would win over it)
+    cases = [
+        ("hydro_plant.plant_node", ["-p", "plant:hydraulics.bulk_modulus:=-5.0"], "plant.hydraulics.bulk_modulus"),
+        ("hydro_plant.plant_node", ["-p", "plant:payload.mass:=10"], "a double"),
+        ("hydro_controller.controller_node", ["-p", "controller:gains.k1:=[1.0, -2.0, 3.0]"],
+         "controller.gains.k1[1]"),
+        ("hydro_controller.controller_node", ["-p", "controller:controller_type:=mpc"], "controller.controller_type"),
+        ("hydro_trajectory.trajectory_node", ["-p", "trajectory:reference.frequency:=-1.0"],
+         "trajectory.reference.frequency"),
+    ]
+    procs = [subprocess.Popen([PYTHON, "-m", module, "--ros-args", "--params-file", str(CONFIG), *extra],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for module, extra, _ in cases]
+    try:
+        outputs = [p.communicate(timeout=60)[0] for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    for (module, _, named), p, out in zip(cases, procs, outputs, strict=True):
+        assert p.returncode == 2, (module, out)
+        assert "cannot start" in out and named in out, (module, out)
+
+
+def test_runtime_gain_changes_are_validated(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    ctx, executor, tester = ros
+    controller = ControllerNode(context=ctx)
+    executor.add_node(controller)
+    client = AsyncParameterClient(tester, "controller")
+    spin_until(executor, client.services_are_ready, 10.0, "the parameter services")
+
+    def set_params(**values: Any) -> Any:
+        future = client.set_parameters(params(**values))
+        spin_until(executor, future.done, 10.0, "set_parameters")
+        return future.result().results[0]
+
+    ok = set_params(**{"gains.k1": [50.0, 25.0, 20.0]})
+    assert ok.successful and np.array_equal(controller.controller.gain("k1"), [50.0, 25.0, 20.0])
+    assert list(controller.get_parameter("gains.k1").value) == [50.0, 25.0, 20.0]
+    for values, why in [({"gains.k1": [50.0, -1.0, 20.0]}, "gains.k1[1]: must be >= 0.0"),
+                        ({"gains.k2": [1.0, 2.0]}, "gains.k2: expected 3 entries"),
+                        ({"pid.kp": [1.0, 1.0, 1.0]}, "pid.kp: not a run-time gain"),
+                        ({"hydraulics.bulk_modulus": 1.0e9}, "read-only")]:
+        result = set_params(**values)
+        assert not result.successful and why in result.reason, (values, result.reason)
+    assert np.array_equal(controller.controller.gain("k1"), [50.0, 25.0, 20.0])  # nothing applied
+    assert controller.refused_gain_changes == 3 and controller.gain_changes == 1
+    assert list(controller.get_parameter("gains.k2").value) == node_params(read_params_file(CONFIG),
+                                                                           "controller")["gains.k2"]

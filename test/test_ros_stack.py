@@ -1,0 +1,171 @@
+"""``hydro-stack``: the three nodes as processes. Lockstep equals ``hydro-sim`` to the last bit, two
+lockstep runs give identical ``joint_states``, realtime holds the loop, a failing node fails the run.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from ros_helpers import CONFIG, PYTHON, ros_domain, ros_env, run
+
+from hydro_bringup import stack
+from hydro_bringup.sim import simulate
+from hydro_common.errors import StackError
+from hydro_common.params_file import node_params, read_params_file
+from hydro_controller.factory import make_controller
+from hydro_plant.plant import HydraulicManipulatorPlant, measure
+from hydro_trajectory.trajectories import trajectory_from_params
+
+DURATION = 2.0
+HYDRO_STACK = Path(sys.executable).parent / "hydro-stack"
+
+
+def hydro_stack(out: Path, *args: str, timeout: float = 180.0) -> Any:
+    """Run ``hydro-stack`` (the console script) on a private domain; returns the completed process."""
+    cmd = [str(HYDRO_STACK)] if HYDRO_STACK.exists() else [PYTHON, "-m", "hydro_bringup.stack"]
+    return run([*cmd, "--out", str(out), *args], ros_env(ros_domain()), timeout)
+
+
+@pytest.fixture(scope="module")
+def lockstep_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """C1 twice and C2 once through hydro-stack in lockstep."""
+    runs = {}
+    for name, controller in (("c1", "mrbfnn_rise"), ("c1_again", "mrbfnn_rise"), ("c2", "feedback_linearization")):
+        out = tmp_path_factory.mktemp(name)
+        proc = hydro_stack(out, "--config", str(CONFIG), "--controller", controller, "--mode", "lockstep",
+                           "--duration", str(DURATION), "--quiet")
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        runs[name] = out
+    return runs
+
+
+@pytest.mark.parametrize(("run_name", "controller"), [("c1", "mrbfnn_rise"), ("c2", "feedback_linearization")])
+def test_lockstep_equals_hydro_sim(lockstep_runs: dict[str, Path], run_name: str, controller: str) -> None:
+    out = lockstep_runs[run_name]
+    sim = simulate(CONFIG, controller, DURATION)
+    stack_metrics = json.loads((out / "metrics.json").read_text())
+    assert stack_metrics["controller"] == controller
+    # the same schema and the same numbers, to the last bit (text comparison: NaN == NaN)
+    assert json.dumps(stack_metrics, sort_keys=True) == json.dumps(sim.metrics(), sort_keys=True)
+    series = np.load(out / "timeseries.npz")
+    assert series["valid"].all() and np.array_equal(series["t"], sim.t)
+    for key in ("position", "velocity", "effort", "reference", "reference_velocity", "reference_acceleration"):
+        assert np.array_equal(series[key], sim.series[key]), key
+    info = json.loads((out / "run.json").read_text())
+    assert info["exit_codes"] == {"plant": 0, "trajectory": 0, "controller": 0}
+    assert info["duplicate_samples"] == 0 and info["malformed_messages"] == 0
+    assert info["diagnostics"]["controller"]["controller_type"] == controller
+    assert info["diagnostics"]["plant"]["state"] == "finished"
+
+
+def test_two_lockstep_runs_give_identical_joint_states(lockstep_runs: dict[str, Path]) -> None:
+    a, b = (np.load(lockstep_runs[name] / "timeseries.npz") for name in ("c1", "c1_again"))
+    for key in ("position", "velocity", "effort"):
+        assert a[key].tobytes() == b[key].tobytes(), key
+    c2 = np.load(lockstep_runs["c2"] / "timeseries.npz")
+    assert not np.array_equal(a["position"], c2["position"])  # and a different controller differs
+
+
+def one_period_delay_errors(duration: float) -> np.ndarray:
+    """Per-joint max |error| [rad] of the core loop with the command of sample k acting from step k + 1.
+
+    That is the realtime plant's zero-order hold when every command is on time; the control law is
+    the same, so this is what realtime tracking can be at best.
+    """
+    sections = read_params_file(CONFIG)
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    controller = make_controller(node_params(sections, "controller"), "mrbfnn_rise")
+    trajectory = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
+    held, worst = np.zeros(plant.n), np.zeros(plant.n)
+    for k in range(round(duration / plant.control_period)):
+        t = k * plant.control_period
+        m, r = measure(plant), trajectory.sample(t)
+        u = controller.update(t, m, r)
+        worst = np.maximum(worst, np.abs(m.position - r.position))
+        plant.step(held)
+        held = u
+    return worst
+
+
+def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
+    duration = 3.0
+    proc = hydro_stack(tmp_path, "--config", str(CONFIG), "--controller", "mrbfnn_rise", "--mode", "realtime",
+                       "--duration", str(duration), "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    info = json.loads((tmp_path / "run.json").read_text())
+    plant, controller = info["diagnostics"]["plant"], info["diagnostics"]["controller"]
+    steps = round(duration * 1000)
+    assert plant["mode"] == "realtime" and plant["state"] == "finished"
+    # a 1 kHz wall-clock grid, answered. Much looser bounds than the benchmark's targets: the test
+    # suite may share this machine's 2 cores with other work, and realtime is what suffers from it
+    # (ticks the plant could not keep are stepped but not published)
+    assert info["samples_received"] >= 0.5 * steps and int(plant["commands"]) >= 0.3 * steps, plant
+    assert float(plant["on_time_share"]) >= 0.3, plant
+    assert float(controller["latency_p50_us"]) < 10000.0, controller
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["samples"] == info["samples_valid"] >= 0.5 * steps
+    # the best realtime can do: 0.03, 7.7, 28 mrad (the law is sensitive to the 1 ms delay); late
+    # periods on a loaded machine add to it. A loop that does not close leaves 59 mrad on joint1.
+    best = one_period_delay_errors(duration)
+    for joint, bound in zip(metrics["joints"], best, strict=True):
+        assert joint["max_abs"] < 3.0 * bound + 10e-3, (joint, bound)
+
+
+def test_a_failing_node_fails_the_run_with_its_message(tmp_path: Path) -> None:
+    config = yaml.safe_load(CONFIG.read_text())
+    config["plant"]["ros__parameters"]["hydraulics"]["bulk_modulus"] = -1.0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(config))
+    proc = hydro_stack(tmp_path / "out", "--config", str(bad), "--mode", "lockstep", "--duration", "1.0", "--quiet",
+                       timeout=120.0)
+    assert proc.returncode != 0
+    assert "plant" in proc.stderr and "hydraulics.bulk_modulus" in proc.stderr, proc.stderr
+
+
+def test_node_parameters_are_qualified_and_the_barriers_sized(tmp_path: Path) -> None:
+    opts = stack.StackOptions(config=CONFIG, controller="pid", mode="realtime", duration=1.5)
+    launches = {launch.name: launch for launch in stack.plan(opts)}
+    assert list(launches) == ["plant", "trajectory", "controller"]
+    cmd = launches["controller"].command(CONFIG)
+    assert cmd[:3] == [sys.executable, "-m", "hydro_controller.controller_node"]
+    assert cmd[3:6] == ["--ros-args", "--params-file", str(CONFIG)]
+    assert "controller:controller_type:=\"pid\"" in cmd and "controller:use_sim_time:=false" in cmd
+    plant = launches["plant"].params
+    assert plant["start.joint_states_subscribers"] == 3  # controller, monitor, trajectory (realtime origin)
+    assert plant["duration"] == 1.5 and plant["mode"] == "realtime"
+
+
+def test_bag_adds_the_recorder_process(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    opts = stack.StackOptions(config=CONFIG, mode="lockstep", duration=1.0, bag=tmp_path / "bag")
+    monkeypatch.setattr(stack, "recorder_available", lambda: True)
+    launches = {launch.name: launch for launch in stack.plan(opts)}
+    recorder = launches["recorder"]
+    assert recorder.module == "hydro_bringup.recorder_node" and not recorder.params_file
+    cmd = recorder.command(CONFIG)
+    assert f"recorder:bag:={json.dumps(str(tmp_path / 'bag'))}" in cmd
+    assert any(arg.startswith("recorder:topics:=[") and "joint_states" in arg for arg in cmd)
+    assert launches["plant"].params["start.joint_states_subscribers"] == 3  # + the recorder
+    assert launches["plant"].params["start.clock_subscribers"] == 3
+    assert launches["trajectory"].params["start.reference_subscribers"] == 3
+    assert launches["controller"].params["start.command_subscribers"] == 2  # the plant, the recorder
+    monkeypatch.setattr(stack, "recorder_available", lambda: False)
+    with pytest.raises(StackError, match="--bag needs the recorder node"):
+        stack.plan(opts)
+
+
+@pytest.mark.skipif(not stack.recorder_available(), reason="hydro_bringup.recorder_node is not installed")
+def test_bag_records_every_message_of_a_lockstep_run(tmp_path: Path) -> None:
+    proc = hydro_stack(tmp_path / "out", "--config", str(CONFIG), "--mode", "lockstep", "--duration", "0.5",
+                       "--bag", str(tmp_path / "bag"), "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    for topic in ("/joint_states", "/actuator_pressures", "/valve_command", "/controller/signals", "/clock"):
+        assert counts[topic] == 500, counts  # the start barriers waited for the recorder: none missed
+    assert counts["/reference"] >= 500

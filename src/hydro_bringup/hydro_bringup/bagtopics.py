@@ -37,15 +37,3 @@ def contract_type(topic: str) -> str | None:
 def contract_latched(topic: str) -> bool:
     """Whether the contract's publishers of ``topic`` (relative or resolved) are transient-local."""
     return any(topic == name or topic.endswith("/" + name) for name in TRANSIENT_LOCAL_TOPICS)
-
-
-def split_namespace(topic: str, name: str) -> str | None:
-    """The namespace that resolves relative ``name`` to ``topic`` (``/ns/joint_states`` -> ``/ns``).
-
-    ``""`` for the root namespace, ``None`` if ``topic`` is not ``name`` in any namespace.
-    """
-    if topic == "/" + name:
-        return ""
-    if topic.endswith("/" + name) and topic.startswith("/"):
-        return topic[: -len(name) - 1]
-    return None

@@ -5,15 +5,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from hydro_common.errors import HydroError
-
-
-class UnknownMessageTypeError(HydroError):
-    """No installed Python package provides the message type. ``msgtype`` is its name."""
-
-    def __init__(self, msgtype: str, reason: str) -> None:
-        super().__init__(f"message type {msgtype}: {reason}")
-        self.msgtype = msgtype
+from hydro_common.errors import UnknownMessageTypeError
 
 
 def message_class(msgtype: str) -> Any:

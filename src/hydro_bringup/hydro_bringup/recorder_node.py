@@ -8,7 +8,9 @@ which writes them unchanged, stamped with their reception time (the middleware's
 Parameters: ``bag`` (output folder, required), ``topics`` (default: every topic of
 docs/interfaces.md; relative names resolve in the node's namespace; a topic outside the contract
 is subscribed once a publisher shows its type), ``storage`` (``mcap`` | ``sqlite3``), ``overwrite``,
-``flush_interval`` [s], ``queue_depth``, ``custom_data`` (``key=value`` strings for metadata.yaml).
+``flush_interval`` [s], ``queue_depth``, ``custom_data`` (``key=value`` strings for metadata.yaml),
+``status_period`` [s], ``nice``. The controller's ``controller_type`` (from ``/diagnostics``) goes
+into the bag's ``custom_data`` too.
 
 QoS: subscriptions are reliable, volatile and keep-all (``queue_depth`` 0): a reliable publisher's
 messages wait in the recorder's queue instead of being dropped when it falls behind, and it empties
@@ -430,21 +432,22 @@ def take_available(order: Sequence[tuple[Subscription, bool]]) -> int:
 
 def spin_recorder(executor: SingleThreadedExecutor, node: RecorderNode, stop: Callable[[], bool],
                   poll: float = 0.005) -> None:
-    """Record until ``stop()``: empty the queues every ``poll`` seconds (at once while busy), and
-    every 0.1 s run the housekeeping and the executor (message-lost events, parameter services).
+    """Record until ``stop()``: empty the queues every ``poll`` seconds (at once while busy), run
+    the housekeeping every 0.1 s and the executor (message-lost events, parameter services) every 0.25 s.
 
     Polling batches the messages of a lockstep step into one wake-up; an executor wait per message
     costs more CPU than the stack can spare on a small machine.
     """
-    next_house = time.monotonic()
+    next_house = next_events = time.monotonic()
     while not stop():
         taken = take_available(node.take_list)
         now = time.monotonic()
         if now >= next_house:
             next_house = now + 0.1
             node.housekeeping()
-            for _ in range(3):
-                executor.spin_once(timeout_sec=0.0)
+        if now >= next_events:  # an rclpy executor pass costs about a millisecond: rarely
+            next_events = now + 0.25
+            executor.spin_once(timeout_sec=0.0)
         if not taken:
             time.sleep(poll)
 

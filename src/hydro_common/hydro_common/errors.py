@@ -62,6 +62,14 @@ class MissingTopicsError(BagError):
         self.available = list(available)
 
 
+class UnknownMessageTypeError(HydroError):
+    """No installed Python package provides a message type. ``msgtype`` is its name."""
+
+    def __init__(self, msgtype: str, reason: str) -> None:
+        super().__init__(f"message type {msgtype}: {reason}")
+        self.msgtype = msgtype
+
+
 class TruncatedBagWarning(UserWarning):
     """A bag was cut short; it is read up to its last complete chunk (or commit)."""
 

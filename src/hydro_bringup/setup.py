@@ -20,6 +20,7 @@ setup(
         "console_scripts": [
             "hydro-sim = hydro_bringup.sim:main",
             "hydro-compare = hydro_bringup.compare:main",
+            "hydro-demo = hydro_bringup.demo:main",
             "hydro-stack = hydro_bringup.stack:main",
             "hydro-record = hydro_bringup.recorder_node:cli_main",
             "recorder_node = hydro_bringup.recorder_node:main",

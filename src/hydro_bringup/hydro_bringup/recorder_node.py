@@ -45,11 +45,9 @@ import argparse
 import functools
 import json
 import os
-import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from types import FrameType
 from typing import Any
 
 import rclpy
@@ -85,6 +83,7 @@ from hydro_bringup.msgtypes import message_class
 from hydro_bringup.recorder import STORAGES, BagRecorder
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
+from hydro_common.ros_node import StopSignals
 
 NODE_NAME = "recorder"
 
@@ -468,12 +467,7 @@ def drain(executor: SingleThreadedExecutor, node: RecorderNode, quiet_s: float =
 def main(args: list[str] | None = None) -> int:
     """Run the recorder node until SIGINT/SIGTERM; return the exit status (2 on a bad parameter)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"signal": 0}
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop["signal"] = signum
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopSignals()
     node: RecorderNode | None = None
     try:
         try:
@@ -483,7 +477,7 @@ def main(args: list[str] | None = None) -> int:
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        spin_recorder(executor, node, lambda: bool(stop["signal"]))
+        spin_recorder(executor, node, lambda: bool(stop))
         drain(executor, node)
         node.finish()
         executor.spin_once(timeout_sec=0.01)  # let the final status go out
@@ -498,8 +492,7 @@ def main(args: list[str] | None = None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        stop.restore()
 
 
 def cli_main(argv: list[str] | None = None) -> int:

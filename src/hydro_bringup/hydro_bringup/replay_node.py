@@ -21,11 +21,9 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import time
 from collections.abc import Callable
-from types import FrameType
 from typing import Any
 
 import rclpy
@@ -45,6 +43,7 @@ from hydro_bringup.msgtypes import message_class
 from hydro_bringup.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, replay_plan, schedule
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
+from hydro_common.ros_node import StopSignals
 
 NODE_NAME = "replay"
 
@@ -174,12 +173,7 @@ class ReplayNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Run the replay node once through the bag; return the exit status (see the module doc)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = {"signal": 0}
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop["signal"] = signum
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopSignals()
     node: ReplayNode | None = None
     try:
         try:
@@ -189,7 +183,7 @@ def main(args: list[str] | None = None) -> int:
             return 2
 
         def stopped() -> bool:
-            return bool(stop["signal"])
+            return bool(stop)
 
         short = node.wait_for_subscribers(stopped)
         if short and not stopped():
@@ -209,8 +203,7 @@ def main(args: list[str] | None = None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        stop.restore()
 
 
 def cli_main(argv: list[str] | None = None) -> int:

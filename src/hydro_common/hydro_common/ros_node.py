@@ -196,6 +196,30 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
+class StopSignals:
+    """From construction until :meth:`restore`, SIGINT and SIGTERM only set this flag.
+
+    The caller polls it (``bool(stop)``) and tears the node, the executor and the context down in
+    its own thread; rclpy's own handler shuts the context down from another thread, which was seen
+    to hang or crash at shutdown.
+    """
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self._previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.signum = signum
+
+    def __bool__(self) -> bool:
+        return self.signum != 0
+
+    def restore(self) -> None:
+        """Put the previous handlers back."""
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+
 def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str) -> int:
     """``main()`` of a node executable: init, build the node, spin until SIGINT/SIGTERM or failure.
 
@@ -208,18 +232,13 @@ def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str
     """
     argv = sys.argv if args is None else args
     faulthandler.register(signal.SIGUSR1, all_threads=True)
-    stop: list[int] = []
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stop.append(signum)
 
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl reports a bad params file or argument this way
         print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
         return 2
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = StopSignals()
     node: HydroNode | None = None
     executor: LeanExecutor | None = None
     try:
@@ -242,3 +261,4 @@ def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -171,31 +172,26 @@ class ControllerNode(HydroNode):
             self.grid.index(stamp)  # raises MessageError off the grid
 
     def _on_joint_states(self, msg: bytes) -> None:
-        try:
-            stamp, q, v, tau = self._js_codec.decode(msg)
-            self._check_stamp(stamp)
-        except MessageError as exc:
-            self.drops[JOINT_STATES].drop(exc.reason, exc.message)
-            return
-        if self._stale(stamp):
-            self.drops[JOINT_STATES].drop("stale", f"stamp {stamp} ns is not after the last answered one")
-            return
-        self._states[stamp] = (q, v, tau)
-        self._trim(self._states, stamp)
-        self._try(stamp)
+        self._accept_sample(JOINT_STATES, self._js_codec, self._states, msg, lambda q, v, tau: (q, v, tau))
 
     def _on_pressures(self, msg: bytes) -> None:
+        self._accept_sample(ACTUATOR_PRESSURES, self._ap_codec, self._pressures, msg, lambda p1, p2, _x3: (p1, p2))
+
+    def _accept_sample(self, topic: str, codec: JointStateCodec, store: dict, msg: bytes,
+                       keep: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple]) -> None:
+        """Decode one half of a sample (state or pressures), drop it with a reason if malformed
+        or stale, else store it by stamp and answer the sample if it is now complete."""
         try:
-            stamp, p1, p2, _ = self._ap_codec.decode(msg)
+            stamp, a, b, c = codec.decode(msg)
             self._check_stamp(stamp)
         except MessageError as exc:
-            self.drops[ACTUATOR_PRESSURES].drop(exc.reason, exc.message)
+            self.drops[topic].drop(exc.reason, exc.message)
             return
         if self._stale(stamp):
-            self.drops[ACTUATOR_PRESSURES].drop("stale", f"stamp {stamp} ns is not after the last answered one")
+            self.drops[topic].drop("stale", f"stamp {stamp} ns is not after the last answered one")
             return
-        self._pressures[stamp] = (p1, p2)
-        self._trim(self._pressures, stamp)
+        store[stamp] = keep(a, b, c)
+        self._trim(store, stamp)
         self._try(stamp)
 
     def _on_reference(self, msg: bytes) -> None:

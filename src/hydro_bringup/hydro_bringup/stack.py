@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -37,7 +37,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_bringup.metrics import format_table, tracking_metrics, write_metrics
@@ -62,6 +64,7 @@ MODES = ("lockstep", "realtime")
 NODE_NAMES = ("plant", "trajectory", "controller")
 MONITOR_NAME = "stack_monitor"
 #: Every topic of docs/interfaces.md (what ``--bag`` records).
+RECORDER_STATUS = "/recorder/status"
 RECORDED_TOPICS = (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE, VALVE_COMMAND, CONTROLLER_SIGNALS, CLOCK,
                    DIAGNOSTICS)
 RECORDER_MODULE = "hydro_bringup.recorder_node"
@@ -182,7 +185,8 @@ def recorder_launch(bag: Path, use_sim_time: bool) -> NodeLaunch:
     if not recorder_available():
         raise StackError(f"--bag needs the recorder node ({RECORDER_MODULE}), which is not installed")
     return NodeLaunch("recorder", RECORDER_MODULE,
-                      {"use_sim_time": use_sim_time, "bag": str(bag), "topics": list(RECORDED_TOPICS)},
+                      {"use_sim_time": use_sim_time, "bag": str(bag), "topics": list(RECORDED_TOPICS),
+                       "status_period": 0.2},
                       params_file=False)
 
 
@@ -216,6 +220,17 @@ class Monitor(Node):
         self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference,
                                                 qos(5000, transient_local=True), raw=True)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
+        #: messages written per topic, from the recorder's latest ``/recorder/status`` (empty: none seen)
+        self.recorded: dict[str, int] = {}
+        self.create_subscription(String, RECORDER_STATUS, self._on_recorder_status,
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    def _on_recorder_status(self, msg: String) -> None:
+        try:
+            self.recorded = {str(k): int(v) for k, v in json.loads(msg.data).get("counts", {}).items()}
+        except (ValueError, TypeError, AttributeError):
+            self.malformed += 1
 
     def _index(self, stamp: int) -> int | None:
         assert self.grid is not None
@@ -372,11 +387,18 @@ def normal_scheduling(pid: int) -> None:
 
 
 def stop_all(processes: Sequence[NodeProcess], grace: float = 10.0) -> dict[str, int]:
-    """SIGINT every process (by PID), then wait; SIGKILL what is still running after ``grace`` s."""
-    for p in processes:
-        p.interrupt()
-    deadline = time.monotonic() + grace
-    return {p.launch.name: p.wait(max(0.1, deadline - time.monotonic())) for p in processes}
+    """SIGINT every process (by PID), then wait; SIGKILL what is still running after ``grace`` s.
+
+    The recorder goes last, once the nodes whose messages it records have stopped publishing.
+    """
+    codes: dict[str, int] = {}
+    for group in ([p for p in processes if p.launch.name != "recorder"],
+                  [p for p in processes if p.launch.name == "recorder"]):
+        for p in group:
+            p.interrupt()
+        deadline = time.monotonic() + grace
+        codes.update({p.launch.name: p.wait(max(0.1, deadline - time.monotonic())) for p in group})
+    return codes
 
 
 def stack_environment() -> dict[str, str]:
@@ -563,11 +585,31 @@ class StackRun:
                 wall = time.perf_counter() - started
                 sim = count / self.rate
                 self.log(f"{100 * count // self.steps:3d} %  t = {sim:6.2f} s  ({sim / wall:5.2f}x real time)")
+        if opts.bag is not None and monitor.lockstep:
+            self._wait_for_recorder(spin, monitor, processes, nodes)
         # the plant's and controller's last status (published when the plant finishes / every second)
         seen = dict(monitor.diagnostic_count)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and any(
                 monitor.diagnostic_count.get(n, 0) <= seen.get(n, 0) for n in ("plant", "controller")):
+            spin(0.05)
+            self._check(processes, nodes)
+
+    def _wait_for_recorder(self, spin: Callable[[float], None], monitor: Monitor,
+                           processes: Sequence[NodeProcess], nodes: Sequence[Node]) -> None:
+        """Hold the nodes up until the recorder has written every sample the monitor saw.
+
+        Stopping a publisher drops what its writer still holds for a slower subscriber, so the
+        run ends only when the recorder has caught up (or ``stall_timeout`` passes with no progress).
+        """
+        want = int(monitor.have_state.sum())
+        last, last_change = -1, time.monotonic()
+        while (got := monitor.recorded.get(JOINT_STATES, monitor.recorded.get("/" + JOINT_STATES, 0))) < want:
+            if got != last:
+                last, last_change = got, time.monotonic()
+            elif time.monotonic() - last_change > self.opts.stall_timeout:
+                self.log(f"the recorder has written {got} of {want} joint_states samples and stopped progressing")
+                return
             spin(0.05)
             self._check(processes, nodes)
 

@@ -5,7 +5,7 @@ SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-PKGS := hydro_common hydro_trajectory hydro_plant hydro_controller hydro_bringup
+PKGS := hydro_common hydro_model hydro_ros hydro_trajectory hydro_plant hydro_controller hydro_bag hydro_analysis hydro_bringup
 STAMP := $(VENV)/.hydro-setup
 OUT ?= out/demo
 

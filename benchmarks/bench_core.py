@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from hydro_bringup.sim import simulate
+from hydro_analysis.sim import simulate
 from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.factory import make_controller
-from hydro_plant.examples import serial_chain_sections, serial_chain_urdf
+from hydro_model.examples import serial_chain_sections, serial_chain_urdf
+from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
-from hydro_trajectory.trajectories import trajectory_from_params
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "wrist_3dof.yaml"
 

@@ -4,9 +4,9 @@ Run: ``.venv/bin/python benchmarks/bench_recorder.py [--size-mb 100] [--duration
 
 1. Writing: a bag of ``--size-mb`` MB of the stack's messages (one lockstep step: joint_states,
    actuator_pressures, reference, valve_command, controller/signals, /clock), serialized once and
-   written through :class:`~hydro_bringup.recorder.BagRecorder` (MCAP and sqlite3, flushing every
+   written through :class:`~hydro_bag.recorder.BagRecorder` (MCAP and sqlite3, flushing every
    0.5 s as the recorder node does): messages/s and MB/s, then reading it back with
-   :func:`~hydro_bringup.bagio.open_bag`.
+   :func:`~hydro_bag.bagio.open_bag`.
 2. Recorder overhead: ``hydro-stack`` in lockstep (C1, the paper scenario) for ``--duration``
    simulated seconds without and with ``--bag``: steps per wall second (``run.json``), their ratio
    (target >= 0.9), and whether the bag holds every message of the run (counts against the steps).
@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hydro_bringup.bagio import open_bag
-from hydro_bringup.recorder import BagRecorder, default_typestore
-from hydro_bringup.sim import simulate
+from hydro_analysis.sim import simulate
+from hydro_bag.bagio import open_bag
+from hydro_bag.recorder import BagRecorder, default_typestore
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "wrist_3dof.yaml"

@@ -9,7 +9,7 @@
   ping-pong (``JointState`` out, ``Float64MultiArray`` back) between two processes with rclpy's
   ``SingleThreadedExecutor``, measured in the same run. Target: >= 60 % of the ping-pong rate.
   For scale: the core loop alone (``hydro-sim``'s work per step, no ROS) and the same ping-pong
-  with the nodes' :class:`~hydro_common.ros_executor.LeanExecutor`.
+  with the nodes' :class:`~hydro_ros.executor.LeanExecutor`.
 
 Usage: ``python benchmarks/bench_ros.py [--realtime-duration 60] [--lockstep-duration 10]
 [--fifo-priority N] [--json FILE]``. ``ROS_DOMAIN_ID`` is taken from the environment (default 42).
@@ -39,10 +39,10 @@ from std_msgs.msg import Float64MultiArray
 
 from hydro_bringup.stack import StackOptions, run_stack
 from hydro_common.params_file import node_params, read_params_file
-from hydro_common.ros_executor import LeanExecutor
 from hydro_controller.factory import make_controller
+from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
-from hydro_trajectory.trajectories import trajectory_from_params
+from hydro_ros.executor import LeanExecutor
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "wrist_3dof.yaml"

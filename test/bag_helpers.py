@@ -19,8 +19,8 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from hydro_bringup.recorder import BagRecorder, default_typestore
-from hydro_bringup.sim import RunResult
+from hydro_analysis.sim import RunResult
+from hydro_bag.recorder import BagRecorder, default_typestore
 
 _domains = itertools.count()
 

@@ -22,7 +22,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from hydro_common.ros_executor import LeanExecutor
+from hydro_ros.executor import LeanExecutor
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "wrist_3dof.yaml"

@@ -25,12 +25,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from hydro_bringup.bagio import open_bag
-from hydro_bringup.bagtime import SimTimeline, clock_ns
-from hydro_bringup.bagtopics import CONTRACT_TOPICS
-from hydro_bringup.mcapscan import scan_mcap
-from hydro_bringup.recorder import BagRecorder, default_typestore
-from hydro_bringup.recorder_node import unmatched_topics
+from hydro_bag.bagio import open_bag
+from hydro_bag.bagtime import SimTimeline, clock_ns
+from hydro_bag.bagtopics import CONTRACT_TOPICS
+from hydro_bag.mcapscan import scan_mcap
+from hydro_bag.recorder import BagRecorder, default_typestore
+from hydro_bag.recorder_node import unmatched_topics
 from hydro_common.errors import (
     BagError,
     BagExistsError,
@@ -39,7 +39,7 @@ from hydro_common.errors import (
     TruncatedBagWarning,
 )
 
-RECORDER = "hydro_bringup.recorder_node"
+RECORDER = "hydro_bag.recorder_node"
 JS = "sensor_msgs/msg/JointState"
 
 

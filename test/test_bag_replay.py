@@ -15,12 +15,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from hydro_bringup.bagio import open_bag
-from hydro_bringup.recorder import BagRecorder, default_typestore
-from hydro_bringup.replay import Pacer, ReplayOptions, replay_plan, schedule
+from hydro_bag.bagio import open_bag
+from hydro_bag.recorder import BagRecorder, default_typestore
+from hydro_bag.replay import Pacer, ReplayOptions, replay_plan, schedule
 from hydro_common.errors import BagError, MissingTopicsError
 
-REPLAY = "hydro_bringup.replay_node"
+REPLAY = "hydro_bag.replay_node"
 JS = "sensor_msgs/msg/JointState"
 CMD = "std_msgs/msg/Float64MultiArray"
 STEP_NS = 10_000_000  # one message per topic every 10 ms of bag time

@@ -71,7 +71,7 @@ def test_params_file_errors(tmp_path):
 
 def test_hydro_sim_cli(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "hydro_bringup.sim", "--config", str(PAPER_CONFIG), "--controller",
+    proc = subprocess.run([sys.executable, "-m", "hydro_analysis.sim", "--config", str(PAPER_CONFIG), "--controller",
                            "mrbfnn_rise", "--duration", "1.0", "--out", str(out)], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -86,7 +86,7 @@ def test_hydro_sim_cli(tmp_path):
 def test_hydro_sim_cli_bad_config(tmp_path):
     cfg = tmp_path / "bad.yaml"
     cfg.write_text(PAPER_CONFIG.read_text().replace("bulk_modulus: 600.0e+6", "bulk_modulus: -600.0e+6"))
-    proc = subprocess.run([sys.executable, "-m", "hydro_bringup.sim", "--config", str(cfg), "--duration", "1",
+    proc = subprocess.run([sys.executable, "-m", "hydro_analysis.sim", "--config", str(cfg), "--duration", "1",
                            "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "plant.hydraulics.bulk_modulus: must be > 0.0" in proc.stderr and "Traceback" not in proc.stderr

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hydro_bringup.sim import simulate
+from hydro_analysis.sim import simulate
 from hydro_common.errors import ConfigError
 from hydro_controller.factory import make_controller
 from hydro_controller.rbfnn import AdaptiveWeights
-from hydro_plant.disturbances import Disturbance
-from hydro_plant.examples import serial_chain_sections, serial_chain_urdf
+from hydro_model.disturbances import Disturbance
+from hydro_model.examples import serial_chain_sections, serial_chain_urdf
 
 DT = 1e-3
 

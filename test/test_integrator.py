@@ -6,8 +6,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from hydro_controller.factory import make_controller
+from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
-from hydro_trajectory.trajectories import trajectory_from_params
 
 # The bound this project states for the default integration (RK4, 2 substeps per 1 ms period) on
 # the paper scenario in closed loop: joint angles within 1e-8 rad, velocities within 1e-5 rad/s and

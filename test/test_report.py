@@ -15,12 +15,12 @@ import yaml
 from bag_helpers import write_run_bag
 
 from conftest import PAPER_CONFIG
-from hydro_bringup.metrics import tracking_metrics
-from hydro_bringup.report import main
-from hydro_bringup.runmetrics import reversal_errors, velocity_reversals
-from hydro_bringup.sim import RunResult, simulate
+from hydro_analysis.metrics import tracking_metrics
+from hydro_analysis.report import main
+from hydro_analysis.runmetrics import reversal_errors, velocity_reversals
+from hydro_analysis.sim import RunResult, simulate
 from hydro_common.params_file import read_params_file
-from hydro_plant.examples import serial_chain_sections, serial_chain_urdf
+from hydro_model.examples import serial_chain_sections, serial_chain_urdf
 
 DURATION = 8.0  # past the 7 s start-up, so every metric is defined
 

@@ -15,9 +15,10 @@ from ament_index_python.packages import get_package_prefix
 from rclpy.node import Node
 from ros_helpers import CONFIG, REPO, NodeProcess, node_names, processes, ros_context, ros_domain, ros_env, spin_until
 
-from hydro_common.ros_executor import LeanExecutor
+from hydro_ros.executor import LeanExecutor
 
-PACKAGES = ("hydro_common", "hydro_trajectory", "hydro_plant", "hydro_controller", "hydro_bringup")
+PACKAGES = ("hydro_common", "hydro_model", "hydro_ros", "hydro_trajectory", "hydro_plant", "hydro_controller",
+            "hydro_bag", "hydro_analysis", "hydro_bringup")
 EXECUTABLES = {"hydro_plant": "plant_node", "hydro_trajectory": "trajectory_node",
                "hydro_controller": "controller_node"}
 COLCON = Path(sys.executable).parent / "colcon"

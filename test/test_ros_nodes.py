@@ -24,12 +24,18 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from hydro_bringup.sim import simulate
+from hydro_analysis.sim import simulate
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params_file import node_params, read_params_file
-from hydro_common.ros_cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec, encode_clock
-from hydro_common.ros_executor import LeanExecutor
-from hydro_common.ros_msgs import (
+from hydro_common.signals import Measurement
+from hydro_controller.controller_node import ControllerNode
+from hydro_controller.factory import make_controller
+from hydro_model.trajectories import trajectory_from_params
+from hydro_plant.plant import HydraulicManipulatorPlant, measure
+from hydro_plant.plant_node import PlantNode
+from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec, encode_clock
+from hydro_ros.executor import LeanExecutor
+from hydro_ros.msgs import (
     SampleGrid,
     command_msg,
     from_array,
@@ -40,14 +46,8 @@ from hydro_common.ros_msgs import (
     signals_msg,
     stamp_to_ns,
 )
-from hydro_common.ros_node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, DropCounter, Histogram, qos
-from hydro_common.signals import Measurement
-from hydro_controller.controller_node import ControllerNode
-from hydro_controller.factory import make_controller
-from hydro_plant.plant import COMMON_SPECS, HydraulicManipulatorPlant, measure
-from hydro_plant.plant_node import PlantNode
-from hydro_trajectory.trajectories import trajectory_from_params
-from hydro_trajectory.trajectory_node import SHARED_SPECS, TrajectoryNode
+from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, DropCounter, Histogram, qos
+from hydro_trajectory.trajectory_node import TrajectoryNode
 
 NAMES = ["joint1", "joint2", "joint3"]
 DT_NS = 1_000_000
@@ -243,12 +243,6 @@ def test_histogram_percentiles() -> None:
     assert h.count == 1000 and h.max == 1000.0
     assert 490.0 <= h.percentile(50.0) <= 510.0 and 980.0 <= h.percentile(99.0) <= 1000.0
     assert h.share_below(500.0) == pytest.approx(0.499, abs=0.002)
-
-
-def test_trajectory_specs_agree_with_the_plant() -> None:
-    common = {s.name: s for s in COMMON_SPECS}
-    for spec in SHARED_SPECS:
-        assert spec == common[spec.name]
 
 
 # -- one node at a time, fed by the test ---------------------------------------------------------------

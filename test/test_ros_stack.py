@@ -14,13 +14,13 @@ import pytest
 import yaml
 from ros_helpers import CONFIG, PYTHON, ros_domain, ros_env, run
 
+from hydro_analysis.sim import simulate
 from hydro_bringup import stack
-from hydro_bringup.sim import simulate
 from hydro_common.errors import StackError
 from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.factory import make_controller
+from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
-from hydro_trajectory.trajectories import trajectory_from_params
 
 DURATION = 2.0
 HYDRO_STACK = Path(sys.executable).parent / "hydro-stack"
@@ -146,7 +146,7 @@ def test_bag_adds_the_recorder_process(tmp_path: Path, monkeypatch: pytest.Monke
     monkeypatch.setattr(stack, "recorder_available", lambda: True)
     launches = {launch.name: launch for launch in stack.plan(opts)}
     recorder = launches["recorder"]
-    assert recorder.module == "hydro_bringup.recorder_node" and not recorder.params_file
+    assert recorder.module == "hydro_bag.recorder_node" and not recorder.params_file
     cmd = recorder.command(CONFIG)
     assert f"recorder:bag:={json.dumps(str(tmp_path / 'bag'))}" in cmd
     assert any(arg.startswith("recorder:topics:=[") and "joint_states" in arg for arg in cmd)
@@ -159,7 +159,7 @@ def test_bag_adds_the_recorder_process(tmp_path: Path, monkeypatch: pytest.Monke
         stack.plan(opts)
 
 
-@pytest.mark.skipif(not stack.recorder_available(), reason="hydro_bringup.recorder_node is not installed")
+@pytest.mark.skipif(not stack.recorder_available(), reason="hydro_bag.recorder_node is not installed")
 def test_bag_records_every_message_of_a_lockstep_run(tmp_path: Path) -> None:
     proc = hydro_stack(tmp_path / "out", "--config", str(CONFIG), "--mode", "lockstep", "--duration", "0.5",
                        "--bag", str(tmp_path / "bag"), "--quiet")

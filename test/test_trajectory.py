@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hydro_common.errors import ConfigError
-from hydro_trajectory.trajectories import Hold, MinimumJerk, PaperSine, trajectory_from_params
+from hydro_model.trajectories import Hold, MinimumJerk, PaperSine, trajectory_from_params
 
 
 def finite_difference_check(traj, times, h=1e-5):

@@ -3,19 +3,22 @@
 <package format="3">
   <name>hydro_bringup</name>
   <version>0.1.0</version>
-  <description>Runner, launcher, metrics, bag recording and reports of the hydro stack.</description>
+  <description>Launcher (hydro-stack), the demo and the configuration of the hydro stack.</description>
   <maintainer email="hydro@example.com">hydro team</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>hydro_common</exec_depend>
+  <exec_depend>hydro_ros</exec_depend>
   <exec_depend>hydro_plant</exec_depend>
-  <exec_depend>hydro_controller</exec_depend>
   <exec_depend>hydro_trajectory</exec_depend>
+  <exec_depend>hydro_controller</exec_depend>
+  <exec_depend>hydro_bag</exec_depend>
+  <exec_depend>hydro_analysis</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -14,19 +14,12 @@ setup(
     zip_safe=False,
     maintainer="hydro team",
     maintainer_email="hydro@example.com",
-    description="Runner, launcher, metrics, bag recording and reports of the hydro stack.",
+    description="Launcher (hydro-stack), the demo and the configuration of the hydro stack.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "hydro-sim = hydro_bringup.sim:main",
-            "hydro-compare = hydro_bringup.compare:main",
             "hydro-demo = hydro_bringup.demo:main",
             "hydro-stack = hydro_bringup.stack:main",
-            "hydro-record = hydro_bringup.recorder_node:cli_main",
-            "recorder_node = hydro_bringup.recorder_node:main",
-            "hydro-replay = hydro_bringup.replay_node:cli_main",
-            "replay_node = hydro_bringup.replay_node:main",
-            "hydro-report = hydro_bringup.report:main",
         ],
     },
 )

@@ -3,18 +3,11 @@
 <package format="3">
   <name>hydro_common</name>
   <version>0.1.0</version>
-  <description>Shared ROS-free utilities of the hydro stack: parameter specs, params files, errors.</description>
+  <description>Shared ROS-free basics of the hydro stack: parameter specs and validation, params files, errors.</description>
   <maintainer email="hydro@example.com">hydro team</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>rclpy</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>trajectory_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = "hydro_plant"
@@ -11,14 +9,12 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/urdf", glob("hydro_plant/urdf/*.urdf")),
     ],
-    package_data={package_name: ["urdf/*.urdf"]},
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="hydro team",
     maintainer_email="hydro@example.com",
-    description="Hydraulic manipulator simulator: pinocchio rigid-body dynamics, servo valves, cylinders and motors.",
+    description="The hydraulic manipulator simulator and its ROS 2 node (the piece a real arm replaces).",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -7,13 +7,12 @@
   <maintainer email="hydro@example.com">hydro team</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>hydro_common</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>hydro_model</exec_depend>
+  <exec_depend>hydro_ros</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

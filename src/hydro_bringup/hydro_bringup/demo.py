@@ -27,7 +27,7 @@ def _tool(name: str) -> list[str]:
     exe = Path(sys.executable).with_name(name)
     if exe.exists():
         return [str(exe)]
-    module = {"hydro-stack": "hydro_bringup.stack", "hydro-report": "hydro_bringup.report"}[name]
+    module = {"hydro-stack": "hydro_bringup.stack", "hydro-report": "hydro_analysis.report"}[name]
     return [sys.executable, "-m", module]
 
 

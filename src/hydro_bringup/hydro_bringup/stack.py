@@ -10,7 +10,7 @@ the loop statistics and the nodes' last diagnostics, ``DIR/logs/`` each node's o
 
 ``--mode lockstep`` gives the same result as ``hydro-sim`` to the last bit; ``--mode realtime``
 runs on the wall clock. ``--in-process`` runs the three nodes in this process, on one executor.
-``--bag DIR`` adds ``hydro_bringup.recorder_node`` as one more process (see :func:`plan`).
+``--bag DIR`` adds ``hydro_bag.recorder_node`` as one more process (see :func:`plan`).
 ROS_DOMAIN_ID is taken from the environment; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
 """
 
@@ -42,12 +42,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from hydro_bringup.metrics import format_table, tracking_metrics, write_metrics
+from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
 from hydro_common.errors import HydroError, MessageError, StackError
 from hydro_common.params_file import node_params, read_params_file
-from hydro_common.ros_cdr import JointStateCodec, ReferenceCodec
-from hydro_common.ros_executor import LeanExecutor
-from hydro_common.ros_msgs import (
+from hydro_controller.params import CONTROLLER_TYPES
+from hydro_ros.cdr import JointStateCodec, ReferenceCodec
+from hydro_ros.executor import LeanExecutor
+from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
     CONTROLLER_SIGNALS,
@@ -57,8 +58,7 @@ from hydro_common.ros_msgs import (
     VALVE_COMMAND,
     SampleGrid,
 )
-from hydro_common.ros_node import DIAGNOSTICS_QOS, qos
-from hydro_controller.params import CONTROLLER_TYPES
+from hydro_ros.node import DIAGNOSTICS_QOS, qos
 
 MODES = ("lockstep", "realtime")
 NODE_NAMES = ("plant", "trajectory", "controller")
@@ -67,7 +67,7 @@ MONITOR_NAME = "stack_monitor"
 RECORDER_STATUS = "/recorder/status"
 RECORDED_TOPICS = (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE, VALVE_COMMAND, CONTROLLER_SIGNALS, CLOCK,
                    DIAGNOSTICS)
-RECORDER_MODULE = "hydro_bringup.recorder_node"
+RECORDER_MODULE = "hydro_bag.recorder_node"
 #: Niceness in realtime, where 2 cores are shared: the plant and the controller (the loop) first, the
 #: trajectory (points 0.2 s ahead) as usual, this monitor last.
 REALTIME_NICE = {"plant": -5, "controller": -5, "trajectory": 0, "recorder": 0}
@@ -176,7 +176,7 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
 
 
 def recorder_available() -> bool:
-    """True if ``hydro_bringup.recorder_node`` is installed."""
+    """True if ``hydro_bag.recorder_node`` is installed."""
     return importlib.util.find_spec(RECORDER_MODULE) is not None
 
 

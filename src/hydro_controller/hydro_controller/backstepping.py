@@ -39,9 +39,9 @@ from hydro_common.signals import Measurement
 from hydro_controller.law import SIGNAL_NAMES, control, errors
 from hydro_controller.params import GAIN_SPECS
 from hydro_controller.rbfnn import AdaptiveWeights, GaussianLayer, grid_centres
-from hydro_plant.hydraulics import HydraulicModel
-from hydro_plant.rigid_body import RigidBodyModel
-from hydro_trajectory.trajectories import ReferenceSample
+from hydro_model.hydraulics import HydraulicModel
+from hydro_model.rigid_body import RigidBodyModel
+from hydro_model.trajectories import ReferenceSample
 
 GAIN_NAMES = ("k1", "k2", "k3", "kr1", "kr2", "ks", "beta1", "beta2")
 

@@ -7,7 +7,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from hydro_common.signals import Measurement
-from hydro_trajectory.trajectories import ReferenceSample
+from hydro_model.trajectories import ReferenceSample
 
 
 class Controller(Protocol):

@@ -33,8 +33,12 @@ from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
-from hydro_common.ros_cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
-from hydro_common.ros_msgs import (
+from hydro_common.signals import Measurement
+from hydro_controller.factory import make_controller
+from hydro_controller.params import controller_specs
+from hydro_model.trajectories import ReferenceSample
+from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
+from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     COMPUTE_TIME,
     CONTROLLER_SIGNALS,
@@ -44,7 +48,7 @@ from hydro_common.ros_msgs import (
     VALVE_COMMAND,
     SampleGrid,
 )
-from hydro_common.ros_node import (
+from hydro_ros.node import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
     ERROR,
@@ -62,11 +66,7 @@ from hydro_common.ros_node import (
     run_node,
     steady_clock,
 )
-from hydro_common.ros_params import declare_and_read, parameters_to_dict, set_result
-from hydro_common.signals import Measurement
-from hydro_controller.factory import make_controller
-from hydro_controller.params import controller_specs
-from hydro_trajectory.trajectories import ReferenceSample
+from hydro_ros.params import declare_and_read, parameters_to_dict, set_result
 
 NODE_NAME = "controller"
 RUNTIME_PREFIXES = ("gains.", "pid.")
@@ -111,7 +111,7 @@ class ControllerNode(HydroNode):
 
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         depth = 10 if self.sim_time else 1  # realtime: only the newest sample matters
-        # the loop's topics go as CDR bytes (hydro_common.ros_cdr): the same messages, without the object cost
+        # the loop's topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
         self._ref_codec = ReferenceCodec(self.names)

@@ -9,9 +9,9 @@ from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidController
-from hydro_plant.hydraulics import HydraulicModel
-from hydro_plant.plant import joint_count
-from hydro_plant.rigid_body import RigidBodyModel, resolve_urdf
+from hydro_model.common import joint_count
+from hydro_model.hydraulics import HydraulicModel
+from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 
 #: controller_type -> (use_nn, use_rise) of the backstepping law
 BACKSTEPPING_VARIANTS = {

@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 from hydro_controller.rbfnn import adaptive_rate, gaussian_activations, integrate_weights
-from hydro_plant.kernels import force_dynamics_terms
+from hydro_model.kernels import force_dynamics_terms
 
 #: Rows of the ``signals`` array ``control`` fills, in order.
 SIGNAL_NAMES = ("z1", "z2", "z3", "alpha2", "alpha2_dot", "delta_t1_hat", "delta_t2_hat", "w1_norm", "w2_norm",

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from hydro_common.params import PER_JOINT, ParamSpec
-from hydro_plant.hydraulics import GEOMETRY_SPECS, OIL_SPECS
-from hydro_plant.plant import COMMON_SPECS
+from hydro_model.common import COMMON_SPECS
+from hydro_model.hydraulics import GEOMETRY_SPECS, OIL_SPECS
 
 CONTROLLER_TYPES = ("mrbfnn_rise", "feedback_linearization", "rise_only", "nn_only", "pid")
 
@@ -79,7 +79,7 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
 
 def controller_specs() -> tuple[ParamSpec, ...]:
     """Every parameter the controller reads, shared ones included."""
-    from hydro_trajectory.trajectories import REFERENCE_SPECS
+    from hydro_model.trajectories import REFERENCE_SPECS
 
     return (COMMON_SPECS + CONTROLLER_SPECS + GAIN_SPECS + NN_SPECS + PID_SPECS + GEOMETRY_SPECS + OIL_SPECS
             + REFERENCE_SPECS)

@@ -16,7 +16,7 @@ from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
 from hydro_common.signals import Measurement
 from hydro_controller.params import PID_SPECS
-from hydro_trajectory.trajectories import ReferenceSample
+from hydro_model.trajectories import ReferenceSample
 
 
 class PidController:

@@ -1,1 +1,1 @@
-"""Hydraulic manipulator simulator: rigid-body dynamics, actuators, servo valves (ROS-free core)."""
+"""The hydraulic manipulator simulator (plant.py, ROS-free) and its ROS 2 node (plant_node.py)."""

@@ -18,20 +18,12 @@ import pinocchio as pin
 from hydro_common.errors import ConfigError
 from hydro_common.params import PER_JOINT, ParamSpec, parse_params
 from hydro_common.signals import Measurement
-from hydro_plant.disturbances import DISTURBANCE_SPECS, Disturbance
-from hydro_plant.hydraulics import MODEL_SPECS, HydraulicModel
-from hydro_plant.kernels import TABLE_ROWS, rk4_combine, stage_rates
-from hydro_plant.rigid_body import RigidBodyModel, resolve_urdf
-from hydro_trajectory.trajectories import REFERENCE_SPECS
-
-#: Parameters every node shares (``/**`` section of a params file).
-COMMON_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("joint_names", str, "joint names, in URDF order", length=PER_JOINT),
-    ParamSpec("control_rate_hz", float, "control rate: one plant step and one controller update per period",
-              "Hz", low=0.0, low_open=True, high=100000.0),
-    ParamSpec("robot_description_file", str, "URDF file; empty for the wrist shipped in hydro_plant",
-              default=""),
-)
+from hydro_model.common import COMMON_SPECS, joint_count
+from hydro_model.disturbances import DISTURBANCE_SPECS, Disturbance
+from hydro_model.hydraulics import MODEL_SPECS, HydraulicModel
+from hydro_model.kernels import TABLE_ROWS, rk4_combine, stage_rates
+from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
+from hydro_model.trajectories import REFERENCE_SPECS
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("payload.mass", float, "point mass carried at payload.frame", "kg", low=0.0, default=0.0),
@@ -54,16 +46,6 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
 def plant_specs() -> tuple[ParamSpec, ...]:
     """Every parameter the plant reads, shared ones included."""
     return COMMON_SPECS + PLANT_SPECS + MODEL_SPECS + DISTURBANCE_SPECS + REFERENCE_SPECS
-
-
-def joint_count(values: dict[str, Any]) -> int:
-    """Number of joints, from ``joint_names``; raises :class:`ConfigError` if absent or empty."""
-    names = values.get("joint_names")
-    if not isinstance(names, (list, tuple)) or not names or not all(isinstance(n, str) for n in names):
-        raise ConfigError("joint_names", f"expected a non-empty list of joint names, got {names!r}")
-    if len(set(names)) != len(names):
-        raise ConfigError("joint_names", f"joint names must be unique, got {names!r}")
-    return len(names)
 
 
 @dataclass

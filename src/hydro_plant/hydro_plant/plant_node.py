@@ -39,9 +39,10 @@ from std_msgs.msg import Float64MultiArray
 
 from hydro_common.errors import MessageError
 from hydro_common.params import ParamSpec, parse_params
-from hydro_common.ros_cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_common.ros_msgs import ACTUATOR_PRESSURES, CLOCK, DIAGNOSTICS, JOINT_STATES, VALVE_COMMAND, SampleGrid
-from hydro_common.ros_node import (
+from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs
+from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
+from hydro_ros.msgs import ACTUATOR_PRESSURES, CLOCK, DIAGNOSTICS, JOINT_STATES, VALVE_COMMAND, SampleGrid
+from hydro_ros.node import (
     CLOCK_QOS,
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
@@ -57,8 +58,7 @@ from hydro_common.ros_node import (
     run_node,
     steady_clock,
 )
-from hydro_common.ros_params import declare_and_read
-from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs
+from hydro_ros.params import declare_and_read
 
 NODE_NAME = "plant"
 MODES = ("lockstep", "realtime")
@@ -118,7 +118,7 @@ class PlantNode(HydroNode):
         self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, STATE_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
-        # the hot topics go as CDR bytes (hydro_common.ros_cdr): the same messages, without the object cost
+        # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, self._on_command, COMMAND_QOS,
                                                 raw=True)
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)

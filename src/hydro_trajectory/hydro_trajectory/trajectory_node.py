@@ -26,10 +26,12 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import ConfigError, MessageError
-from hydro_common.params import PER_JOINT, ParamSpec, parse_params
-from hydro_common.ros_cdr import JointStateCodec, ReferenceCodec
-from hydro_common.ros_msgs import DIAGNOSTICS, JOINT_STATES, REFERENCE, SampleGrid
-from hydro_common.ros_node import (
+from hydro_common.params import ParamSpec, parse_params
+from hydro_model.common import LOOP_SPECS
+from hydro_model.trajectories import REFERENCE_SPECS, trajectory_from_params
+from hydro_ros.cdr import JointStateCodec, ReferenceCodec
+from hydro_ros.msgs import DIAGNOSTICS, JOINT_STATES, REFERENCE, SampleGrid
+from hydro_ros.node import (
     DIAGNOSTICS_QOS,
     OK,
     REFERENCE_DEPTH,
@@ -42,20 +44,11 @@ from hydro_common.ros_node import (
     run_node,
     steady_clock,
 )
-from hydro_common.ros_params import declare_and_read
-from hydro_trajectory.trajectories import REFERENCE_SPECS, trajectory_from_params
+from hydro_ros.params import declare_and_read
 
 NODE_NAME = "trajectory"
 #: Wall time: a first joint_states stamp farther than this from the node's clock is not taken as the origin.
 MAX_CLOCK_GAP_S = 60.0
-
-#: The shared parameters the trajectory reads: the same specs as ``hydro_plant.plant.COMMON_SPECS``
-#: (not imported: this package does not depend on the plant; a test checks they agree).
-SHARED_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("joint_names", str, "joint names, in URDF order", length=PER_JOINT),
-    ParamSpec("control_rate_hz", float, "control rate: one plant step and one controller update per period",
-              "Hz", low=0.0, low_open=True, high=100000.0),
-)
 
 TRAJECTORY_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("horizon", float, "how far ahead of the clock reference points are published", "s",
@@ -74,7 +67,7 @@ class TrajectoryNode(HydroNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        specs = SHARED_SPECS + REFERENCE_SPECS + TRAJECTORY_NODE_SPECS
+        specs = LOOP_SPECS + REFERENCE_SPECS + TRAJECTORY_NODE_SPECS
         # not strict: the /** section also holds the model parameters the other nodes read
         values = declare_and_read(self, specs, NODE_NAME, strict=False)
         names = values.get("joint_names")
@@ -99,7 +92,7 @@ class TrajectoryNode(HydroNode):
         self.ref_pub = self.create_publisher(JointTrajectory, REFERENCE, REFERENCE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.drops = DropCounter(self.get_logger().warning, JOINT_STATES)
-        self._codec = ReferenceCodec(self.names)  # points go out as CDR bytes (hydro_common.ros_cdr)
+        self._codec = ReferenceCodec(self.names)  # points go out as CDR bytes (hydro_ros.cdr)
         self._js_codec = JointStateCodec(self.names)
         self.next_k = 0
         self.origin_known = self.sim_time

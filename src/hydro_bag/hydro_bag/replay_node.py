@@ -38,12 +38,12 @@ from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
-from hydro_bringup.bagio import Bag, BagTopic, open_bag
-from hydro_bringup.msgtypes import message_class
-from hydro_bringup.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, replay_plan, schedule
+from hydro_bag.bagio import Bag, BagTopic, open_bag
+from hydro_bag.msgtypes import message_class
+from hydro_bag.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, replay_plan, schedule
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
-from hydro_common.ros_node import StopSignals
+from hydro_ros.node import StopSignals
 
 NODE_NAME = "replay"
 

@@ -31,8 +31,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from hydro_common.errors import HydroError
-from hydro_common.ros_executor import LeanExecutor
-from hydro_common.ros_params import describe_error
+from hydro_ros.executor import LeanExecutor
+from hydro_ros.params import describe_error
 
 #: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
 STATE_DEPTH = 100

@@ -1,6 +1,6 @@
 """Metrics of a recorded run: the ``metrics.json`` schema of ``hydro-sim`` plus reversals and start-up.
 
-:func:`run_metrics` starts from :func:`hydro_bringup.metrics.tracking_metrics` on the paired
+:func:`run_metrics` starts from :func:`hydro_analysis.metrics.tracking_metrics` on the paired
 series (so a bag of a run gives ``hydro-sim``'s numbers for it) and adds, per joint:
 
 * ``max_abs_startup`` [rad]: max |error| during start-up (``t < startup_end_s``);
@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from hydro_bringup.bagseries import BagRun
-from hydro_bringup.metrics import STARTUP_END_S, tracking_metrics
+from hydro_analysis.bagseries import BagRun
+from hydro_analysis.metrics import STARTUP_END_S, tracking_metrics
 
 #: Window after a reversal in which ``peak_abs`` is taken [s].
 REVERSAL_WINDOW_S = 0.5

@@ -15,8 +15,8 @@ import numpy as np
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import PER_JOINT, ParamSpec, parse_params
-from hydro_plant.actuators import ACTUATOR_KINDS, CYLINDER, Linkage, cylinder_length
-from hydro_plant.kernels import chamber_volumes, force_dynamics_terms, pressure_rates
+from hydro_model.actuators import ACTUATOR_KINDS, CYLINDER, Linkage, cylinder_length
+from hydro_model.kernels import chamber_volumes, force_dynamics_terms, pressure_rates
 
 #: Actuator geometry and valve sizing: known exactly to plant and controller (``/**`` section).
 GEOMETRY_SPECS: tuple[ParamSpec, ...] = (

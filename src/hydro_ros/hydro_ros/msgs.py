@@ -1,6 +1,6 @@
 """The topic contract of docs/interfaces.md: topic names, sample stamps, and the messages as objects.
 
-The nodes write and read the loop's topics as CDR bytes (:mod:`hydro_common.ros_cdr`, which also
+The nodes write and read the loop's topics as CDR bytes (:mod:`hydro_ros.cdr`, which also
 checks them); the builders here give the same messages as rclpy objects, for tools and tests that
 publish or inspect them the ordinary way. Float64 arrays go into messages as raw IEEE-754 bytes
 (``array('d')`` from ``ndarray.tobytes()``), so every value crosses ROS unchanged.

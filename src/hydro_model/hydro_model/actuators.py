@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hydro_plant.kernels import actuator_kinematics
+from hydro_model.kernels import actuator_kinematics
 
 MOTOR = "motor"
 CYLINDER = "cylinder"

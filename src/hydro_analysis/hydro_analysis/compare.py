@@ -12,8 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from hydro_bringup.metrics import format_table
-from hydro_bringup.sim import simulate
+from hydro_analysis.metrics import format_table
+from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
 from hydro_controller.params import CONTROLLER_TYPES
 

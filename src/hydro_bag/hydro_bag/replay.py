@@ -1,6 +1,6 @@
 """Replay schedule of a bag, without ROS: which messages, in which order, when.
 
-:func:`schedule` turns a :class:`~hydro_bringup.bagio.Bag` and :class:`ReplayOptions` into the
+:func:`schedule` turns a :class:`~hydro_bag.bagio.Bag` and :class:`ReplayOptions` into the
 messages to publish in bag-time order, each with the wall-clock delay after the replay start at
 which it is due: ``(t_bag - t_start) / rate``, with ``t_start`` the bag's first message plus
 ``start_offset``. A rate of ``math.inf`` (``fast``) gives no due times: publish as fast as the
@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
-from hydro_bringup.bagio import Bag, BagMessage
+from hydro_bag.bagio import Bag, BagMessage
 from hydro_common.errors import BagError, MissingTopicsError
 
 CLOCK_TOPIC = "/clock"

@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 from rosbags.serde import SerdeError
 
-from hydro_bringup.bagio import Bag, open_bag
-from hydro_bringup.bagtopics import REPORT_REQUIRED_TOPICS
-from hydro_bringup.recorder import default_typestore
+from hydro_bag.bagio import Bag, open_bag
+from hydro_bag.bagtopics import REPORT_REQUIRED_TOPICS
+from hydro_bag.recorder import default_typestore
 from hydro_common.errors import CorruptBagError
 
 OPTIONAL_TOPICS = ("actuator_pressures", "valve_command", "controller/signals", "/diagnostics")
@@ -157,7 +157,7 @@ def load_run(path: str | Path, bag: Bag | None = None) -> BagRun:
 
     Raises :class:`~hydro_common.errors.MissingTopicsError` if ``joint_states`` or ``reference``
     is absent, :class:`~hydro_common.errors.CorruptBagError` if they cannot be decoded or share no
-    stamp, and the errors of :func:`~hydro_bringup.bagio.open_bag`.
+    stamp, and the errors of :func:`~hydro_bag.bagio.open_bag`.
     """
     own = bag is None
     if bag is None:

@@ -26,9 +26,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from hydro_bringup.bagseries import BagRun, TimedSeries
-from hydro_bringup.metrics import STARTUP_END_S
-from hydro_bringup.runmetrics import velocity_reversals
+from hydro_analysis.bagseries import BagRun, TimedSeries
+from hydro_analysis.metrics import STARTUP_END_S
+from hydro_analysis.runmetrics import velocity_reversals
 
 #: Legend names of the controller types (the paper's C1, C2).
 DISPLAY_NAMES = {

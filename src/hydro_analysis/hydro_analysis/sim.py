@@ -16,13 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from hydro_bringup.metrics import format_table, tracking_metrics, write_metrics
+from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
 from hydro_common.errors import HydroError
 from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
-from hydro_plant.plant import HydraulicManipulatorPlant, joint_count, measure
-from hydro_trajectory.trajectories import trajectory_from_params
+from hydro_model.common import joint_count
+from hydro_model.trajectories import trajectory_from_params
+from hydro_plant.plant import HydraulicManipulatorPlant, measure
 
 
 @dataclass

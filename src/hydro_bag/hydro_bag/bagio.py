@@ -7,7 +7,7 @@
 * A bag cut short is still read, up to what its recorder had flushed, and ``Bag.truncation`` says
   what is missing (a :class:`TruncatedBagWarning` is issued too): an MCAP file without its summary
   and footer (killed recorder, or a file cut off) is read up to its last complete chunk
-  (:mod:`hydro_bringup.mcapscan`); a folder without ``metadata.yaml`` is read from its storage file;
+  (:mod:`hydro_bag.mcapscan`); a folder without ``metadata.yaml`` is read from its storage file;
   an sqlite3 file left inside a transaction is read from a copy rolled back to its last commit.
 * Anything else raises a :class:`~hydro_common.errors.BagError` subclass with a message naming the
   bag and the problem: not there, not a bag, corrupt, or (:meth:`Bag.require`) missing topics.
@@ -30,7 +30,7 @@ from rosbags.interfaces import Connection, ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.rosbag2.metadata import parse_qos
 
-from hydro_bringup.mcapscan import McapScan, has_footer, iter_messages, scan_mcap
+from hydro_bag.mcapscan import McapScan, has_footer, iter_messages, scan_mcap
 from hydro_common.errors import (
     BagError,
     CorruptBagError,

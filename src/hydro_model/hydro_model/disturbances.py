@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from hydro_common.params import PER_JOINT, ParamSpec, parse_params
-from hydro_trajectory.trajectories import Trajectory, trajectory_from_params
+from hydro_model.trajectories import Trajectory, trajectory_from_params
 
 DISTURBANCE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("disturbance.enabled", bool, "inject the disturbances of eq. (43)", default=True),

@@ -2,8 +2,8 @@
 
 Writes ``DIR/metrics.json`` (a list, one entry per bag, in the order given: the schema of
 ``hydro-sim``'s ``metrics.json`` plus the reversal and start-up errors of
-:mod:`hydro_bringup.runmetrics`; undefined values are ``NaN`` as ``hydro-sim`` writes them),
-``DIR/metrics.md`` (Markdown tables) and the PNG figures of :mod:`hydro_bringup.figures`. Runs with
+:mod:`hydro_analysis.runmetrics`; undefined values are ``NaN`` as ``hydro-sim`` writes them),
+``DIR/metrics.md`` (Markdown tables) and the PNG figures of :mod:`hydro_analysis.figures`. Runs with
 different joints are drawn in separate sub-folders. ``--config`` (the params file of the runs) adds
 the injected disturbances of eq. (43) to the estimates figure; without it the estimates are drawn
 alone.
@@ -26,10 +26,10 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from hydro_bringup.bagseries import BagRun, load_run
-from hydro_bringup.figures import InjectedDisturbance, run_labels, write_figures
-from hydro_bringup.metrics import STARTUP_END_S, format_table
-from hydro_bringup.runmetrics import REVERSAL_WINDOW_S, run_metrics
+from hydro_analysis.bagseries import BagRun, load_run
+from hydro_analysis.figures import InjectedDisturbance, run_labels, write_figures
+from hydro_analysis.metrics import STARTUP_END_S, format_table
+from hydro_analysis.runmetrics import REVERSAL_WINDOW_S, run_metrics
 from hydro_common.errors import ConfigError, HydroError, OutputExistsError
 from hydro_common.params_file import node_params, read_params_file
 
@@ -47,7 +47,7 @@ def injected_disturbance(config: Path, run: BagRun) -> InjectedDisturbance:
 
     Raises :class:`ConfigError` if the file's ``joint_names`` are not the run's.
     """
-    from hydro_plant.disturbances import Disturbance  # the plant package only when asked for
+    from hydro_model.disturbances import Disturbance  # the plant package only when asked for
 
     values = node_params(read_params_file(config), "plant")
     names = list(values.get("joint_names", []))

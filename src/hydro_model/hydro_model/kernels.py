@@ -2,7 +2,7 @@
 
 The plant integrates these at every RK4 stage and the controllers evaluate ``f1``, ``f2``, ``f3``
 with them, so the hot paths make one compiled call instead of dozens of small numpy operations.
-The classes in :mod:`hydro_plant.actuators` and :mod:`hydro_plant.hydraulics` are the documented,
+The classes in :mod:`hydro_model.actuators` and :mod:`hydro_model.hydraulics` are the documented,
 unit-bearing entry points; these kernels take plain float arrays in SI units.
 """
 

@@ -1,6 +1,6 @@
 """Rigid-body dynamics ``M(y) y_ddot + C(y, y_dot) y_dot + G(y) = tau`` (eq. 1) from a URDF.
 
-Everything is computed by pinocchio from the URDF shipped in ``hydro_plant/urdf``, the one source
+Everything is computed by pinocchio from the URDF shipped in ``hydro_model/urdf``, the one source
 of kinematics and inertia. A payload (a point mass at a named frame) can be added on top, so the
 plant's true load and the controller's nominal one come from the same file.
 """

@@ -8,7 +8,7 @@ Durability: the rosbags MCAP writer keeps the open chunk (up to 1 MiB) in memory
 :meth:`BagRecorder.flush` (called by :meth:`write` every ``flush_interval`` seconds, and by the node
 from a timer) closes that chunk and hands it to the operating system; for sqlite3 it commits. A
 recorder killed with SIGKILL therefore leaves a bag readable up to its last flush; only
-:meth:`close` writes the MCAP summary and ``metadata.yaml`` (see :mod:`hydro_bringup.bagio` for
+:meth:`close` writes the MCAP summary and ``metadata.yaml`` (see :mod:`hydro_bag.bagio` for
 reading a bag that was cut short).
 """
 

@@ -1,9 +1,9 @@
 """``recorder_node`` / ``hydro-record``: record topics of the stack into a rosbag2 bag.
 
-Raw subscriptions hand the serialized CDR bytes to :class:`~hydro_bringup.recorder.BagRecorder`,
+Raw subscriptions hand the serialized CDR bytes to :class:`~hydro_bag.recorder.BagRecorder`,
 which writes them unchanged, stamped with their reception time (the middleware's
 ``received_timestamp``, as ``ros2 bag record`` on Jazzy does); with ``use_sim_time:=true`` the
-``/clock`` value current at reception (:mod:`hydro_bringup.bagtime`).
+``/clock`` value current at reception (:mod:`hydro_bag.bagtime`).
 
 Parameters: ``bag`` (output folder, required), ``topics`` (default: every topic of
 docs/interfaces.md; relative names resolve in the node's namespace; a topic outside the contract
@@ -77,13 +77,13 @@ from rosbags.interfaces import (
 )
 from std_msgs.msg import String
 
-from hydro_bringup.bagtime import SimTimeline, clock_ns
-from hydro_bringup.bagtopics import CONTRACT_TOPICS, contract_latched, contract_type
-from hydro_bringup.msgtypes import message_class
-from hydro_bringup.recorder import STORAGES, BagRecorder
+from hydro_bag.bagtime import SimTimeline, clock_ns
+from hydro_bag.bagtopics import CONTRACT_TOPICS, contract_latched, contract_type
+from hydro_bag.msgtypes import message_class
+from hydro_bag.recorder import STORAGES, BagRecorder
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
-from hydro_common.ros_node import StopSignals
+from hydro_ros.node import StopSignals
 
 NODE_NAME = "recorder"
 

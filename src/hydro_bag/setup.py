@@ -1,0 +1,27 @@
+from setuptools import find_packages, setup
+
+package_name = "hydro_bag"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="hydro team",
+    maintainer_email="hydro@example.com",
+    description="rosbag2 recording, reading and replay of the hydro stack's topics (rosbags library).",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "hydro-record = hydro_bag.recorder_node:cli_main",
+            "recorder_node = hydro_bag.recorder_node:main",
+            "hydro-replay = hydro_bag.replay_node:cli_main",
+            "replay_node = hydro_bag.replay_node:main",
+        ],
+    },
+)

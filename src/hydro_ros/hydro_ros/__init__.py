@@ -1,0 +1,1 @@
+"""ROS 2 support of the hydro nodes: message encoding, executor, parameter declaration, node base class."""

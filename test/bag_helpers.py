@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -19,15 +18,9 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from domains import ros_domain as ros_domain  # re-exported: the tests take their domain from here
 from hydro_analysis.sim import RunResult
 from hydro_bag.recorder import BagRecorder, default_typestore
-
-_domains = itertools.count()
-
-
-def ros_domain() -> int:
-    """A ROS_DOMAIN_ID for one test: distinct within this run, spread by PID across parallel runs."""
-    return 20 + (os.getpid() * 7 + next(_domains)) % 80
 
 
 def wait_until(condition: Callable[[], bool], timeout: float, what: str, poll: float = 0.01) -> None:

@@ -1,13 +1,12 @@
 """Helpers of the ROS node tests: a private ROS domain per test, contexts, node processes, graph waits.
 
-Every test that starts ROS entities gets its own ``ROS_DOMAIN_ID`` (1-19, spread by PID so that
-parallel test runs do not cross-talk; the bag tests use 20-99) and localhost-only discovery. Node
+Every test that starts ROS entities gets its own ``ROS_DOMAIN_ID`` (``domains.ros_domain``: a block
+per concurrent test run, so parallel runs do not cross-talk) and localhost-only discovery. Node
 processes are stopped by their PID (SIGINT, then SIGKILL after a grace period).
 """
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -22,19 +21,12 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from domains import ros_domain as ros_domain  # re-exported: the tests take their domain from here
 from hydro_ros.executor import LeanExecutor
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "wrist_3dof.yaml"
 PYTHON = sys.executable
-
-_domains = itertools.count()
-
-
-def ros_domain() -> int:
-    """A ROS_DOMAIN_ID for one test: distinct within a run, spread by PID across parallel runs."""
-    return 1 + (os.getpid() * 7 + next(_domains)) % 19
-
 
 def ros_env(domain: int, **extra: str) -> dict[str, str]:
     """The environment of node processes of a test: its domain, localhost discovery, unbuffered."""

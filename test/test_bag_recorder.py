@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from bag_helpers import NodeProcess, ros_domain, ros_node, wait_until
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -25,6 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from bag_helpers import NodeProcess, ros_domain, ros_node, wait_until
 from hydro_bag.bagio import open_bag
 from hydro_bag.bagtime import SimTimeline, clock_ns
 from hydro_bag.bagtopics import CONTRACT_TOPICS

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bag_helpers import NodeProcess, ros_domain, ros_node, wait_until
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from bag_helpers import NodeProcess, ros_domain, ros_node, wait_until
 from hydro_bag.bagio import open_bag
 from hydro_bag.recorder import BagRecorder, default_typestore
 from hydro_bag.replay import Pacer, ReplayOptions, replay_plan, schedule

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from bag_helpers import write_run_bag
 
+from bag_helpers import write_run_bag
 from conftest import PAPER_CONFIG
 from hydro_analysis.metrics import tracking_metrics
 from hydro_analysis.report import main

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from ament_index_python.packages import get_package_prefix
 from rclpy.node import Node
-from ros_helpers import CONFIG, REPO, NodeProcess, node_names, processes, ros_context, ros_domain, ros_env, spin_until
 
 from hydro_ros.executor import LeanExecutor
+from ros_helpers import CONFIG, REPO, NodeProcess, node_names, processes, ros_context, ros_domain, ros_env, spin_until
 
 PACKAGES = ("hydro_common", "hydro_model", "hydro_ros", "hydro_trajectory", "hydro_plant", "hydro_controller",
             "hydro_bag", "hydro_analysis", "hydro_bringup")

@@ -18,7 +18,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message, serialize_message
-from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, spin_until
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -48,6 +47,7 @@ from hydro_ros.msgs import (
 )
 from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, DropCounter, Histogram, qos
 from hydro_trajectory.trajectory_node import TrajectoryNode
+from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, spin_until
 
 NAMES = ["joint1", "joint2", "joint3"]
 DT_NS = 1_000_000

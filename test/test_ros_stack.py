@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from ros_helpers import CONFIG, PYTHON, ros_domain, ros_env, run
 
 from hydro_analysis.sim import simulate
 from hydro_bringup import stack
@@ -21,6 +20,7 @@ from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.factory import make_controller
 from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
+from ros_helpers import CONFIG, PYTHON, ros_domain, ros_env, run
 
 DURATION = 2.0
 HYDRO_STACK = Path(sys.executable).parent / "hydro-stack"

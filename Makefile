@@ -25,6 +25,7 @@ test: setup
 
 lint: setup
 	$(BIN)/ruff check src test benchmarks
+	$(BIN)/mypy
 
 demo: setup
 	$(BIN)/hydro-demo --config config/wrist_3dof.yaml --out $(OUT) --force

@@ -105,7 +105,7 @@ def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
     for raw in bag.messages(list(role)):
         what = role[raw.topic]
         try:
-            msg = store.deserialize_cdr(raw.data, raw.msgtype)
+            msg: Any = store.deserialize_cdr(raw.data, raw.msgtype)  # rosbags types it `object`
         except (SerdeError, ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:
             raise CorruptBagError(label, f"{what}: a message at bag time {raw.timestamp} ns does not decode as "
                                          f"{raw.msgtype}: {exc}") from exc
@@ -183,7 +183,7 @@ def _load(bag: Bag) -> BagRun:
     stamps = sorted(s for s in c.states if s in c.refs)
     if not stamps:
         raise CorruptBagError(label, "joint_states and reference share no header.stamp; nothing to pair")
-    cols: dict[str, np.ndarray] = {k: np.empty((len(stamps), n)) for k in
+    cols: dict[str, Any] = {k: np.empty((len(stamps), n)) for k in
                                    ("position", "velocity", "effort", "reference", "reference_velocity",
                                     "reference_acceleration")}
     for k, stamp in enumerate(stamps):
@@ -209,8 +209,8 @@ def _load(bag: Bag) -> BagRun:
     offset = int(np.median([bag_ns - stamp for stamp, (bag_ns, *_) in c.states.items()]))
     _pressures(c, run)
     if c.commands:
-        t = np.array([ts - offset for ts, _ in c.commands], dtype=float) / 1e9
-        run.command = TimedSeries(t, np.array([_as_row(u, n) for _, u in c.commands]))
+        t_command = np.array([ts - offset for ts, _ in c.commands], dtype=float) / 1e9
+        run.command = TimedSeries(t_command, np.array([_as_row(u, n) for _, u in c.commands]))
     _signals(c, run, offset)
     return run
 

@@ -65,7 +65,8 @@ def _reference_velocity(run: BagRun) -> np.ndarray:
     v = run.reference_velocity
     if np.isfinite(v).all() or run.t.size < 2:
         return v
-    return np.gradient(run.reference, run.t, axis=0)
+    gradient: np.ndarray = np.gradient(run.reference, run.t, axis=0)
+    return gradient
 
 
 def run_metrics(run: BagRun, startup_end: float = STARTUP_END_S) -> dict[str, Any]:

@@ -19,6 +19,7 @@ import numpy as np
 from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
 from hydro_common.errors import HydroError
 from hydro_common.params_file import node_params, read_params_file
+from hydro_controller.base import PackedSignals
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
 from hydro_model.common import joint_count
@@ -41,8 +42,8 @@ class RunResult:
 
     def save(self, out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out / "timeseries.npz", t=self.t, joint_names=np.array(self.joint_names),
-                            **self.series)
+        arrays: dict[str, Any] = {"t": self.t, "joint_names": np.array(self.joint_names), **self.series}
+        np.savez_compressed(out / "timeseries.npz", **arrays)
         write_metrics(out / "metrics.json", self.metrics())
 
 
@@ -75,7 +76,8 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
     }
     signals: dict[str, np.ndarray] = {}
     # controllers with a packed signal array are recorded without building a dict per update
-    names = list(controller.signals) if hasattr(controller, "signal_array") else []
+    packed = controller if isinstance(controller, PackedSignals) else None
+    names = list(controller.signals) if packed is not None else []
     signal_table = np.zeros((steps, len(names), n)) if names else None
     t = np.arange(steps) * dt
     wall0 = time.perf_counter()
@@ -94,8 +96,8 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
         series["reference_velocity"][k] = ref.velocity
         series["reference_acceleration"][k] = ref.acceleration
         series["command"][k] = u
-        if signal_table is not None:
-            signal_table[k] = controller.signal_array
+        if signal_table is not None and packed is not None:
+            signal_table[k] = packed.signal_array
         else:
             for name, value in controller.signals.items():
                 signals.setdefault(name, np.zeros((steps, n)))[k] = value

@@ -116,7 +116,7 @@ class _ScanSource:
 
     def __init__(self, scan: McapScan) -> None:
         self.scan = scan
-        self.topics = {}
+        self.topics: dict[str, BagTopic] = {}
         self.channel_topic: dict[int, tuple[str, str]] = {}
         for cid, ch in scan.channels.items():
             self.channel_topic[cid] = (ch.topic, ch.msgtype)

@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Self
+from typing import Final, Self
 
 from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
@@ -36,7 +36,7 @@ from hydro_common.errors import BagError, BagExistsError
 STORAGES: dict[str, StoragePlugin] = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 
 #: rosbag2 metadata version written: 9 is what ROS 2 Jazzy (rosbag2 0.26) writes and reads.
-METADATA_VERSION = 9
+METADATA_VERSION: Final = 9
 
 #: Names a bag folder written by rosbag2 or rosbags may contain (anything else: not ours to delete).
 _BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-journal", ".db3-wal", ".db3-shm", ".yaml", ".yaml.tmp")

@@ -210,7 +210,7 @@ class RecorderNode(Node):
         old = self.subs.pop(topic, None)
         if old is not None:
             self.destroy_subscription(old)
-        events = SubscriptionEventCallbacks(message_lost=lambda info, t=topic: self._on_lost(t, info))
+        events = SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, topic))
         self.subs[topic] = self.create_subscription(
             message_class(msgtype), topic, functools.partial(self._on_message, topic),
             self._qos(best_effort, transient_local), event_callbacks=events, raw=True)

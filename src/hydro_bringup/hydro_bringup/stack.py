@@ -168,10 +168,10 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
                                   "fifo_priority": opts.fifo_priority if launch.name in ("plant", "controller") else 0})
                     for launch in launches]
     if opts.bag is not None:
-        recorder = recorder_launch(opts.bag, lockstep)
+        recorder_node = recorder_launch(opts.bag, lockstep)
         if not lockstep:
-            recorder = NodeLaunch(**{**recorder.__dict__, "nice": REALTIME_NICE["recorder"]})
-        launches.append(recorder)
+            recorder_node = NodeLaunch(**{**recorder_node.__dict__, "nice": REALTIME_NICE["recorder"]})
+        launches.append(recorder_node)
     return launches
 
 
@@ -437,8 +437,9 @@ class StackResult:
     def save(self, out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
         write_metrics(out / "metrics.json", self.metrics())
-        np.savez_compressed(out / "timeseries.npz", t=self.t, joint_names=np.array(self.joint_names),
-                            valid=self.valid, **self.series)
+        arrays: dict[str, Any] = {"t": self.t, "joint_names": np.array(self.joint_names), "valid": self.valid,
+                                  **self.series}
+        np.savez_compressed(out / "timeseries.npz", **arrays)
         (out / "run.json").write_text(json.dumps(self.run, indent=2, default=str) + "\n")
 
 
@@ -524,7 +525,7 @@ class StackRun:
         from hydro_trajectory.trajectory_node import TrajectoryNode
 
         classes = {"plant": PlantNode, "trajectory": TrajectoryNode, "controller": ControllerNode}
-        nodes = []
+        nodes: list[Node] = []
         for launch in self.launches:
             if launch.name not in classes:
                 raise StackError(f"{launch.name} cannot run in-process")

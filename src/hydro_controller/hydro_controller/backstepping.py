@@ -82,7 +82,8 @@ class BacksteppingController:
 
     def gain(self, name: str) -> np.ndarray:
         """Current value of gain ``name`` (``k1`` ... ``beta2``)."""
-        return self.gains[GAIN_NAMES.index(name)].copy()
+        row: np.ndarray = self.gains[GAIN_NAMES.index(name)]
+        return row.copy()
 
     def set_gains(self, values: dict[str, Any]) -> None:
         """Change gains (``gains.k1`` ...) at run time; all are validated before any is applied."""
@@ -123,7 +124,8 @@ class BacksteppingController:
             # which converges to the lumped torque uncertainty the model misses)
             lumped = self.delta_t1_hat - self.integrals[0] if self.use_rise else self.delta_t1_hat
             hyd, rb = self.hyd, self.rb
-            return pin.aba(rb.model, rb.data, q, v, S * (hyd.A1 * p1 - hyd.A2 * p2) + lumped).copy()
+            a: np.ndarray = pin.aba(rb.model, rb.data, q, v, S * (hyd.A1 * p1 - hyd.A2 * p2) + lumped)
+            return a.copy()
         # backward difference of the measured velocity through a first-order low-pass
         if self._v_prev is None:
             self._v_prev = v.copy()
@@ -150,4 +152,5 @@ class BacksteppingController:
             n1.centres, n1.ranges, n1.inv_2b2, w1.W, w1.gamma, w1.bound, w1.rate_bound,
             n2.centres, n2.ranges, n2.inv_2b2, w2.W, w2.gamma, w2.bound, w2.rate_bound,
             self.integrals, self._signals)
-        return np.clip(u, -1.0, 1.0)
+        command: np.ndarray = np.clip(u, -1.0, 1.0)
+        return command

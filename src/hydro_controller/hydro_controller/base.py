@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -19,10 +19,20 @@ class Controller(Protocol):
     """
 
     name: str
-    signals: dict[str, np.ndarray]
+
+    @property
+    def signals(self) -> dict[str, np.ndarray]: ...
 
     def update(self, t: float, state: Measurement, reference: ReferenceSample) -> np.ndarray: ...
 
     def reset(self) -> None: ...
 
     def set_gains(self, values: dict[str, Any]) -> None: ...
+
+
+@runtime_checkable
+class PackedSignals(Protocol):
+    """A controller that also exposes its signals as one ``(len(signals), n)`` array (a view)."""
+
+    @property
+    def signal_array(self) -> np.ndarray: ...

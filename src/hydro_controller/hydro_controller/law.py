@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from hydro_controller.rbfnn import adaptive_rate, gaussian_activations, integrate_weights
+from hydro_model.jit import compiled
 from hydro_model.kernels import force_dynamics_terms
 
 #: Rows of the ``signals`` array ``control`` fills, in order.
@@ -20,8 +20,9 @@ SIGNAL_NAMES = ("z1", "z2", "z3", "alpha2", "alpha2_dot", "delta_t1_hat", "delta
                 "alpha2s2", "u_s2", "y_ddot_hat", "u_unsaturated")
 
 
-@njit(cache=True)
-def errors(q, v, x1d, x1d_dot, x1d_ddot, k1, k2):  # pragma: no cover - compiled
+@compiled
+def errors(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x1d_ddot: np.ndarray, k1: np.ndarray,
+           k2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """Eq. (29): ``z1``, ``z1_dot``, ``z2``, and ``a_ref = x1d_ddot - k1 z1_dot - k2 z2`` [rad/s^2]."""
     z1 = q - x1d
     z1_dot = v - x1d_dot
@@ -29,23 +30,31 @@ def errors(q, v, x1d, x1d_dot, x1d_ddot, k1, k2):  # pragma: no cover - compiled
     return z1, z1_dot, z2, x1d_ddot - k1 * z1_dot - k2 * z2
 
 
-@njit(cache=True)
-def _sym(M, i, j):  # pragma: no cover - compiled
+@compiled
+def _sym(M: np.ndarray, i: int, j: int) -> float:  # pragma: no cover - compiled
     # pinocchio fills only the upper triangle of M
-    return M[i, j] if i <= j else M[j, i]
+    m: float = M[i, j] if i <= j else M[j, i]
+    return m
 
 
-@njit(cache=True)
-def _sign(x):  # pragma: no cover - compiled
+@compiled
+def _sign(x: float) -> float:  # pragma: no cover - compiled
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-@njit(cache=True)
-def control(q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau_ref, dtau_dq, dtau_dv, M,
-            gains, A1, A2, V01, V02, kt, ps, pr, beta, Ct, use_nn, use_rise, dt,
-            centres1, ranges1, inv_2b2_1, W1, gamma1, bound1, rate_bound1,
-            centres2, ranges2, inv_2b2_2, W2, gamma2, bound2, rate_bound2,
-            integrals, signals):  # pragma: no cover - compiled
+@compiled
+def control(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, xs: np.ndarray, S: np.ndarray,
+            dS: np.ndarray, y_ddot: np.ndarray, z1: np.ndarray, z1_dot: np.ndarray, z2: np.ndarray,
+            x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, tau_ref: np.ndarray, dtau_dq: np.ndarray,
+            dtau_dv: np.ndarray, M: np.ndarray,
+            gains: np.ndarray, A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray, kt: np.ndarray,
+            ps: float, pr: float, beta: float, Ct: np.ndarray, use_nn: bool, use_rise: bool, dt: float,
+            centres1: np.ndarray, ranges1: np.ndarray, inv_2b2_1: float, W1: np.ndarray, gamma1: np.ndarray,
+            bound1: np.ndarray, rate_bound1: np.ndarray,
+            centres2: np.ndarray, ranges2: np.ndarray, inv_2b2_2: float, W2: np.ndarray, gamma2: np.ndarray,
+            bound2: np.ndarray, rate_bound2: np.ndarray,
+            integrals: np.ndarray, signals: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """Eqs. (21)-(24), (30), (33): the valve command ``u`` (unsaturated) for one period.
 
     ``gains`` rows: k1, k2, k3, kr1, kr2, ks, beta1, beta2. ``integrals`` rows: ``alpha2s2``

@@ -57,4 +57,5 @@ class PidController:
         self.integral = np.clip(self.integral, -limit, limit)
         u = self.kp * e + self.ki * self.integral + self.kd * e_dot + self.kv * reference.velocity
         self.signals = {"z1": -e, "integral": self.integral.copy()}
-        return np.clip(u, -1.0, 1.0)
+        command: np.ndarray = np.clip(u, -1.0, 1.0)
+        return command

@@ -15,11 +15,13 @@ import itertools
 import math
 
 import numpy as np
-from numba import njit
+
+from hydro_model.jit import compiled
 
 
-@njit(cache=True)
-def gaussian_activations(x, x_dot, centres, ranges, inv_2b2):  # pragma: no cover - compiled
+@compiled
+def gaussian_activations(x: np.ndarray, x_dot: np.ndarray, centres: np.ndarray, ranges: np.ndarray, inv_2b2: float
+                         ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """Eqs. (18)/(19) for every joint: ``h`` ``(n, H)`` and ``dh/dt = (dh/dx) x_dot``.
 
     ``x``, ``x_dot``, ``ranges``: ``(n, d)``; ``centres``: ``(H, d)``.
@@ -43,8 +45,9 @@ def gaussian_activations(x, x_dot, centres, ranges, inv_2b2):  # pragma: no cove
     return h, h_dot
 
 
-@njit(cache=True)
-def adaptive_rate(W, tau, gamma, bound, rate_bound):  # pragma: no cover - compiled
+@compiled
+def adaptive_rate(W: np.ndarray, tau: np.ndarray, gamma: np.ndarray, bound: np.ndarray, rate_bound: np.ndarray
+                  ) -> np.ndarray:  # pragma: no cover - compiled
     """Eq. (23): ``W_dot = sat_M(Proj_W(Gamma tau))`` per joint (NOTES.md definitions).
 
     ``Proj`` zeroes a component that would push a weight sitting on its bound ``+-bound``
@@ -68,8 +71,8 @@ def adaptive_rate(W, tau, gamma, bound, rate_bound):  # pragma: no cover - compi
     return r
 
 
-@njit(cache=True)
-def integrate_weights(W, W_dot, dt, bound):  # pragma: no cover - compiled
+@compiled
+def integrate_weights(W: np.ndarray, W_dot: np.ndarray, dt: float, bound: np.ndarray) -> None:  # pragma: no cover
     """``W += dt W_dot`` in place (explicit Euler), clipped to the projection box."""
     n, H = W.shape
     for i in range(n):
@@ -104,7 +107,7 @@ class GaussianLayer:
 
     @property
     def nodes(self) -> int:
-        return self.centres.shape[0]
+        return int(self.centres.shape[0])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Activations ``(n, H)`` for inputs ``(n, d)``."""
@@ -137,8 +140,10 @@ class AdaptiveWeights:
 
     def estimate(self, h: np.ndarray) -> np.ndarray:
         """Eqs. (21)/(22): ``W_i^T h_i`` per joint."""
-        return np.einsum("nh,nh->n", self.W, h)
+        estimate: np.ndarray = np.einsum("nh,nh->n", self.W, h)
+        return estimate
 
     def norms(self) -> np.ndarray:
         """Euclidean norm of each joint's weight vector."""
-        return np.sqrt(np.einsum("nh,nh->n", self.W, self.W))
+        norms: np.ndarray = np.sqrt(np.einsum("nh,nh->n", self.W, self.W))
+        return norms

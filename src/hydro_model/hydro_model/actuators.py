@@ -17,7 +17,8 @@ ACTUATOR_KINDS = (MOTOR, CYLINDER)
 
 def cylinder_length(y: np.ndarray, l1: np.ndarray, l2: np.ndarray, y0: np.ndarray) -> np.ndarray:
     """Eq. (9): pivot-to-pivot length of the cylinder [m] at joint angle ``y`` [rad]."""
-    return np.sqrt(l1 * l1 + l2 * l2 - 2.0 * l1 * l2 * np.cos(y0 + y))
+    length: np.ndarray = np.sqrt(l1 * l1 + l2 * l2 - 2.0 * l1 * l2 * np.cos(y0 + y))
+    return length
 
 
 class Linkage:

@@ -42,13 +42,13 @@ class Disturbance:
         keys = {k: v for k, v in values.items() if k.startswith("disturbance.")}
         p = parse_params(DISTURBANCE_SPECS, keys, n_joints, section)
         self.enabled: bool = p["disturbance.enabled"]
-        self.t_offset = p["disturbance.torque_offset"]
-        self.t_amp = p["disturbance.torque_amplitude"]
-        self.t_freq = p["disturbance.torque_frequency"]
-        self.t_ref_gain = p["disturbance.torque_reference_velocity_gain"]
-        self.f_offset = p["disturbance.force_rate_offset"]
-        self.f_amp = p["disturbance.force_rate_amplitude"]
-        self.f_freq = p["disturbance.force_rate_frequency"]
+        self.t_offset: np.ndarray = p["disturbance.torque_offset"]
+        self.t_amp: np.ndarray = p["disturbance.torque_amplitude"]
+        self.t_freq: np.ndarray = p["disturbance.torque_frequency"]
+        self.t_ref_gain: np.ndarray = p["disturbance.torque_reference_velocity_gain"]
+        self.f_offset: np.ndarray = p["disturbance.force_rate_offset"]
+        self.f_amp: np.ndarray = p["disturbance.force_rate_amplitude"]
+        self.f_freq: np.ndarray = p["disturbance.force_rate_frequency"]
         self.reference: Trajectory | None = None
         if np.any(self.t_ref_gain != 0.0):
             self.reference = trajectory_from_params(values, n_joints)
@@ -77,9 +77,8 @@ class Disturbance:
         if self.reference is not None:
             d1 = d1 + self.t_ref_gain * self.reference.velocities(times)
         d2 = self.f_offset + self.f_amp * np.sin(self.f_freq * col) if self._f_sine else self.f_offset
-        zero = self._zero_tables.get(shape)
-        if zero is None:
-            zero = self._zero_tables.setdefault(shape, np.zeros(shape))
+        table = self._zero_tables.get(shape)
+        zero = self._zero_tables.setdefault(shape, np.zeros(shape)) if table is None else table
         # adding zeros is the cheapest broadcast for these tiny tables (np.broadcast_to is slower)
         return (d1 if np.shape(d1) == shape else d1 + zero), (d2 if np.shape(d2) == shape else d2 + zero)
 
@@ -98,4 +97,5 @@ class Disturbance:
             return self._zero
         if not self._f_sine:
             return self.f_offset
-        return self.f_offset + self.f_amp * np.sin(self.f_freq * t)
+        d: np.ndarray = self.f_offset + self.f_amp * np.sin(self.f_freq * t)
+        return d

@@ -61,15 +61,15 @@ class HydraulicModel:
         p = parse_params(MODEL_SPECS, {k: values[k] for k in values if _is_model_key(k)}, n_joints, section)
         self.n = n_joints
         self.kinds: list[str] = p["actuator.kind"]
-        self.A1 = p["actuator.area_1"]
-        self.A2 = p["actuator.area_2"]
-        self.V01 = p["actuator.volume_1"]
-        self.V02 = p["actuator.volume_2"]
-        self.kt = p["valve.flow_gain"]
-        self.ps = p["hydraulics.supply_pressure"]
-        self.pr = p["hydraulics.return_pressure"]
-        self.beta = p["hydraulics.bulk_modulus"]
-        self.Ct = p["hydraulics.leakage_coefficient"]
+        self.A1: np.ndarray = p["actuator.area_1"]
+        self.A2: np.ndarray = p["actuator.area_2"]
+        self.V01: np.ndarray = p["actuator.volume_1"]
+        self.V02: np.ndarray = p["actuator.volume_2"]
+        self.kt: np.ndarray = p["valve.flow_gain"]
+        self.ps: float = p["hydraulics.supply_pressure"]
+        self.pr: float = p["hydraulics.return_pressure"]
+        self.beta: float = p["hydraulics.bulk_modulus"]
+        self.Ct: np.ndarray = p["hydraulics.leakage_coefficient"]
         if self.pr >= self.ps:
             raise ConfigError(_key(section, "hydraulics.return_pressure"),
                               f"must be below the supply pressure {self.ps} Pa, got {self.pr}")
@@ -96,7 +96,7 @@ class HydraulicModel:
                 if V2[i] <= 0.0:
                     raise ConfigError(_key(section, f"actuator.volume_2[{i}]"),
                                       f"chamber 2 volume {V2[i]:.3g} m^3 <= 0 at joint angle {y[i]:.3g} rad")
-        for i in np.flatnonzero(self.linkage.is_cylinder):
+        for i in np.flatnonzero(self.linkage.is_cylinder).tolist():
             grid = np.linspace(lower[i], upper[i], 51) + self.linkage.y0[i]
             if np.any(np.sin(grid) <= 0.0):
                 raise ConfigError(_key(section, f"actuator.y0[{i}]"),
@@ -124,12 +124,14 @@ class HydraulicModel:
 
     def actuator_force(self, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
         """``x3 = A1 p1 - A2 p2`` [N, or N*m for a motor] (section 2.3)."""
-        return self.A1 * p1 - self.A2 * p2
+        x3: np.ndarray = self.A1 * p1 - self.A2 * p2
+        return x3
 
     def joint_torque(self, y: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
         """Eq. (14): ``T = S(y) (A1 p1 - A2 p2)`` [N*m]."""
         _, S = self.linkage.displacement_and_lever(y)
-        return S * self.actuator_force(p1, p2)
+        torque: np.ndarray = S * self.actuator_force(p1, p2)
+        return torque
 
     def force_dynamics_terms(self, u_sign: np.ndarray, y: np.ndarray, y_dot: np.ndarray, p1: np.ndarray,
                              p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -9,13 +9,19 @@ unit-bearing entry points; these kernels take plain float arrays in SI units.
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import numpy as np
-from numba import njit
+
+from hydro_model.jit import compiled
+
+#: A scalar or a per-joint array (the kernels that serve both).
+Num = TypeVar("Num", float, np.ndarray)
 
 
-@njit(cache=True)
-def actuator_kinematics(is_cylinder, y, l1, l2, y0, l0):  # pragma: no cover - compiled
+@compiled
+def actuator_kinematics(is_cylinder: np.ndarray, y: np.ndarray, l1: np.ndarray, l2: np.ndarray, y0: np.ndarray,
+                        l0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """Eqs. (9)-(13): ``x_s``, ``S(y)`` and ``dS/dy`` per joint (motor: ``x_s = y``, ``S = 1``)."""
     n = y.size
     xs = np.empty(n)
@@ -37,23 +43,26 @@ def actuator_kinematics(is_cylinder, y, l1, l2, y0, l0):  # pragma: no cover - c
     return xs, S, dS
 
 
-@njit(cache=True)
-def chamber_volumes(xs, A1, A2, V01, V02):  # pragma: no cover - compiled
+@compiled
+def chamber_volumes(xs: Num, A1: Num, A2: Num, V01: Num, V02: Num) -> tuple[Num, Num]:  # pragma: no cover - compiled
     """Eq. (3): ``V1 = V01 + A1 x_s``, ``V2 = V02 - A2 x_s`` [m^3], for scalars or arrays."""
     return V01 + A1 * xs, V02 - A2 * xs
 
 
-@njit(cache=True)
-def flow_factor_pair(u, p1, p2, ps, pr):  # pragma: no cover - compiled
+@compiled
+def flow_factor_pair(u: float, p1: float, p2: float, ps: float, pr: float
+                     ) -> tuple[float, float]:  # pragma: no cover - compiled
     """Eq. (8) as corrected, for one joint: ``R1``, ``R2`` [sqrt(Pa)] chosen by the sign of ``u``."""
     if u >= 0.0:
         return math.sqrt(max(ps - p1, 0.0)), math.sqrt(max(p2 - pr, 0.0))
     return math.sqrt(max(p1 - pr, 0.0)), math.sqrt(max(ps - p2, 0.0))
 
 
-@njit(cache=True)
-def pressure_rates(spool, p1, p2, xs, xs_dot, A1, A2, V01, V02, kt, ps, pr, beta, Ct, d1, d2
-                   ):  # pragma: no cover - compiled
+@compiled
+def pressure_rates(spool: np.ndarray, p1: np.ndarray, p2: np.ndarray, xs: np.ndarray, xs_dot: np.ndarray,
+                   A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray, kt: np.ndarray, ps: float,
+                   pr: float, beta: float, Ct: np.ndarray, d1: np.ndarray, d2: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """Eqs. (2)-(4), (7) as corrected in NOTES.md: ``p1_dot``, ``p2_dot`` [Pa/s] per joint."""
     n = p1.size
     p1_dot = np.empty(n)
@@ -70,9 +79,11 @@ def pressure_rates(spool, p1, p2, xs, xs_dot, A1, A2, V01, V02, kt, ps, pr, beta
     return p1_dot, p2_dot
 
 
-@njit(cache=True)
-def force_dynamics_terms(u_sign, xs, S, y_dot, p1, p2, A1, A2, V01, V02, kt, ps, pr, beta, Ct
-                         ):  # pragma: no cover - compiled
+@compiled
+def force_dynamics_terms(u_sign: np.ndarray, xs: np.ndarray, S: np.ndarray, y_dot: np.ndarray, p1: np.ndarray,
+                         p2: np.ndarray, A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray,
+                         kt: np.ndarray, ps: float, pr: float, beta: float, Ct: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """``f1``, ``f2``, ``f3`` of eq. (15) (NOTES.md section 2) per joint."""
     n = p1.size
     f1 = np.empty(n)
@@ -93,8 +104,10 @@ def force_dynamics_terms(u_sign, xs, S, y_dot, p1, p2, A1, A2, V01, V02, kt, ps,
 TABLE_ROWS = ("l1", "l2", "y0", "l0", "A1", "A2", "V01", "V02", "kt", "Ct", "viscous", "coulomb", "inv_tau", "lag")
 
 
-@njit(cache=True)
-def stage_rates(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt2):  # pragma: no cover
+@compiled
+def stage_rates(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray,
+                ps: float, pr: float, beta: float, v_smooth: float, dt1: np.ndarray, dt2: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """One RK4 stage of the plant, all but the rigid-body solve.
 
     Evaluates at the stage state ``x = x0 + c k`` (``x = [y, y_dot, p1, p2, xv]``) and returns
@@ -130,10 +143,11 @@ def stage_rates(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt
     return x, dx
 
 
-@njit(cache=True)
-def rk4_combine(x0, k1, k2, k3, k4, h, pr, ps):  # pragma: no cover - compiled
+@compiled
+def rk4_combine(x0: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray, h: float, pr: float,
+                ps: float) -> np.ndarray:  # pragma: no cover - compiled
     """Classical RK4 update, then chamber pressures clipped to ``[pr, ps]`` (relief, cavitation)."""
-    x = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    x: np.ndarray = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     n = x.size // 5
     for i in range(2 * n, 4 * n):
         x[i] = min(max(x[i], pr), ps)

@@ -65,28 +65,34 @@ class RigidBodyModel:
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """``M(q)`` [kg*m^2], symmetric (pinocchio fills only the upper triangle)."""
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M: np.ndarray = pin.crba(self.model, self.data, q)
+        symmetric: np.ndarray = np.triu(M) + np.triu(M, 1).T
+        return symmetric
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``C(q, v)`` [N*m*s/rad], the factorisation with ``M_dot - 2C`` skew-symmetric."""
-        return pin.computeCoriolisMatrix(self.model, self.data, q, v).copy()
+        C: np.ndarray = pin.computeCoriolisMatrix(self.model, self.data, q, v)
+        return C.copy()
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """``G(q)`` [N*m]."""
-        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+        G: np.ndarray = pin.computeGeneralizedGravity(self.model, self.data, q)
+        return G.copy()
 
     def nonlinear_effects(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``C(q, v) v + G(q)`` [N*m]."""
-        return pin.nonLinearEffects(self.model, self.data, q, v).copy()
+        nle: np.ndarray = pin.nonLinearEffects(self.model, self.data, q, v)
+        return nle.copy()
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         """``M a + C v + G`` [N*m] (RNEA)."""
-        return pin.rnea(self.model, self.data, q, v, a).copy()
+        tau: np.ndarray = pin.rnea(self.model, self.data, q, v, a)
+        return tau.copy()
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """``M^-1 (tau - C v - G)`` [rad/s^2] (ABA)."""
-        return pin.aba(self.model, self.data, q, v, tau).copy()
+        a: np.ndarray = pin.aba(self.model, self.data, q, v, tau)
+        return a.copy()
 
     def inverse_dynamics_derivatives(self, q: np.ndarray, v: np.ndarray, a: np.ndarray
                                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

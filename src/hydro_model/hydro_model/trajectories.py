@@ -12,10 +12,10 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from numba import njit
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import PER_JOINT, ParamSpec, parse_params
+from hydro_model.jit import compiled
 
 KINDS = ("paper_sine", "min_jerk", "hold")
 
@@ -61,8 +61,8 @@ class Trajectory(Protocol):
     def velocities(self, times: np.ndarray) -> np.ndarray: ...
 
 
-@njit(cache=True)
-def paper_sine_rate(times, w, c):  # pragma: no cover - compiled
+@compiled
+def paper_sine_rate(times: np.ndarray, w: float, c: float) -> np.ndarray:  # pragma: no cover - compiled
     """``d/dt [sin(w t) (1 - exp(-c t^3))]`` at each time (eq. 44 per unit amplitude) [1/s]."""
     out = np.empty(times.size)
     for k in range(times.size):
@@ -102,12 +102,14 @@ class PaperSine:
 
     def velocity(self, t: float) -> np.ndarray:
         """``x1d_dot`` alone [rad/s] (the plant's disturbance needs only this)."""
-        return self.velocities(np.array([t]))[0]
+        rates: np.ndarray = self.velocities(np.array([t]))[0]
+        return rates
 
     def velocities(self, times: np.ndarray) -> np.ndarray:
         """``x1d_dot`` [rad/s] at several times, ``(len(times), n)``."""
         rate = paper_sine_rate(np.asarray(times, dtype=float), self.frequency, self.ramp_rate)
-        return self.amplitude * rate[:, None]
+        velocities: np.ndarray = self.amplitude * rate[:, None]
+        return velocities
 
     def sample(self, t: float) -> ReferenceSample:
         f0, f1, f2, f3 = self.shape(t)

@@ -129,11 +129,13 @@ class HydraulicManipulatorPlant:
     def actuator_torque(self) -> np.ndarray:
         """Eq. (14) at the current state [N*m] (published as ``JointState.effort``)."""
         n = self.n
-        return self.hydraulics.joint_torque(self.x[:n], self.x[2 * n:3 * n], self.x[3 * n:4 * n])
+        torque: np.ndarray = self.hydraulics.joint_torque(self.x[:n], self.x[2 * n:3 * n], self.x[3 * n:4 * n])
+        return torque
 
     def friction(self, v: np.ndarray) -> np.ndarray:
         """Viscous plus smooth Coulomb friction torque [N*m], opposing ``v`` [rad/s]."""
-        return self.viscous * v + self.coulomb * np.tanh(v / self.smoothing_velocity)
+        torque: np.ndarray = self.viscous * v + self.coulomb * np.tanh(v / self.smoothing_velocity)
+        return torque
 
     # -- dynamics --------------------------------------------------------------------------
     def derivative(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:

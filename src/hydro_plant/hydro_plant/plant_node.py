@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -140,7 +141,7 @@ class PlantNode(HydroNode):
         self.stalls = 0
         self._stalled = False
         # realtime
-        self._tick_timer = None
+        self._tick_timer: Timer | None = None
         self._epoch_steady = 0
         self._last_cmd: int | None = None
         self._published_at = 0

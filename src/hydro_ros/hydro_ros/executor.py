@@ -81,7 +81,9 @@ class LeanExecutor:
         if node in self._nodes:
             return False
         self._nodes.append(node)
-        node.executor = self  # rclpy's Node asks its executor to wake() when entities change
+        # rclpy's Node asks its executor to wake() when entities change; Node.executor is typed as rclpy's
+        # Executor class, of which LeanExecutor provides the part Node calls (wake)
+        node.executor = self  # type: ignore[assignment]
         self.wake()
         return True
 
@@ -103,7 +105,9 @@ class LeanExecutor:
     def _entity_signature(self) -> tuple[int, ...]:
         ids: list[int] = []
         for node in self._nodes:
-            for entities in (node._subscriptions, node._timers, node._services, node._clients, node._guards):
+            lists: tuple[list[Any], ...] = (node._subscriptions, node._timers, node._services, node._clients,
+                                            node._guards)
+            for entities in lists:
                 ids.extend(id(e) for e in entities)
                 ids.append(-1)
             ids.extend(id(w) for w in node.waitables)
@@ -122,7 +126,8 @@ class LeanExecutor:
             guards += node._guards
             waitables += list(node.waitables)
         entered: list[list[Any]] = [[], [], [], [], []]
-        for target, entities in zip(entered, (subs, timers, services, clients, guards), strict=True):
+        kinds: tuple[list[Any], ...] = (subs, timers, services, clients, guards)
+        for target, entities in zip(entered, kinds, strict=True):
             for entity in entities:
                 try:
                     self._stack.enter_context(entity.handle)
@@ -148,7 +153,8 @@ class LeanExecutor:
             self._waitables.append(waitable)
         self._stack.enter_context(self._guard.handle)
         self._stack.enter_context(self._sigint.handle)
-        self._stack.enter_context(self._context.handle)
+        # typed Optional because it is None before init(); a context an executor spins is initialised
+        self._stack.enter_context(self._context.handle)  # type: ignore[arg-type]
         self._wait_set = _rclpy.WaitSet(
             len(self._subs) + extra_subs, len(self._guards) + 2 + extra_gcs, len(self._timers) + extra_timers,
             len(self._clients) + extra_clients, len(self._services) + extra_services, events,

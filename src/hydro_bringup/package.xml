@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
   <exec_depend>hydro_common</exec_depend>
   <exec_depend>hydro_ros</exec_depend>
+  <exec_depend>hydro_model</exec_depend>
   <exec_depend>hydro_plant</exec_depend>
   <exec_depend>hydro_trajectory</exec_depend>
   <exec_depend>hydro_controller</exec_depend>

@@ -43,9 +43,13 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
-from hydro_common.errors import HydroError, MessageError, StackError
+from hydro_common.errors import ConfigError, HydroError, MessageError, StackError
+from hydro_common.params import check_joint_names, check_value
 from hydro_common.params_file import node_params, read_params_file
-from hydro_controller.params import CONTROLLER_TYPES
+from hydro_controller.params import CONTROLLER_TYPES, controller_specs
+from hydro_model.common import LOOP_SPECS
+from hydro_model.trajectories import REFERENCE_SPECS
+from hydro_plant.plant import plant_specs
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.msgs import (
@@ -188,6 +192,27 @@ def recorder_launch(bag: Path, use_sim_time: bool) -> NodeLaunch:
                       {"use_sim_time": use_sim_time, "bag": str(bag), "topics": list(RECORDED_TOPICS),
                        "status_period": 0.2},
                       params_file=False)
+
+
+def loop_params(config: Path, plant: dict[str, Any]) -> tuple[list[str], float]:
+    """``joint_names`` and ``control_rate_hz`` of the plant's section, checked as the nodes check them.
+
+    Raises :class:`ConfigError` naming the file and the key, before any process starts (the nodes
+    check every other key themselves and exit with 2 and one line, which :class:`StackRun` passes on).
+    """
+    specs = (*plant_specs(), *controller_specs(), *REFERENCE_SPECS)
+    try:
+        check_joint_names(specs, plant)
+        rate = check_value(LOOP_SPECS[1], plant["control_rate_hz"], None) if "control_rate_hz" in plant else None
+    except ConfigError as exc:
+        raise ConfigError(f"{config}: {exc.key}", exc.message) from exc
+    if rate is None:
+        raise ConfigError(f"{config}: control_rate_hz", f"missing required parameter: {LOOP_SPECS[1].doc()}")
+    return [str(n) for n in plant["joint_names"]], float(rate)
+
+
+class NodeStartError(StackError):
+    """A node refused to start (exit code 2: a bad parameter); the message is its one line."""
 
 
 # -- the monitor -------------------------------------------------------------------------------
@@ -346,6 +371,16 @@ class NodeProcess:
         self._log.close()
         return code
 
+    def start_error(self) -> str | None:
+        """The node's ``cannot start`` line (what a node that exited with 2 printed), if any."""
+        if not self._log.closed:
+            self._log.flush()
+        try:
+            text = self.log_path.read_text(errors="replace")
+        except OSError:
+            return None
+        return next((line.strip() for line in text.splitlines() if ": cannot start: " in line), None)
+
     def tail(self, lines: int = 15) -> str:
         if not self._log.closed:
             self._log.flush()
@@ -454,11 +489,7 @@ class StackRun:
         self.opts = opts
         sections = read_params_file(opts.config)
         plant = node_params(sections, "plant")
-        try:
-            self.names = [str(n) for n in plant["joint_names"]]
-            self.rate = float(plant["control_rate_hz"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise StackError(f"{opts.config}: joint_names and control_rate_hz are needed ({exc})") from exc
+        self.names, self.rate = loop_params(opts.config, plant)
         self.controller_name = opts.controller or str(
             node_params(sections, "controller").get("controller_type", CONTROLLER_TYPES[0]))
         self.steps = round(opts.duration * self.rate)
@@ -487,6 +518,7 @@ class StackRun:
         processes: list[NodeProcess] = []
         exit_codes: dict[str, int] = {}
         error = None
+        start_error: HydroError | None = None
         monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep", context=context)
         executor.add_node(monitor)
         wall0 = time.perf_counter()
@@ -499,6 +531,10 @@ class StackRun:
                 processes = self._start(self.opts.out / "logs" if self.opts.out else None)
             self._loop(executor, monitor, processes, nodes)
             wall = time.perf_counter() - wall0
+        except (NodeStartError, ConfigError) as exc:  # bad input: reported as such, after the clean-up
+            start_error = exc
+            error = str(exc)
+            wall = time.perf_counter() - wall0
         except (HydroError, KeyboardInterrupt) as exc:
             error = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
             wall = time.perf_counter() - wall0
@@ -506,7 +542,7 @@ class StackRun:
             if processes:
                 exit_codes = stop_all(processes)
                 for p in processes:
-                    if exit_codes[p.launch.name] != 0:
+                    if exit_codes[p.launch.name] != 0 and start_error is None:
                         self.log(f"{p.launch.name} exited with {exit_codes[p.launch.name]}:\n{p.tail()}")
             for node in nodes:
                 executor.remove_node(node)
@@ -516,6 +552,8 @@ class StackRun:
             monitor.destroy_node()
             executor.shutdown()
             rclpy.try_shutdown(context=context)
+        if start_error is not None:
+            raise start_error
         return result
 
     def _make_nodes(self, context: Context) -> list[Node]:
@@ -546,6 +584,8 @@ class StackRun:
     def _check(self, processes: Sequence[NodeProcess], nodes: Sequence[Node]) -> None:
         for p in processes:
             code = p.poll()
+            if code == 2 and (line := p.start_error()):
+                raise NodeStartError(line)
             if code is not None:
                 raise StackError(f"{p.launch.name} (pid {p.pid}) exited with {code} during the run:\n{p.tail()}")
         for node in nodes:

@@ -154,3 +154,34 @@ def parse_params(
                 default = [default] * n_joints
             out[spec.name] = check_value(spec, default, n_joints, prefix + spec.name)
     return out
+
+
+def check_joint_names(specs: Iterable[ParamSpec], values: Mapping[str, Any], section: str = "") -> int:
+    """The joint count from ``joint_names``, checked first and against the per-joint lists given.
+
+    ``joint_names`` missing, empty, not strings or not unique raises :class:`ConfigError` naming it.
+    When most per-joint lists in ``values`` have another length than ``joint_names``, the names are
+    the odd one out and the error names ``joint_names`` (not the first list that disagrees); when
+    only a few disagree, ``parse_params`` names those.
+    """
+    key = f"{section}.joint_names" if section else "joint_names"
+    names = values.get("joint_names")
+    if names is None:
+        raise ConfigError(key, "missing required parameter: joint names, in URDF order (every node reads it; "
+                          "put it in the /** section of the params file)")
+    if (isinstance(names, (str, bytes)) or not isinstance(names, Iterable)
+            or not (names := list(names)) or not all(isinstance(n, str) and n for n in names)):
+        raise ConfigError(key, f"expected a non-empty list of joint names, got {names!r}")
+    if len(set(names)) != len(names):
+        raise ConfigError(key, f"joint names must be unique, got {names!r}")
+    n = len(names)
+    given = {s.name: len(values[s.name]) for s in specs
+             if s.length == PER_JOINT and s.name != "joint_names" and isinstance(values.get(s.name), (list, tuple))}
+    wrong = {name: m for name, m in given.items() if m != n}
+    if wrong and 2 * len(wrong) > len(given):
+        prefix = f"{section}." if section else ""
+        lengths = "/".join(str(m) for m in sorted(set(wrong.values())))
+        example = ", ".join(prefix + name for name in list(wrong)[:2])
+        raise ConfigError(key, f"{n} joint names {names}, but {len(wrong)} of {len(given)} per-joint parameters "
+                          f"have {lengths} entries (e.g. {example}); one entry per joint everywhere")
+    return n

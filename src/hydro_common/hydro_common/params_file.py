@@ -41,30 +41,64 @@ def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _yaml_error(exc: yaml.YAMLError) -> str:
+    """One line for a YAML error: the problem and where (PyYAML's own text spans several lines)."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"not valid YAML: {problem}{where}"
+
+
+def _check_value(where: str, value: Any) -> None:
+    """Refuse what rcl's params-file parser refuses or cannot type, so the node never gets that far."""
+    if value is None:
+        raise ConfigError(where, "has no value (null); give one, or delete the key")
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError(where, "is an empty list, which a ROS 2 params file cannot type; delete the key")
+        kinds = set()
+        for item in value:
+            if isinstance(item, (list, dict)) or item is None:
+                raise ConfigError(where, f"a list entry must be a single value, got {item!r}")
+            kinds.add(type(item))
+        if kinds == {int, float}:
+            raise ConfigError(where, f"mixes integers and decimals {value!r}; write every entry with a "
+                              "decimal point (1.0, not 1)")
+        if len(kinds) > 1:
+            raise ConfigError(where, f"mixes value types {value!r}; a list holds one type")
+
+
 def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """Return ``{node_name: {dotted_param: value}}`` for every section of a params file.
 
-    Raises :class:`ConfigError` when the file is missing, not YAML, or not in params-file form.
+    Raises :class:`ConfigError` (its key names the file, and the section or parameter) when the file
+    is missing, not UTF-8 text, not YAML, not in params-file form, or holds a value rcl would refuse
+    (a null, an empty or mixed list).
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigError(str(path), f"cannot read params file: {exc.strerror}") from exc
+        raise ConfigError(str(path), f"cannot read params file: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), f"not a params file: not UTF-8 text (byte {exc.start})") from exc
     try:
         doc = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
-        raise ConfigError(str(path), f"not valid YAML: {exc}") from exc
-    if not isinstance(doc, dict):
+        raise ConfigError(str(path), _yaml_error(exc)) from exc
+    if not isinstance(doc, dict) or not doc:
         raise ConfigError(str(path), "a params file is a mapping of node names to 'ros__parameters'")
     sections: dict[str, dict[str, Any]] = {}
     for node, body in doc.items():
         if not isinstance(body, dict) or "ros__parameters" not in body:
-            raise ConfigError(f"{node}", "section has no 'ros__parameters' mapping")
+            raise ConfigError(f"{path}: {node}", "section has no 'ros__parameters' mapping")
         params = body["ros__parameters"]
         if not isinstance(params, dict):
-            raise ConfigError(f"{node}.ros__parameters", "must be a mapping")
-        sections[str(node)] = flatten(params)
+            raise ConfigError(f"{path}: {node}.ros__parameters", "must be a mapping")
+        flat = flatten(params)
+        for key, value in flat.items():
+            _check_value(f"{path}: {node}.{key}", value)
+        sections[str(node)] = flat
     return sections
 
 

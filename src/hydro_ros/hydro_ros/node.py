@@ -17,7 +17,7 @@ import gc
 import signal
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -31,6 +31,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from hydro_common.errors import HydroError
+from hydro_common.params_file import read_params_file
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.params import describe_error
 
@@ -220,6 +221,24 @@ class StopSignals:
             signal.signal(s, handler)
 
 
+def params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths of a command line's ``--ros-args`` sections."""
+    files, in_ros = [], False
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line (rcl's messages span lines and name its own sources)."""
+    return " ".join(part.strip() for part in text.splitlines() if part.strip())
+
+
 def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str) -> int:
     """``main()`` of a node executable: init, build the node, spin until SIGINT/SIGTERM or failure.
 
@@ -233,10 +252,16 @@ def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str
     argv = sys.argv if args is None else args
     faulthandler.register(signal.SIGUSR1, all_threads=True)
 
+    try:  # our reader first: rcl's own errors on a bad file are several lines of parser jargon
+        for path in params_files(argv):
+            read_params_file(path)
+    except HydroError as exc:
+        print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
+        return 2
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rcl reports a bad params file or argument this way
-        print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
+    except Exception as exc:  # rcl reports a bad argument this way
+        print(f"{name}: cannot start: {one_line(describe_error(exc))}", file=sys.stderr, flush=True)
         return 2
     stop = StopSignals()
     node: HydroNode | None = None

@@ -31,7 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from hydro_common.errors import ConfigError, HydroError
-from hydro_common.params import PER_JOINT, REQUIRED, ParamSpec
+from hydro_common.params import PER_JOINT, REQUIRED, ParamSpec, check_joint_names
 
 #: Parameters every rclpy node has, or that ROS tools set (never reported as unknown).
 ROS_BUILTIN_PARAMS = ("use_sim_time", "start_type_description_service")
@@ -86,7 +86,9 @@ def descriptor(spec: ParamSpec, read_only: bool = True) -> ParameterDescriptor:
 
 def _default_value(spec: ParamSpec, n_joints: int | None) -> Any:
     default = spec.default
-    if spec.length == PER_JOINT and n_joints is not None and not isinstance(default, (list, tuple)):
+    if spec.length == PER_JOINT and not isinstance(default, (list, tuple)):
+        if n_joints is None:
+            raise ConfigError(spec.name, "a per-joint default needs joint_names, which is not set")
         default = [default] * n_joints
     if spec.is_array:
         return [spec.kind(v) for v in default]
@@ -177,9 +179,11 @@ def declare_and_read(node: Node, specs: Iterable[ParamSpec], section: str,
     """
     specs = list(specs)
     first = [s for s in specs if s.name == "joint_names"]
-    declare_specs(node, first, None, runtime, section)
-    names = read_values(node, first).get("joint_names")
-    n = len(names) if isinstance(names, list) and names else None
+    n = None
+    if first:  # before the per-joint defaults, which need the count: a missing or odd list is named as such
+        declare_specs(node, first, None, runtime, section)
+        given = {**parameter_overrides(node), **read_values(node, first)}
+        n = check_joint_names(specs, given, section)
     declare_specs(node, specs, n, runtime, section)
     if strict:
         check_unknown_overrides(node, section)

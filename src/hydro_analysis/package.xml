@@ -3,7 +3,7 @@
 <package format="3">
   <name>hydro_analysis</name>
   <version>0.1.0</version>
-  <description>ROS-free analysis of hydro runs: metrics, reports and figures from bags, in-process runners (hydro-sim, hydro-compare).</description>
+  <description>ROS-free analysis of hydro runs: metrics, reports and figures from bags, in-process runners (hydro-sim, hydro-compare, hydro-campaign).</description>
   <maintainer email="hydro@example.com">hydro team</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>hydro_common</exec_depend>
@@ -14,6 +14,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rosbags</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

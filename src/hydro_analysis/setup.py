@@ -15,13 +15,14 @@ setup(
     maintainer="hydro team",
     maintainer_email="hydro@example.com",
     description=("ROS-free analysis of hydro runs: metrics, reports and figures from bags, in-process runners "
-                 "(hydro-sim, hydro-compare)."),
+                 "(hydro-sim, hydro-compare, hydro-campaign)."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "hydro-sim = hydro_analysis.sim:main",
             "hydro-compare = hydro_analysis.compare:main",
             "hydro-report = hydro_analysis.report:main",
+            "hydro-campaign = hydro_analysis.campaign:main",
         ],
     },
 )

@@ -29,6 +29,11 @@ _Loader.add_implicit_resolver(
 )
 
 
+def load_yaml(text: str) -> Any:
+    """Parse YAML text as rcl reads a params file (``5.0e6`` is a float); raises ``yaml.YAMLError``."""
+    return yaml.load(text, Loader=_Loader)
+
+
 def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """Flatten nested mappings to ``{"a.b.c": value}`` as ROS 2 parameter names."""
     out: dict[str, Any] = {}
@@ -83,7 +88,7 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     except UnicodeDecodeError as exc:
         raise ConfigError(str(path), f"not a params file: not UTF-8 text (byte {exc.start})") from exc
     try:
-        doc = yaml.load(text, Loader=_Loader)
+        doc = load_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError(str(path), _yaml_error(exc)) from exc
     if not isinstance(doc, dict) or not doc:

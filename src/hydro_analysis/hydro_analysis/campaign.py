@@ -165,19 +165,19 @@ def _run_dask(tasks: list[Task], sections: dict[str, dict[str, Any]], duration: 
         try:
             if scheduler:
                 try:
-                    client = Client(scheduler, timeout="20s")
+                    client = Client(scheduler, timeout="20s")  # type: ignore[no-untyped-call]
                 except (OSError, TimeoutError) as exc:
                     raise CampaignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
             else:
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
                                        dashboard_address=None, silence_logs=40)
-                client = Client(cluster)
+                client = Client(cluster)  # type: ignore[no-untyped-call]
             lost: list[str] = []
             try:
-                shared = client.scatter(sections, broadcast=True)
+                shared = client.scatter(sections, broadcast=True)  # type: ignore[no-untyped-call]
                 futures = {client.submit(run_one, shared, controller, duration, overrides, key=f"hydro-run-{rid}",
                                          pure=False): rid for rid, controller, overrides in tasks}
-                for future in as_completed(futures):
+                for future in as_completed(futures):  # type: ignore[no-untyped-call]
                     rid = futures[future]
                     try:
                         result = future.result()
@@ -187,7 +187,7 @@ def _run_dask(tasks: list[Task], sections: dict[str, dict[str, Any]], duration: 
                         continue
                     on_result(rid, result)
             finally:
-                client.close()
+                client.close()  # type: ignore[no-untyped-call]
         finally:
             if cluster is not None:
                 cluster.close()

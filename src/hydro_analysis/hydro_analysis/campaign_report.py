@@ -45,7 +45,8 @@ def _ratios(rows: list[dict[str, Any]], spec: CampaignSpec, joint: str) -> dict[
 
 def _finite(values: Any) -> np.ndarray:
     v = np.asarray(list(values), dtype=float)
-    return v[np.isfinite(v)]
+    finite: np.ndarray = v[np.isfinite(v)]
+    return finite
 
 
 def _label(controller: str) -> str:
@@ -160,15 +161,16 @@ def _ratio_tables(spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[str]:
               "| parameter | range of the third | " + " | ".join(joints) + " |",
               "|---" * (2 + len(joints)) + "|"]
     for col in cols:
-        values = np.array([float(by_draw[d][col]) for d in sorted(by_draw)])
-        lo, hi = np.percentile(values, [100 / 3, 200 / 3]) if values.size else (math.nan, math.nan)
-        for name, keep in (("lower", lambda x, lo=lo: x <= lo), ("upper", lambda x, hi=hi: x >= hi)):
+        drawn = np.array([float(by_draw[d][col]) for d in sorted(by_draw)])
+        lo, hi = (float(x) for x in np.percentile(drawn, [100 / 3, 200 / 3]))
+        for name, low, high in (("lower", -math.inf, lo), ("upper", hi, math.inf)):
             cells = []
             span: list[float] = []
             for j in joints:
-                r = _ratios(rows, spec, j)
-                sel = [v for d, v in r.items() if keep(float(by_draw[d][col])) and math.isfinite(v)]
-                span += [float(by_draw[d][col]) for d in r if keep(float(by_draw[d][col]))]
+                ratios = _ratios(rows, spec, j)
+                inside = [d for d in ratios if low <= float(by_draw[d][col]) <= high]
+                sel = [ratios[d] for d in inside if math.isfinite(ratios[d])]
+                span += [float(by_draw[d][col]) for d in inside]
                 cells.append(f"{np.median(sel):.3g}" if sel else "n/a")
             rng = f"{min(span):.4g} .. {max(span):.4g}" if span else "n/a"
             lines.append(f"| {col} | {name}: {rng} | " + " | ".join(cells) + " |")
@@ -217,7 +219,7 @@ def write_report(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]], draw
              f"{len(rows)}/{runs_total} runs finished. Every draw runs each controller on the same plant.", "",
              "Spread parameters: " + ", ".join(
                  f"`{p.key}` {p.distribution} {list(p.args)}"
-                 + (f" (joints {[e + 1 for e in p.entries]})" if p.entries != (None,) else "")
+                 + (f" (joints {[e + 1 for e in p.entries if e is not None]})" if p.entries != (None,) else "")
                  for p in spec.parameters), "", *_summary_table(spec, rows), ""]
     if len(spec.controllers) >= 2 and rows:
         lines += [*_ratio_tables(spec, rows), ""]
@@ -237,10 +239,10 @@ def write_report(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]], draw
             params.write_text(f"# campaign draw {d} of {spec_path} on {config}\n" + params_file_text(merged))
             r = by_key[(d, c)]
             rms = ", ".join(f"{j} {_fmt(float(r[f'rms_after_startup.{j}']))}" for j in joints)
-            values = ", ".join(f"{k} = {draws[d][k]:.4g}" if isinstance(draws[d][k], float) else f"{k} = {draws[d][k]}"
-                               for k in spec.columns())
+            drawn = ", ".join(f"{k} = {draws[d][k]:.4g}" if isinstance(draws[d][k], float) else f"{k} = {draws[d][k]}"
+                              for k in spec.columns())
             status = "" if r["status"] == "ok" else f" **{r['status']}**"
-            lines += [f"- draw {d}, {c} ({criterion}): RMS [mrad] {rms}{status}; {values}",
+            lines += [f"- draw {d}, {c} ({criterion}): RMS [mrad] {rms}{status}; {drawn}",
                       f"  `hydro-sim --config {params} --controller {c} --duration {spec.duration:g} "
                       f"--out {out / 'rerun' / f'{d:05d}-{c}'} --quiet`"]
     report = out / "report.md"

@@ -31,7 +31,7 @@ def test_fixed_step_meets_its_bound_against_radau(plant_values, controller_value
         plant.step(u)
         states.append(plant.x.copy())
     n = plant.n
-    atol = np.concatenate([np.full(2 * n, 1e-13), np.full(2 * n, 1e-4), np.full(n, 1e-13)])
+    atol = np.concatenate([np.full(2 * n, 1e-13), np.full(2 * n, 1e-4), np.full(2 * n, 1e-13)])
     x = states[0].copy()
     worst = np.zeros(3)
     for k, u in enumerate(commands):  # the same zero-order-hold command, period by period

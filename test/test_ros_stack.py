@@ -169,3 +169,27 @@ def test_bag_records_every_message_of_a_lockstep_run(tmp_path: Path) -> None:
     for topic in ("/joint_states", "/actuator_pressures", "/valve_command", "/controller/signals", "/clock"):
         assert counts[topic] == 500, counts  # the start barriers waited for the recorder: none missed
     assert counts["/reference"] >= 500
+
+
+def test_lockstep_equals_hydro_sim_with_actuation_delay_and_servo_valves(tmp_path: Path) -> None:
+    """The plant's truth beyond the ideal loop: a delay of 1.7 periods (queued, switching inside
+    a substep) and second-order servo valves; lockstep still equals hydro-sim to the last bit."""
+    config = yaml.safe_load(CONFIG.read_text())
+    plant = config["plant"]["ros__parameters"]
+    plant["actuation"] = {"delay": 0.0017}
+    plant["valve"] = {"time_constant": [0.0, 0.0, 0.0], "natural_frequency": [600.0, 400.0, 400.0],
+                      "damping": [0.7, 0.5, 0.9]}
+    path = tmp_path / "loop.yaml"
+    path.write_text(yaml.safe_dump(config))
+    duration = 1.5
+    proc = hydro_stack(tmp_path / "out", "--config", str(path), "--mode", "lockstep", "--duration", str(duration),
+                       "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    sim = simulate(path, None, duration)
+    series = np.load(tmp_path / "out" / "timeseries.npz")
+    for key in ("position", "velocity", "effort"):
+        assert np.array_equal(series[key], sim.series[key]), key
+    ideal = simulate(CONFIG, None, duration)
+    assert not np.array_equal(ideal.series["position"], sim.series["position"])  # the features act
+    stack_metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert json.dumps(stack_metrics, sort_keys=True) == json.dumps(sim.metrics(), sort_keys=True)

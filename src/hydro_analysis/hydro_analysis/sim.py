@@ -2,7 +2,12 @@
 
 The loop, per control period ``k`` (the ROS lockstep mode runs the same order):
 measure at ``t_k = k / rate``, sample the reference at ``t_k``, ``u = controller.update(...)``,
-then ``plant.step(u)`` holds ``u`` for one period.
+then ``plant.step(u)``: ``u`` acts from ``t_k + actuation.delay`` (the plant's truth) for one period.
+
+The series ``position``, ``velocity``, ``effort``, ``pressure_1``, ``pressure_2`` are the plant's
+true state, which the metrics score; with non-ideal sensors (``sensors.*``) what the controller saw
+is recorded too, as ``measured_position``, ``measured_velocity``, ``measured_pressure_1``,
+``measured_pressure_2``. ``spool`` is the valves' spool position, ``command`` the controller's output.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
 from hydro_model.common import joint_count
 from hydro_model.trajectories import trajectory_from_params
-from hydro_plant.plant import HydraulicManipulatorPlant, measure
+from hydro_plant.plant import HydraulicManipulatorPlant, measure, truth
 
 
 @dataclass
@@ -72,8 +77,12 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
     series: dict[str, np.ndarray] = {
         name: np.empty((steps, n))
         for name in ("position", "velocity", "effort", "pressure_1", "pressure_2", "reference",
-                     "reference_velocity", "reference_acceleration", "command")
+                     "reference_velocity", "reference_acceleration", "command", "spool")
     }
+    measured = not plant.sensors.ideal
+    if measured:
+        for name in ("position", "velocity", "pressure_1", "pressure_2"):
+            series[f"measured_{name}"] = np.empty((steps, n))
     signals: dict[str, np.ndarray] = {}
     # controllers with a packed signal array are recorded without building a dict per update
     packed = controller if isinstance(controller, PackedSignals) else None
@@ -87,11 +96,18 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
         meas = measure(plant)
         ref = trajectory.sample(tk)
         u = controller.update(tk, meas, ref)
-        series["position"][k] = meas.position
-        series["velocity"][k] = meas.velocity
-        series["effort"][k] = meas.effort
-        series["pressure_1"][k] = meas.pressure_1
-        series["pressure_2"][k] = meas.pressure_2
+        true = truth(plant) if measured else meas
+        series["position"][k] = true.position
+        series["velocity"][k] = true.velocity
+        series["effort"][k] = true.effort
+        series["pressure_1"][k] = true.pressure_1
+        series["pressure_2"][k] = true.pressure_2
+        series["spool"][k] = plant.x[4 * n:5 * n]
+        if measured:
+            series["measured_position"][k] = meas.position
+            series["measured_velocity"][k] = meas.velocity
+            series["measured_pressure_1"][k] = meas.pressure_1
+            series["measured_pressure_2"][k] = meas.pressure_2
         series["reference"][k] = ref.position
         series["reference_velocity"][k] = ref.velocity
         series["reference_acceleration"][k] = ref.acceleration

@@ -101,7 +101,35 @@ def force_dynamics_terms(u_sign: np.ndarray, xs: np.ndarray, S: np.ndarray, y_do
 
 
 #: Rows of the plant's packed per-joint parameter table (see :func:`stage_rates`).
-TABLE_ROWS = ("l1", "l2", "y0", "l0", "A1", "A2", "V01", "V02", "kt", "Ct", "viscous", "coulomb", "inv_tau", "lag")
+TABLE_ROWS = ("l1", "l2", "y0", "l0", "A1", "A2", "V01", "V02", "kt", "Ct", "viscous", "coulomb", "inv_tau", "lag",
+              "omega", "zeta")
+
+#: Per-joint valve models (the ``lag`` row of the table): the spool follows the command at once,
+#: with a first-order lag, or as a second-order servo valve.
+VALVE_PROPORTIONAL = 0.0
+VALVE_FIRST_ORDER = 1.0
+VALVE_SECOND_ORDER = 2.0
+
+
+@compiled
+def spool_rates(model: float, u: float, xv: float, xw: float, inv_tau: float, omega: float, zeta: float
+                ) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Spool dynamics of one valve: ``xv_dot``, ``xw_dot`` for the spool position ``xv`` [-1, 1] and
+    velocity ``xw`` [1/s] under the command ``u``.
+
+    First order: ``xv_dot = (u - xv) / tau``. Second order (servo valve of natural frequency
+    ``omega`` [rad/s] and damping ``zeta``): ``xv_ddot = omega^2 (u - xv) - 2 zeta omega xv_dot``.
+    The spool travel ends at +-1: held against a stop by a command that pushes it further, the
+    spool stays there (the stop takes the force); it leaves as soon as the force reverses.
+    """
+    if model == VALVE_SECOND_ORDER:
+        acc = omega * omega * (u - xv) - 2.0 * zeta * omega * xw
+        if (xv >= 1.0 and xw >= 0.0 and acc > 0.0) or (xv <= -1.0 and xw <= 0.0 and acc < 0.0):
+            return 0.0, 0.0
+        return xw, acc
+    if model == VALVE_FIRST_ORDER:
+        return (u - xv) * inv_tau, 0.0
+    return 0.0, 0.0
 
 
 @compiled
@@ -110,45 +138,64 @@ def stage_rates(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: n
                 ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """One RK4 stage of the plant, all but the rigid-body solve.
 
-    Evaluates at the stage state ``x = x0 + c k`` (``x = [y, y_dot, p1, p2, xv]``) and returns
-    ``x`` and ``dx/dt`` whose acceleration slot holds the net joint torque [N*m]: eq. (14) plus
-    ``Delta_t1`` minus friction, which the caller turns into accelerations with pinocchio's ABA.
+    Evaluates at the stage state ``x = x0 + c k`` (``x = [y, y_dot, p1, p2, xv, xv_dot]``) and
+    returns ``x`` and ``dx/dt`` whose acceleration slot holds the net joint torque [N*m]: eq. (14)
+    plus ``Delta_t1`` minus friction, which the caller turns into accelerations with pinocchio's ABA.
     ``Delta_t2`` enters eq. (2) as ``d1 = Delta_t2 / (2 A1)``, ``d2 = Delta_t2 / (2 A2)``, so that
-    ``A1 d1 + A2 d2 = Delta_t2``. ``table`` rows are :data:`TABLE_ROWS`.
+    ``A1 d1 + A2 d2 = Delta_t2``. ``table`` rows are :data:`TABLE_ROWS`. The flow sees the spool
+    position within its travel, ``clip(xv, -1, 1)``, or ``u`` itself for a proportional valve.
     """
     n = u.size
     x = x0 + c * k
     l1, l2, y0, l0 = table[0], table[1], table[2], table[3]
     A1, A2, V01, V02, kt, Ct = table[4], table[5], table[6], table[7], table[8], table[9]
     viscous, coulomb, inv_tau, lag = table[10], table[11], table[12], table[13]
+    omega, zeta = table[14], table[15]
     y = x[:n]
     v = x[n:2 * n]
     p1 = x[2 * n:3 * n]
     p2 = x[3 * n:4 * n]
-    xv = x[4 * n:]
+    xv = x[4 * n:5 * n]
+    xw = x[5 * n:]
     spool = np.empty(n)
     for i in range(n):
-        spool[i] = xv[i] if lag[i] > 0.0 else u[i]
+        spool[i] = min(max(xv[i], -1.0), 1.0) if lag[i] > 0.0 else u[i]
     xs, S, _ = actuator_kinematics(is_cylinder, y, l1, l2, y0, l0)
     p1_dot, p2_dot = pressure_rates(spool, p1, p2, xs, S * v, A1, A2, V01, V02, kt, ps, pr, beta, Ct,
                                     0.5 * dt2 / A1, 0.5 * dt2 / A2)
-    dx = np.empty(5 * n)
+    dx = np.empty(6 * n)
     for i in range(n):
         dx[i] = v[i]
         dx[n + i] = (S[i] * (A1[i] * p1[i] - A2[i] * p2[i]) + dt1[i]
                      - viscous[i] * v[i] - coulomb[i] * math.tanh(v[i] / v_smooth))
         dx[2 * n + i] = p1_dot[i]
         dx[3 * n + i] = p2_dot[i]
-        dx[4 * n + i] = (u[i] - xv[i]) * inv_tau[i]
+        dx[4 * n + i], dx[5 * n + i] = spool_rates(lag[i], u[i], xv[i], xw[i], inv_tau[i], omega[i], zeta[i])
     return x, dx
+
+
+@compiled
+def spool_stop(x: np.ndarray, n: int) -> None:  # pragma: no cover - compiled
+    """The spool's end stops, in place on the state ``x``: ``xv`` kept within [-1, 1], and the
+    spool velocity that would carry it further lost at the stop (an inelastic impact)."""
+    for i in range(n):
+        xv = x[4 * n + i]
+        if xv > 1.0:
+            x[4 * n + i] = 1.0
+            x[5 * n + i] = min(x[5 * n + i], 0.0)
+        elif xv < -1.0:
+            x[4 * n + i] = -1.0
+            x[5 * n + i] = max(x[5 * n + i], 0.0)
 
 
 @compiled
 def rk4_combine(x0: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray, h: float, pr: float,
                 ps: float) -> np.ndarray:  # pragma: no cover - compiled
-    """Classical RK4 update, then chamber pressures clipped to ``[pr, ps]`` (relief, cavitation)."""
+    """Classical RK4 update, then chamber pressures clipped to ``[pr, ps]`` (relief, cavitation)
+    and the spool to its travel (:func:`spool_stop`)."""
     x: np.ndarray = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    n = x.size // 5
+    n = x.size // 6
     for i in range(2 * n, 4 * n):
         x[i] = min(max(x[i], pr), ps)
+    spool_stop(x, n)
     return x

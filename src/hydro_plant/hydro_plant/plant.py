@@ -1,10 +1,17 @@
 """The hydraulic manipulator plant: coupled rigid-body and hydraulic dynamics, integrated at a
-fixed step with internal substeps and a zero-order hold on the valve command.
+fixed step with internal substeps, the valve commands acting after the actuation delay.
 
 State per joint: angle ``y`` [rad], velocity ``y_dot`` [rad/s], chamber pressures ``p1``, ``p2``
-[Pa] and spool position ``xv`` [-1, 1] (the valve lag state; equal to the saturated command when
-the lag is off). The plant alone knows friction, the true payload, the true oil properties and the
-injected disturbances; the controllers get a nominal model.
+[Pa], spool position ``xv`` [-1, 1] and spool velocity ``xv_dot`` [1/s] (the valve states; a
+proportional valve's ``xv`` is the acting command, a first-order valve's ``xv_dot`` stays 0).
+The plant alone knows friction, the true payload, the true oil properties, the injected
+disturbances, its actuation delay, its valves' dynamics and its sensors' errors; the controllers
+get a nominal model and the sensors' readings.
+
+Commands and time: the command handed to :meth:`HydraulicManipulatorPlant.step` at ``t_k`` acts
+from ``t_k + actuation.delay`` (:mod:`hydro_plant.actuation`). A switch inside an RK4 substep
+splits that substep at the switch instant, so the part before it is integrated with the previous
+command and the rest with the new one: a switch is exact, and no step is taken across it.
 """
 
 from __future__ import annotations
@@ -21,9 +28,22 @@ from hydro_common.signals import Measurement
 from hydro_model.common import COMMON_SPECS, joint_count
 from hydro_model.disturbances import DISTURBANCE_SPECS, Disturbance
 from hydro_model.hydraulics import MODEL_SPECS, HydraulicModel
-from hydro_model.kernels import TABLE_ROWS, rk4_combine, stage_rates
+from hydro_model.kernels import (
+    TABLE_ROWS,
+    VALVE_FIRST_ORDER,
+    VALVE_PROPORTIONAL,
+    VALVE_SECOND_ORDER,
+    rk4_combine,
+    stage_rates,
+)
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import REFERENCE_SPECS
+from hydro_plant.actuation import SNAP, CommandSchedule
+from hydro_plant.sensors import SENSOR_SPECS, Sensors
+
+#: Largest |eigenvalue| * step of the valve dynamics the RK4 substep may see: RK4 is stable up to
+#: about 2.8 on the real and imaginary axes; the margin keeps the spool from ringing numerically.
+RK4_STABLE = 2.5
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("payload.mass", float, "point mass carried at payload.frame", "kg", low=0.0, default=0.0),
@@ -36,6 +56,12 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               low=0.0, low_open=True, default=0.01),
     ParamSpec("valve.time_constant", float, "first-order spool lag; 0 for a proportional valve", "s",
               length=PER_JOINT, low=0.0, default=0.0),
+    ParamSpec("valve.natural_frequency", float, "second-order servo valve: natural frequency of the spool; "
+              "0 for none (valve.time_constant then applies)", "rad/s", length=PER_JOINT, low=0.0, default=0.0),
+    ParamSpec("valve.damping", float, "second-order servo valve: damping ratio of the spool", "1",
+              length=PER_JOINT, low=0.0, low_open=True, high=100.0, default=0.7),
+    ParamSpec("actuation.delay", float, "actuation delay: the command computed from the sample at t_k acts "
+              "from t_k + delay (in realtime, from its arrival + delay)", "s", low=0.0, high=1.0, default=0.0),
     ParamSpec("integration.substeps", int, "RK4 substeps per control period", low=1, high=1000, default=2),
     ParamSpec("initial.position", float, "initial joint angles", "rad", length=PER_JOINT, default=0.0),
     ParamSpec("initial.pressure_2", float, "initial chamber-2 pressure; p1 is set for static equilibrium",
@@ -45,7 +71,7 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
 
 def plant_specs() -> tuple[ParamSpec, ...]:
     """Every parameter the plant reads, shared ones included."""
-    return COMMON_SPECS + PLANT_SPECS + MODEL_SPECS + DISTURBANCE_SPECS + REFERENCE_SPECS
+    return COMMON_SPECS + PLANT_SPECS + SENSOR_SPECS + MODEL_SPECS + DISTURBANCE_SPECS + REFERENCE_SPECS
 
 
 @dataclass
@@ -57,14 +83,17 @@ class PlantState:
     pressure_1: np.ndarray  # Pa
     pressure_2: np.ndarray  # Pa
     spool: np.ndarray  # normalised spool position, -1..1
+    spool_velocity: np.ndarray  # 1/s
 
 
 class HydraulicManipulatorPlant:
     """Fixed-step simulator of an n-joint valve-controlled hydraulic arm.
 
-    ``step(u)`` holds the valve command ``u`` (normalised, saturated to [-1, 1]) for one control
-    period and advances the state with ``integration.substeps`` classical RK4 substeps, clipping
-    the chamber pressures to ``[p_r, p_s]`` after each (relief valve and cavitation).
+    ``step(u)`` hands over the valve command ``u`` (normalised, saturated to [-1, 1]) computed
+    from the current sample and advances one control period by ``integration.substeps`` classical
+    RK4 substeps (split at command switches), clipping the chamber pressures to ``[p_r, p_s]``
+    after each (relief valve and cavitation) and the spool to its travel. With no actuation delay
+    ``u`` acts over the whole period (zero-order hold).
     """
 
     def __init__(self, values: dict[str, Any], section: str = "plant") -> None:
@@ -85,18 +114,53 @@ class HydraulicManipulatorPlant:
         self.coulomb = p["friction.coulomb"]
         self.smoothing_velocity = p["friction.smoothing_velocity"]
         self.valve_tau = p["valve.time_constant"]
-        self._lag = self.valve_tau > 0.0
+        self.valve_omega = p["valve.natural_frequency"]
+        self.valve_zeta = p["valve.damping"]
+        self.valve_model = self._valve_models(section)
+        self._lag = self.valve_model != VALVE_PROPORTIONAL
         self._no_lag = ~self._lag
-        self._inv_tau = np.where(self._lag, 1.0 / np.where(self._lag, self.valve_tau, 1.0), 0.0)
+        first = self.valve_model == VALVE_FIRST_ORDER
+        self._inv_tau = np.where(first, 1.0 / np.where(first, self.valve_tau, 1.0), 0.0)
+        self.actuation_delay: float = p["actuation.delay"]
+        self.schedule = CommandSchedule(n, self.control_period, self.actuation_delay)
+        self.sensors = Sensors(values, n, section)
         h = self.hydraulics
         lk = h.linkage
         columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
                    "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": self.viscous, "coulomb": self.coulomb,
-                   "inv_tau": self._inv_tau, "lag": self._lag.astype(float)}
+                   "inv_tau": self._inv_tau, "lag": self.valve_model, "omega": self.valve_omega,
+                   "zeta": self.valve_zeta}
         self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
         self._initial_position = p["initial.position"]
         self._initial_p2 = p["initial.pressure_2"]
         self.reset()
+
+    def _valve_models(self, section: str) -> np.ndarray:
+        """Per joint: proportional, first-order or second-order valve, checked against the RK4 step."""
+        h = self.control_period / self.substeps
+        model = np.full(self.n, VALVE_PROPORTIONAL)
+        for i in range(self.n):
+            tau, omega, zeta = self.valve_tau[i], self.valve_omega[i], self.valve_zeta[i]
+            if omega > 0.0:
+                if tau > 0.0:
+                    raise ConfigError(f"{section}.valve.time_constant[{i}]",
+                                      "set either a first-order lag or a second-order valve "
+                                      "(valve.natural_frequency), not both")
+                model[i] = VALVE_SECOND_ORDER
+                # the fastest eigenvalue of xv_ddot + 2 zeta omega xv_dot + omega^2 xv
+                fastest = omega * (zeta + np.sqrt(zeta * zeta - 1.0)) if zeta > 1.0 else omega
+                name, what = f"valve.natural_frequency[{i}]", f"{omega:g} rad/s (damping {zeta:g})"
+            elif tau > 0.0:
+                model[i] = VALVE_FIRST_ORDER
+                fastest = 1.0 / tau
+                name, what = f"valve.time_constant[{i}]", f"{tau:g} s"
+            else:
+                continue
+            if fastest * h > RK4_STABLE:
+                need = int(np.ceil(fastest * self.control_period / RK4_STABLE))
+                raise ConfigError(f"{section}.{name}", f"a valve of {what} is too fast for RK4 substeps of "
+                                  f"{h:g} s: set integration.substeps >= {need}")
+        return model
 
     # -- state -----------------------------------------------------------------------------
     def reset(self) -> None:
@@ -117,14 +181,26 @@ class HydraulicManipulatorPlant:
                                   f"outside [{h.pr:.4g}, {h.ps:.4g}] Pa")
         self.steps = 0
         self.t = 0.0
-        self.x = np.concatenate([y, v, p1, p2, np.zeros(self.n)])
+        self.x = np.concatenate([y, v, p1, p2, np.zeros(self.n), np.zeros(self.n)])
+        self.schedule.reset()
+        self.sensors.reset()
 
     @property
     def state(self) -> PlantState:
         """A copy of the current state."""
         n = self.n
         x = self.x.copy()
-        return PlantState(x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:4 * n], x[4 * n:])
+        return PlantState(x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:4 * n], x[4 * n:5 * n], x[5 * n:])
+
+    @property
+    def spool(self) -> np.ndarray:
+        """Spool position of every valve, -1 to 1 (a copy)."""
+        return self.x[4 * self.n:5 * self.n].copy()
+
+    @property
+    def applied_command(self) -> np.ndarray:
+        """The command acting on the valves at the current instant, after saturation (a copy)."""
+        return self.schedule.acting.copy()
 
     def actuator_torque(self) -> np.ndarray:
         """Eq. (14) at the current state [N*m] (published as ``JointState.effort``)."""
@@ -160,26 +236,77 @@ class HydraulicManipulatorPlant:
         return x
 
     def step(self, u: np.ndarray) -> None:
-        """Advance one control period with ``u`` held (zero-order hold), by RK4 substeps."""
+        """Hand over ``u``, computed from the current sample, and advance one control period.
+
+        ``u`` acts from ``t + actuation.delay`` (with no delay: over this whole period, a
+        zero-order hold); until then the commands handed over before act.
+        """
+        self.command(u)
+        self.advance()
+
+    def command(self, u: np.ndarray, after: float = 0.0) -> None:
+        """Schedule ``u`` (saturated to [-1, 1]), issued ``after`` [s] from the current instant: it
+        acts from ``t + after + actuation.delay`` (the realtime node passes its arrival time)."""
         u = np.clip(np.asarray(u, dtype=float), -1.0, 1.0)
-        np.copyto(self.x[4 * self.n:], u, where=self._no_lag)  # a proportional valve follows at once
+        self.schedule.push(u, self.steps, after)
+
+    def override(self, u: np.ndarray) -> None:
+        """Drop every command in flight and act with ``u`` from the current instant (safety layer)."""
+        self.schedule.replace(np.clip(np.asarray(u, dtype=float), -1.0, 1.0))
+
+    def advance(self) -> None:
+        """Advance one control period with the commands scheduled for it, by RK4 substeps."""
+        u, switches = self.schedule.take(self.steps)
         h = self.control_period / self.substeps
         t0, x = self.t, self.x
-        stage = self._stage
-        dist = self.disturbance
-        pr, ps = self.hydraulics.pr, self.hydraulics.ps
         # Delta_t1, Delta_t2 at every stage time t0 + j h / 2, j = 0 .. 2 substeps
-        d1, d2 = dist.over(t0 + self._half_steps * h)
+        d1, d2 = self.disturbance.over(t0 + self._half_steps * h)
+        # each switch falls on a substep boundary (it acts from that substep on) or splits a substep
+        on_grid: dict[int, np.ndarray] = {}
+        inside: dict[int, list[tuple[float, np.ndarray]]] = {}
+        for offset, u_new in switches:
+            i = min(int(offset // h), self.substeps - 1)
+            r = offset - i * h
+            if r <= SNAP * h:
+                on_grid[i] = u_new
+            elif r >= (1.0 - SNAP) * h:
+                on_grid[i + 1] = u_new  # i + 1 < substeps: offsets near the period's end act from the next
+            else:
+                inside.setdefault(i, []).append((r, u_new))
+        no_lag = self._no_lag
+        x[4 * self.n:5 * self.n][no_lag] = u[no_lag]  # a proportional valve follows at once
         for k in range(self.substeps):
+            if k in on_grid:
+                u = on_grid[k]
+                x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
             j = 2 * k
-            k1 = stage(x, x, 0.0, u, d1[j], d2[j])
-            k2 = stage(x, k1, 0.5 * h, u, d1[j + 1], d2[j + 1])
-            k3 = stage(x, k2, 0.5 * h, u, d1[j + 1], d2[j + 1])
-            k4 = stage(x, k3, h, u, d1[j + 2], d2[j + 2])
-            x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
+            if k not in inside:
+                x = self._rk4(x, u, h, d1[j], d2[j], d1[j + 1], d2[j + 1], d1[j + 2], d2[j + 2])
+                continue
+            start = 0.0
+            for r, u_new in [*inside[k], (h, None)]:
+                piece = r - start
+                if piece > 0.0:
+                    e1, e2 = self.disturbance.over(t0 + k * h + start + np.array([0.0, 0.5 * piece, piece]))
+                    x = self._rk4(x, u, piece, e1[0], e2[0], e1[1], e2[1], e1[2], e2[2])
+                if u_new is not None:
+                    start, u = r, u_new
+                    x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
         self.x = x
         self.steps += 1
         self.t = self.steps * self.control_period  # no accumulated round-off in the clock
+        self.sensors.draw()
+
+    def _rk4(self, x: np.ndarray, u: np.ndarray, h: float, a1: np.ndarray, a2: np.ndarray, b1: np.ndarray,
+             b2: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
+        """One classical RK4 step of length ``h`` [s] with ``u`` held; ``a``, ``b``, ``c`` are
+        ``Delta_t1``, ``Delta_t2`` at the step's start, middle and end."""
+        stage = self._stage
+        k1 = stage(x, x, 0.0, u, a1, a2)
+        k2 = stage(x, k1, 0.5 * h, u, b1, b2)
+        k3 = stage(x, k2, 0.5 * h, u, b1, b2)
+        k4 = stage(x, k3, h, u, c1, c2)
+        return rk4_combine(x, k1, k2, k3, k4, h, self.hydraulics.pr, self.hydraulics.ps)
 
     def total_energy(self) -> float:
         """Kinetic plus gravitational plus oil elastic energy [J]."""
@@ -196,7 +323,19 @@ def _subset(values: dict[str, Any], specs: tuple[ParamSpec, ...]) -> dict[str, A
 
 
 def measure(plant: HydraulicManipulatorPlant) -> Measurement:
-    """The plant's sensor readings: angles, velocities, actuator torque and chamber pressures."""
+    """What the plant's sensors read now: angles, velocities, chamber pressures (with the sensors'
+    noise and quantisation, :mod:`hydro_plant.sensors`) and the actuator torque of eq. (14)
+    computed from those readings. With ideal sensors (the defaults) this is :func:`truth`."""
+    if plant.sensors.ideal:
+        return truth(plant)
+    n = plant.n
+    x = plant.x
+    y, v, p1, p2 = plant.sensors.read(x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:4 * n])
+    return Measurement(y, v, plant.hydraulics.joint_torque(y, p1, p2), p1, p2)
+
+
+def truth(plant: HydraulicManipulatorPlant) -> Measurement:
+    """The true angles, velocities, actuator torque and chamber pressures (copies)."""
     n = plant.n
     x = plant.x
     return Measurement(x[:n].copy(), x[n:2 * n].copy(), plant.actuator_torque(), x[2 * n:3 * n].copy(),

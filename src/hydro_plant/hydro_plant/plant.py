@@ -284,13 +284,15 @@ class HydraulicManipulatorPlant:
                 x = self._rk4(x, u, h, d1[j], d2[j], d1[j + 1], d2[j + 1], d1[j + 2], d2[j + 2])
                 continue
             start = 0.0
-            for r, u_new in [*inside[k], (h, None)]:
+            ends = [r for r, _ in inside[k]] + [h]
+            news: list[np.ndarray | None] = [v for _, v in inside[k]] + [None]
+            for r, nxt in zip(ends, news, strict=True):
                 piece = r - start
                 if piece > 0.0:
                     e1, e2 = self.disturbance.over(t0 + k * h + start + np.array([0.0, 0.5 * piece, piece]))
                     x = self._rk4(x, u, piece, e1[0], e2[0], e1[1], e2[1], e1[2], e2[2])
-                if u_new is not None:
-                    start, u = r, u_new
+                if nxt is not None:
+                    start, u = r, nxt
                     x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
         self.x = x
         self.steps += 1

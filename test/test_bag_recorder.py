@@ -179,7 +179,7 @@ def test_killed_recorder_leaves_a_bag_readable_up_to_its_last_flush(tmp_path: Pa
             for data in sent:
                 pub.publish(data)
             assert pub.wait_for_all_acked(Duration(seconds=20))
-            mcap = bag / "killed.mcap"
+            mcap = bag / "killed_0.mcap"
             wait_until(lambda: mcap.exists() and scan_mcap(mcap).message_count == n, 20,
                        "the recorder to flush every message")
             rec.kill()  # SIGKILL: no summary, no footer, no metadata.yaml
@@ -282,7 +282,7 @@ def test_recorder_counts_flushes_and_finalises(tmp_path: Path) -> None:
 def test_sqlite3_storage_on_request(tmp_path: Path) -> None:
     data = serialized_states(50)
     write_bag(tmp_path / "db", data, storage="sqlite3")
-    assert (tmp_path / "db" / "db.db3").exists()
+    assert (tmp_path / "db" / "db_0.db3").exists()
     with open_bag(tmp_path / "db") as b:
         assert b.storage == "sqlite3" and [m.data for m in b.messages()] == data
 
@@ -293,7 +293,7 @@ def test_mcap_cut_in_half_is_read_up_to_its_last_complete_chunk(tmp_path: Path) 
     data = serialized_states(30000)  # about 5 MB: several 1 MiB chunks
     bag = tmp_path / "bag"
     write_bag(bag, data)
-    mcap = bag / "bag.mcap"
+    mcap = bag / "bag_0.mcap"
     os.truncate(mcap, mcap.stat().st_size // 2)
     with pytest.warns(TruncatedBagWarning, match="cut short") as record:
         b = open_bag(bag)
@@ -335,10 +335,10 @@ def test_broken_bags_give_clear_errors(tmp_path: Path) -> None:
         open_bag(garbage)
     header_only = tmp_path / "header_only"
     write_bag(header_only, serialized_states(10))
-    mcap = header_only / "header_only.mcap"
+    mcap = header_only / "header_only_0.mcap"
     os.truncate(mcap, 40)  # killed before its first chunk
     (header_only / "metadata.yaml").unlink()
-    with pytest.raises(TruncatedBagError, match="no complete chunk"):
+    with pytest.raises(TruncatedBagError, match="nothing to read"):
         open_bag(header_only)
     bad_meta = tmp_path / "bad_meta"
     write_bag(bad_meta, serialized_states(10))

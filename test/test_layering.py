@@ -33,9 +33,10 @@ ROSDEP_KEYS: dict[str, str] = {
     "numpy": "python3-numpy", "yaml": "python3-yaml", "pinocchio": "pinocchio", "numba": "python3-numba",
     "matplotlib": "python3-matplotlib", "rosbags": "python3-rosbags", "mcap": "python3-mcap",
     "scipy": "python3-scipy", "dask": "python3-dask", "distributed": "python3-distributed",
+    "zstandard": "python3-zstandard",
 }
 #: Optional imports, each guarded by try/except ImportError where it is used (compression codecs).
-OPTIONAL = {"backports", "compression", "lz4", "zstandard"}
+OPTIONAL = {"backports", "compression", "lz4"}
 
 
 def _imports(package: str) -> set[str]:

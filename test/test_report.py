@@ -150,7 +150,7 @@ def test_truncated_bag_is_reported_up_to_where_it_was_cut(paper_runs: dict[str, 
     result, bag = paper_runs["mrbfnn_rise"]
     cut = tmp_path / "cut"
     shutil.copytree(bag, cut)
-    mcap = cut / "mrbfnn_rise.mcap"
+    mcap = cut / "mrbfnn_rise_0.mcap"
     os.truncate(mcap, mcap.stat().st_size // 2)
     assert main([str(cut), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
     assert "warning" in capsys.readouterr().err.lower()

@@ -178,7 +178,9 @@ def _load(bag: Bag) -> BagRun:
     topics.update({name: t for name in OPTIONAL_TOPICS if (t := bag.resolve(name)) is not None})
     c = _collect(bag, topics)
     label = str(bag.path)
-    assert c.names is not None  # require() saw joint_states messages
+    if c.names is None:
+        raise CorruptBagError(label, f"joint_states: the bag lists {bag.topics[topics['joint_states']].count} "
+                                     "messages, but none could be read")
     joints, n = c.names, len(c.names)
     stamps = sorted(s for s in c.states if s in c.refs)
     if not stamps:

@@ -160,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(format_table(entries) if len({tuple(j["name"] for j in e["joints"]) for e in entries}) == 1 else
           "\n\n".join(format_table([e]) for e in entries))
-    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'metrics.md'} and the figures")
+    figures = "" if args.no_figures else " and the figures"
+    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'metrics.md'}{figures}")
     return 0
 
 

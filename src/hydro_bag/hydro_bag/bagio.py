@@ -1,35 +1,49 @@
-"""Open rosbag2 bags for reading with ``rosbags``: finalised, or cut short by a killed recorder.
+"""Open rosbag2 bags for reading: what rosbag2 writes (metadata versions 1-9, MCAP and sqlite3,
+zstd file or message compression), what our recorder writes, and bags cut short.
 
-:func:`open_bag` accepts a bag folder, or one ``.mcap`` / ``.db3`` storage file, and returns a
-:class:`Bag`: its topics, its ``custom_data`` and its messages in time order, as raw CDR bytes.
+:func:`open_bag` accepts a bag folder, or one storage file (``.mcap``, ``.db3``, or either with
+``.zstd``), and returns a :class:`Bag`: its topics, its ``custom_data`` and its messages in
+log-time order, as raw CDR bytes.
 
-* A finalised bag is read by the rosbags rosbag2 Reader.
+* ``metadata.yaml`` is parsed here, for every version rosbag2 has written; each storage file is
+  read by a storage-level reader: MCAP by the ``mcap`` library (its seeking reader, with the
+  file's summary and chunk indexes), sqlite3 by rosbags' sqlite3 storage reader. A topic's
+  messages are read from the storage it is in, whatever QoS the metadata lists for it: rosbag2
+  writes equivalent profiles differently in the two places (:mod:`hydro_bag.bagqos`), which made
+  rosbags' bag-level Reader drop such topics without a word.
 * A bag cut short is still read, up to what its recorder had flushed, and ``Bag.truncation`` says
   what is missing (a :class:`TruncatedBagWarning` is issued too): an MCAP file without its summary
-  and footer (killed recorder, or a file cut off) is read up to its last complete chunk
-  (:mod:`hydro_bag.mcapscan`); a folder without ``metadata.yaml`` is read from its storage file;
-  an sqlite3 file left inside a transaction is read from a copy rolled back to its last commit.
+  and footer is read record by record (:mod:`hydro_bag.mcapscan`); a folder without
+  ``metadata.yaml`` is read from its storage files; an sqlite3 file left inside a transaction is
+  read from a copy rolled back to its last commit.
 * Anything else raises a :class:`~hydro_common.errors.BagError` subclass with a message naming the
-  bag and the problem: not there, not a bag, corrupt, or (:meth:`Bag.require`) missing topics.
+  bag and the problem: not there, not a bag, corrupt, unsupported, or (:meth:`Bag.require`)
+  missing topics.
 """
 
 from __future__ import annotations
 
+import heapq
 import shutil
 import sqlite3
+import struct
 import tempfile
 import warnings
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Protocol, Self
+from typing import Any, BinaryIO, Protocol, Self
 
 import yaml
-from rosbags.interfaces import Connection, ConnectionExtRosbag2, Qos
-from rosbags.rosbag2 import Reader, ReaderError
-from rosbags.rosbag2.metadata import parse_qos
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from rosbags.interfaces import ConnectionExtRosbag2, Qos
+from rosbags.rosbag2 import ReaderError
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
+from hydro_bag.bagqos import parse_profiles
 from hydro_bag.mcapscan import McapScan, has_footer, iter_messages, scan_mcap
 from hydro_common.errors import (
     BagError,
@@ -39,10 +53,18 @@ from hydro_common.errors import (
     TruncatedBagWarning,
 )
 
+#: Errors the storage libraries raise on a malformed file (turned into a :class:`CorruptBagError`).
+_LIBRARY_ERRORS = (McapError, ReaderError, OSError, EOFError, KeyError, ValueError, IndexError, TypeError,
+                   struct.error, UnicodeDecodeError, zstandard.ZstdError, sqlite3.Error, MemoryError)
+
+#: Storage file suffixes by rosbag2 storage identifier.
+STORAGE_SUFFIXES = {"mcap": ".mcap", "sqlite3": ".db3"}
+
 
 @dataclass(frozen=True)
 class BagTopic:
-    """One topic of a bag: type, message count, offered QoS profiles, definition and RIHS01 hash."""
+    """One topic of a bag: type, readable message count, offered QoS profiles, serialization format,
+    message definition (text) and its RIHS01 type hash (``""`` where the bag has none)."""
 
     name: str
     msgtype: str
@@ -50,6 +72,7 @@ class BagTopic:
     qos: tuple[Qos, ...] = ()
     msgdef: str = ""
     digest: str = ""
+    serialization_format: str = "cdr"
 
 
 @dataclass(frozen=True)
@@ -62,124 +85,289 @@ class BagMessage:
     data: bytes
 
 
-class _Source(Protocol):
+@dataclass(frozen=True)
+class BagFile:
+    """One storage file of a bag: its path (as the bag lists it), messages, first and last time [ns]."""
+
+    path: str
+    count: int
+    start_ns: int | None
+    end_ns: int | None
+
+
+class _Storage(Protocol):
+    path: Path
     topics: dict[str, BagTopic]
     start_ns: int | None
     end_ns: int | None
+    truncation: str | None
 
     def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]: ...
 
     def close(self) -> None: ...
 
 
-class _ReaderSource:
-    """A storage the rosbags Reader opens (a finalised bag folder, MCAP or sqlite3 file)."""
+def _reason(exc: BaseException) -> str:
+    text = str(exc.args[0]) if exc.args and str(exc.args[0]) else type(exc).__name__
+    return text.rstrip(".")
 
-    def __init__(self, path: Path, label: str) -> None:
+
+def _add_topic(topics: dict[str, BagTopic], topic: BagTopic) -> None:
+    old = topics.get(topic.name)
+    topics[topic.name] = topic if old is None else replace(old, count=old.count + topic.count)
+
+
+class _McapStorage:
+    """An MCAP file read with the ``mcap`` library: its summary if it has a footer, else record by record."""
+
+    def __init__(self, path: Path, label: str, declared: int | None = None) -> None:
+        self.path = path
         self.label = label
+        self.declared = declared
+        self.truncation: str | None = None
+        self.scan: McapScan | None = None
+        self._file: BinaryIO | None = None
+        self.topics: dict[str, BagTopic] = {}
+        self.channels: dict[int, tuple[str, str]] = {}  # channel id -> (topic, type)
         try:
-            self.reader = Reader(path)
-            self.reader.open()
-        except (ReaderError, OSError, KeyError, ValueError) as exc:
-            raise CorruptBagError(label, f"not a readable rosbag2 bag: {_reason(exc)}") from exc
-        conns: dict[str, list[Connection]] = {}
-        for conn in self.reader.connections:
-            conns.setdefault(conn.topic, []).append(conn)
-        self.connections = conns
-        self.topics = {}
-        for topic, group in conns.items():
-            first = group[0]
-            qos = first.ext.offered_qos_profiles if isinstance(first.ext, ConnectionExtRosbag2) else []
-            self.topics[topic] = BagTopic(topic, first.msgtype, sum(c.msgcount for c in group), tuple(qos),
-                                          first.msgdef.data, first.digest)
-        count = self.reader.message_count
-        self.start_ns: int | None = self.reader.start_time if count else None
-        self.end_ns: int | None = self.reader.end_time - 1 if count else None
+            if has_footer(path):
+                self._open_indexed()
+            else:
+                self._open_scan()
+        except BagError:
+            self.close()
+            raise
+        except _LIBRARY_ERRORS as exc:
+            self.close()
+            raise CorruptBagError(label, f"{path.name} is not a readable MCAP file: {_reason(exc)}") from exc
+
+    def _open_indexed(self) -> None:
+        self._file = self.path.open("rb")
+        self.reader = SeekingReader(self._file, record_size_limit=1 << 30)
+        summary = self.reader.get_summary()
+        if summary is None or summary.statistics is None:
+            self._file.close()
+            self._file = None
+            self._open_scan("its summary has no statistics")
+            return
+        stats = summary.statistics
+        self._register(summary.channels, summary.schemas, stats.channel_message_counts)
+        count = stats.message_count
+        self.start_ns: int | None = stats.message_start_time if count else None
+        self.end_ns: int | None = stats.message_end_time if count else None
+
+    def _open_scan(self, why: str = "") -> None:
+        scan = scan_mcap(self.path)
+        self.scan = scan
+        self._register(scan.channels, scan.schemas, scan.counts)
+        self.start_ns, self.end_ns = scan.start_time, scan.end_time
+        if why:
+            return  # complete but without statistics: read record by record, nothing is missing
+        span = ""
+        if scan.start_time is not None and scan.end_time is not None:
+            span = f", {1e-9 * (scan.end_time - scan.start_time):.3f} s"
+        of = f" of the {self.declared} its metadata lists" if self.declared is not None else ""
+        self.truncation = (f"{self.path.name} has no summary and footer (its recorder did not finalise it): "
+                           f"read {scan.message_count} messages{of}{span} ({scan.stop_reason or 'no footer'})")
+
+    def _register(self, channels: dict[int, Any], schemas: dict[int, Any], counts: dict[int, int]) -> None:
+        for cid, ch in channels.items():
+            schema = schemas.get(ch.schema_id)
+            msgtype = schema.name if schema is not None else ""
+            self.channels[cid] = (ch.topic, msgtype)
+            msgdef = schema.data.decode(errors="replace") if schema is not None else ""
+            meta = ch.metadata or {}
+            _add_topic(self.topics, BagTopic(ch.topic, msgtype, int(counts.get(cid, 0)),
+                                             parse_profiles(meta.get("offered_qos_profiles", "")), msgdef,
+                                             meta.get("topic_type_hash", ""), ch.message_encoding))
 
     def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
-        conns = [c for t in topics for c in self.connections.get(t, [])]
+        ids = [cid for cid, (topic, _) in self.channels.items() if topic in topics]
+        if not ids:
+            return
+        try:
+            if self.scan is not None:
+                for cid, t, data in iter_messages(self.scan, ids, start, stop):
+                    topic, msgtype = self.channels[cid]
+                    yield BagMessage(topic, msgtype, t, data)
+                return
+            wanted = sorted({self.channels[cid][0] for cid in ids})
+            for _, channel, msg in self.reader.iter_messages(topics=wanted, starting_at=start, ending_before=stop,
+                                                             log_time_order=True):
+                topic, msgtype = self.channels[channel.id]
+                yield BagMessage(topic, msgtype, msg.log_time, msg.data)
+        except _LIBRARY_ERRORS as exc:
+            raise CorruptBagError(self.label, f"{self.path.name}: corrupt message data: {_reason(exc)}") from exc
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class _SqliteStorage:
+    """An sqlite3 file read with rosbags' sqlite3 storage reader (a hot journal rolled back on a copy)."""
+
+    def __init__(self, path: Path, label: str) -> None:
+        self.path = path
+        self.label = label
+        readable, self._tmp, note = _recover_sqlite(path)
+        self.truncation: str | None = (f"{path.name} was left inside a transaction (its recorder did not "
+                                       f"finalise it){note}") if note else None
+        try:
+            self.reader = Sqlite3Reader(readable)
+            self.reader.open()
+        except _LIBRARY_ERRORS as exc:
+            self.close()
+            raise CorruptBagError(label, f"{path.name} is not a readable rosbag2 sqlite3 file: {_reason(exc)}") \
+                from exc
+        except Exception as exc:  # apsw raises its own classes, not sqlite3's
+            self.close()
+            raise CorruptBagError(label, f"{path.name} is not a readable rosbag2 sqlite3 file: {_reason(exc)}") \
+                from exc
+        self.topics: dict[str, BagTopic] = {}
+        self.connections = list(self.reader.connections)
+        for conn in self.connections:
+            ext = conn.ext
+            qos = tuple(ext.offered_qos_profiles) if isinstance(ext, ConnectionExtRosbag2) else ()
+            fmt = ext.serialization_format if isinstance(ext, ConnectionExtRosbag2) else "cdr"
+            _add_topic(self.topics, BagTopic(conn.topic, conn.msgtype, conn.msgcount, qos, conn.msgdef.data,
+                                             conn.digest, fmt))
+        meta = self.reader.metadata
+        count = meta.message_count
+        self.start_ns: int | None = meta.start_time if count else None
+        self.end_ns: int | None = meta.end_time - 1 if count else None
+
+    def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
+        conns = [c for c in self.connections if c.topic in topics]
         if not conns:
             return
         try:
             for conn, timestamp, data in self.reader.messages(conns, start=start, stop=stop):
                 yield BagMessage(conn.topic, conn.msgtype, timestamp, bytes(data))
-        except (ReaderError, OSError, KeyError, ValueError) as exc:
-            raise CorruptBagError(self.label, f"corrupt message data: {_reason(exc)}") from exc
+        except Exception as exc:  # apsw's errors and the reader's
+            raise CorruptBagError(self.label, f"{self.path.name}: corrupt message data: {_reason(exc)}") from exc
 
     def close(self) -> None:
-        if self.reader.is_open:
-            self.reader.close()
+        reader = getattr(self, "reader", None)
+        if reader is not None and reader.dbconn is not None:
+            reader.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
 
-class _ScanSource:
-    """An MCAP file without its summary, read record by record up to its last complete chunk."""
-
-    def __init__(self, scan: McapScan) -> None:
-        self.scan = scan
-        self.topics: dict[str, BagTopic] = {}
-        self.channel_topic: dict[int, tuple[str, str]] = {}
-        for cid, ch in scan.channels.items():
-            self.channel_topic[cid] = (ch.topic, ch.msgtype)
-            try:
-                qos = tuple(parse_qos(ch.offered_qos_profiles)) if ch.offered_qos_profiles else ()
-            except (ReaderError, KeyError, TypeError):
-                qos = ()
-            old = self.topics.get(ch.topic)
-            count = scan.counts.get(cid, 0) + (old.count if old else 0)
-            self.topics[ch.topic] = BagTopic(ch.topic, ch.msgtype, count, qos, ch.msgdef)
-        self.start_ns: int | None = scan.start_time
-        self.end_ns: int | None = scan.end_time
-
-    def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
-        ids = [cid for cid, (topic, _) in self.channel_topic.items() if topic in topics]
-        if not ids:
-            return
-        try:
-            for cid, timestamp, data in iter_messages(self.scan, ids, start, stop):
-                topic, msgtype = self.channel_topic[cid]
-                yield BagMessage(topic, msgtype, timestamp, data)
-        except (ValueError, OSError) as exc:
-            raise CorruptBagError(str(self.scan.path), f"corrupt chunk: {exc}") from exc
-
-    def close(self) -> None:
-        pass
+def _recover_sqlite(path: Path) -> tuple[Path, tempfile.TemporaryDirectory[str] | None, str]:
+    """A readable copy of an sqlite3 file left inside a transaction (its hot journal rolled back)."""
+    journal = path.with_name(path.name + "-journal")
+    if not journal.exists() or journal.stat().st_size == 0:
+        return path, None, ""
+    tmp = tempfile.TemporaryDirectory(prefix="hydro-bag-")
+    copy = Path(tmp.name) / path.name
+    shutil.copy2(path, copy)
+    shutil.copy2(journal, copy.with_name(journal.name))
+    try:
+        conn = sqlite3.connect(copy)
+        conn.execute("SELECT count(*) FROM sqlite_master").fetchone()  # rolls the hot journal back
+        conn.close()
+    except sqlite3.DatabaseError as exc:
+        tmp.cleanup()
+        raise CorruptBagError(str(path), f"cannot recover the interrupted sqlite3 transaction: {exc}") from exc
+    return copy, tmp, "; its last, unfinished transaction was rolled back"
 
 
-def _reason(exc: BaseException) -> str:
-    text = str(exc.args[0]) if exc.args else type(exc).__name__
-    return text.rstrip(".")
+def _open_storage(path: Path, label: str, storage_id: str | None = None, declared: int | None = None) -> _Storage:
+    """The storage reader of ``path``, by its suffix (or the metadata's ``storage_identifier``)."""
+    suffix = path.suffix
+    if suffix not in STORAGE_SUFFIXES.values() and storage_id in STORAGE_SUFFIXES:
+        suffix = STORAGE_SUFFIXES[storage_id]
+    if suffix == ".mcap":
+        return _McapStorage(path, label, declared)
+    if suffix == ".db3":
+        return _SqliteStorage(path, label)
+    raise CorruptBagError(label, f"{path.name} is not a rosbag2 storage file (expected .mcap or .db3"
+                                 f"{', or storage mcap or sqlite3' if storage_id else ''})")
+
+
+@dataclass
+class BagInfo:
+    """What ``metadata.yaml`` says about a bag (``version`` 0 and empty fields when it has none)."""
+
+    version: int = 0
+    storage_identifier: str = ""
+    ros_distro: str = ""
+    compression_format: str = ""
+    compression_mode: str = ""
+    message_count: int | None = None
+    files: list[str] = field(default_factory=list)
+    topics: dict[str, BagTopic] = field(default_factory=dict)
+    custom_data: dict[str, str] = field(default_factory=dict)
 
 
 class Bag:
-    """An open bag: ``topics``, ``custom_data``, ``truncation`` and :meth:`messages` in time order.
+    """An open bag: ``topics``, ``custom_data``, ``truncation`` and :meth:`messages` in log-time order.
 
     ``truncation`` is ``None`` for a finalised bag, else a sentence saying what was cut short and
     what could still be read. Close it, or use it as a context manager.
     """
 
-    def __init__(self, path: Path, source: _Source, storage: str, custom_data: dict[str, str],
-                 truncation: str | None, cleanup: tempfile.TemporaryDirectory[str] | None = None) -> None:
+    def __init__(self, path: Path, storages: list[_Storage], info: BagInfo, truncation: str | None,
+                 cleanup: tempfile.TemporaryDirectory[str] | None = None) -> None:
         self.path = path
-        self.storage = storage
-        self.custom_data = custom_data
+        self.info = info
         self.truncation = truncation
-        self._source = source
+        self._storages = storages
         self._cleanup = cleanup
+        self._topics: dict[str, BagTopic] = {}
+        for storage in storages:
+            for topic in storage.topics.values():
+                _add_topic(self._topics, topic)
+        for name, declared in info.topics.items():  # the metadata's type and QoS where it has them
+            have = self._topics.get(name)
+            if have is None:
+                self._topics[name] = replace(declared, count=0)
+            else:
+                self._topics[name] = replace(have, msgtype=declared.msgtype or have.msgtype,
+                                             qos=declared.qos or have.qos, digest=declared.digest or have.digest)
+        starts = [s.start_ns for s in storages if s.start_ns is not None]
+        ends = [s.end_ns for s in storages if s.end_ns is not None]
+        self._start = min(starts) if starts else None
+        self._end = max(ends) if ends else None
+
+    @property
+    def storage(self) -> str:
+        """The storage identifier: ``mcap`` or ``sqlite3``."""
+        if self.info.storage_identifier:
+            return self.info.storage_identifier
+        suffix = self._storages[0].path.suffix if self._storages else ""
+        return {v: k for k, v in STORAGE_SUFFIXES.items()}.get(suffix, suffix.lstrip("."))
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """``custom_data`` of ``metadata.yaml`` (empty without one)."""
+        return self.info.custom_data
+
+    @property
+    def files(self) -> list[BagFile]:
+        """The storage files read, in the bag's order."""
+        return [BagFile(name, sum(t.count for t in s.topics.values()), s.start_ns, s.end_ns)
+                for name, s in zip(self.info.files or [s.path.name for s in self._storages], self._storages,
+                                   strict=False)]
 
     @property
     def topics(self) -> dict[str, BagTopic]:
         """Topics by resolved name (``/joint_states``)."""
-        return self._source.topics
+        return self._topics
 
     @property
     def start_ns(self) -> int | None:
         """Bag time of the first readable message [ns] (``None`` if there is none)."""
-        return self._source.start_ns
+        return self._start
 
     @property
     def end_ns(self) -> int | None:
         """Bag time of the last readable message [ns] (``None`` if there is none)."""
-        return self._source.end_ns
+        return self._end
 
     @property
     def cut_short(self) -> bool:
@@ -194,7 +382,7 @@ class Bag:
     @property
     def name(self) -> str:
         """The bag's folder name (its storage file's stem for a lone file)."""
-        return self.path.name if self.path.is_dir() else self.path.stem
+        return self.path.name if self.path.is_dir() else self.path.name.split(".")[0]
 
     def resolve(self, name: str) -> str | None:
         """The bag topic that ``name`` refers to: itself, ``/name``, or the one ``*/name`` if unique."""
@@ -230,17 +418,36 @@ class Bag:
                  stop_ns: int | None = None) -> Iterator[BagMessage]:
         """Messages of ``topics`` (bag topic names; all if ``None``) with ``start_ns <= t < stop_ns``.
 
-        In bag-time order; messages with equal times keep their recorded order.
+        In log-time (bag-time) order across the storage files; equal times keep their recorded
+        order. A bag whose metadata says ``compression_mode: message`` has each message
+        decompressed here. Raises :class:`CorruptBagError` on data that cannot be read.
         """
         wanted = set(self.topics) if topics is None else set(topics)
         unknown = wanted - set(self.topics)
         if unknown:
             raise MissingTopicsError(str(self.path), sorted(unknown), sorted(self.topics))
-        return self._source.messages(wanted, start_ns, stop_ns)
+        streams = [s.messages(wanted, start_ns, stop_ns) for s in self._storages]
+        merged: Iterator[BagMessage] = streams[0] if len(streams) == 1 else \
+            heapq.merge(*streams, key=lambda m: m.timestamp)
+        if self.info.compression_mode != "message":
+            return merged
+        return self._decompressed(merged)
+
+    def _decompressed(self, messages: Iterator[BagMessage]) -> Iterator[BagMessage]:
+        dctx = zstandard.ZstdDecompressor()
+        for msg in messages:
+            try:
+                data = dctx.decompressobj().decompress(msg.data)
+            except zstandard.ZstdError as exc:
+                raise CorruptBagError(str(self.path), f"{msg.topic}: a message at bag time {msg.timestamp} ns does "
+                                                      f"not decompress ({self.info.compression_format}): {exc}") \
+                    from exc
+            yield replace(msg, data=data)
 
     def close(self) -> None:
-        """Release the storage files (and a recovery copy, if one was made)."""
-        self._source.close()
+        """Release the storage files (and decompressed or recovered copies, if any were made)."""
+        for storage in self._storages:
+            storage.close()
         if self._cleanup is not None:
             self._cleanup.cleanup()
             self._cleanup = None
@@ -253,97 +460,74 @@ class Bag:
         self.close()
 
 
-def _read_metadata(folder: Path) -> dict[str, Any] | None:
+def _text(value: Any, what: str, label: str) -> str:
+    if value is None:
+        return ""
+    if not isinstance(value, (str, int, float)):
+        raise CorruptBagError(label, f"metadata.yaml: {what} is not a string")
+    return str(value)
+
+
+def read_metadata(folder: Path) -> BagInfo | None:
+    """Parse ``folder/metadata.yaml`` (``None`` if there is none); raise :class:`CorruptBagError` if malformed.
+
+    Accepts every version rosbag2 writes (1-9): the QoS profiles as a YAML string (up to 8) or list
+    (9), the type hash from version 7, ``files`` from 5, ``custom_data`` from 6, ``ros_distro`` from 8.
+    """
     path = folder / "metadata.yaml"
+    label = str(folder)
     if not path.exists():
         return None
     try:
         doc = yaml.safe_load(path.read_text())
-        info = doc["rosbag2_bagfile_information"]
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise CorruptBagError(str(folder), f"unreadable metadata.yaml: {_reason(exc)}") from exc
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise CorruptBagError(label, f"unreadable metadata.yaml: {_reason(exc)}") from exc
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
     if not isinstance(info, dict):
-        raise CorruptBagError(str(folder), "metadata.yaml has no rosbag2_bagfile_information mapping")
-    return info
+        raise CorruptBagError(label, "metadata.yaml has no rosbag2_bagfile_information mapping")
+    version = info.get("version")
+    if not isinstance(version, int) or version < 1:
+        raise CorruptBagError(label, f"metadata.yaml: version must be a positive integer, got {version!r}")
+    files = info.get("relative_file_paths")
+    if not isinstance(files, list) or not all(isinstance(f, str) and f for f in files):
+        raise CorruptBagError(label, "metadata.yaml: relative_file_paths must be a list of file names")
+    topics: dict[str, BagTopic] = {}
+    entries = info.get("topics_with_message_count") or []
+    if not isinstance(entries, list):
+        raise CorruptBagError(label, "metadata.yaml: topics_with_message_count must be a list")
+    for i, entry in enumerate(entries):
+        meta = entry.get("topic_metadata") if isinstance(entry, dict) else None
+        if not isinstance(meta, dict) or not isinstance(meta.get("name"), str) or not isinstance(meta.get("type"), str):
+            raise CorruptBagError(label, f"metadata.yaml: topic entry {i + 1} has no topic_metadata name and type")
+        count = entry.get("message_count", 0)
+        topics[meta["name"]] = BagTopic(meta["name"], meta["type"], count if isinstance(count, int) else 0,
+                                        parse_profiles(meta.get("offered_qos_profiles")), "",
+                                        _text(meta.get("type_description_hash"), "type_description_hash", label),
+                                        _text(meta.get("serialization_format"), "serialization_format", label)
+                                        or "cdr")
+    custom = info.get("custom_data") or {}
+    count = info.get("message_count")
+    return BagInfo(version, _text(info.get("storage_identifier"), "storage_identifier", label),
+                   _text(info.get("ros_distro"), "ros_distro", label),
+                   _text(info.get("compression_format"), "compression_format", label),
+                   _text(info.get("compression_mode"), "compression_mode", label).lower(),
+                   count if isinstance(count, int) else None, [str(f) for f in files], topics,
+                   {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {})
 
 
-def _custom_data(info: dict[str, Any] | None) -> dict[str, str]:
-    data = (info or {}).get("custom_data") or {}
-    return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
-
-
-def _storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
-    if info is not None and isinstance(info.get("relative_file_paths"), list):
-        return [folder / Path(str(p)).name for p in info["relative_file_paths"]]
-    return sorted(p for p in folder.iterdir() if p.suffix in (".mcap", ".db3"))
-
-
-def _open_mcap_scan(path: Path, label: str, why: str) -> _ScanSource:
-    scan = scan_mcap(path)
-    if scan.message_count == 0:
-        raise TruncatedBagError(label, f"{why}, and no complete chunk was written before it was cut short "
-                                       f"({scan.stop_reason}); nothing to read")
-    return _ScanSource(scan)
-
-
-def _scan_note(source: _ScanSource, why: str, declared: int | None) -> str:
-    scan = source.scan
-    span = ""
-    if scan.start_time is not None and scan.end_time is not None:
-        span = f", {1e-9 * (scan.end_time - scan.start_time):.3f} s"
-    of = f" of the {declared} its metadata lists" if declared is not None else ""
-    return (f"{why}: read {scan.message_count} messages{of} in {scan.chunk_count} complete chunk(s){span} "
-            f"({scan.stop_reason})")
-
-
-def _recover_sqlite(path: Path) -> tuple[Path, tempfile.TemporaryDirectory[str] | None, str]:
-    """A readable copy of an sqlite3 file left inside a transaction (its hot journal rolled back)."""
-    journal = path.with_name(path.name + "-journal")
-    if not journal.exists() or journal.stat().st_size == 0:
-        return path, None, ""
-    tmp = tempfile.TemporaryDirectory(prefix="hydro-bag-")
-    copy = Path(tmp.name) / path.name
-    shutil.copy2(path, copy)
-    shutil.copy2(journal, copy.with_name(journal.name))
+def _decompress_file(path: Path, tmp: Path, label: str) -> Path:
+    """``path`` (a zstd-compressed storage file, as rosbag2's file compression writes it) decompressed into ``tmp``."""
+    out = tmp / path.name.removesuffix(".zstd")
     try:
-        conn = sqlite3.connect(copy)
-        conn.execute("SELECT count(*) FROM sqlite_master").fetchone()  # rolls the hot journal back
-        conn.close()
-    except sqlite3.DatabaseError as exc:
-        tmp.cleanup()
-        raise CorruptBagError(str(path), f"cannot recover the interrupted sqlite3 transaction: {exc}") from exc
-    return copy, tmp, "; its last, unfinished transaction was rolled back"
-
-
-def _open_storage_file(path: Path, label: str, why: str | None, declared: int | None,
-                       custom: dict[str, str]) -> Bag:
-    """A bag from one storage file; ``why`` says why the folder's metadata cannot be used, if so."""
-    folder = path.parent
-    if path.suffix == ".mcap":
-        where = folder if why else path
-        if has_footer(path):
-            note = f"{why}; read the MCAP file's own index" if why else None
-            return Bag(where, _ReaderSource(path, label), "mcap", custom, note)
-        what = why or "the MCAP file has no summary and footer (its recorder did not finalise it)"
-        scan_source = _open_mcap_scan(path, label, what)
-        return Bag(where, scan_source, "mcap", custom, _scan_note(scan_source, what, declared))
-    if path.suffix == ".db3":
-        readable, tmp, note = _recover_sqlite(path)
-        try:
-            source: _Source = _ReaderSource(readable, label)
-        except BagError:
-            if tmp is not None:
-                tmp.cleanup()
-            raise
-        truncation = f"{why}: read {sum(t.count for t in source.topics.values())} committed messages{note}" \
-            if why else (note.lstrip("; ") or None)
-        return Bag(folder if why else path, source, "sqlite3", custom, truncation, tmp)
-    suffix = path.suffix or "no suffix"
-    raise CorruptBagError(label, f"not a rosbag2 storage file (expected .mcap or .db3, got {suffix})")
+        with path.open("rb") as src, out.open("wb") as dst:
+            zstandard.ZstdDecompressor().copy_stream(src, dst)
+    except (zstandard.ZstdError, OSError) as exc:
+        raise CorruptBagError(label, f"{path.name} does not decompress as zstd: {_reason(exc)}") from exc
+    return out
 
 
 def open_bag(path: str | Path, *, warn: bool = True) -> Bag:
-    """Open the bag at ``path`` (a rosbag2 folder, or a ``.mcap`` / ``.db3`` file) for reading.
+    """Open the bag at ``path`` (a rosbag2 folder, or one storage file) for reading.
 
     A bag that was cut short opens with ``truncation`` set and, if ``warn``, a
     :class:`TruncatedBagWarning`. Raises :class:`BagError` (not there, not a bag),
@@ -353,31 +537,70 @@ def open_bag(path: str | Path, *, warn: bool = True) -> Bag:
     label = str(path)
     if not path.exists():
         raise BagError(label, "no such bag (the path does not exist)")
-    bag = _open_storage_file(path, label, None, None, {}) if path.is_file() else _open_folder(path, label)
+    bag = _open_file(path, label) if path.is_file() else _open_folder(path, label)
     if bag.truncation and warn:
         warnings.warn(f"{label}: {bag.truncation}", TruncatedBagWarning, stacklevel=2)
     return bag
 
 
+def _open_file(path: Path, label: str) -> Bag:
+    tmp = None
+    try:
+        target = path
+        if path.name.endswith(".zstd"):
+            tmp = tempfile.TemporaryDirectory(prefix="hydro-bag-")
+            target = _decompress_file(path, Path(tmp.name), label)
+        storage = _open_storage(target, label)
+    except BaseException:
+        if tmp is not None:
+            tmp.cleanup()
+        raise
+    bag = Bag(path, [storage], BagInfo(files=[path.name]), storage.truncation, tmp)
+    _check_readable(bag, label)
+    return bag
+
+
+def _check_readable(bag: Bag, label: str) -> None:
+    if bag.truncation and bag.message_count == 0:
+        bag.close()
+        raise TruncatedBagError(label, f"{bag.truncation}; nothing to read")
+
+
 def _open_folder(path: Path, label: str) -> Bag:
-    info = _read_metadata(path)
-    files = _storage_files(path, info)
-    custom = _custom_data(info)
+    info = read_metadata(path)
+    notes: list[str] = []
     if info is None:
+        files = sorted(p for p in path.iterdir() if p.suffix in (".mcap", ".db3"))
         if not files:
             raise BagError(label, "not a rosbag2 bag: no metadata.yaml and no .mcap or .db3 file")
-        if len(files) > 1:
-            raise CorruptBagError(label, f"no metadata.yaml to order its {len(files)} storage files")
-        return _open_storage_file(files[0], label, "metadata.yaml is missing (the recorder did not finalise "
-                                                   "the bag)", None, custom)
-    missing = [f.name for f in files if not f.exists()]
-    if missing:
-        raise CorruptBagError(label, f"storage file(s) listed in metadata.yaml are missing: {', '.join(missing)}")
-    declared = info.get("message_count") if isinstance(info.get("message_count"), int) else None
-    mcaps = [f for f in files if f.suffix == ".mcap"]
-    if len(files) == 1 and mcaps and not has_footer(mcaps[0]):
-        what = "the MCAP file is cut short (no summary and footer)"
-        source = _open_mcap_scan(mcaps[0], label, what)
-        return Bag(path, source, "mcap", custom, _scan_note(source, what, declared))
-    storage = str(info.get("storage_identifier", ""))
-    return Bag(path, _ReaderSource(path, label), storage, custom, None)
+        info = BagInfo(files=[f.name for f in files])
+        notes.append("metadata.yaml is missing (the recorder did not finalise the bag)")
+    else:
+        files = [path / Path(p).name for p in info.files]
+        missing = [f.name for f in files if not f.exists()]
+        if missing:
+            raise CorruptBagError(label, f"storage file(s) listed in metadata.yaml are missing: {', '.join(missing)}")
+    mode = info.compression_mode if info.compression_mode not in ("none",) else ""
+    info.compression_mode = mode
+    if mode and mode not in ("file", "message"):
+        raise CorruptBagError(label, f"unknown compression_mode {info.compression_mode!r} (expected file or message)")
+    if mode and info.compression_format != "zstd":
+        raise CorruptBagError(label, f"compression format {info.compression_format!r} is not supported "
+                                     "(rosbag2 compresses with zstd)")
+    tmp = tempfile.TemporaryDirectory(prefix="hydro-bag-") if mode == "file" else None
+    storages: list[_Storage] = []
+    try:
+        for f in files:
+            target = _decompress_file(f, Path(tmp.name), label) if tmp is not None and f.name.endswith(".zstd") else f
+            declared = info.message_count if len(files) == 1 else None
+            storages.append(_open_storage(target, label, info.storage_identifier or None, declared))
+    except BaseException:
+        for s in storages:
+            s.close()
+        if tmp is not None:
+            tmp.cleanup()
+        raise
+    notes += [s.truncation for s in storages if s.truncation]
+    bag = Bag(path, storages, info, "; ".join(notes) or None, tmp)
+    _check_readable(bag, label)
+    return bag

@@ -1,15 +1,22 @@
-"""Write serialized messages into a rosbag2 bag as they arrive, without ROS (the ``rosbags`` Writer).
+"""Write serialized messages into a rosbag2 bag as they arrive, without ROS, in log-time order.
 
 :class:`BagRecorder` is the core of the recorder node: the node hands it the CDR bytes its raw
-subscriptions receive, and it writes them unchanged. MCAP storage by default, sqlite3 on request,
-rosbag2 metadata version 9 (what ROS 2 Jazzy's rosbag2 0.26 writes).
+subscriptions receive, and it writes them unchanged, in the layout rosbag2 on ROS 2 Jazzy writes
+(:mod:`hydro_bag.bagwriter`: MCAP by default, sqlite3 on request, metadata version 9,
+``ros_distro: jazzy``, channel metadata ``offered_qos_profiles`` and ``topic_type_hash``).
 
-Durability: the rosbags MCAP writer keeps the open chunk (up to 1 MiB) in memory until it is full.
-:meth:`BagRecorder.flush` (called by :meth:`write` every ``flush_interval`` seconds, and by the node
-from a timer) closes that chunk and hands it to the operating system; for sqlite3 it commits. A
-recorder killed with SIGKILL therefore leaves a bag readable up to its last flush; only
-:meth:`close` writes the MCAP summary and ``metadata.yaml`` (see :mod:`hydro_bag.bagio` for
-reading a bag that was cut short).
+Log-time order: the node empties its subscriptions' queues one after the other, so the messages
+reach :meth:`BagRecorder.write` topic by topic, not in the order they were received. With
+``reorder`` the recorder holds them and writes, sorted by bag time, those older than the time
+the node says it has everything before (:meth:`BagRecorder.release`); :meth:`close` writes the
+rest. A message older than one already written (it came later than the node promised) is still
+written, and counted in :attr:`BagRecorder.late`.
+
+Durability: :meth:`BagRecorder.flush` (called by :meth:`write` every ``flush_interval`` seconds,
+and by the node from a timer) ends the open MCAP chunk and hands it to the operating system; for
+sqlite3 it commits. A recorder killed with SIGKILL therefore leaves a bag readable up to its last
+flush; only :meth:`close` writes the MCAP summary and ``metadata.yaml`` (see
+:mod:`hydro_bag.bagio` for reading a bag that was cut short).
 """
 
 from __future__ import annotations
@@ -21,22 +28,28 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Final, Self
+from typing import Self
 
-from rosbags.interfaces import Connection, Qos
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.storage_mcap import McapWriter
-from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+from rosbags.interfaces import Qos
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
+from hydro_bag.bagwriter import (
+    METADATA_VERSION,
+    SINKS,
+    McapSink,
+    Sqlite3Sink,
+    TopicSpec,
+    WrittenTopic,
+    dump_metadata,
+    metadata_document,
+)
 from hydro_common.errors import BagError, BagExistsError
 
 #: Storage plugins by the names ``ros2 bag record -s`` uses.
-STORAGES: dict[str, StoragePlugin] = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+STORAGES: tuple[str, ...] = tuple(SINKS)
 
-#: rosbag2 metadata version written: 9 is what ROS 2 Jazzy (rosbag2 0.26) writes and reads.
-METADATA_VERSION: Final = 9
+__all__ = ["METADATA_VERSION", "STORAGES", "BagRecorder", "TopicStats", "default_typestore", "prepare_bag_path"]
 
 #: Names a bag folder written by rosbag2 or rosbags may contain (anything else: not ours to delete).
 _BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-journal", ".db3-wal", ".db3-shm", ".yaml", ".yaml.tmp")
@@ -90,34 +103,45 @@ def prepare_bag_path(path: str | Path, overwrite: bool) -> Path:
 class BagRecorder:
     """A rosbag2 bag open for writing serialized messages, counted per topic.
 
-    ``path`` is the bag folder to create (see :func:`prepare_bag_path` for ``overwrite``);
-    ``storage`` is ``mcap`` or ``sqlite3``; ``flush_interval`` [s] bounds what a killed recorder
-    loses (0 flushes after every message; ``None`` only when a chunk is full). ``custom_data`` goes
-    into ``metadata.yaml`` (``custom_data``), as ``ros2 bag record --custom-data`` does.
-    Use as a context manager or call :meth:`close`.
+    ``path`` is the bag folder to create (see :func:`prepare_bag_path` for ``overwrite``); its
+    storage file is ``<folder name>_0.mcap`` (or ``.db3``), as rosbag2 names it. ``storage`` is
+    ``mcap`` or ``sqlite3``; ``flush_interval`` [s] bounds what a killed recorder loses (0 flushes
+    after every message; ``None`` only when a chunk is full). ``custom_data`` goes into
+    ``metadata.yaml`` (``custom_data``), as ``ros2 bag record --custom-data`` does. ``reorder``
+    holds messages until :meth:`release` (see the module doc); without it they are written as
+    they come. Use as a context manager or call :meth:`close`.
     """
 
     def __init__(self, path: str | Path, *, storage: str = "mcap", overwrite: bool = False,
                  flush_interval: float | None = 1.0, custom_data: Mapping[str, str] | None = None,
-                 typestore: Typestore | None = None, clock: Callable[[], float] = time.monotonic) -> None:
-        if storage not in STORAGES:
-            raise BagError(str(path), f"unknown storage {storage!r}; expected one of {', '.join(STORAGES)}")
+                 typestore: Typestore | None = None, clock: Callable[[], float] = time.monotonic,
+                 reorder: bool = False) -> None:
+        if storage not in SINKS:
+            raise BagError(str(path), f"unknown storage {storage!r}; expected one of {', '.join(SINKS)}")
         if flush_interval is not None and flush_interval < 0.0:
             raise BagError(str(path), f"flush_interval must be >= 0 or None, got {flush_interval}")
         self.path = prepare_bag_path(path, overwrite)
         self.storage = storage
         self.flush_interval = flush_interval
+        self.reorder = reorder
         self._typestore = typestore or default_typestore()
         self._clock = clock
-        self._writer = Writer(self.path, version=METADATA_VERSION, storage_plugin=STORAGES[storage])
+        self._custom: dict[str, str] = {}
         for key, value in (custom_data or {}).items():
             self.set_custom_data(key, value)
+        sink_class = SINKS[storage]
         try:
-            self._writer.open()
-        except (WriterError, OSError) as exc:
-            raise BagError(str(self.path), f"cannot create the bag: {exc}") from exc
-        self._connections: dict[str, Connection] = {}
+            self.path.mkdir(parents=True)
+            self._sink: McapSink | Sqlite3Sink = sink_class(self.path / f"{self.path.name}_0{sink_class.suffix}")
+        except OSError as exc:
+            raise BagError(str(self.path), f"cannot create the bag: {exc.strerror or exc}") from exc
+        self._topics: dict[str, tuple[int, TopicSpec]] = {}
         self._stats: dict[str, TopicStats] = {}
+        self._held: list[tuple[int, str, bytes | memoryview]] = []  # (bag time, topic, data), arrival order
+        self._last_written = -1
+        self.late = 0
+        self._start: int | None = None
+        self._end: int | None = None
         self._last_flush = clock()
         self._pending = 0
         self._closed = False
@@ -132,51 +156,89 @@ class BagRecorder:
         A topic can be added once; raises :class:`BagError` for a second add or an unknown type.
         """
         self._check_open()
-        if topic in self._connections:
+        if topic in self._topics:
             raise BagError(str(self.path), f"topic {topic} was added already")
-        kwargs: dict[str, object] = {}
         if msgdef is None or rihs01 is None:
             if msgtype not in self._typestore.types:
                 raise BagError(str(self.path), f"no message definition known for {msgtype} (topic {topic}); "
                                                "pass msgdef and rihs01")
-            kwargs["typestore"] = self._typestore
-        else:
-            kwargs.update(msgdef=msgdef, rihs01=rihs01)
+            msgdef, _ = self._typestore.generate_msgdef(msgtype, ros_version=2)
+            rihs01 = self._typestore.hash_rihs01(msgtype)
+        spec = TopicSpec(topic, msgtype, tuple(qos), msgdef, rihs01)
         try:
-            conn = self._writer.add_connection(topic, msgtype, serialization_format="cdr",
-                                               offered_qos_profiles=list(qos), **kwargs)  # type: ignore[arg-type]
-        except WriterError as exc:
+            channel = self._sink.add_topic(spec)
+        except (OSError, ValueError) as exc:
             raise BagError(str(self.path), f"cannot add topic {topic}: {exc}") from exc
-        self._connections[topic] = conn
+        self._topics[topic] = (channel, spec)
         self._stats[topic] = TopicStats(msgtype)
 
     def has_topic(self, topic: str) -> bool:
         """Whether ``topic`` was added."""
-        return topic in self._connections
+        return topic in self._topics
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Set ``custom_data[key] = value`` in the bag's metadata (written on :meth:`close`)."""
-        try:
-            self._writer.set_custom_data(key, value)
-        except WriterError as exc:
-            raise BagError(str(self.path), f"custom_data {key}: {exc}") from exc
+        if not isinstance(key, str) or not isinstance(value, str) or not key:
+            raise BagError(str(self.path), f"custom_data {key!r}: key and value must be strings (a non-empty key)")
+        self._custom[key] = value
 
     # -- messages ---------------------------------------------------------------------------------
 
     def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
-        """Append one serialized message, unchanged, at bag time ``timestamp_ns``; flush if due."""
-        conn = self._connections.get(topic)
-        if conn is None or self._closed:
+        """Take one serialized message, unchanged, at bag time ``timestamp_ns``; flush if due.
+
+        With ``reorder`` it is held until :meth:`release` passes its time.
+        """
+        if topic not in self._topics or self._closed:
             self._check_open()
             raise BagError(str(self.path), f"topic {topic} was not added")
-        self._writer.write(conn, timestamp_ns, data)
+        if self.reorder:
+            self._held.append((timestamp_ns, topic, data))
+        else:
+            self._put(topic, timestamp_ns, data)
+        self.flush_if_due()
+
+    def release(self, before_ns: int | None = None) -> int:
+        """Write the held messages older than ``before_ns`` (all if ``None``), sorted by bag time; return how many.
+
+        The caller promises that no message older than ``before_ns`` will come any more.
+        """
+        held = self._held
+        if not held:
+            return 0
+        if before_ns is None:
+            ready, self._held = held, []
+        else:
+            ready = [m for m in held if m[0] < before_ns]
+            if len(ready) < len(held):
+                self._held = [m for m in held if m[0] >= before_ns]
+            else:
+                self._held = []
+        ready.sort(key=lambda m: m[0])  # stable: equal times keep arrival order
+        for timestamp_ns, topic, data in ready:
+            self._put(topic, timestamp_ns, data)
+        return len(ready)
+
+    @property
+    def held(self) -> int:
+        """Messages taken but not written yet (waiting for :meth:`release`)."""
+        return len(self._held)
+
+    def _put(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
+        channel, _ = self._topics[topic]
+        self._sink.write(channel, timestamp_ns, data)
+        if timestamp_ns < self._last_written:
+            self.late += 1
+        else:
+            self._last_written = timestamp_ns
         stats = self._stats[topic]
         stats.count += 1
         if stats.first_ns is None:
             stats.first_ns = timestamp_ns
         stats.last_ns = timestamp_ns
+        self._start = timestamp_ns if self._start is None else min(self._start, timestamp_ns)
+        self._end = timestamp_ns if self._end is None else max(self._end, timestamp_ns)
         self._pending += 1
-        self.flush_if_due()
 
     def flush_if_due(self) -> bool:
         """Flush when messages are pending and ``flush_interval`` has passed; return whether it did."""
@@ -189,18 +251,17 @@ class BagRecorder:
     def flush(self, fsync: bool = False) -> None:
         """Make everything written so far survive a killed process (and, with ``fsync``, a crash).
 
-        MCAP: closes the open chunk (with its message indexes) and flushes the file; sqlite3: commits.
+        MCAP: ends the open chunk (with its message indexes) and flushes the file; sqlite3: commits.
+        Held messages (``reorder``) are not written by a flush: :meth:`release` writes them.
         """
         self._check_open()
-        storage = self._writer.storage
-        if isinstance(storage, McapWriter):
-            if storage.chunk.msgs:
-                storage.close_chunk()
-            storage.bio.flush()
-            if fsync:
-                os.fsync(storage.bio.fileno())
-        elif isinstance(storage, Sqlite3Writer):
-            storage.conn.commit()
+        try:
+            self._sink.flush()
+            fd = self._sink.fileno()
+            if fsync and fd is not None:
+                os.fsync(fd)
+        except OSError as exc:
+            raise BagError(str(self.path), f"cannot write the bag: {exc.strerror or exc}") from exc
         self._pending = 0
         self._last_flush = self._clock()
 
@@ -222,16 +283,22 @@ class BagRecorder:
         return self._closed
 
     def close(self) -> dict[str, int]:
-        """Finalise the bag (MCAP summary and footer, ``metadata.yaml``); return the per-topic counts.
+        """Write what is held, finalise the bag (MCAP summary and footer, ``metadata.yaml``); return the counts.
 
         Calling it again does nothing.
         """
         if not self._closed:
+            self.release()
             self._closed = True
+            topics = [WrittenTopic(spec, self._stats[name].count) for name, (_, spec) in self._topics.items()]
+            doc = metadata_document(self.storage, self._sink.path.name, topics, self._start, self._end, self._custom)
             try:
-                self._writer.close()
-            except (WriterError, OSError) as exc:
-                raise BagError(str(self.path), f"cannot finalise the bag: {exc}") from exc
+                self._sink.close(dump_metadata(doc["rosbag2_bagfile_information"]))
+                tmp = self.path / "metadata.yaml.tmp"
+                tmp.write_text(dump_metadata(doc))
+                tmp.replace(self.path / "metadata.yaml")
+            except OSError as exc:
+                raise BagError(str(self.path), f"cannot finalise the bag: {exc.strerror or exc}") from exc
         return self.counts
 
     def _check_open(self) -> None:

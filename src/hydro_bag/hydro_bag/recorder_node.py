@@ -33,6 +33,10 @@ milliseconds, under load later): the guarantee that the first message is recorde
 publisher's ``get_subscription_count()`` counting the recorder, which is what a node's start
 barrier should wait for, on every recorded topic it publishes.
 
+Order: the queues are emptied topic by topic; the recorder holds what it takes and writes, sorted
+by bag time, what was received before the start of the last pass over every queue (less 50 ms), so
+the bag's messages are in log-time order in the file, as ``ros2 bag`` readers expect.
+
 Shutdown: SIGINT or SIGTERM stops reception, takes what the middleware still holds, closes the
 bag (MCAP summary, ``metadata.yaml`` with per-topic counts), prints
 ``recorder: closed ... {counts JSON}`` and publishes ``{"state": "closed", "counts": ...}``.
@@ -105,6 +109,9 @@ RECORDER_SPECS: tuple[ParamSpec, ...] = (
 #: matched publisher, then slow (it still follows publishers that come and go).
 GRAPH_POLL_S = 0.1
 GRAPH_POLL_MATCHED_S = 0.5
+#: How long before the start of a pass over the queues a message must have been received for the
+#: recorder to write it (bag-time order, see :meth:`RecorderNode.release_received_before`) [ns].
+REORDER_MARGIN_NS = 50_000_000
 _PARAM_TYPES = {str: Parameter.Type.STRING, float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER,
                 bool: Parameter.Type.BOOL}
 
@@ -170,7 +177,7 @@ class RecorderNode(Node):
         if p["nice"]:
             os.nice(p["nice"])
         self.recorder = BagRecorder(p["bag"], storage=p["storage"], overwrite=p["overwrite"],
-                                    flush_interval=p["flush_interval"], custom_data=custom)
+                                    flush_interval=p["flush_interval"], custom_data=custom, reorder=True)
         self.bag_path = str(self.recorder.path)
         self.wanted: dict[str, str | None] = {}  # resolved topic -> type (None: not known yet)
         for topic in topics:
@@ -310,6 +317,19 @@ class RecorderNode(Node):
                     return sim
         return self.get_clock().now().nanoseconds
 
+    def release_received_before(self, received_ns: int) -> None:
+        """Write, in bag-time order, the held messages received before ``received_ns`` (system time)
+        less :data:`REORDER_MARGIN_NS`: a pass over every queue that started at ``received_ns`` has
+        taken all of them (the margin covers a sample the middleware has stamped but not yet queued).
+        """
+        cutoff = received_ns - REORDER_MARGIN_NS
+        if self.sim_time:
+            sim = self.timeline.at(cutoff) if self._clock_topic in self.wanted else None
+            if sim is None:
+                return  # before the first /clock: held until it comes (or until the bag is closed)
+            cutoff = sim
+        self.recorder.release(cutoff)
+
     def _add_topic(self, topic: str, wait: float = 0.2) -> None:
         """Register ``topic`` in the bag with its publishers' offered QoS.
 
@@ -388,6 +408,9 @@ class RecorderNode(Node):
         lost = {t: n for t, n in self.lost.items() if n}
         if lost:
             self.get_logger().warning(f"messages lost before reaching the recorder: {lost}")
+        if self.recorder.late:
+            self.get_logger().warning(f"{self.recorder.late} messages came after later ones were written "
+                                      "(written out of bag-time order)")
         cpu = time.process_time() - self._cpu0
         print(f"recorder: closed {self.bag_path}: {sum(counts.values())} messages {json.dumps(counts)} "
               f"(cpu {cpu:.2f} s)", flush=True)
@@ -439,7 +462,9 @@ def spin_recorder(executor: SingleThreadedExecutor, node: RecorderNode, stop: Ca
     """
     next_house = next_events = time.monotonic()
     while not stop():
+        pass_start = time.time_ns()  # the middleware's reception stamps are system time
         taken = take_available(node.take_list)
+        node.release_received_before(pass_start)
         now = time.monotonic()
         if now >= next_house:
             next_house = now + 0.1
@@ -456,7 +481,10 @@ def drain(executor: SingleThreadedExecutor, node: RecorderNode, quiet_s: float =
     end = time.monotonic() + limit_s
     quiet_since = time.monotonic()
     while time.monotonic() < end:
-        if take_available(node.take_list):
+        pass_start = time.time_ns()
+        taken = take_available(node.take_list)
+        node.release_received_before(pass_start)
+        if taken:
             quiet_since = time.monotonic()
         elif time.monotonic() - quiet_since >= quiet_s:
             return

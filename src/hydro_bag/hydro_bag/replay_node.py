@@ -10,6 +10,10 @@ acknowledged it (a keep-all subscriber gets everything; one with keep-last N may
 cannot take in time). Before exiting the node waits, up to ``ack_timeout``, until every subscriber
 has acknowledged every message.
 
+A topic whose message type is not installed is skipped, with a warning naming it and its type;
+the others are replayed. ``wait_for_subscribers`` counts the subscribers of the replayed topics,
+not of the ``/clock`` the node generates.
+
 Parameters: ``bag`` (required), ``rate`` (1.0), ``start_offset`` [s] (0), ``topics`` (default all),
 ``clock``, ``fast``, ``wait_for_subscribers`` (start once every topic has this many subscribers,
 default 0: at once), ``wait_timeout`` [s], ``ack_timeout`` [s], ``queue_depth``. Exits 0 after the
@@ -41,7 +45,7 @@ from rosgraph_msgs.msg import Clock
 from hydro_bag.bagio import Bag, BagTopic, open_bag
 from hydro_bag.msgtypes import message_class
 from hydro_bag.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, replay_plan, schedule
-from hydro_common.errors import ConfigError, HydroError
+from hydro_common.errors import BagError, ConfigError, HydroError, UnknownMessageTypeError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
 from hydro_ros.node import StopSignals
 
@@ -104,12 +108,23 @@ class ReplayNode(Node):
         if self.bag.truncation:
             self.get_logger().warning(f"{self.bag.path}: {self.bag.truncation}")
         try:
-            self.topics, self.generate_clock = replay_plan(self.bag, self.options)
+            topics, self.generate_clock = replay_plan(self.bag, self.options)
             self.pubs: dict[str, Publisher] = {}
-            for topic in self.topics:
+            self.skipped: dict[str, str] = {}
+            for topic in topics:
                 info = self.bag.topics[topic]
+                try:
+                    cls = message_class(info.msgtype)
+                except UnknownMessageTypeError as exc:
+                    self.skipped[topic] = str(exc)
+                    self.get_logger().warning(f"skipping {topic}: {exc}; replaying the other topics")
+                    continue
                 qos = publisher_qos(info, self.p["queue_depth"], self.p["fast"])
-                self.pubs[topic] = self.create_publisher(message_class(info.msgtype), topic, qos)
+                self.pubs[topic] = self.create_publisher(cls, topic, qos)
+            self.topics = list(self.pubs)
+            if topics and not self.topics:
+                raise BagError(str(self.bag.path), "no topic can be replayed: the types of "
+                                                   f"{', '.join(sorted(self.skipped))} are not installed")
             self.clock_pub: Publisher | None = None
             if self.generate_clock:
                 history = HistoryPolicy.KEEP_ALL if self.p["fast"] else HistoryPolicy.KEEP_LAST
@@ -124,11 +139,14 @@ class ReplayNode(Node):
         return list(self.pubs.values()) + ([self.clock_pub] if self.clock_pub is not None else [])
 
     def wait_for_subscribers(self, stop: Callable[[], bool]) -> list[str]:
-        """Block until every publisher has ``wait_for_subscribers`` subscribers; return topics still short."""
+        """Block until every replayed topic has ``wait_for_subscribers`` subscribers; return topics still short.
+
+        The ``/clock`` the node generates is not waited on: it is time for whoever wants it.
+        """
         need = self.p["wait_for_subscribers"]
         end = time.monotonic() + self.p["wait_timeout"]
         while True:
-            short = [pub.topic_name for pub in self._all_publishers() if pub.get_subscription_count() < need]
+            short = [pub.topic_name for pub in self.pubs.values() if pub.get_subscription_count() < need]
             if not short or stop() or time.monotonic() >= end:
                 return short
             time.sleep(0.01)

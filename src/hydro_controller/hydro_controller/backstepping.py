@@ -36,14 +36,21 @@ import pinocchio as pin
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
 from hydro_common.signals import Measurement
-from hydro_controller.law import SIGNAL_NAMES, control, errors
+from hydro_controller.law import (
+    GAIN_ROWS,
+    SIGNAL_NAMES,
+    control,
+    errors,
+    hydraulic_table,
+    network_arrays,
+)
 from hydro_controller.params import GAIN_SPECS
 from hydro_controller.rbfnn import AdaptiveWeights, GaussianLayer, grid_centres
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.rigid_body import RigidBodyModel
 from hydro_model.trajectories import ReferenceSample
 
-GAIN_NAMES = ("k1", "k2", "k3", "kr1", "kr2", "ks", "beta1", "beta2")
+GAIN_NAMES = GAIN_ROWS
 
 
 class BacksteppingController:
@@ -105,6 +112,14 @@ class BacksteppingController:
         self._v_prev: np.ndarray | None = None
         self._a_filtered = np.zeros(n)
         self._signals = np.zeros((len(SIGNAL_NAMES), n))
+        # what control() reads besides the period's inputs, packed once; the weights by reference
+        hyd = self.hyd
+        self._hydraulics = hydraulic_table(hyd.A1, hyd.A2, hyd.V01, hyd.V02, hyd.kt, hyd.Ct)
+        self._scalars = np.array([hyd.ps, hyd.pr, hyd.beta, self.dt, self.net1.inv_2b2, self.net2.inv_2b2])
+        self._net1 = network_arrays(self.net1.centres, self.net1.ranges, self.w1.W, self.w1.gamma, self.w1.bound,
+                                    self.w1.rate_bound)
+        self._net2 = network_arrays(self.net2.centres, self.net2.ranges, self.w2.W, self.w2.gamma, self.w2.bound,
+                                    self.w2.rate_bound)
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
@@ -144,13 +159,9 @@ class BacksteppingController:
         z1, z1_dot, z2, a_ref = errors(q, v, reference.position, reference.velocity, reference.acceleration, g[0],
                                        g[1])
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)
-        n1, n2, w1, w2 = self.net1, self.net2, self.w1, self.w2
         u, self.delta_t1_hat = control(
-            q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, reference.acceleration, reference.jerk,
-            rb.data.tau, dtau_dq, dtau_dv, M, g, hyd.A1, hyd.A2, hyd.V01, hyd.V02, hyd.kt, hyd.ps, hyd.pr, hyd.beta,
-            hyd.Ct, self.use_nn, self.use_rise, self.dt,
-            n1.centres, n1.ranges, n1.inv_2b2, w1.W, w1.gamma, w1.bound, w1.rate_bound,
-            n2.centres, n2.ranges, n2.inv_2b2, w2.W, w2.gamma, w2.bound, w2.rate_bound,
-            self.integrals, self._signals)
+            (q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, reference.acceleration, reference.jerk, rb.data.tau),
+            (dtau_dq, dtau_dv, M), g, self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn,
+            self.use_rise, self.integrals, self._signals)
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command

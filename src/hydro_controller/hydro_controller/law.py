@@ -19,6 +19,46 @@ from hydro_model.kernels import force_dynamics_terms
 SIGNAL_NAMES = ("z1", "z2", "z3", "alpha2", "alpha2_dot", "delta_t1_hat", "delta_t2_hat", "w1_norm", "w2_norm",
                 "alpha2s2", "u_s2", "y_ddot_hat", "u_unsaturated")
 
+#: The period's ``(n,)`` inputs of :func:`control`, in the order of its ``vectors`` tuple (SI units):
+#: joint angle y [rad] and rate [rad/s], chamber pressures [Pa], x_s (eq. 11) [m, rad for a motor],
+#: S(y) (eq. 13) [m, 1 for a motor], dS/dy [m/rad], the estimate of y_ddot [rad/s^2], z1 [rad], z1_dot,
+#: z2 (eq. 29) [rad/s], reference acceleration [rad/s^2] and jerk [rad/s^3], tau_ref = M a_ref + C y_dot
+#: + G (RNEA at the a_ref of :func:`errors`) [N*m].
+VECTOR_NAMES = ("q", "v", "p1", "p2", "xs", "S", "dS", "y_ddot", "z1", "z1_dot", "z2", "x1d_ddot", "x1d_jerk",
+                "tau_ref")
+#: The period's ``(n, n)`` inputs, in the order of the ``matrices`` tuple: RNEA derivatives
+#: d tau_ref/dq [N*m/rad], d tau_ref/d y_dot [N*m*s/rad], and M [kg*m^2] (upper triangle filled).
+MATRIX_NAMES = ("dtau_dq", "dtau_dv", "M")
+#: Rows of ``gains`` ``(8, n)``.
+GAIN_ROWS = ("k1", "k2", "k3", "kr1", "kr2", "ks", "beta1", "beta2")
+#: Rows of ``hydraulics`` ``(6, n)``, the nominal model: areas [m^2, m^3/rad], volumes at x_s = 0 [m^3],
+#: valve flow gain [m^3/(s*sqrt(Pa))], leakage [m^3/(s*Pa)].
+HYDRAULIC_ROWS = ("A1", "A2", "V01", "V02", "kt", "Ct")
+#: Entries of ``scalars``: supply and return pressure [Pa], bulk modulus [Pa], control period [s], and
+#: 1 / (2 b^2) of network 1 and network 2.
+SCALAR_NAMES = ("ps", "pr", "beta", "dt", "inv_2b2_1", "inv_2b2_2")
+#: One network's arrays, in the order of its tuple: centres ``(H, d)`` (normalised), input ranges
+#: ``(n, d)``, weights ``W`` ``(n, H)`` (advanced in place) and ``adaptation`` ``(3, n)``, rows gamma,
+#: weight bound and rate bound of eqs. (23)-(24).
+NETWORK_NAMES = ("centres", "ranges", "W", "adaptation")
+
+Vectors = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+Matrices = tuple[np.ndarray, np.ndarray, np.ndarray]
+NetworkArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def network_arrays(centres: np.ndarray, ranges: np.ndarray, W: np.ndarray, gamma: np.ndarray, bound: np.ndarray,
+                   rate_bound: np.ndarray) -> NetworkArrays:
+    """One network's tuple for :func:`control` (``W`` by reference, so it advances in place)."""
+    return centres, ranges, W, np.vstack([gamma, bound, rate_bound])
+
+
+def hydraulic_table(A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray, kt: np.ndarray,
+                    Ct: np.ndarray) -> np.ndarray:
+    """The ``hydraulics`` table of :func:`control`, rows :data:`HYDRAULIC_ROWS`."""
+    return np.ascontiguousarray(np.vstack([A1, A2, V01, V02, kt, Ct]), dtype=float)
+
 
 @compiled
 def errors(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x1d_ddot: np.ndarray, k1: np.ndarray,
@@ -43,25 +83,28 @@ def _sign(x: float) -> float:  # pragma: no cover - compiled
 
 
 @compiled
-def control(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, xs: np.ndarray, S: np.ndarray,
-            dS: np.ndarray, y_ddot: np.ndarray, z1: np.ndarray, z1_dot: np.ndarray, z2: np.ndarray,
-            x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, tau_ref: np.ndarray, dtau_dq: np.ndarray,
-            dtau_dv: np.ndarray, M: np.ndarray,
-            gains: np.ndarray, A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray, kt: np.ndarray,
-            ps: float, pr: float, beta: float, Ct: np.ndarray, use_nn: bool, use_rise: bool, dt: float,
-            centres1: np.ndarray, ranges1: np.ndarray, inv_2b2_1: float, W1: np.ndarray, gamma1: np.ndarray,
-            bound1: np.ndarray, rate_bound1: np.ndarray,
-            centres2: np.ndarray, ranges2: np.ndarray, inv_2b2_2: float, W2: np.ndarray, gamma2: np.ndarray,
-            bound2: np.ndarray, rate_bound2: np.ndarray,
-            integrals: np.ndarray, signals: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Eqs. (21)-(24), (30), (33): the valve command ``u`` (unsaturated) for one period.
+def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics: np.ndarray, scalars: np.ndarray,
+            net1: NetworkArrays, net2: NetworkArrays, use_nn: bool, use_rise: bool, integrals: np.ndarray,
+            signals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Eqs. (21)-(24), (30), (33): the valve command ``u`` (unsaturated) for one period, and ``hat Delta_t1``.
 
-    ``gains`` rows: k1, k2, k3, kr1, kr2, ks, beta1, beta2. ``integrals`` rows: ``alpha2s2``
-    (eq. 30) and ``u_s2`` (eq. 33); they and the weights ``W1``, ``W2`` advance by ``dt`` in
-    place (explicit Euler), after ``u`` is computed from the current values. ``signals`` is
-    filled with the rows of :data:`SIGNAL_NAMES`.
+    Inputs are packed (named in :data:`VECTOR_NAMES`, :data:`MATRIX_NAMES`, :data:`GAIN_ROWS`,
+    :data:`HYDRAULIC_ROWS`, :data:`SCALAR_NAMES`, :data:`NETWORK_NAMES`): a few tuples and tables cost
+    numba's dispatcher less than one argument per array. ``use_nn`` switches the networks of eqs.
+    (21)-(24), ``use_rise`` the integrals of eqs. (30), (33). ``integrals`` rows: ``alpha2s2`` (eq. 30)
+    and ``u_s2`` (eq. 33); they and the weights ``W`` of both networks advance by ``dt`` in place
+    (explicit Euler), after ``u`` is computed from the current values. ``signals`` is filled with the
+    rows of :data:`SIGNAL_NAMES`.
     """
+    q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau_ref = vectors
+    dtau_dq, dtau_dv, M = matrices
+    A1, A2, V01, V02, kt, Ct = (hydraulics[0], hydraulics[1], hydraulics[2], hydraulics[3], hydraulics[4],
+                                hydraulics[5])
+    ps, pr, beta, dt, inv_2b2_1, inv_2b2_2 = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
+    centres1, ranges1, W1, adaptation1 = net1
+    gamma1, bound1, rate_bound1 = adaptation1[0], adaptation1[1], adaptation1[2]
+    centres2, ranges2, W2, adaptation2 = net2
+    gamma2, bound2, rate_bound2 = adaptation2[0], adaptation2[1], adaptation2[2]
     n = q.size
     k1, k2, k3, kr1, kr2, ks, beta1, beta2 = (gains[0], gains[1], gains[2], gains[3], gains[4], gains[5],
                                               gains[6], gains[7])

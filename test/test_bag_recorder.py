@@ -14,6 +14,10 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from mcap.exceptions import EndOfFile
+from mcap.records import Channel as McapChannel
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -152,7 +156,20 @@ def test_recorded_bag_holds_every_published_message_with_its_bytes(tmp_path: Pat
     assert got["/actuator_pressures"] == [] and got["/controller/signals"] == []
 
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert meta["version"] == 9 and meta["storage_identifier"] == storage
+    assert meta["version"] == 9 and meta["storage_identifier"] == storage and meta["ros_distro"] == "jazzy"
+    if storage == "mcap":  # as rosbag2 Jazzy writes it: log-time order in the file, channel metadata
+        times: list[int] = []
+        channels: dict[str, dict[str, str]] = {}
+        with (bag / "run_0.mcap").open("rb") as f:
+            for record in StreamReader(f).records:
+                if isinstance(record, McapMessage):
+                    times.append(record.log_time)
+                elif isinstance(record, McapChannel):
+                    channels[record.topic] = dict(record.metadata)
+        assert len(times) == 4 * n and times == sorted(times), "messages are not in log-time order in the file"
+        for topic in pubs:
+            assert channels[topic]["topic_type_hash"] == advertised[topic]
+            assert yaml.safe_load(channels[topic]["offered_qos_profiles"])[0]["reliability"] == "reliable"
     assert meta["message_count"] == 4 * n
     topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
     for topic, data in sent.items():
@@ -191,6 +208,13 @@ def test_killed_recorder_leaves_a_bag_readable_up_to_its_last_flush(tmp_path: Pa
     with pytest.warns(TruncatedBagWarning, match="metadata.yaml is missing"), open_bag(bag) as b:
         assert b.cut_short and b.topics["/joint_states"].count == n
         assert [m.data for m in b.messages()] == sent
+    # and by the mcap library alone: record by record, to the end of the last flushed chunk
+    read: list[bytes] = []
+    with mcap.open("rb") as f, pytest.raises(EndOfFile):
+        for record in StreamReader(f).records:
+            if isinstance(record, McapMessage):
+                read.append(record.data)
+    assert read == sent
 
 
 def test_recorder_node_refuses_an_existing_bag(tmp_path: Path) -> None:

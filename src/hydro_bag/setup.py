@@ -18,6 +18,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "hydro-bag = hydro_bag.baginfo:main",
             "hydro-record = hydro_bag.recorder_node:cli_main",
             "recorder_node = hydro_bag.recorder_node:main",
             "hydro-replay = hydro_bag.replay_node:cli_main",

@@ -134,9 +134,9 @@ class _McapStorage:
                 self._open_indexed()
             else:
                 self._open_scan()
-        except BagError:
+        except BagError as exc:  # named by the file it read, which may be a decompressed copy
             self.close()
-            raise
+            raise type(exc)(label, f"{path.name}: {exc.message}") from exc
         except _LIBRARY_ERRORS as exc:
             self.close()
             raise CorruptBagError(label, f"{path.name} is not a readable MCAP file: {_reason(exc)}") from exc
@@ -520,9 +520,14 @@ def _decompress_file(path: Path, tmp: Path, label: str) -> Path:
     out = tmp / path.name.removesuffix(".zstd")
     try:
         with path.open("rb") as src, out.open("wb") as dst:
-            zstandard.ZstdDecompressor().copy_stream(src, dst)
+            dobj = zstandard.ZstdDecompressor().decompressobj()
+            while chunk := src.read(1 << 20):
+                dst.write(dobj.decompress(chunk))
     except (zstandard.ZstdError, OSError) as exc:
         raise CorruptBagError(label, f"{path.name} does not decompress as zstd: {_reason(exc)}") from exc
+    if not dobj.eof:
+        raise CorruptBagError(label, f"{path.name} does not decompress as zstd: it ends inside its zstd frame "
+                                     "(cut short)")
     return out
 
 

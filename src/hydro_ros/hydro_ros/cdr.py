@@ -304,7 +304,9 @@ class ReferenceCodec:
         if points != 1:
             raise MessageError("points", f"reference has {points} points, expected exactly 1")
         n, f = self.n, self._FIELDS
-        return stamp, r.doubles(n, f[0]), r.doubles(n, f[1]), r.doubles(n, f[2]), r.doubles(n, f[3])
+        out = stamp, r.doubles(n, f[0]), r.doubles(n, f[1]), r.doubles(n, f[2]), r.doubles(n, f[3])
+        r.time_ns()  # time_from_start: a message cut before it is not whole
+        return out
 
 
 # -- std_msgs/Float64MultiArray (valve_command) ---------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Property tests (hypothesis) of every hand-written decoder: CDR of the loop's topics, /clock, MCAP scan.
+"""Property tests (hypothesis) of every hand-written decoder (CDR of the loop's topics, /clock), and the MCAP scan.
 
 Random bytes, valid messages cut at every length, and every length prefix set to 2^31 (and its
 neighbours): a decoder returns checked values or raises its own error class (``MessageError``,
@@ -165,10 +165,15 @@ def mcap_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     return path.read_bytes()
 
 
+#: The scanner reads records with the ``mcap`` library, whose buffered reads of a corrupt string
+#: length take up to 8 MiB at once (measured); bounded, and not growing with the corrupt length.
+MCAP_READ_BUFFER = 16 * 2**20
+
+
 def _scan_checked(path: Path, data: bytes) -> int:
     """Scan and read ``data`` as an MCAP file: messages read, or a ``BagError``; bounded allocation."""
     path.write_bytes(data)
-    with bounded_allocation(4 * len(data) + 4 * SLACK):
+    with bounded_allocation(4 * len(data) + MCAP_READ_BUFFER):
         try:
             scan = scan_mcap(path)
             return sum(1 for _ in iter_messages(scan))

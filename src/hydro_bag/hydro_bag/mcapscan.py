@@ -26,11 +26,12 @@ a copy, so the tools read cut-short bags in place. ``mcap`` itself reads such a 
 
 from __future__ import annotations
 
+import io
 import struct
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, DataEnd, Footer, Message, Schema
@@ -43,7 +44,7 @@ _FOOTER_OPCODE = 0x02
 _FOOTER_RECORD = 1 + 8 + 20  # opcode, length, summary start, summary offset start, summary crc
 
 #: What a record cut off, or malformed, makes the StreamReader raise.
-_STREAM_ERRORS = (EndOfFile, McapError, struct.error, ValueError, UnicodeDecodeError, MemoryError)
+_STREAM_ERRORS = (EndOfFile, McapError, struct.error, ValueError, UnicodeDecodeError, MemoryError, OverflowError)
 
 
 @dataclass
@@ -82,8 +83,47 @@ def has_footer(path: str | Path) -> bool:
     return tail[0] == _FOOTER_OPCODE and tail[-len(MAGIC):] == MAGIC
 
 
+class BoundedReads:
+    """A binary file whose ``read(n)`` never asks for more than what is left of the file.
+
+    The ``mcap`` library reads a string or record of a length taken from the file with one
+    ``read(length)``; a buffered file allocates ``length`` bytes first, so one corrupt length
+    (2^31) allocated gigabytes for a file of kilobytes. Reading through this, a read allocates at
+    most the bytes the file still holds. Not an ``io.RawIOBase``: the library would wrap that in a
+    ``BufferedReader``, which allocates before it reads.
+    """
+
+    def __init__(self, bio: BinaryIO) -> None:
+        self._bio = bio
+        self._size = bio.seek(0, io.SEEK_END)
+        bio.seek(0)
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._bio.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._bio.tell()
+
+    def read(self, size: int | None = -1) -> bytes:
+        left = max(0, self._size - self._bio.tell())
+        return self._bio.read(left if size is None or size < 0 else min(size, left))
+
+    def readinto(self, buffer: Any) -> int:
+        data = self.read(len(buffer))
+        buffer[:len(data)] = data
+        return len(data)
+
+
 def _records(bio: BinaryIO) -> Iterator[object]:
-    return StreamReader(bio, record_size_limit=1 << 30).records
+    # no record is larger than the file: a corrupt length must not make the reader allocate for it
+    bounded = BoundedReads(bio)
+    return StreamReader(bounded, record_size_limit=max(bounded._size, 1)).records  # type: ignore[arg-type]
 
 
 def scan_mcap(path: str | Path) -> McapScan:

@@ -11,7 +11,9 @@ Each finished run is saved at once as ``DIR/runs/<draw>-<controller>.json``; run
 command again skips those (resume), so an interrupted campaign or a worker that died loses nothing.
 At the end ``DIR/runs.csv`` (one row per run), ``DIR/report.md`` and its PNG figures are written,
 and ``DIR/worst/`` holds a params file per worst case with the ``hydro-sim`` command that reruns it.
-A run that diverges or whose parameters the plant rejects is a result too: its ``status`` says why
+Runs use the compiled engine where it supports them (``hydro-sim --engine auto``, so a worst case's
+rerun command gives its metrics to the bit). A run that diverges or whose parameters the plant rejects
+is a result too: its ``status`` says why
 and its metrics are NaN. The metrics depend only on the seed, never on the workers or scheduler.
 """
 
@@ -56,7 +58,7 @@ def run_one(sections: dict[str, dict[str, Any]], controller: str, duration: floa
     """
     wall = time.perf_counter()
     try:
-        metrics = simulate(sections, controller, duration, overrides=overrides).metrics()
+        metrics = simulate(sections, controller, duration, overrides=overrides, engine="auto").metrics()
     except HydroError as exc:
         return {"status": str(exc), "rms_after_startup": None, "max_abs": None,
                 "wall_s": time.perf_counter() - wall}

@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for kind in args.controllers:
             wall = time.perf_counter()
-            result = simulate(args.config, kind, args.duration, progress=True)
+            result = simulate(args.config, kind, args.duration, progress=True, engine="auto")
             wall = time.perf_counter() - wall
             result.save(args.out / kind)
             metrics = result.metrics()

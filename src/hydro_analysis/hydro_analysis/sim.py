@@ -21,14 +21,15 @@ from typing import Any
 
 import numpy as np
 
+from hydro_analysis.fastsim import run_compiled, unsupported
 from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
 from hydro_common.errors import HydroError
 from hydro_common.params_file import node_params, read_params_file
-from hydro_controller.base import PackedSignals
+from hydro_controller.base import Controller, PackedSignals
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
 from hydro_model.common import joint_count
-from hydro_model.trajectories import trajectory_from_params
+from hydro_model.trajectories import Trajectory, trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, truth
 
 
@@ -40,6 +41,7 @@ class RunResult:
     joint_names: list[str]
     t: np.ndarray  # (N,) s
     series: dict[str, np.ndarray] = field(default_factory=dict)
+    engine: str = "reference"  # which engine ran (and why not the compiled one)
 
     def metrics(self) -> dict[str, Any]:
         return tracking_metrics(self.controller, self.t, self.series["position"], self.series["reference"],
@@ -52,9 +54,20 @@ class RunResult:
         write_metrics(out / "metrics.json", self.metrics())
 
 
+ENGINES = ("auto", "compiled", "reference")
+
+
 def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: str | None, duration: float,
-             progress: bool = False, overrides: dict[str, dict[str, Any]] | None = None) -> RunResult:
+             progress: bool = False, overrides: dict[str, dict[str, Any]] | None = None, engine: str = "reference"
+             ) -> RunResult:
     """Run the closed loop for ``duration`` [s] and return every signal sampled at each period.
+
+    ``engine``: ``reference`` steps plant and controller from Python (pinocchio for the rigid
+    body); ``compiled`` runs the same loop in one compiled call (:mod:`hydro_analysis.fastsim`) and
+    raises :class:`HydroError` for a run it does not support; ``auto`` is ``compiled`` where
+    supported, else ``reference``. ``RunResult.engine`` says which ran, and why. The default is
+    ``reference``, the lockstep ROS stack's equal to the last bit; the compiled engine agrees with it
+    to rounding (``hydro-sim``, ``hydro-compare`` and ``hydro-campaign`` use ``auto``).
 
     ``config`` is a params file or its sections (``{node: {dotted.name: value}}``, as
     :func:`~hydro_common.params_file.read_params_file` returns). ``overrides`` maps a node name
@@ -74,6 +87,14 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
     controller = make_controller(ctrl_values, controller_type)
     dt = plant.control_period
     steps = round(duration / dt)
+    if engine not in ENGINES:
+        raise HydroError(f"unknown engine {engine!r}; one of {', '.join(ENGINES)}")
+    reason = None if engine == "reference" else unsupported(plant, controller, plant_values, ctrl_values)
+    if engine == "compiled" and reason is not None:
+        raise HydroError(f"the compiled engine does not support {reason}; use the reference engine")
+    if engine != "reference" and reason is None:
+        return _simulate_compiled(plant, controller, trajectory, steps, progress)
+    note = "reference" if reason is None else f"reference (the compiled engine does not support {reason})"
     series: dict[str, np.ndarray] = {
         name: np.empty((steps, n))
         for name in ("position", "velocity", "effort", "pressure_1", "pressure_2", "reference",
@@ -129,7 +150,25 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
         signals = {name: signal_table[:, i, :] for i, name in enumerate(names)}
     for name, value in signals.items():
         series[f"signal.{name}"] = value
-    return RunResult(controller.name, list(plant.joint_names), t, series)
+    return RunResult(controller.name, list(plant.joint_names), t, series, engine=note)
+
+
+def _simulate_compiled(plant: HydraulicManipulatorPlant, controller: Controller, trajectory: Trajectory, steps: int,
+                       progress: bool) -> RunResult:
+    wall0 = time.perf_counter()
+    values, signal_table, failed = run_compiled(plant, controller, trajectory, steps)
+    dt = plant.control_period
+    if failed >= 0:
+        raise HydroError(f"the simulation diverged at t = {failed * dt:.3f} s (non-finite state)")
+    series = dict(values)
+    names = list(controller.signals)
+    for i, name in enumerate(names):
+        series[f"signal.{name}"] = signal_table[:, i, :]
+    if progress:
+        wall = time.perf_counter() - wall0
+        print(f"  {controller.name}: 100 %  t = {steps * dt:6.2f} s in {wall:.2f} s ({steps * dt / wall:5.1f}x real "
+              "time, compiled engine)", file=sys.stderr, flush=True)
+    return RunResult(controller.name, list(plant.joint_names), np.arange(steps) * dt, series, engine="compiled")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,16 +179,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=40.0, help="simulated seconds (default 40)")
     parser.add_argument("--out", required=True, type=Path, help="output folder: metrics.json, timeseries.npz")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--engine", choices=ENGINES, default="auto",
+                        help="compiled: the whole loop in machine code; reference: Python with pinocchio; "
+                        "auto (default): compiled where it supports the run")
     args = parser.parse_args(argv)
     if not args.duration > 0.0:
         parser.error("--duration must be positive")
     try:
-        result = simulate(args.config, args.controller, args.duration, progress=not args.quiet)
+        result = simulate(args.config, args.controller, args.duration, progress=not args.quiet, engine=args.engine)
     except HydroError as exc:
         print(f"hydro-sim: {exc}", file=sys.stderr)
         return 2
     result.save(args.out)
     print(format_table([result.metrics()]))
+    print(f"engine: {result.engine}")
     print(f"wrote {args.out / 'metrics.json'} and {args.out / 'timeseries.npz'}")
     return 0
 

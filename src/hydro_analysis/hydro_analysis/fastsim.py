@@ -1,0 +1,147 @@
+"""The compiled engine of ``hydro-sim``: the whole closed loop of a run in one machine-code call.
+
+:func:`hydro_analysis.sim.simulate` with ``engine="reference"`` steps the plant and the controller
+from Python (pinocchio for the rigid body); :func:`run_compiled` does the same loop, in the same
+order (measure at ``t_k``, reference at ``t_k``, update, step), with the compiled plant period of
+:mod:`hydro_plant.fast` and the compiled law of :mod:`hydro_controller.fast`. The reference and
+the disturbances of eq. (43) are sampled up front by the same Python functions the reference path
+calls (vectorised over the run). The metrics agree with the reference path to rounding (tests).
+
+:func:`unsupported` names the first feature of a run the compiled engine does not cover (the
+reference path then runs it): a controller other than the backstepping family, an actuation delay
+that is not a whole number of periods, sensor noise, a URDF that is not a serial revolute chain, and
+any parameter this engine does not know set away from its default (a feature added after it).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from hydro_common.params import ParamSpec, check_value
+from hydro_controller.backstepping import BacksteppingController
+from hydro_controller.base import Controller
+from hydro_controller.fast import CompiledBackstepping, update
+from hydro_controller.fast import unsupported as law_unsupported
+from hydro_controller.params import controller_specs
+from hydro_model.jit import compiled
+from hydro_model.kernels import actuator_kinematics
+from hydro_model.trajectories import Trajectory
+from hydro_plant.fast import CompiledPlant, advance_period
+from hydro_plant.fast import unsupported as plant_unsupported
+from hydro_plant.plant import HydraulicManipulatorPlant, plant_specs
+
+#: Series the compiled loop records, in its output order (the reference path's names).
+SERIES = ("position", "velocity", "effort", "pressure_1", "pressure_2", "spool", "reference", "reference_velocity",
+          "reference_acceleration", "command")
+
+#: Parameters the compiled engine implements (a name, or a prefix ending in "."); any other one set
+#: away from its default is a feature it does not know, and the reference path runs.
+PLANT_KNOWN = ("joint_names", "control_rate_hz", "robot_description_file", "reference.", "actuator.", "valve.",
+               "hydraulics.", "payload.", "friction.", "actuation.delay", "integration.", "initial.", "sensors.",
+               "disturbance.")
+CONTROLLER_KNOWN = ("joint_names", "control_rate_hz", "robot_description_file", "reference.", "actuator.",
+                    "valve.flow_gain", "hydraulics.", "payload.", "gains.", "nn1.", "nn2.", "acceleration.",
+                    "controller_type", "pid.")
+
+
+def _unknown_feature(specs: tuple[ParamSpec, ...], values: dict[str, Any], known: tuple[str, ...], n: int,
+                     node: str) -> str | None:
+    for spec in specs:
+        if spec.name in values and not any(spec.name == k or (k.endswith(".") and spec.name.startswith(k))
+                                           for k in known):
+            default = spec.default
+            if isinstance(default, (int, float)) and spec.is_array:
+                default = [default] * n
+            try:
+                same = np.array_equal(np.asarray(check_value(spec, values[spec.name], n)),
+                                      np.asarray(check_value(spec, default, n)))
+            except (ValueError, TypeError):
+                same = False
+            if not same:
+                return f"{node}.{spec.name}"
+    return None
+
+
+def unsupported(plant: HydraulicManipulatorPlant, controller: Controller, plant_values: dict[str, Any],
+                controller_values: dict[str, Any]) -> str | None:
+    """Why the compiled engine cannot run this loop, or ``None`` when it can."""
+    reason = (law_unsupported(controller) or plant_unsupported(plant)
+              or _unknown_feature(plant_specs(), plant_values, PLANT_KNOWN, plant.n, "plant")
+              or _unknown_feature(controller_specs(), controller_values, CONTROLLER_KNOWN, plant.n, "controller"))
+    return reason
+
+
+@compiled
+def _loop(steps: int, delay: int, x: np.ndarray, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray,
+          d2: np.ndarray,
+          ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray, signals: np.ndarray,
+          pargs: tuple[Any, ...], cargs: tuple[Any, ...]) -> tuple[np.ndarray, int]:  # pragma: no cover - compiled
+    """``steps`` control periods, the command of period ``k`` acting over period ``k + delay``; returns
+    the final state and the first period whose state is not finite (``-1`` if none), where it stops."""
+    n = no_lag.size
+    null = np.zeros(n)
+    table = pargs[0]
+    A1 = table[4]
+    A2 = table[5]
+    for k in range(steps):
+        y = x[:n].copy()
+        v = x[n:2 * n].copy()
+        p1 = x[2 * n:3 * n].copy()
+        p2 = x[3 * n:4 * n].copy()
+        u = update(y, v, p1, p2, ref[0, k], ref[1, k], ref[2, k], ref[3, k], *cargs)
+        _, S, _ = actuator_kinematics(pargs[1], y, table[0], table[1], table[2], table[3])
+        series[k, 0] = y
+        series[k, 1] = v
+        series[k, 2] = S * (A1 * p1 - A2 * p2)  # eq. (14), as the plant's actuator_torque
+        series[k, 3] = p1
+        series[k, 4] = p2
+        series[k, 5] = x[4 * n:5 * n]
+        series[k, 6] = ref[0, k]
+        series[k, 7] = ref[1, k]
+        series[k, 8] = ref[2, k]
+        series[k, 9] = u
+        signal_table[k] = signals
+        for i in range(x.size):
+            if not np.isfinite(x[i]):
+                return x, k
+        acting = series[k - delay, 9] if k >= delay else null
+        x = advance_period(x, acting, no_lag, h, substeps, d1[k], d2[k], *pargs)
+    return x, -1
+
+
+def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, trajectory: Trajectory, steps: int
+                 ) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
+    """Run ``steps`` periods from the plant's and controller's current state; returns the series
+    (:data:`SERIES`, each ``(steps, n)``), the signal table ``(steps, signals, n)`` and the first
+    non-finite period (``-1`` if none). The plant and the controller end in the run's final state."""
+    if not isinstance(controller, BacksteppingController):
+        raise ValueError(f"the compiled engine does not support the {controller.name} controller")
+    law = CompiledBackstepping(controller)
+    cp = CompiledPlant(plant)
+    n, dt = plant.n, plant.control_period
+    t = np.arange(steps) * dt
+    samples = [trajectory.sample(tk) for tk in t.tolist()]
+    ref = np.empty((4, steps, n))
+    for k, s in enumerate(samples):
+        ref[0, k], ref[1, k], ref[2, k], ref[3, k] = s.position, s.velocity, s.acceleration, s.jerk
+    # Delta_t1, Delta_t2 at every stage time t_k + j h / 2 of every period, as plant.advance asks them
+    stage_times = (np.arange(plant.steps, plant.steps + steps) * dt)[:, None] + cp.half_steps * cp.step
+    d1, d2 = plant.disturbance.over(stage_times.ravel())
+    d1 = np.ascontiguousarray(d1.reshape(steps, -1, n))
+    d2 = np.ascontiguousarray(d2.reshape(steps, -1, n))
+    series = np.zeros((steps, len(SERIES), n))
+    signals = law.args[33]
+    signal_table = np.zeros((steps, *signals.shape))
+    pargs = (*cp.args, *cp.chain.arrays())
+    if plant.steps != 0 or plant.schedule.in_flight:
+        raise ValueError("the compiled engine runs a plant from its reset state")
+    x, failed = _loop(steps, cp.delay, plant.x.copy(), cp.no_lag, cp.step, plant.substeps, d1, d2, ref, series,
+                      signal_table, signals, pargs, law.args)
+    done = steps if failed < 0 else failed
+    plant.x = x
+    plant.steps += done
+    plant.t = plant.steps * plant.control_period
+    law.store()
+    return {name: series[:, i, :] for i, name in enumerate(SERIES)}, signal_table, failed

@@ -1,0 +1,97 @@
+"""The plant's control period as one compiled function, for the fast simulation path.
+
+:meth:`HydraulicManipulatorPlant.advance <hydro_plant.plant.HydraulicManipulatorPlant.advance>` is
+the reference: it calls pinocchio's ABA from Python at every RK4 stage. :func:`advance_period`
+runs the same substeps with the same kernels (:func:`~hydro_model.kernels.stage_rates`,
+:func:`~hydro_model.kernels.rk4_combine`) and the compiled rigid body of
+:mod:`hydro_model.chain` in place of pinocchio, without leaving machine code. It covers what
+:func:`unsupported` does not name: an actuation delay of whole control periods (commands then
+act from a period's start, :func:`delay_periods`) and ideal sensors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hydro_model.chain import SerialChain, chain_of, forward_dynamics
+from hydro_model.jit import compiled
+from hydro_model.kernels import rk4_combine, stage_rates
+from hydro_plant.plant import HydraulicManipulatorPlant
+
+
+def unsupported(plant: HydraulicManipulatorPlant) -> str | None:
+    """Why :func:`advance_period` cannot stand in for ``plant.step``, or ``None`` when it can."""
+    if delay_periods(plant) is None:
+        return "an actuation.delay that is not a whole number of control periods"
+    if not plant.sensors.ideal:
+        return "sensor noise or quantisation (sensors.*)"
+    if chain_of(plant.rigid_body) is None:
+        return "the URDF is not a serial chain of revolute joints"
+    return None
+
+
+def delay_periods(plant: HydraulicManipulatorPlant) -> int | None:
+    """The actuation delay in whole control periods, or ``None`` when a command would switch inside a
+    period (as :class:`~hydro_plant.actuation.CommandSchedule` rounds it)."""
+    periods, offset = plant.schedule.normalise(0, plant.actuation_delay)
+    return periods if offset == 0.0 else None
+
+
+class CompiledPlant:
+    """The arguments :func:`advance_period` takes for one plant, packed once."""
+
+    def __init__(self, plant: HydraulicManipulatorPlant) -> None:
+        reason = unsupported(plant)
+        if reason is not None:
+            raise ValueError(f"the compiled plant does not support {reason}")
+        h = plant.hydraulics
+        self.chain = SerialChain(plant.rigid_body)
+        self.no_lag = plant._no_lag.astype(np.float64)
+        self.step = plant.control_period / plant.substeps
+        self.args = (plant._table, h.linkage.is_cylinder, h.ps, h.pr, h.beta, plant.smoothing_velocity)
+        self.half_steps = plant._half_steps
+        #: the command handed over at period k acts over period k + delay (null before the first)
+        self.delay = delay_periods(plant) or 0
+
+
+@compiled
+def _stage(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray,
+           ps: float, pr: float, beta: float, v_smooth: float, dt1: np.ndarray, dt2: np.ndarray,
+           rotation: np.ndarray, translation: np.ndarray, axis: np.ndarray, mass: np.ndarray, com: np.ndarray,
+           inertia: np.ndarray, gravity: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``dx/dt`` at ``x0 + c k``: :func:`stage_rates` with the rigid-body solve compiled."""
+    n = u.size
+    x, dx = stage_rates(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt2)
+    dx[n:2 * n] = forward_dynamics(x[:n], x[n:2 * n], dx[n:2 * n].copy(), rotation, translation, axis, mass, com,
+                                   inertia, gravity)
+    return dx
+
+
+@compiled
+def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray,
+                   d2: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray, ps: float, pr: float, beta: float,
+                   v_smooth: float, rotation: np.ndarray, translation: np.ndarray, axis: np.ndarray,
+                   mass: np.ndarray, com: np.ndarray, inertia: np.ndarray, gravity: np.ndarray
+                   ) -> np.ndarray:  # pragma: no cover - compiled
+    """One control period with the saturated command ``u`` held: ``substeps`` RK4 steps of ``h`` [s].
+
+    ``d1``, ``d2`` are ``Delta_t1``, ``Delta_t2`` at the stage times ``t0 + j h / 2``,
+    ``j = 0 .. 2 substeps`` (rows); ``no_lag`` is 1.0 for a proportional valve (its spool follows
+    ``u`` at once). Returns the new state (``x``'s spool entries of proportional valves are set).
+    """
+    n = u.size
+    for i in range(n):
+        if no_lag[i] > 0.0:
+            x[4 * n + i] = u[i]
+    for s in range(substeps):
+        j = 2 * s
+        k1 = _stage(x, x, 0.0, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j], d2[j],
+                    rotation, translation, axis, mass, com, inertia, gravity)
+        k2 = _stage(x, k1, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1],
+                    rotation, translation, axis, mass, com, inertia, gravity)
+        k3 = _stage(x, k2, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1],
+                    rotation, translation, axis, mass, com, inertia, gravity)
+        k4 = _stage(x, k3, h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 2], d2[j + 2],
+                    rotation, translation, axis, mass, com, inertia, gravity)
+        x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
+    return x

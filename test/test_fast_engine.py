@@ -1,0 +1,94 @@
+"""The compiled engine: its rigid body against pinocchio to 1e-12, its runs against the reference
+path (same metrics on the paper scenario), and the runs it refuses, which the reference path runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import PAPER_CONFIG
+from hydro_analysis import fastsim
+from hydro_analysis.sim import simulate
+from hydro_common.errors import HydroError
+from hydro_model.chain import SerialChain, check_against_pinocchio, forward_dynamics, rnea_derivatives
+from hydro_model.examples import serial_chain_urdf
+from hydro_model.rigid_body import RigidBodyModel, default_urdf_path
+
+
+@pytest.mark.parametrize("payload", [0.0, 12.5])
+def test_chain_kernels_equal_pinocchio_on_the_wrist(payload) -> None:
+    rb = RigidBodyModel(default_urdf_path(), ["joint1", "joint2", "joint3"], payload, "tool_flange")
+    chain = SerialChain(rb)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, v, a = rng.uniform(-1.5, 1.5, size=(3, 3))
+        assert check_against_pinocchio(rb, chain, q, v, a) < 1e-12
+
+
+def test_chain_kernels_equal_pinocchio_on_a_generated_7_joint_chain(tmp_path) -> None:
+    urdf = tmp_path / "chain.urdf"
+    urdf.write_text(serial_chain_urdf(7))
+    rb = RigidBodyModel(urdf, [f"joint{i}" for i in range(1, 8)], 3.0, "tool_flange")
+    chain = SerialChain(rb)
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q, v, a = rng.uniform(-1.0, 1.0, size=(3, 7))
+        assert check_against_pinocchio(rb, chain, q, v, a) < 1e-12
+    # the pieces separately, for a reader: M symmetric positive definite, ABA inverts RNEA
+    tau, _, _, M = rnea_derivatives(q, v, a, *chain.arrays())
+    assert np.allclose(M, M.T, rtol=0, atol=1e-14) and np.all(np.linalg.eigvalsh(M) > 0)
+    assert np.allclose(forward_dynamics(q, v, tau, *chain.arrays()), a, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("controller", ["mrbfnn_rise", "feedback_linearization"])
+def test_compiled_engine_gives_the_reference_metrics_on_the_paper_scenario(controller) -> None:
+    """8 s (past the 7 s start-up, so the RMS after it exists): every series to rounding."""
+    fast = simulate(PAPER_CONFIG, controller, 8.0, engine="compiled")
+    ref = simulate(PAPER_CONFIG, controller, 8.0, engine="reference")
+    assert fast.engine == "compiled" and ref.engine == "reference"
+    assert set(fast.series) == set(ref.series)
+    for name, values in ref.series.items():
+        scale = max(float(np.max(np.abs(values))), 1e-300)
+        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    for jf, jr in zip(fast.metrics()["joints"], ref.metrics()["joints"], strict=True):
+        for key in ("rms", "max_abs", "rms_startup", "rms_after_startup", "max_abs_after_startup"):
+            assert jf[key] == pytest.approx(jr[key], rel=1e-9), (jf["name"], key)
+
+
+def test_compiled_engine_runs_whole_period_delays_and_valve_lags_as_the_reference() -> None:
+    """1 ms of actuation delay and first-order valves, for 0.3 s. With the paper's gains this loop is
+    chaotic: in the reference path itself a change of 1e-15 rad in an initial angle grows to
+    1e-3 rad in 0.3 s and 1e-2 rad in 0.6 s, so no two implementations can agree for long; over
+    0.3 s the engines agree to 1e-13 rad."""
+    over = {"plant": {"actuation.delay": 0.001, "valve.time_constant": [0.001, 0.001, 0.001]}}
+    fast = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.3, overrides=over, engine="auto")
+    ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.3, overrides=over, engine="reference")
+    assert fast.engine == "compiled"
+    for name in ("position", "pressure_1", "spool", "command"):
+        scale = float(np.max(np.abs(ref.series[name])))
+        assert np.max(np.abs(fast.series[name] - ref.series[name])) <= 1e-9 * scale, name
+    assert not np.array_equal(fast.series["spool"][1:], fast.series["command"][1:])  # the lag is there
+
+
+@pytest.mark.parametrize("controller,over,reason", [
+    ("pid", {}, "the pid controller"),
+    ("mrbfnn_rise", {"plant": {"actuation.delay": 0.0015}}, "actuation.delay"),
+    ("mrbfnn_rise", {"plant": {"sensors.position_noise": [1e-5, 1e-5, 1e-5]}}, "sensor noise"),
+])
+def test_what_the_compiled_engine_refuses_runs_on_the_reference_path(controller, over, reason) -> None:
+    with pytest.raises(HydroError, match="the compiled engine does not support .*" + reason):
+        simulate(PAPER_CONFIG, controller, 0.05, overrides=over, engine="compiled")
+    auto = simulate(PAPER_CONFIG, controller, 0.05, overrides=over, engine="auto")
+    assert auto.engine.startswith("reference (the compiled engine does not support") and reason in auto.engine
+    ref = simulate(PAPER_CONFIG, controller, 0.05, overrides=over, engine="reference")
+    assert np.array_equal(auto.series["position"], ref.series["position"])
+
+
+def test_a_parameter_the_compiled_engine_does_not_know_sends_the_run_to_the_reference_path(monkeypatch) -> None:
+    """A feature added after the engine (here simulated by forgetting that it knows friction) is
+    refused when set away from its default, accepted at its default."""
+    monkeypatch.setattr(fastsim, "PLANT_KNOWN", tuple(k for k in fastsim.PLANT_KNOWN if k != "friction."))
+    run = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.02, engine="auto")
+    assert "plant.friction.viscous" in run.engine
+    zero = {"plant": {"friction.viscous": [0.0] * 3, "friction.coulomb": [0.0] * 3}}
+    assert simulate(PAPER_CONFIG, "mrbfnn_rise", 0.02, overrides=zero, engine="auto").engine == "compiled"

@@ -132,7 +132,7 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     d1 = np.ascontiguousarray(d1.reshape(steps, -1, n))
     d2 = np.ascontiguousarray(d2.reshape(steps, -1, n))
     series = np.zeros((steps, len(SERIES), n))
-    signals = law.args[33]
+    signals = law.args[9]
     signal_table = np.zeros((steps, *signals.shape))
     pargs = (*cp.args, *cp.chain.arrays())
     if plant.steps != 0 or plant.schedule.in_flight:

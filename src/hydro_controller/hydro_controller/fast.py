@@ -18,7 +18,7 @@ import numpy as np
 
 from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
-from hydro_controller.law import control, errors
+from hydro_controller.law import NetworkArrays, control, errors
 from hydro_model.chain import SerialChain, chain_of, forward_dynamics, rnea_derivatives
 from hydro_model.jit import compiled
 from hydro_model.kernels import actuator_kinematics
@@ -42,19 +42,15 @@ class CompiledBackstepping:
         if reason is not None:
             raise ValueError(f"the compiled law does not support {reason}")
         self.controller = ctrl
-        hyd, lk = ctrl.hyd, ctrl.hyd.linkage
-        n1, n2, w1, w2 = ctrl.net1, ctrl.net2, ctrl.w1, ctrl.w2
+        lk = ctrl.hyd.linkage
         # memory rows: previous velocity, filtered acceleration, hat Delta_t1; flag: velocity seen
         self.memory = np.zeros((3, ctrl.n))
         self.flag = np.zeros(1)
         self.chain = SerialChain(ctrl.rb)
         self.args: tuple[Any, ...] = (
-            lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0, ctrl.gains, hyd.A1, hyd.A2, hyd.V01, hyd.V02, hyd.kt,
-            hyd.ps, hyd.pr, hyd.beta, hyd.Ct, ctrl.use_nn, ctrl.use_rise, ctrl.dt,
-            n1.centres, n1.ranges, n1.inv_2b2, w1.W, w1.gamma, w1.bound, w1.rate_bound,
-            n2.centres, n2.ranges, n2.inv_2b2, w2.W, w2.gamma, w2.bound, w2.rate_bound,
-            ctrl.integrals, ctrl.signal_array, ctrl.acceleration_source == "model", ctrl._alpha, self.memory,
-            self.flag, *self.chain.arrays())
+            (lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0), ctrl.gains, ctrl._hydraulics, ctrl._scalars, ctrl._net1,
+            ctrl._net2, ctrl.use_nn, ctrl.use_rise, ctrl.integrals, ctrl.signal_array,
+            ctrl.acceleration_source == "model", ctrl._alpha, self.memory, self.flag, self.chain.arrays())
         self.load()
 
     def load(self) -> None:
@@ -76,22 +72,18 @@ class CompiledBackstepping:
 
 @compiled
 def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
-           x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, is_cylinder: np.ndarray, l1: np.ndarray, l2: np.ndarray,
-           y0: np.ndarray, l0: np.ndarray, gains: np.ndarray, A1: np.ndarray, A2: np.ndarray, V01: np.ndarray,
-           V02: np.ndarray, kt: np.ndarray, ps: float, pr: float, beta: float, Ct: np.ndarray, use_nn: bool,
-           use_rise: bool, dt: float, centres1: np.ndarray, ranges1: np.ndarray, inv_2b2_1: float, W1: np.ndarray,
-           gamma1: np.ndarray, bound1: np.ndarray, rate_bound1: np.ndarray, centres2: np.ndarray,
-           ranges2: np.ndarray, inv_2b2_2: float, W2: np.ndarray, gamma2: np.ndarray, bound2: np.ndarray,
-           rate_bound2: np.ndarray, integrals: np.ndarray, signals: np.ndarray, model_acceleration: bool,
-           alpha: float, memory: np.ndarray, flag: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
-           axis: np.ndarray, mass: np.ndarray, com: np.ndarray, inertia: np.ndarray, gravity: np.ndarray
-           ) -> np.ndarray:  # pragma: no cover - compiled
-    """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``."""
-    xs, S, dS = actuator_kinematics(is_cylinder, q, l1, l2, y0, l0)
+           x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, linkage: tuple[Any, ...], gains: np.ndarray,
+           hydraulics: np.ndarray, scalars: np.ndarray, net1: NetworkArrays, net2: NetworkArrays, use_nn: bool,
+           use_rise: bool, integrals: np.ndarray, signals: np.ndarray, model_acceleration: bool, alpha: float,
+           memory: np.ndarray, flag: np.ndarray, chain: tuple[Any, ...]) -> np.ndarray:  # pragma: no cover
+    """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``;
+    ``linkage`` is ``(is_cylinder, l1, l2, y0, l0)``, ``chain`` :meth:`SerialChain.arrays`, the rest
+    :func:`~hydro_controller.law.control`'s tables and the acceleration estimate's memory."""
+    xs, S, dS = actuator_kinematics(linkage[0], q, linkage[1], linkage[2], linkage[3], linkage[4])
+    dt = scalars[3]
     if model_acceleration:
         lumped = memory[2] - integrals[0] if use_rise else memory[2].copy()
-        y_ddot = forward_dynamics(q, v, S * (A1 * p1 - A2 * p2) + lumped, rotation, translation, axis, mass, com,
-                                  inertia, gravity)
+        y_ddot = forward_dynamics(q, v, S * (hydraulics[0] * p1 - hydraulics[1] * p2) + lumped, *chain)
     else:
         # backward difference of the measured velocity through a first-order low-pass
         if flag[0] == 0.0:
@@ -102,12 +94,10 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
         memory[1] = memory[1] + alpha * (raw - memory[1])
         y_ddot = memory[1].copy()
     z1, z1_dot, z2, a_ref = errors(q, v, x1d, x1d_dot, x1d_ddot, gains[0], gains[1])
-    tau, dtau_dq, dtau_dv, M = rnea_derivatives(q, v, a_ref, rotation, translation, axis, mass, com, inertia,
-                                                gravity)
-    u, d1_hat = control(q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau, dtau_dq, dtau_dv,
-                        M, gains, A1, A2, V01, V02, kt, ps, pr, beta, Ct, use_nn, use_rise, dt,
-                        centres1, ranges1, inv_2b2_1, W1, gamma1, bound1, rate_bound1,
-                        centres2, ranges2, inv_2b2_2, W2, gamma2, bound2, rate_bound2, integrals, signals)
+    tau, dtau_dq, dtau_dv, M = rnea_derivatives(q, v, a_ref, *chain)
+    u, d1_hat = control((q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau),
+                        (dtau_dq, dtau_dv, M), gains, hydraulics, scalars, net1, net2, use_nn, use_rise, integrals,
+                        signals)
     memory[2] = d1_hat
     out = np.empty(u.size)
     for i in range(u.size):

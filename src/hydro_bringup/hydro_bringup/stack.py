@@ -43,6 +43,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
+from hydro_bringup.spawn import wrap
 from hydro_common.errors import ConfigError, HydroError, MessageError, StackError
 from hydro_common.params import check_joint_names, check_value
 from hydro_common.params_file import node_params, read_params_file
@@ -332,17 +333,12 @@ class NodeProcess:
         self.launch = launch
         self.log_path = log_dir / f"{launch.name}.log"
         self._log: TextIO = self.log_path.open("w")
-        nice, fifo = launch.nice, launch.fifo_priority
-
-        def scheduling() -> None:  # in the child, before exec: its threads inherit it
-            if nice is not None:
-                set_niceness(nice)
-            if fifo > 0:
-                set_fifo(fifo)
-
-        self.proc = subprocess.Popen(launch.command(config), stdout=self._log, stderr=subprocess.STDOUT, env=env,
-                                     stdin=subprocess.DEVNULL,
-                                     preexec_fn=scheduling if nice is not None or fifo > 0 else None)
+        # its own session: a Ctrl-C in the terminal reaches hydro-stack only, which stops the nodes
+        # in order (the recorder last); the wrapper ties the child to our life and sets its
+        # scheduling before exec, where a preexec_fn would run in a fork of our threaded process
+        command = wrap(launch.command(config), os.getpid(), launch.nice, launch.fifo_priority)
+        self.proc = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, env=env,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
 
     @property
     def pid(self) -> int:
@@ -396,15 +392,6 @@ def set_niceness(value: int) -> bool:
     afterwards (the middleware's) inherit it."""
     try:
         os.setpriority(os.PRIO_PROCESS, 0, value)
-    except OSError:
-        return False
-    return True
-
-
-def set_fifo(priority: int) -> bool:
-    """SCHED_FIFO at ``priority`` for this process (needs CAP_SYS_NICE); False if refused."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except OSError:
         return False
     return True
@@ -681,6 +668,10 @@ def run_stack(opts: StackOptions) -> StackResult:
     return result
 
 
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-stack", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, type=Path, help="ROS 2 params file (e.g. config/wrist_3dof.yaml)")
@@ -708,6 +699,8 @@ def main(argv: list[str] | None = None) -> int:
                         out=args.out, bag=args.bag, in_process=args.in_process, fifo_priority=args.fifo_priority,
                         startup_timeout=args.startup_timeout, stall_timeout=args.stall_timeout,
                         progress=not args.quiet)
+    for signum in (signal.SIGTERM, signal.SIGHUP):  # stop as after a Ctrl-C: the nodes, then the recorder
+        signal.signal(signum, _interrupt)
     try:
         result = run_stack(opts)
     except HydroError as exc:

@@ -1,0 +1,93 @@
+"""Exec wrapper of ``hydro-stack``'s children: tie the child to its parent's life, set its scheduling, exec.
+
+``python -m hydro_bringup.spawn --parent PID [--nice N] [--fifo P] -- COMMAND...`` runs in the new
+process (its own session, from ``subprocess.Popen(start_new_session=True)``) and, before it
+replaces itself with ``COMMAND``:
+
+- asks the kernel for SIGTERM when the parent dies (``PR_SET_PDEATHSIG``, kept across ``exec``),
+  then checks the parent is still ``PID`` (it may have died before the request), so a killed
+  ``hydro-stack`` leaves no orphans: the node's own SIGTERM handler stops it cleanly;
+- sets the niceness and SCHED_FIFO priority the threads of ``COMMAND`` inherit.
+
+This is what a ``preexec_fn`` would do, without one: ``hydro-stack`` has the middleware's
+threads running when it starts the nodes, and a ``preexec_fn`` runs Python between ``fork`` and
+``exec`` in a copy of a multi-threaded process, where a lock held by another thread (the
+allocator's, the logger's, the GIL's own state) can deadlock the child.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import sys
+
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent: int, signum: int = signal.SIGTERM) -> bool:
+    """Have the kernel send ``signum`` to this process when its parent exits; False if unsupported.
+
+    Exits at once (status 1) if the parent is no longer ``parent``: it died before the request.
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        ok = libc.prctl(PR_SET_PDEATHSIG, signum, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        ok = False
+    if os.getppid() != parent:
+        os._exit(1)
+    return ok
+
+
+def set_scheduling(nice: int | None, fifo: int) -> None:
+    """Absolute niceness ``nice`` (None: inherited) and SCHED_FIFO at ``fifo`` (> 0); refusals ignored."""
+    if nice is not None:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+    if fifo > 0:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
+
+
+def wrap(command: list[str], parent: int, nice: int | None = None, fifo: int = 0) -> list[str]:
+    """The command line that runs ``command`` through this wrapper (with the same interpreter)."""
+    out = [sys.executable, "-m", __name__, "--parent", str(parent)]
+    if nice is not None:
+        out += ["--nice", str(nice)]
+    if fifo > 0:
+        out += ["--fifo", str(fifo)]
+    return [*out, "--", *command]
+
+
+def _parse(argv: list[str]) -> tuple[int, int | None, int, list[str]]:
+    if "--" not in argv:
+        raise SystemExit("usage: python -m hydro_bringup.spawn --parent PID [--nice N] [--fifo P] -- COMMAND...")
+    split = argv.index("--")
+    opts, command = argv[:split], argv[split + 1:]
+    values = dict(zip(opts[::2], opts[1::2], strict=False))
+    try:
+        parent = int(values["--parent"])
+        nice = int(values["--nice"]) if "--nice" in values else None
+        fifo = int(values.get("--fifo", "0"))
+    except (KeyError, ValueError) as exc:
+        raise SystemExit(f"hydro_bringup.spawn: bad options {opts}: {exc}") from exc
+    if not command:
+        raise SystemExit("hydro_bringup.spawn: no command after --")
+    return parent, nice, fifo, command
+
+
+def main(argv: list[str] | None = None) -> None:
+    parent, nice, fifo, command = _parse(sys.argv[1:] if argv is None else argv)
+    die_with_parent(parent)
+    set_scheduling(nice, fifo)
+    try:
+        os.execv(command[0], command)
+    except OSError as exc:
+        print(f"hydro_bringup.spawn: cannot run {command[0]}: {exc.strerror}", file=sys.stderr, flush=True)
+        os._exit(127)
+
+
+if __name__ == "__main__":
+    main()

@@ -26,7 +26,8 @@ LAYERS: dict[str, int] = {
 ROS_FREE_PACKAGES = ("hydro_common", "hydro_model", "hydro_analysis")
 ROS_FREE_MODULES = ("hydro_plant.plant", "hydro_controller.factory", "hydro_controller.backstepping",
                     "hydro_controller.pid", "hydro_controller.law", "hydro_controller.rbfnn",
-                    "hydro_bag.bagio", "hydro_bag.recorder", "hydro_bag.replay")
+                    "hydro_bag.bagio", "hydro_bag.recorder", "hydro_bag.replay", "hydro_bag.bagtopics",
+                    "hydro_ros.topics")
 
 #: rosdep keys of the third-party Python modules the packages import.
 ROSDEP_KEYS: dict[str, str] = {

@@ -2,16 +2,10 @@
 
 from __future__ import annotations
 
-#: Topic (as the nodes name it: relative unless absolute) -> ROS 2 message type.
-CONTRACT_TOPICS: dict[str, str] = {
-    "joint_states": "sensor_msgs/msg/JointState",
-    "actuator_pressures": "sensor_msgs/msg/JointState",
-    "reference": "trajectory_msgs/msg/JointTrajectory",
-    "valve_command": "std_msgs/msg/Float64MultiArray",
-    "controller/signals": "std_msgs/msg/Float64MultiArray",
-    "/clock": "rosgraph_msgs/msg/Clock",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
+from hydro_ros.topics import CONTRACT_TOPICS
+
+__all__ = ["CONTRACT_TOPICS", "REPORT_REQUIRED_TOPICS", "TRANSIENT_LOCAL_TOPICS", "contract_latched",
+           "contract_type"]
 
 #: Topics whose publishers are transient-local (docs/ros_stack.md): ``reference`` is published ahead
 #: of time, so a late subscriber gets its history.

@@ -18,7 +18,6 @@ from hydro_bag.bagio import Bag, BagMessage
 from hydro_common.errors import BagError, MissingTopicsError
 
 CLOCK_TOPIC = "/clock"
-CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 
 #: How ``/clock`` is published: the bag's own (else generated), always generated, or not at all.
 CLOCK_MODES = ("auto", "generate", "none")

@@ -54,24 +54,20 @@ from hydro_plant.plant import plant_specs
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.msgs import (
-    ACTUATOR_PRESSURES,
-    CLOCK,
-    CONTROLLER_SIGNALS,
     DIAGNOSTICS,
     JOINT_STATES,
     REFERENCE,
-    VALVE_COMMAND,
     SampleGrid,
 )
 from hydro_ros.node import DIAGNOSTICS_QOS, qos
+from hydro_ros.topics import CONTRACT_TOPICS
 
 MODES = ("lockstep", "realtime")
 NODE_NAMES = ("plant", "trajectory", "controller")
 MONITOR_NAME = "stack_monitor"
 #: Every topic of docs/interfaces.md (what ``--bag`` records).
 RECORDER_STATUS = "/recorder/status"
-RECORDED_TOPICS = (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE, VALVE_COMMAND, CONTROLLER_SIGNALS, CLOCK,
-                   DIAGNOSTICS)
+RECORDED_TOPICS = tuple(CONTRACT_TOPICS)
 RECORDER_MODULE = "hydro_bag.recorder_node"
 #: Niceness in realtime, where 2 cores are shared: the plant and the controller (the loop) first, the
 #: trajectory (points 0.2 s ahead) as usual, this monitor last.

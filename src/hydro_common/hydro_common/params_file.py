@@ -113,8 +113,3 @@ def node_params(sections: dict[str, dict[str, Any]], node: str) -> dict[str, Any
     for name in (node, "/" + node):
         merged.update(sections.get(name, {}))
     return merged
-
-
-def load_node_params(path: str | Path, node: str) -> dict[str, Any]:
-    """Shorthand for ``node_params(read_params_file(path), node)``."""
-    return node_params(read_params_file(path), node)

@@ -216,12 +216,6 @@ class _Template:
         return out
 
 
-def _check_finite(values: np.ndarray, what: str) -> np.ndarray:
-    if not all(map(math.isfinite, values.tolist())):
-        raise MessageError("non_finite", f"{what} holds NaN or inf: {values.tolist()}")
-    return values
-
-
 def _names_head(names: Sequence[str], frame_id: str = "") -> bytes:
     w = _Writer()
     w.time(0, 0)

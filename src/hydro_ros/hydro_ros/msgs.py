@@ -25,14 +25,16 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from hydro_common.errors import MessageError
 
-# Topic names (relative ones follow the node's namespace), as in docs/interfaces.md.
-JOINT_STATES = "joint_states"
-ACTUATOR_PRESSURES = "actuator_pressures"
-REFERENCE = "reference"
-VALVE_COMMAND = "valve_command"
-CONTROLLER_SIGNALS = "controller/signals"
-CLOCK = "/clock"
-DIAGNOSTICS = "/diagnostics"
+# the topic names, re-exported from their one table (hydro_ros.topics)
+from hydro_ros.topics import (  # noqa: F401
+    ACTUATOR_PRESSURES,
+    CLOCK,
+    CONTROLLER_SIGNALS,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    REFERENCE,
+    VALVE_COMMAND,
+)
 
 #: Label of the joint dimension of ``valve_command`` and ``controller/signals``.
 JOINTS_LABEL = "joints"

@@ -127,9 +127,7 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec], n_joints: int | None,
 
 
 def _override_value(node: Node, name: str) -> Any:
-    overrides = getattr(node, "_parameter_overrides", {})
-    param = overrides.get(name)
-    return None if param is None else param.value
+    return parameter_overrides(node).get(name)
 
 
 def read_values(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
@@ -152,7 +150,14 @@ def read_values(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
 
 def parameter_overrides(node: Node) -> dict[str, Any]:
     """The values given to this node on the command line and in params files (``name -> value``)."""
-    return {name: p.value for name, p in getattr(node, "_parameter_overrides", {}).items()}
+    # Private on purpose, and the only use: rclpy has no public accessor for a node's overrides (rclcpp
+    # has NodeParametersInterface::get_parameter_overrides). Node merges the params files, the
+    # ``-p`` arguments and the ``parameter_overrides`` argument into ``_parameter_overrides``; redoing
+    # that from the raw arguments would parse rcl's command line a second time and could disagree
+    # with it. The alternative, ``automatically_declare_parameters_from_overrides``, would declare a
+    # misspelt name instead of letting us reject it. Missing attribute: no overrides.
+    overrides = getattr(node, "_parameter_overrides", {})
+    return {name: p.value for name, p in overrides.items()}
 
 
 def check_unknown_overrides(node: Node, section: str = "") -> None:

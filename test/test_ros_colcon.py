@@ -97,7 +97,9 @@ def test_ros2_run_starts_every_node_from_the_install(install: Path, tmp_path: Pa
 
             spin_until(executor, all_up, 60.0, "plant, trajectory and controller in the graph")
             wanted = {"/joint_states", "/actuator_pressures", "/valve_command", "/reference", "/controller/signals"}
-            spin_until(executor, lambda: wanted <= {t for t, _ in watcher.get_topic_names_and_types()}, 30.0,
+            # a node joins the graph before it compiles its kernels (numba, cold in a fresh install) and only
+            # then creates its topics: on a loaded 2-core machine that took over 30 s
+            spin_until(executor, lambda: wanted <= {t for t, _ in watcher.get_topic_names_and_types()}, 180.0,
                        "the nodes' topics")
             topics = dict(watcher.get_topic_names_and_types())
             assert topics["/joint_states"] == ["sensor_msgs/msg/JointState"]

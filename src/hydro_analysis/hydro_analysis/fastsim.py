@@ -28,7 +28,7 @@ from hydro_controller.params import controller_specs
 from hydro_model.jit import compiled
 from hydro_model.kernels import actuator_kinematics
 from hydro_model.trajectories import Trajectory
-from hydro_plant.fast import CompiledPlant, advance_period
+from hydro_plant.fast import CompiledPlant, advance_period, period_workspace
 from hydro_plant.fast import unsupported as plant_unsupported
 from hydro_plant.plant import HydraulicManipulatorPlant, plant_specs
 
@@ -82,6 +82,7 @@ def _loop(steps: int, delay: int, x: np.ndarray, no_lag: np.ndarray, h: float, s
     the final state and the first period whose state is not finite (``-1`` if none), where it stops."""
     n = no_lag.size
     null = np.zeros(n)
+    ws = period_workspace(n)
     table = pargs[0]
     A1 = table[4]
     A2 = table[5]
@@ -107,7 +108,8 @@ def _loop(steps: int, delay: int, x: np.ndarray, no_lag: np.ndarray, h: float, s
             if not np.isfinite(x[i]):
                 return x, k
         acting = series[k - delay, 9] if k >= delay else null
-        x = advance_period(x, acting, no_lag, h, substeps, d1[k], d2[k], *pargs)
+        x = advance_period(x, acting, no_lag, h, substeps, d1[k], d2[k], table, pargs[1], pargs[2], pargs[3],
+                           pargs[4], pargs[5], pargs[6], ws)
     return x, -1
 
 
@@ -134,7 +136,7 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     series = np.zeros((steps, len(SERIES), n))
     signals = law.args[9]
     signal_table = np.zeros((steps, *signals.shape))
-    pargs = (*cp.args, *cp.chain.arrays())
+    pargs = (*cp.args, cp.chain.arrays())
     if plant.steps != 0 or plant.schedule.in_flight:
         raise ValueError("the compiled engine runs a plant from its reset state")
     x, failed = _loop(steps, cp.delay, plant.x.copy(), cp.no_lag, cp.step, plant.substeps, d1, d2, ref, series,

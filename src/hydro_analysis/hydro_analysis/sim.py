@@ -50,7 +50,8 @@ class RunResult:
     def save(self, out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, Any] = {"t": self.t, "joint_names": np.array(self.joint_names), **self.series}
-        np.savez_compressed(out / "timeseries.npz", **arrays)
+        # uncompressed: deflating a 40 s run's 24 MB took longer than the compiled run itself
+        np.savez(out / "timeseries.npz", **arrays)
         write_metrics(out / "metrics.json", self.metrics())
 
 

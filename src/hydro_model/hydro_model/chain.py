@@ -147,11 +147,10 @@ def _rot(R: np.ndarray, i: int, x: tuple[float, float, float]
 
 
 @compiled
-def _joint_rotations(rotation: np.ndarray, axis: np.ndarray, q: np.ndarray) -> np.ndarray:  # pragma: no cover
-    """``rotation[i] Rot(axis[i], q[i])`` for every joint (Rodrigues), ``(n, 3, 3)``."""
+def _joint_rotations(rotation: np.ndarray, axis: np.ndarray, q: np.ndarray, out: np.ndarray, Rq: np.ndarray
+                     ) -> None:  # pragma: no cover - compiled
+    """``out[i] = rotation[i] Rot(axis[i], q[i])`` for every joint (Rodrigues); ``Rq`` is scratch."""
     n = q.size
-    out = np.empty((n, 3, 3))
-    Rq = np.empty((3, 3))
     for i in range(n):
         c, s = math.cos(q[i]), math.sin(q[i])
         x, y, z = axis[i, 0], axis[i, 1], axis[i, 2]
@@ -169,7 +168,6 @@ def _joint_rotations(rotation: np.ndarray, axis: np.ndarray, q: np.ndarray) -> n
             for col in range(3):
                 out[i, r, col] = (rotation[i, r, 0] * Rq[0, col] + rotation[i, r, 1] * Rq[1, col]
                                   + rotation[i, r, 2] * Rq[2, col])
-    return out
 
 
 @compiled
@@ -194,14 +192,27 @@ def rnea_tangents(q: np.ndarray, v: np.ndarray, a: np.ndarray, dq: np.ndarray, d
     ``dtau`` ``(K, n)``."""
     n = q.size
     K = dq.shape[0]
+    tau = np.empty(n)
+    dtau = np.empty((K, n))
+    rnea_tangents_into(q, v, a, dq, dv, da, rotation, translation, axis, mass, com, inertia, gravity,
+                       np.empty((6, K + 1, n, 3)), np.empty((n, 3, 3)), np.empty((3, 3)), tau, dtau)
+    return tau, dtau
+
+
+@compiled
+def rnea_tangents_into(q: np.ndarray, v: np.ndarray, a: np.ndarray, dq: np.ndarray, dv: np.ndarray, da: np.ndarray,
+                       rotation: np.ndarray, translation: np.ndarray, axis: np.ndarray, mass: np.ndarray,
+                       com: np.ndarray, inertia: np.ndarray, gravity: np.ndarray, work: np.ndarray, Rs: np.ndarray,
+                       Rq: np.ndarray, tau: np.ndarray, dtau: np.ndarray, accel_only: bool = False
+                       ) -> None:  # pragma: no cover - compiled
+    """:func:`rnea_tangents` into ``tau``, ``dtau``, with scratch ``work`` ``(6, K + 1, n, 3)``,
+    ``Rs`` ``(n, 3, 3)`` and ``Rq`` ``(3, 3)`` (allocates nothing). ``accel_only`` promises that
+    ``dq`` and ``dv`` are zero (the columns of ``M``), which skips the terms they would bring."""
+    n = q.size
+    K = dq.shape[0]
     # index 0 of the tangent axis holds the values, 1 .. K the tangents
-    w = np.empty((K + 1, n, 3))
-    vl = np.empty((K + 1, n, 3))
-    aw = np.empty((K + 1, n, 3))
-    al = np.empty((K + 1, n, 3))
-    fw = np.empty((K + 1, n, 3))
-    fl = np.empty((K + 1, n, 3))
-    Rs = _joint_rotations(rotation, axis, q)
+    w, vl, aw, al, fw, fl = work[0], work[1], work[2], work[3], work[4], work[5]
+    _joint_rotations(rotation, axis, q, Rs, Rq)
     zero = (0.0, 0.0, 0.0)
     for i in range(n):
         r = _get(translation, i)
@@ -236,6 +247,18 @@ def rnea_tangents(q: np.ndarray, v: np.ndarray, a: np.ndarray, dq: np.ndarray, d
             else:
                 tpw, tpv = _get3(w, k, i - 1), _get3(vl, k, i - 1)
                 tpaw, tpal = _get3(aw, k, i - 1), _get3(al, k, i - 1)
+            if accel_only:
+                # with dq = dv = 0 the velocities have no tangent: only the accelerations carry da
+                tawi = _axpy(da[k - 1, i], ax, _rot_t(Rs, i, tpaw))
+                tali = _rot_t(Rs, i, _add(tpal, _cross(tpaw, r)))
+                tgw, tgl = _inertia_times(m, c, inertia, i, tawi, tali)
+                _put3(w, k, i, zero)
+                _put3(vl, k, i, zero)
+                _put3(aw, k, i, tawi)
+                _put3(al, k, i, tali)
+                _put3(fw, k, i, tgw)
+                _put3(fl, k, i, tgl)
+                continue
             # d(R^T x) = R^T dx - dq (axis x R^T x)
             dqi = -dq[k - 1, i]
             ts = _axpy(dv[k - 1, i], ax, zero)
@@ -254,8 +277,6 @@ def rnea_tangents(q: np.ndarray, v: np.ndarray, a: np.ndarray, dq: np.ndarray, d
             _put3(fw, k, i, _add(_add(_add(tgw, _cross(twi, hw)), _add(_cross(wi, thw), _cross(tvi, hl))),
                                  _cross(vi, thl)))
             _put3(fl, k, i, _add(_add(tgl, _cross(twi, hl)), _cross(wi, thl)))
-    tau = np.empty(n)
-    dtau = np.empty((K, n))
     for i in range(n - 1, -1, -1):
         ax = _get(axis, i)
         for k in range(K + 1):
@@ -271,7 +292,7 @@ def rnea_tangents(q: np.ndarray, v: np.ndarray, a: np.ndarray, dq: np.ndarray, d
         f_l = _get3(fl, 0, i)
         for k in range(K + 1):
             tw_, tl_ = _get3(fw, k, i), _get3(fl, k, i)
-            if k > 0:
+            if k > 0 and not accel_only:
                 # d(R x) = R dx + dq R (axis x x)
                 dqi = dq[k - 1, i]
                 tw_ = _axpy(dqi, _cross(ax, f_w), tw_)
@@ -280,7 +301,6 @@ def rnea_tangents(q: np.ndarray, v: np.ndarray, a: np.ndarray, dq: np.ndarray, d
             Rw = _add(_rot(Rs, i, tw_), _cross(r, Rl))
             _put3(fl, k, i - 1, _add(_get3(fl, k, i - 1), Rl))
             _put3(fw, k, i - 1, _add(_get3(fw, k, i - 1), Rw))
-    return tau, dtau
 
 
 @compiled
@@ -304,11 +324,33 @@ def forward_dynamics(q: np.ndarray, v: np.ndarray, tau: np.ndarray, rotation: np
                      axis: np.ndarray, mass: np.ndarray, com: np.ndarray, inertia: np.ndarray, gravity: np.ndarray
                      ) -> np.ndarray:  # pragma: no cover - compiled
     """``a = M^-1 (tau - C v - G)`` [rad/s^2] (what pinocchio's ABA gives), by Cholesky of ``M``."""
+    out = np.empty(q.size)
+    forward_dynamics_into(q, v, tau, rotation, translation, axis, mass, com, inertia, gravity,
+                          dynamics_workspace(q.size), out)
+    return out
+
+
+@compiled
+def dynamics_workspace(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                        np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Scratch arrays of :func:`forward_dynamics_into` for ``n`` joints (make once, reuse)."""
+    return (np.empty((6, n + 1, n, 3)), np.empty((n, 3, 3)), np.empty((3, 3)), np.zeros((n, n)), np.eye(n),
+            np.zeros(n), np.empty(n), np.empty((n, n)))
+
+
+@compiled
+def forward_dynamics_into(q: np.ndarray, v: np.ndarray, tau: np.ndarray, rotation: np.ndarray,
+                          translation: np.ndarray, axis: np.ndarray, mass: np.ndarray, com: np.ndarray,
+                          inertia: np.ndarray, gravity: np.ndarray,
+                          ws: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                    np.ndarray, np.ndarray], out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """:func:`forward_dynamics` into ``out`` with the scratch of :func:`dynamics_workspace`."""
     n = q.size
-    zeros = np.zeros((n, n))
-    bias, M = rnea_tangents(q, v, np.zeros(n), zeros, zeros, np.eye(n), rotation, translation, axis, mass, com,
-                            inertia, gravity)
-    L = np.zeros((n, n))
+    work, Rs, Rq, zeros, eye, zero_a, bias, M = ws
+    rnea_tangents_into(q, v, zero_a, zeros, zeros, eye, rotation, translation, axis, mass, com, inertia, gravity,
+                       work, Rs, Rq, bias, M, True)  # M's rows are its columns: it is symmetric
+    # Cholesky M = L L^T in place (lower triangle), then the two triangular solves
+    L = M
     for j in range(n):
         s = M[j, j]
         for k in range(j):
@@ -319,18 +361,16 @@ def forward_dynamics(q: np.ndarray, v: np.ndarray, tau: np.ndarray, rotation: np
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / L[j, j]
-    y: np.ndarray = tau - bias
     for i in range(n):
-        s = y[i]
+        s = tau[i] - bias[i]
         for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
     for i in range(n - 1, -1, -1):
-        s = y[i]
+        s = out[i]
         for k in range(i + 1, n):
-            s -= L[k, i] * y[k]
-        y[i] = s / L[i, i]
-    return y
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
 
 
 def check_against_pinocchio(rigid_body: RigidBodyModel, chain: SerialChain, q: np.ndarray, v: np.ndarray,

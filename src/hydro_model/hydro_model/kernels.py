@@ -20,26 +20,28 @@ Num = TypeVar("Num", float, np.ndarray)
 
 
 @compiled
+def joint_kinematics(is_cylinder: bool, y: float, l1: float, l2: float, y0: float, l0: float
+                     ) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """Eqs. (9)-(13) for one joint: ``x_s``, ``S(y)``, ``dS/dy`` (motor: ``x_s = y``, ``S = 1``)."""
+    if is_cylinder:
+        ang = y0 + y
+        k = l1 * l2
+        length = math.sqrt(l1 * l1 + l2 * l2 - 2.0 * k * math.cos(ang))  # eq. (9)
+        s = k * math.sin(ang) / length  # eq. (13)
+        return length - l0, s, k * math.cos(ang) / length - s * s / length  # eq. (11)
+    return y, 1.0, 0.0
+
+
+@compiled
 def actuator_kinematics(is_cylinder: np.ndarray, y: np.ndarray, l1: np.ndarray, l2: np.ndarray, y0: np.ndarray,
                         l0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Eqs. (9)-(13): ``x_s``, ``S(y)`` and ``dS/dy`` per joint (motor: ``x_s = y``, ``S = 1``)."""
+    """Eqs. (9)-(13): ``x_s``, ``S(y)`` and ``dS/dy`` per joint (:func:`joint_kinematics`)."""
     n = y.size
     xs = np.empty(n)
     S = np.empty(n)
     dS = np.empty(n)
     for i in range(n):
-        if is_cylinder[i]:
-            ang = y0[i] + y[i]
-            k = l1[i] * l2[i]
-            length = math.sqrt(l1[i] * l1[i] + l2[i] * l2[i] - 2.0 * k * math.cos(ang))  # eq. (9)
-            xs[i] = length - l0[i]  # eq. (11)
-            s = k * math.sin(ang) / length  # eq. (13)
-            S[i] = s
-            dS[i] = k * math.cos(ang) / length - s * s / length
-        else:
-            xs[i] = y[i]
-            S[i] = 1.0
-            dS[i] = 0.0
+        xs[i], S[i], dS[i] = joint_kinematics(is_cylinder[i], y[i], l1[i], l2[i], y0[i], l0[i])
     return xs, S, dS
 
 
@@ -68,15 +70,23 @@ def pressure_rates(spool: np.ndarray, p1: np.ndarray, p2: np.ndarray, xs: np.nda
     p1_dot = np.empty(n)
     p2_dot = np.empty(n)
     for i in range(n):
-        r1, r2 = flow_factor_pair(spool[i], p1[i], p2[i], ps, pr)
-        q1 = kt[i] * spool[i] * r1  # eq. (7)
-        q2 = kt[i] * spool[i] * r2
-        V1, V2 = chamber_volumes(xs[i], A1[i], A2[i], V01[i], V02[i])
-        leak = Ct[i] * (p1[i] - p2[i])
-        p1_dot[i] = beta / V1 * (q1 - A1[i] * xs_dot[i] - leak) + d1[i]
-        # eq. (2), chamber 2: +A2*xs_dot (V2 shrinks as xs grows) and +C_t (p1 - p2)
-        p2_dot[i] = beta / V2 * (-q2 + A2[i] * xs_dot[i] + leak) - d2[i]
+        p1_dot[i], p2_dot[i] = joint_pressure_rates(spool[i], p1[i], p2[i], xs[i], xs_dot[i], A1[i], A2[i], V01[i],
+                                                    V02[i], kt[i], ps, pr, beta, Ct[i], d1[i], d2[i])
     return p1_dot, p2_dot
+
+
+@compiled
+def joint_pressure_rates(spool: float, p1: float, p2: float, xs: float, xs_dot: float, A1: float, A2: float,
+                         V01: float, V02: float, kt: float, ps: float, pr: float, beta: float, Ct: float, d1: float,
+                         d2: float) -> tuple[float, float]:  # pragma: no cover - compiled
+    """:func:`pressure_rates` for one joint."""
+    r1, r2 = flow_factor_pair(spool, p1, p2, ps, pr)
+    q1 = kt * spool * r1  # eq. (7)
+    q2 = kt * spool * r2
+    V1, V2 = chamber_volumes(xs, A1, A2, V01, V02)
+    leak = Ct * (p1 - p2)
+    # eq. (2), chamber 2: +A2*xs_dot (V2 shrinks as xs grows) and +C_t (p1 - p2)
+    return beta / V1 * (q1 - A1 * xs_dot - leak) + d1, beta / V2 * (-q2 + A2 * xs_dot + leak) - d2
 
 
 @compiled
@@ -145,33 +155,36 @@ def stage_rates(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: n
     ``A1 d1 + A2 d2 = Delta_t2``. ``table`` rows are :data:`TABLE_ROWS`. The flow sees the spool
     position within its travel, ``clip(xv, -1, 1)``, or ``u`` itself for a proportional valve.
     """
-    n = u.size
-    x = x0 + c * k
-    l1, l2, y0, l0 = table[0], table[1], table[2], table[3]
-    A1, A2, V01, V02, kt, Ct = table[4], table[5], table[6], table[7], table[8], table[9]
-    viscous, coulomb, inv_tau, lag = table[10], table[11], table[12], table[13]
-    omega, zeta = table[14], table[15]
-    y = x[:n]
-    v = x[n:2 * n]
-    p1 = x[2 * n:3 * n]
-    p2 = x[3 * n:4 * n]
-    xv = x[4 * n:5 * n]
-    xw = x[5 * n:]
-    spool = np.empty(n)
-    for i in range(n):
-        spool[i] = min(max(xv[i], -1.0), 1.0) if lag[i] > 0.0 else u[i]
-    xs, S, _ = actuator_kinematics(is_cylinder, y, l1, l2, y0, l0)
-    p1_dot, p2_dot = pressure_rates(spool, p1, p2, xs, S * v, A1, A2, V01, V02, kt, ps, pr, beta, Ct,
-                                    0.5 * dt2 / A1, 0.5 * dt2 / A2)
-    dx = np.empty(6 * n)
-    for i in range(n):
-        dx[i] = v[i]
-        dx[n + i] = (S[i] * (A1[i] * p1[i] - A2[i] * p2[i]) + dt1[i]
-                     - viscous[i] * v[i] - coulomb[i] * math.tanh(v[i] / v_smooth))
-        dx[2 * n + i] = p1_dot[i]
-        dx[3 * n + i] = p2_dot[i]
-        dx[4 * n + i], dx[5 * n + i] = spool_rates(lag[i], u[i], xv[i], xw[i], inv_tau[i], omega[i], zeta[i])
+    x = np.empty(x0.size)
+    dx = np.empty(x0.size)
+    stage_rates_into(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt2, x, dx)
     return x, dx
+
+
+@compiled
+def stage_rates_into(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: np.ndarray,
+                     is_cylinder: np.ndarray, ps: float, pr: float, beta: float, v_smooth: float, dt1: np.ndarray,
+                     dt2: np.ndarray, x: np.ndarray, dx: np.ndarray) -> None:  # pragma: no cover - compiled
+    """:func:`stage_rates` writing into ``x`` and ``dx`` (allocates nothing: the compiled engine's
+    inner loop)."""
+    n = u.size
+    for i in range(x0.size):
+        x[i] = x0[i] + c * k[i]
+    for i in range(n):
+        y, v, p1, p2, xv, xw = x[i], x[n + i], x[2 * n + i], x[3 * n + i], x[4 * n + i], x[5 * n + i]
+        lag = table[13, i]
+        spool = min(max(xv, -1.0), 1.0) if lag > 0.0 else u[i]
+        xs, S, _ = joint_kinematics(is_cylinder[i], y, table[0, i], table[1, i], table[2, i], table[3, i])
+        A1, A2 = table[4, i], table[5, i]
+        p1_dot, p2_dot = joint_pressure_rates(spool, p1, p2, xs, S * v, A1, A2, table[6, i], table[7, i],
+                                              table[8, i], ps, pr, beta, table[9, i], 0.5 * dt2[i] / A1,
+                                              0.5 * dt2[i] / A2)
+        dx[i] = v
+        dx[n + i] = (S * (A1 * p1 - A2 * p2) + dt1[i]
+                     - table[10, i] * v - table[11, i] * math.tanh(v / v_smooth))
+        dx[2 * n + i] = p1_dot
+        dx[3 * n + i] = p2_dot
+        dx[4 * n + i], dx[5 * n + i] = spool_rates(lag, u[i], xv, xw, table[12, i], table[14, i], table[15, i])
 
 
 @compiled

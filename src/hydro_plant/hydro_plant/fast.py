@@ -2,7 +2,7 @@
 
 :meth:`HydraulicManipulatorPlant.advance <hydro_plant.plant.HydraulicManipulatorPlant.advance>` is
 the reference: it calls pinocchio's ABA from Python at every RK4 stage. :func:`advance_period`
-runs the same substeps with the same kernels (:func:`~hydro_model.kernels.stage_rates`,
+runs the same substeps with the same kernels (:func:`~hydro_model.kernels.stage_rates_into`,
 :func:`~hydro_model.kernels.rk4_combine`) and the compiled rigid body of
 :mod:`hydro_model.chain` in place of pinocchio, without leaving machine code. It covers what
 :func:`unsupported` does not name: an actuation delay of whole control periods (commands then
@@ -11,11 +11,13 @@ act from a period's start, :func:`delay_periods`) and ideal sensors.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from hydro_model.chain import SerialChain, chain_of, forward_dynamics
+from hydro_model.chain import SerialChain, chain_of, dynamics_workspace, forward_dynamics_into
 from hydro_model.jit import compiled
-from hydro_model.kernels import rk4_combine, stage_rates
+from hydro_model.kernels import rk4_combine, stage_rates_into
 from hydro_plant.plant import HydraulicManipulatorPlant
 
 
@@ -55,43 +57,51 @@ class CompiledPlant:
 
 
 @compiled
+def period_workspace(n: int) -> tuple[Any, ...]:  # pragma: no cover - compiled
+    """Scratch arrays of :func:`advance_period` for ``n`` joints (make once per run)."""
+    return (np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(n),
+            np.empty(n), dynamics_workspace(n))
+
+
+@compiled
 def _stage(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray,
            ps: float, pr: float, beta: float, v_smooth: float, dt1: np.ndarray, dt2: np.ndarray,
-           rotation: np.ndarray, translation: np.ndarray, axis: np.ndarray, mass: np.ndarray, com: np.ndarray,
-           inertia: np.ndarray, gravity: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """``dx/dt`` at ``x0 + c k``: :func:`stage_rates` with the rigid-body solve compiled."""
+           chain: tuple[Any, ...], ws: tuple[Any, ...], dx: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``dx/dt`` at ``x0 + c k`` into ``dx``: :func:`stage_rates_into` with the rigid-body solve compiled."""
     n = u.size
-    x, dx = stage_rates(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt2)
-    dx[n:2 * n] = forward_dynamics(x[:n], x[n:2 * n], dx[n:2 * n].copy(), rotation, translation, axis, mass, com,
-                                   inertia, gravity)
-    return dx
+    x, torque, accel = ws[0], ws[5], ws[6]
+    stage_rates_into(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt2, x, dx)
+    for i in range(n):
+        torque[i] = dx[n + i]
+    forward_dynamics_into(x[:n], x[n:2 * n], torque, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5],
+                          chain[6], ws[7], accel)
+    for i in range(n):
+        dx[n + i] = accel[i]
 
 
 @compiled
 def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray,
                    d2: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray, ps: float, pr: float, beta: float,
-                   v_smooth: float, rotation: np.ndarray, translation: np.ndarray, axis: np.ndarray,
-                   mass: np.ndarray, com: np.ndarray, inertia: np.ndarray, gravity: np.ndarray
+                   v_smooth: float, chain: tuple[Any, ...], ws: tuple[Any, ...]
                    ) -> np.ndarray:  # pragma: no cover - compiled
     """One control period with the saturated command ``u`` held: ``substeps`` RK4 steps of ``h`` [s].
 
     ``d1``, ``d2`` are ``Delta_t1``, ``Delta_t2`` at the stage times ``t0 + j h / 2``,
     ``j = 0 .. 2 substeps`` (rows); ``no_lag`` is 1.0 for a proportional valve (its spool follows
-    ``u`` at once). Returns the new state (``x``'s spool entries of proportional valves are set).
+    ``u`` at once); ``chain`` is :meth:`~hydro_model.chain.SerialChain.arrays`, ``ws``
+    :func:`period_workspace`. Returns the new state (``x``'s spool entries of proportional valves
+    are set).
     """
     n = u.size
     for i in range(n):
         if no_lag[i] > 0.0:
             x[4 * n + i] = u[i]
+    k1, k2, k3, k4 = ws[1], ws[2], ws[3], ws[4]
     for s in range(substeps):
         j = 2 * s
-        k1 = _stage(x, x, 0.0, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j], d2[j],
-                    rotation, translation, axis, mass, com, inertia, gravity)
-        k2 = _stage(x, k1, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1],
-                    rotation, translation, axis, mass, com, inertia, gravity)
-        k3 = _stage(x, k2, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1],
-                    rotation, translation, axis, mass, com, inertia, gravity)
-        k4 = _stage(x, k3, h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 2], d2[j + 2],
-                    rotation, translation, axis, mass, com, inertia, gravity)
+        _stage(x, x, 0.0, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j], d2[j], chain, ws, k1)
+        _stage(x, k1, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1], chain, ws, k2)
+        _stage(x, k2, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1], chain, ws, k3)
+        _stage(x, k3, h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 2], d2[j + 2], chain, ws, k4)
         x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
     return x

@@ -21,7 +21,7 @@ $(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),src/$(p)/setup.py
 	@touch $(STAMP)
 
 test: setup
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q -rs test  # -rs: the reason of every skipped test
 
 lint: setup
 	$(BIN)/ruff check src test benchmarks

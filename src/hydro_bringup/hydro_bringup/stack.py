@@ -133,6 +133,8 @@ class StackOptions:
     startup_timeout: float = 60.0
     stall_timeout: float = 30.0
     progress: bool = True
+    #: the nodes this hydro-stack starts (the others run elsewhere: another hydro-stack, another host)
+    nodes: tuple[str, ...] = NODE_NAMES
 
 
 def plan(opts: StackOptions) -> list[NodeLaunch]:
@@ -168,12 +170,23 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
         launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name],
                                   "fifo_priority": opts.fifo_priority if launch.name in ("plant", "controller") else 0})
                     for launch in launches]
+    # a subset (--nodes): the barriers stay those of the whole stack, whose other nodes run elsewhere
+    launches = [launch for launch in launches if launch.name in opts.nodes]
     if opts.bag is not None:
         recorder_node = recorder_launch(opts.bag, lockstep)
         if not lockstep:
             recorder_node = NodeLaunch(**{**recorder_node.__dict__, "nice": REALTIME_NICE["recorder"]})
         launches.append(recorder_node)
     return launches
+
+
+def parse_nodes(text: str) -> tuple[str, ...]:
+    """``--nodes plant`` or ``--nodes trajectory,controller``: a non-empty subset of the stack's nodes."""
+    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    unknown = [n for n in names if n not in NODE_NAMES]
+    if not names or unknown:
+        raise ValueError(f"--nodes {text!r}: expected a comma-separated subset of {', '.join(NODE_NAMES)}")
+    return names
 
 
 def recorder_available() -> bool:
@@ -216,8 +229,12 @@ class NodeStartError(StackError):
 class Monitor(Node):
     """Collects the run from the messages: every ``joint_states`` and ``reference`` sample, by stamp."""
 
-    def __init__(self, names: Sequence[str], rate_hz: float, steps: int, lockstep: bool, **kwargs: Any) -> None:
+    def __init__(self, names: Sequence[str], rate_hz: float, steps: int, lockstep: bool, measure: bool = True,
+                 **kwargs: Any) -> None:
         super().__init__(MONITOR_NAME, **kwargs)
+        #: False where the plant runs on another host: this monitor then only follows the plant's
+        #: status, and the barriers count the one monitor that measures (the plant's host's)
+        self.measure = measure
         self.names = list(names)
         self.rate_hz = rate_hz
         self.steps = steps
@@ -238,9 +255,11 @@ class Monitor(Node):
         self.diagnostic_count: dict[str, int] = {}
         self._js_codec = JointStateCodec(self.names)
         self._ref_codec = ReferenceCodec(self.names)
-        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_state, qos(5000), raw=True)
-        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference,
-                                                qos(5000, transient_local=True), raw=True)
+        self.js_sub = self.ref_sub = None
+        if measure:
+            self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_state, qos(5000), raw=True)
+            self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference,
+                                                    qos(5000, transient_local=True), raw=True)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         #: messages written per topic, from the recorder's latest ``/recorder/status`` (empty: none seen)
         self.recorded: dict[str, int] = {}
@@ -311,11 +330,29 @@ class Monitor(Node):
     def connected(self) -> bool:
         """The nodes are in the graph and their publishers matched our subscriptions."""
         names = {name for name, _ in self.get_node_names_and_namespaces()}
-        return (all(n in names for n in NODE_NAMES) and self.js_sub.get_publisher_count() >= 1
-                and self.ref_sub.get_publisher_count() >= 1)
+        if not all(n in names for n in NODE_NAMES):
+            return False
+        return self.js_sub is None or self.ref_sub is None or (
+            self.js_sub.get_publisher_count() >= 1 and self.ref_sub.get_publisher_count() >= 1)
+
+    def plant_finished(self) -> bool:
+        return self.diagnostics.get("plant", {}).get("state") == "finished"
+
+    def progress(self) -> int:
+        """Samples so far: received here, or (not measuring) as the plant's status counts them."""
+        if self.measure:
+            return int(self.have_state.sum())
+        try:
+            return int(self.diagnostics.get("plant", {}).get("samples", "0"))
+        except ValueError:
+            return 0
 
     def complete(self) -> bool:
-        """Every sample of the run and its reference arrived (realtime: the last sample arrived)."""
+        """Every sample of the run and its reference arrived (realtime: the last sample arrived).
+
+        Not measuring: the plant said it finished."""
+        if not self.measure:
+            return self.plant_finished()
         if self.lockstep:
             return bool(self.have_state.all() and self.have_reference.all())
         return self.last_index >= self.steps - 1 or self.diagnostics.get("plant", {}).get("state") == "finished"
@@ -454,10 +491,11 @@ class StackResult:
 
     def save(self, out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
-        write_metrics(out / "metrics.json", self.metrics())
-        arrays: dict[str, Any] = {"t": self.t, "joint_names": np.array(self.joint_names), "valid": self.valid,
-                                  **self.series}
-        np.savez_compressed(out / "timeseries.npz", **arrays)
+        if self.run.get("measured", True):  # the host of the plant measures; another only runs its nodes
+            write_metrics(out / "metrics.json", self.metrics())
+            arrays: dict[str, Any] = {"t": self.t, "joint_names": np.array(self.joint_names), "valid": self.valid,
+                                      **self.series}
+            np.savez_compressed(out / "timeseries.npz", **arrays)
         (out / "run.json").write_text(json.dumps(self.run, indent=2, default=str) + "\n")
 
 
@@ -502,7 +540,8 @@ class StackRun:
         exit_codes: dict[str, int] = {}
         error = None
         start_error: HydroError | None = None
-        monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep", context=context)
+        monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
+                          measure="plant" in self.opts.nodes, context=context)
         executor.add_node(monitor)
         wall0 = time.perf_counter()
         try:
@@ -598,7 +637,7 @@ class StackRun:
             if processes:  # not in the loop: take the messages in batches (fewer wake-ups, less CPU)
                 time.sleep(MONITOR_BATCH)
             self._check(processes, nodes)
-            count = int(monitor.have_state.sum())
+            count = monitor.progress()
             if count != last_count:
                 last_count, last_change = count, time.monotonic()
             elif time.monotonic() - last_change > opts.stall_timeout:
@@ -650,6 +689,7 @@ class StackRun:
             "wall_time_s": wall, "steps_per_wall_second": (arrivals.size - 1) / span if span > 0 else float("nan"),
             "exit_codes": exit_codes, "in_process": self.opts.in_process, "error": error,
             "domain_id": os.environ.get("ROS_DOMAIN_ID", "0"),
+            "nodes": list(self.opts.nodes), "measured": monitor.measure,
             "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
         }
         return StackResult(self.controller_name, self.opts.mode, self.names, t, dict(monitor.series), valid,
@@ -686,7 +726,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds for the graph to connect")
     parser.add_argument("--stall-timeout", type=float, default=30.0, help="seconds without a new sample = failure")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--nodes", default=",".join(NODE_NAMES), metavar="LIST",
+                        help="start only these nodes (comma-separated, e.g. plant, or trajectory,controller; the "
+                        "others run elsewhere, e.g. on another machine); the one with the plant measures the run")
     args = parser.parse_args(argv)
+    try:
+        nodes = parse_nodes(args.nodes)
+    except ValueError as exc:
+        parser.error(str(exc))
     if not args.duration > 0.0:
         parser.error("--duration must be positive")
     if args.bag is not None and args.in_process:
@@ -694,7 +741,7 @@ def main(argv: list[str] | None = None) -> int:
     opts = StackOptions(config=args.config, controller=args.controller, mode=args.mode, duration=args.duration,
                         out=args.out, bag=args.bag, in_process=args.in_process, fifo_priority=args.fifo_priority,
                         startup_timeout=args.startup_timeout, stall_timeout=args.stall_timeout,
-                        progress=not args.quiet)
+                        progress=not args.quiet, nodes=nodes)
     for signum in (signal.SIGTERM, signal.SIGHUP):  # stop as after a Ctrl-C: the nodes, then the recorder
         signal.signal(signum, _interrupt)
     try:
@@ -704,7 +751,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if result.run["samples_valid"]:
         print(format_table([result.metrics()]))
-    print(f"wrote {args.out / 'metrics.json'}, timeseries.npz and run.json")
+    if result.run["measured"]:
+        print(f"wrote {args.out / 'metrics.json'}, timeseries.npz and run.json")
+    else:
+        print(f"wrote {args.out / 'run.json'} (the hydro-stack running the plant measures the run)")
     if not result.ok:
         failed = {name: code for name, code in result.exit_codes.items() if code != 0}
         print(f"hydro-stack: run failed: {result.run.get('error') or ''} {failed or ''}".rstrip(), file=sys.stderr)

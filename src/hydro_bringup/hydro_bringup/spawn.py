@@ -46,6 +46,10 @@ def set_scheduling(nice: int | None, fifo: int) -> None:
     if nice is not None:
         with contextlib.suppress(OSError):
             os.setpriority(os.PRIO_PROCESS, 0, nice)
+        # with autogroup scheduling a niceness only weighs within its session's group, and this child
+        # is alone in a new session: give the group the niceness, so it weighs against other sessions
+        with contextlib.suppress(OSError), open("/proc/self/autogroup", "w") as group:
+            group.write(str(nice))
     if fifo > 0:
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))

@@ -18,6 +18,10 @@ $(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),src/$(p)/setup.py
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
+	@# compile the numba kernels now (cached next to their sources): the first run does not pay for it
+	@echo "compiling the numba kernels (both hydro-sim engines; once per checkout, about a minute)"
+	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine compiled --quiet --out $(VENV)/warmup >/dev/null
+	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine reference --quiet --out $(VENV)/warmup >/dev/null
 	@touch $(STAMP)
 
 test: setup

@@ -23,6 +23,7 @@ setup(
             "hydro-compare = hydro_analysis.compare:main",
             "hydro-report = hydro_analysis.report:main",
             "hydro-campaign = hydro_analysis.campaign:main",
+            "hydro-robustness = hydro_analysis.robustness:main",
         ],
     },
 )

@@ -25,12 +25,18 @@ from hydro_analysis.fastsim import run_compiled, unsupported
 from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
 from hydro_common.errors import HydroError
 from hydro_common.params_file import node_params, read_params_file
+from hydro_common.signals import ValveState
 from hydro_controller.base import Controller, PackedSignals
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
 from hydro_model.common import joint_count
 from hydro_model.trajectories import Trajectory, trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, truth
+
+
+def valve_state(plant: HydraulicManipulatorPlant) -> ValveState:
+    """What the plant's ``valve_states`` carries at the current sample (no safety layer: nothing locked)."""
+    return ValveState(plant.spool, plant.applied_command, np.zeros(plant.n))
 
 
 @dataclass
@@ -102,6 +108,7 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
                      "reference_velocity", "reference_acceleration", "command", "spool")
     }
     measured = not plant.sensors.ideal
+    uses_valves = bool(getattr(controller, "uses_valve_states", False))
     if measured:
         for name in ("position", "velocity", "pressure_1", "pressure_2"):
             series[f"measured_{name}"] = np.empty((steps, n))
@@ -117,7 +124,8 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
         tk = k * dt
         meas = measure(plant)
         ref = trajectory.sample(tk)
-        u = controller.update(tk, meas, ref)
+        valves = valve_state(plant) if uses_valves else None
+        u = controller.update(tk, meas, ref, valves)
         true = truth(plant) if measured else meas
         series["position"][k] = true.position
         series["velocity"][k] = true.velocity

@@ -20,3 +20,22 @@ class Measurement:
     effort: np.ndarray
     pressure_1: np.ndarray
     pressure_2: np.ndarray
+
+
+@dataclass(frozen=True)
+class ValveState:
+    """What the plant reports of its valves at a sample (the ``valve_states`` topic); one entry per joint.
+
+    ``spool`` the spool position x_v [-1, 1], ``applied`` the command the plant applied over the
+    period that ended at this sample [-1, 1] (exactly 0.0 while the plant holds the valve at
+    null), ``locked`` 1.0 where the joint's load-holding valve is locked, else 0.0.
+    """
+
+    spool: np.ndarray
+    applied: np.ndarray
+    locked: np.ndarray
+
+    def held(self) -> np.ndarray:
+        """Joints whose valve the plant holds at null or whose load-holding valve is locked (bool mask)."""
+        held: np.ndarray = (np.asarray(self.locked) > 0.5) | (np.asarray(self.applied) == 0.0)
+        return held

@@ -35,7 +35,8 @@ import pinocchio as pin
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
-from hydro_common.signals import Measurement
+from hydro_common.signals import Measurement, ValveState
+from hydro_controller.base import SampleClock, held_joints
 from hydro_controller.law import (
     GAIN_ROWS,
     SIGNAL_NAMES,
@@ -55,6 +56,8 @@ GAIN_NAMES = GAIN_ROWS
 
 class BacksteppingController:
     """Eqs. (29)-(33) on the nominal model; see the module docstring for the options."""
+
+    uses_valve_states = False
 
     def __init__(self, name: str, params: dict[str, Any], rigid_body: RigidBodyModel, hydraulics: HydraulicModel,
                  dt: float, use_nn: bool, use_rise: bool) -> None:
@@ -78,8 +81,8 @@ class BacksteppingController:
                                   params["nn2.width"])
         self._nn_params = params
         self.acceleration_source = params["acceleration.source"]
-        tau = params["acceleration.filter_time_constant"]
-        self._alpha = self.dt / (tau + self.dt)
+        self._filter_tau = params["acceleration.filter_time_constant"]
+        self.clock = SampleClock(self.dt, params["timing.max_step"])
         self.reset()
 
     # -- parameters ------------------------------------------------------------------------
@@ -120,6 +123,7 @@ class BacksteppingController:
                                     self.w1.rate_bound)
         self._net2 = network_arrays(self.net2.centres, self.net2.ranges, self.w2.W, self.w2.gamma, self.w2.bound,
                                     self.w2.rate_bound)
+        self.clock.reset()
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
@@ -131,8 +135,8 @@ class BacksteppingController:
         """The same signals as one ``(len(SIGNAL_NAMES), n)`` array (a view: copy to keep)."""
         return self._signals
 
-    def _acceleration(self, q: np.ndarray, v: np.ndarray, S: np.ndarray, p1: np.ndarray, p2: np.ndarray
-                      ) -> np.ndarray:
+    def _acceleration(self, q: np.ndarray, v: np.ndarray, S: np.ndarray, p1: np.ndarray, p2: np.ndarray,
+                      dt: float) -> np.ndarray:
         """Estimate of ``y_ddot`` [rad/s^2] (``x2_dot``, not measured)."""
         if self.acceleration_source == "model":
             # nominal model with the previous hat Delta_t1 (and, with RISE, the integral -alpha2s2,
@@ -142,20 +146,35 @@ class BacksteppingController:
             a: np.ndarray = pin.aba(rb.model, rb.data, q, v, S * (hyd.A1 * p1 - hyd.A2 * p2) + lumped)
             return a.copy()
         # backward difference of the measured velocity through a first-order low-pass
-        if self._v_prev is None:
+        # over the real time since the previous sample; after a stall it restarts from its last output
+        if self._v_prev is None or self.clock.gap:
             self._v_prev = v.copy()
-        raw = (v - self._v_prev) / self.dt
+        raw = (v - self._v_prev) / dt if not self.clock.gap else self._a_filtered
         self._v_prev = v.copy()
-        self._a_filtered = self._a_filtered + self._alpha * (raw - self._a_filtered)
+        self._a_filtered = self._a_filtered + dt / (self._filter_tau + dt) * (raw - self._a_filtered)
         return self._a_filtered
 
+    def lumped_estimates(self) -> tuple[np.ndarray, np.ndarray]:
+        """The law's current estimate of the lumped uncertainties ``Delta_t1`` [N*m] and ``Delta_t2``
+        [N/s, N*m/s for a motor]: the networks' estimates minus the RISE integrals that converge to
+        what the networks miss (``alpha2s2`` of eq. 30 and ``u_s2`` of eq. 33 cancel them)."""
+        d2_hat = self._signals[SIGNAL_NAMES.index("delta_t2_hat")]
+        return self.delta_t1_hat - self.integrals[0], d2_hat - self.integrals[1]
+
     # -- the law ---------------------------------------------------------------------------
-    def update(self, t: float, state: Measurement, reference: ReferenceSample) -> np.ndarray:
-        """Valve command for one control period (eqs. 29-33), then the integrals advance by ``dt``."""
+    def update(self, t: float, state: Measurement, reference: ReferenceSample,
+               valves: ValveState | None = None) -> np.ndarray:
+        """Valve command for the sample at ``t`` [s] (eqs. 29-33); then the integrals and weights
+        advance by the time since the previous sample, except on joints ``valves`` reports held."""
         rb, hyd, g = self.rb, self.hyd, self.gains
+        dt = self.clock.step(t)
+        self._scalars[3] = dt  # the integrals and weights advance by the real time since the last sample
+        held = held_joints(valves, self.n)
+        if held.any():
+            kept = (self.integrals[:, held].copy(), self.w1.W[held].copy(), self.w2.W[held].copy())
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
         xs, S, dS = hyd.linkage.kinematics(q)
-        y_ddot = self._acceleration(q, v, S, p1, p2)
+        y_ddot = self._acceleration(q, v, S, p1, p2, dt)
         z1, z1_dot, z2, a_ref = errors(q, v, reference.position, reference.velocity, reference.acceleration, g[0],
                                        g[1])
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)
@@ -163,5 +182,7 @@ class BacksteppingController:
             (q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, reference.acceleration, reference.jerk, rb.data.tau),
             (dtau_dq, dtau_dv, M), g, self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn,
             self.use_rise, self.integrals, self._signals)
+        if held.any():  # the plant holds these valves at null: nothing integrates, nothing winds up
+            self.integrals[:, held], self.w1.W[held], self.w2.W[held] = kept
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from hydro_common.params import parse_params
 from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
+from hydro_controller.compensation import CompensatedController, NominalPredictor
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidController
 from hydro_model.common import joint_count
@@ -36,10 +39,23 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
     p = parse_params(controller_specs(), values, n, section)
     dt = 1.0 / p["control_rate_hz"]
     kind = p["controller_type"]
-    if kind == "pid":
-        return PidController(p, n, dt)
+    delay, valve_tau = p["timing.actuation_delay"], p["valve.time_constant"]
+    compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0))
+    if kind == "pid" and not compensate:
+        pid = PidController(p, n, dt)
+        pid.uses_valve_states = p["valve_states.use"]
+        return pid
     rb = RigidBodyModel(resolve_urdf(p["robot_description_file"]), p["joint_names"], p["payload.mass"],
                         p["payload.frame"])
     hyd = HydraulicModel(values, n, section)
-    use_nn, use_rise = BACKSTEPPING_VARIANTS[kind]
-    return BacksteppingController(kind, p, rb, hyd, dt, use_nn, use_rise)
+    if kind == "pid":
+        law: Controller = PidController(p, n, dt)
+    else:
+        use_nn, use_rise = BACKSTEPPING_VARIANTS[kind]
+        law = BacksteppingController(kind, p, rb, hyd, dt, use_nn, use_rise)
+    if compensate:
+        predictor = NominalPredictor(rb, hyd, delay, valve_tau, dt, p["timing.observer_time_constant"])
+        law = CompensatedController(law, predictor, valve_tau, p["valve.compensation_time_constant"],
+                                    p["timing.prediction_estimates"])
+    law.uses_valve_states = p["valve_states.use"]
+    return law

@@ -71,6 +71,23 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
               choices=("differentiated", "model"), default="differentiated"),
     ParamSpec("acceleration.filter_time_constant", float, "low-pass of the differentiated velocity", "s",
               low=0.0, default=0.002),
+    ParamSpec("timing.actuation_delay", float, "nominal delay from a sample to the instant its command acts; "
+              "the command is computed for that instant (hydro_controller.compensation)", "s", low=0.0,
+              high=1.0, default=0.0),
+    ParamSpec("valve_states.use", bool, "read the plant's valve_states: the measured spool position feeds the "
+              "valve compensation, and a joint's integrals stop while the plant holds its valve at null",
+              default=False),
+    ParamSpec("timing.max_step", float, "longest time step the integrals, adaptive laws and differentiator take "
+              "between two samples; a longer gap (a stall) counts as this much", "s", low=0.0, low_open=True,
+              default=0.01),
+    ParamSpec("timing.observer_time_constant", float, "time constant with which the delay prediction learns what "
+              "its model misses from its own one-period prediction error; 0: off", "s", low=0.0, default=0.005),
+    ParamSpec("timing.prediction_estimates", bool, "the delay prediction adds the law's estimate of the lumped "
+              "uncertainties to the nominal model", default=True),
+    ParamSpec("valve.time_constant", float, "nominal first-order spool lag the command compensates; 0: "
+              "proportional valve", "s", length=PER_JOINT, low=0.0, default=0.0),
+    ParamSpec("valve.compensation_time_constant", float, "time constant with which the compensated nominal "
+              "spool approaches the law's spool position; 0: within one period", "s", low=0.0, default=0.0),
     ParamSpec("controller_type", str, "control law", choices=CONTROLLER_TYPES, default="mrbfnn_rise"),
     ParamSpec("payload.mass", float, "nominal payload at payload.frame", "kg", low=0.0, default=0.0),
     ParamSpec("payload.frame", str, "URDF frame of the nominal payload", default="tool_flange"),

@@ -14,7 +14,8 @@ import numpy as np
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
-from hydro_common.signals import Measurement
+from hydro_common.signals import Measurement, ValveState
+from hydro_controller.base import SampleClock, held_joints
 from hydro_controller.params import PID_SPECS
 from hydro_model.trajectories import ReferenceSample
 
@@ -23,10 +24,12 @@ class PidController:
     """Independent-joint PID; ``update`` follows the :class:`~hydro_controller.base.Controller` API."""
 
     name = "pid"
+    uses_valve_states = False
 
     def __init__(self, params: dict[str, Any], n: int, dt: float) -> None:
         self.n = n
         self.dt = float(dt)
+        self.clock = SampleClock(self.dt, params["timing.max_step"])
         self._apply(params)
         self.reset()
 
@@ -36,6 +39,7 @@ class PidController:
 
     def reset(self) -> None:
         self.integral = np.zeros(self.n)
+        self.clock.reset()
         self.signals: dict[str, np.ndarray] = {"z1": np.zeros(self.n), "integral": np.zeros(self.n)}
 
     def set_gains(self, values: dict[str, Any]) -> None:
@@ -49,10 +53,14 @@ class PidController:
             current[key] = check_value(specs[key], value, self.n)
         self._apply(current)
 
-    def update(self, t: float, state: Measurement, reference: ReferenceSample) -> np.ndarray:
+    def update(self, t: float, state: Measurement, reference: ReferenceSample,
+               valves: ValveState | None = None) -> np.ndarray:
+        """Valve command for the sample at ``t`` [s]; the integral advances by the time since the
+        previous sample, except on joints ``valves`` reports held at null."""
         e = reference.position - state.position
         e_dot = reference.velocity - state.velocity
-        self.integral = self.integral + self.dt * e
+        dt = self.clock.step(t)
+        self.integral = self.integral + np.where(held_joints(valves, self.n), 0.0, dt) * e
         limit = np.where(self.ki > 0.0, self.integral_limit / np.where(self.ki > 0.0, self.ki, 1.0), 0.0)
         self.integral = np.clip(self.integral, -limit, limit)
         u = self.kp * e + self.ki * self.integral + self.kd * e_dot + self.kv * reference.velocity

@@ -1,0 +1,200 @@
+"""``hydro-robustness``: the controllers on a real loop -- delay, valve dynamics, sensors, realtime.
+
+One row per loop condition, one column per controller, each cell the RMS error after start-up
+per joint [mrad] of the paper scenario. The rows:
+
+* ``ideal``: today's plant (proportional valves, no delay, perfect sensors);
+* ``delay 0.5 / 1 / 2 ms``: ``plant: actuation.delay``; compensated with
+  ``controller: timing.actuation_delay`` equal to it;
+* ``valve 2 / 5 / 10 ms``: a first-order spool lag ``plant: valve.time_constant``; compensated with
+  the nominal lag 30 % too slow, the measured spool (``valve_states.use``) and a 1 ms ``y_ddot``
+  filter (docs/robustness.md);
+* ``sensors``: the issue's sensors (angle resolution 2 pi / 2^20 rad, noise 1e-5 rad, 1e-3 rad/s,
+  0.05 MPa), nothing to compensate;
+* ``realtime``: ``hydro-stack --mode realtime`` (separate processes, default scheduler); compensated
+  with ``timing.actuation_delay`` = ``--realtime-delay``;
+* ``all together``: 1 ms delay, 5 ms valves and the sensors, with every compensation.
+
+``--uncompensated`` adds each row with the controller's default (no compensation) for comparison.
+The README's table comes from ``hydro-robustness --config config/wrist_3dof.yaml --duration 20
+--out out/robustness``. The second table is the valve command's RMS content above 50 Hz
+(fraction of full spool travel, after start-up), with and without sensor noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hydro_analysis.campaign import params_file_text
+from hydro_analysis.metrics import STARTUP_END_S
+from hydro_analysis.sim import simulate
+from hydro_common.errors import HydroError
+from hydro_common.params_file import read_params_file
+
+CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
+LABELS = {"mrbfnn_rise": "C1", "feedback_linearization": "C2", "pid": "PID", "rise_only": "rise_only",
+          "nn_only": "nn_only"}
+#: The issue's sensors, per joint.
+SENSORS = {"sensors.position_resolution": 2 * np.pi / 2**20, "sensors.position_noise": 1e-5,
+           "sensors.velocity_noise": 1e-3, "sensors.pressure_noise": 5e4}
+#: Valve command content above this frequency counts as chatter [Hz].
+CHATTER_HZ = 50.0
+
+
+def _per_joint(values: dict[str, float], n: int) -> dict[str, Any]:
+    return {k: [v] * n for k, v in values.items()}
+
+
+def rows(n: int) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
+    """Row name -> (plant overrides, controller overrides of the compensation)."""
+    out: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {"ideal": ({}, {})}
+    for d in (0.0005, 0.001, 0.002):
+        out[f"delay {1e3 * d:g} ms"] = ({"actuation.delay": d}, {"timing.actuation_delay": d})
+    for tau in (0.002, 0.005, 0.010):
+        out[f"valve {1e3 * tau:g} ms"] = ({"valve.time_constant": [tau] * n}, valve_compensation(1.3 * tau, n))
+    out["sensors"] = (_per_joint(SENSORS, n), {})
+    out["realtime"] = ({}, {})
+    out["all together"] = ({"actuation.delay": 0.001, "valve.time_constant": [0.005] * n, **_per_joint(SENSORS, n)},
+                           {"timing.actuation_delay": 0.001, **valve_compensation(1.3 * 0.005, n)})
+    return out
+
+
+def valve_compensation(nominal_tau: float, n: int) -> dict[str, Any]:
+    """Controller settings that compensate a first-order valve of nominal lag ``nominal_tau`` [s]."""
+    return {"valve.time_constant": [nominal_tau] * n, "valve_states.use": True,
+            "acceleration.filter_time_constant": 0.001}
+
+
+def chatter(t: np.ndarray, command: np.ndarray, cutoff_hz: float = CHATTER_HZ) -> np.ndarray:
+    """RMS content of ``command`` ``(N, n)`` above ``cutoff_hz`` after start-up, per joint."""
+    keep = t >= STARTUP_END_S
+    x = command[keep] - command[keep].mean(axis=0)
+    if x.shape[0] < 4:
+        return np.full(command.shape[1], np.nan)
+    spectrum = np.fft.rfft(x, axis=0)
+    spectrum[np.fft.rfftfreq(x.shape[0], float(t[1] - t[0])) <= cutoff_hz] = 0.0
+    high: np.ndarray = np.sqrt(np.mean(np.fft.irfft(spectrum, n=x.shape[0], axis=0) ** 2, axis=0))
+    return high
+
+
+def _cell(job: tuple[str, str, str, dict[str, Any], dict[str, Any], float]) -> dict[str, Any]:
+    config, row, kind, plant, controller, duration = job
+    try:
+        run = simulate(config, kind, duration, overrides={"plant": plant, "controller": controller})
+    except HydroError as exc:
+        return {"row": row, "controller": kind, "error": str(exc)}
+    return {"row": row, "controller": kind,
+            "rms": [j["rms_after_startup"] for j in run.metrics()["joints"]],
+            "chatter": chatter(run.t, run.series["command"]).tolist()}
+
+
+def _realtime_cell(config: str, kind: str, controller: dict[str, Any], duration: float, out: Path
+                   ) -> dict[str, Any]:
+    sections = read_params_file(config)
+    sections.setdefault("controller", {}).update(controller)
+    folder = out / "realtime" / (kind + ("-compensated" if controller else ""))
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        f.write(params_file_text(sections))
+        params = f.name
+    try:
+        done = subprocess.run(["hydro-stack", "--config", params, "--controller", kind, "--mode", "realtime",
+                               "--duration", str(duration), "--out", str(folder), "--quiet"],
+                              capture_output=True, text=True, check=False)
+    finally:
+        os.unlink(params)
+    if done.returncode != 0:
+        return {"row": "realtime", "controller": kind, "error": done.stderr.strip().splitlines()[-1:]}
+    metrics = json.loads((folder / "metrics.json").read_text())
+    return {"row": "realtime", "controller": kind, "rms": [j["rms_after_startup"] for j in metrics["joints"]]}
+
+
+def _format(cell: dict[str, Any] | None) -> str:
+    if cell is None:
+        return ""
+    if "error" in cell:
+        return "diverged" if "diverged" in str(cell["error"]) else "failed"
+    return " / ".join(f"{1e3 * r:.3g}" for r in cell["rms"])
+
+
+def table(results: list[dict[str, Any]], names: list[str], controllers: tuple[str, ...]) -> str:
+    """The Markdown robustness table: rows ``names``, columns ``controllers``."""
+    by = {(r["row"], r["controller"]): r for r in results}
+    lines = ["| loop | " + " | ".join(LABELS[c] for c in controllers) + " |",
+             "|---" * (len(controllers) + 1) + "|"]
+    for name in names:
+        lines.append(f"| {name} | " + " | ".join(_format(by.get((name, c))) for c in controllers) + " |")
+    return "\n".join(lines) + "\n\n(RMS error after start-up, t >= 7 s, joint 1 / 2 / 3, mrad)"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hydro-robustness", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="ROS 2 params file (the paper scenario)")
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run (default 20)")
+    parser.add_argument("--out", required=True, type=Path, help="folder: table.md, all.json, realtime/")
+    parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS))
+    parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    parser.add_argument("--uncompensated", action="store_true", help="also every row without the compensation")
+    parser.add_argument("--no-realtime", action="store_true", help="skip the realtime row (needs ROS 2)")
+    parser.add_argument("--realtime-delay", type=float, default=0.0005,
+                        help="controller timing.actuation_delay for the realtime row [s] (default 0.0005)")
+    args = parser.parse_args(argv)
+    if not args.duration > STARTUP_END_S:
+        parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
+    try:
+        sections = read_params_file(args.config)
+    except HydroError as exc:
+        print(f"hydro-robustness: {exc}", file=sys.stderr)
+        return 2
+    n = len(sections["/**"]["joint_names"])
+    controllers = tuple(args.controllers)
+    spec = rows(n)
+    names: list[str] = []
+    jobs = []
+    for name, (plant, controller) in spec.items():
+        if name == "realtime":
+            continue
+        variants = [(name, controller)]
+        if args.uncompensated and controller:
+            variants.append((f"{name}, uncompensated", {}))
+        for label, ctrl in variants:
+            names.append(label)
+            jobs += [(args.config, label, kind, plant, ctrl, args.duration) for kind in controllers]
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        results = list(pool.map(_cell, jobs))
+    if not args.no_realtime:
+        variants = [("realtime", {"timing.actuation_delay": args.realtime_delay})]
+        if args.uncompensated:
+            variants.append(("realtime, uncompensated", {}))
+        for label, ctrl in variants:
+            names.insert(names.index("all together"), label)
+            for kind in controllers:
+                cell = _realtime_cell(args.config, kind, ctrl, args.duration, args.out)
+                cell["row"] = label
+                results.append(cell)
+    text = table(results, names, controllers)
+    by = {(r["row"], r["controller"]): r for r in results}
+    chat = ["| valve command > 50 Hz, RMS | " + " | ".join(LABELS[c] for c in controllers) + " |",
+            "|---" * (len(controllers) + 1) + "|"]
+    for name in ("ideal", "sensors"):
+        cells = [" / ".join(f"{v:.3g}" for v in by[(name, c)].get("chatter", [])) for c in controllers]
+        chat.append(f"| {name} | " + " | ".join(cells) + " |")
+    text += "\n\n" + "\n".join(chat) + "\n\n(fraction of full spool travel, t >= 7 s, joint 1 / 2 / 3)"
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(text + "\n")
+    (args.out / "all.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""Actuation-delay and valve-dynamics compensation around any controller (ROS-free).
+
+A command computed from the sample at ``t_k`` acts from ``t_k + D`` (``timing.actuation_delay``,
+the nominal delay), and a servo valve does not follow its command at once
+(``valve.time_constant``, the nominal first-order spool lag). :class:`NominalPredictor`
+integrates the controller's nominal model -- the same kernels the plant integrates, with the
+nominal parameters, no friction, and optionally the controller's current estimate of the lumped
+uncertainties -- from the measured state at ``t_k`` to ``t_k + D``, applying the commands already
+in flight at the instants they act. :class:`CompensatedController` then asks the wrapped law for
+its command at ``t_k + D`` from that predicted state and the reference extrapolated to
+``t_k + D``, and turns the desired spool position into a valve command through the nominal spool
+lag (docs/robustness.md explains the choice and its numbers).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from hydro_common.signals import Measurement, ValveState
+from hydro_controller.base import Controller
+from hydro_model.hydraulics import HydraulicModel
+from hydro_model.kernels import TABLE_ROWS, VALVE_FIRST_ORDER, VALVE_PROPORTIONAL, rk4_combine, stage_rates
+from hydro_model.rigid_body import RigidBodyModel
+from hydro_model.trajectories import ReferenceSample
+
+#: Largest RK4 step of the prediction [s] (the plant's default: two substeps at 1 kHz).
+MAX_STEP_S = 5e-4
+
+
+def extrapolate_reference(ref: ReferenceSample, horizon: float) -> ReferenceSample:
+    """The reference ``horizon`` [s] later, by its Taylor series to the jerk (Assumption 3).
+
+    For the paper's reference and a horizon of a few ms the truncation error is below 1e-12 rad.
+    """
+    h = float(horizon)
+    if h == 0.0:
+        return ref
+    x, v, a, j = ref.position, ref.velocity, ref.acceleration, ref.jerk
+    return ReferenceSample(x + h * (v + h * (a / 2.0 + h * j / 6.0)), v + h * (a + h * j / 2.0), a + h * j, j)
+
+
+class NominalPredictor:
+    """The nominal model's state at ``t + D`` given the measured state at ``t`` and the commands in flight.
+
+    State per joint as in the plant: ``[y, y_dot, p1, p2, xv, xv_dot]`` (angle rad, velocity
+    rad/s, pressures Pa, spool position -1..1 and its rate 1/s). ``lumped_torque`` [N*m] and ``lumped_force_rate``
+    [N/s, N*m/s for a motor] enter where the plant's ``Delta_t1`` and ``Delta_t2`` enter.
+    """
+
+    def __init__(self, rigid_body: RigidBodyModel, hydraulics: HydraulicModel, delay: float, valve_tau: np.ndarray,
+                 period: float, observer_time_constant: float = 0.0) -> None:
+        self.rb = rigid_body
+        self.observer_gain = 0.0 if observer_time_constant <= 0.0 else min(1.0, period / observer_time_constant)
+        self.hyd = hydraulics
+        self.n = n = rigid_body.n
+        self.delay = float(delay)
+        self.period = float(period)
+        self.valve_tau = np.asarray(valve_tau, dtype=float) * np.ones(n)
+        self.lag = self.valve_tau > 0.0
+        inv_tau = np.where(self.lag, 1.0 / np.where(self.lag, self.valve_tau, 1.0), 0.0)
+        lk, h = hydraulics.linkage, hydraulics
+        zero = np.zeros(n)
+        # the plant's table with the nominal values: no friction, the nominal spool lag
+        columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
+                   "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": zero, "coulomb": zero, "inv_tau": inv_tau,
+                   "lag": np.where(self.lag, VALVE_FIRST_ORDER, VALVE_PROPORTIONAL), "omega": zero,
+                   "zeta": np.ones(n)}
+        self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the commands in flight and the spool estimate (valves at null)."""
+        # (time the command starts acting [s], command); the first entry is the one acting now
+        self.commands: deque[tuple[float, np.ndarray]] = deque([(-math.inf, np.zeros(self.n))])
+        self.spool = np.zeros(self.n)  # nominal spool estimate at self.spool_time
+        self.spool_time = -math.inf
+        self.ahead: np.ndarray | None = None  # the model's state one period after the last sample
+        # what the model misses, learnt from its one-period prediction error [N*m], [N/s]
+        self.residual_torque = np.zeros(self.n)
+        self.residual_force_rate = np.zeros(self.n)
+
+    def _learn(self, t: float, state: Measurement) -> None:
+        """Correct the residual estimates by the error of the last one-period prediction, if it was for ``t``."""
+        n, ahead = self.n, self.ahead
+        if self.observer_gain <= 0.0 or ahead is None or abs(t - self.spool_time) > 1e-6 * self.period:
+            return
+        g, dt, h = self.observer_gain, self.period, self.hyd
+        # a torque error d over one period shows as a velocity error M^-1 d dt, a force-rate error
+        # as an actuator-force error d dt
+        e_v = state.velocity - ahead[n:2 * n]
+        e_x3 = h.actuator_force(state.pressure_1, state.pressure_2) - h.actuator_force(ahead[2 * n:3 * n],
+                                                                                         ahead[3 * n:4 * n])
+        self.residual_torque += g * (self.rb.mass_matrix(state.position) @ e_v) / dt
+        self.residual_force_rate += g * e_x3 / dt
+
+    def push(self, t_act: float, u: np.ndarray) -> None:
+        """Record the command ``u`` (saturated, as the plant applies it) acting from ``t_act`` [s]."""
+        self.commands.append((float(t_act), np.clip(np.asarray(u, dtype=float), -1.0, 1.0)))
+
+    def null(self, joints: np.ndarray) -> None:
+        """The plant holds these joints' valves at null (``joints`` a boolean mask): so does the model."""
+        for _, u in self.commands:
+            u[joints] = 0.0
+        self.spool[joints] = 0.0
+
+    def _rates(self, x: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, d1: np.ndarray, d2: np.ndarray
+               ) -> np.ndarray:
+        n, h = self.n, self.hyd
+        xs, dx = stage_rates(x, k, c, u, self._table, h.linkage.is_cylinder, h.ps, h.pr, h.beta, 1.0, d1, d2)
+        dx[n:2 * n] = pin.aba(self.rb.model, self.rb.data, xs[:n], xs[n:2 * n], dx[n:2 * n])
+        return dx
+
+    def _integrate(self, x: np.ndarray, u: np.ndarray, span: float, d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
+        if span <= 0.0:
+            return x
+        steps = max(1, math.ceil(span / MAX_STEP_S - 1e-9))
+        h = span / steps
+        pr, ps = self.hyd.pr, self.hyd.ps
+        for _ in range(steps):
+            k1 = self._rates(x, x, 0.0, u, d1, d2)
+            k2 = self._rates(x, k1, 0.5 * h, u, d1, d2)
+            k3 = self._rates(x, k2, 0.5 * h, u, d1, d2)
+            k4 = self._rates(x, k3, h, u, d1, d2)
+            x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
+        return x
+
+    def _acting(self, t: float) -> np.ndarray:
+        """Drop commands superseded before ``t``; return the one acting at ``t``."""
+        cmds = self.commands
+        while len(cmds) > 1 and cmds[1][0] <= t:
+            cmds.popleft()
+        return cmds[0][1]
+
+    def predict(self, t: float, state: Measurement, lumped_torque: np.ndarray, lumped_force_rate: np.ndarray,
+                spool: np.ndarray | None = None) -> tuple[Measurement, np.ndarray]:
+        """The predicted measurement and spool position at ``t + delay`` from the measured ``state`` at ``t``.
+
+        ``spool``, when the plant reports it (``valve_states``), replaces the nominal estimate.
+        Also advances the spool estimate to ``t + period`` for the next call.
+        """
+        n = self.n
+        self._learn(t, state)
+        if spool is None:
+            spool = self.spool if self.spool_time > -math.inf else np.zeros(n)
+        x = np.concatenate([state.position, state.velocity, state.pressure_1, state.pressure_2, spool, np.zeros(n)])
+        d1 = np.ascontiguousarray(lumped_torque, dtype=float) + self.residual_torque
+        d2 = np.ascontiguousarray(lumped_force_rate, dtype=float) + self.residual_force_rate
+        u = self._acting(t)
+        t_pred, t_next = t + self.delay, t + self.period
+        end = max(t_pred, t_next)
+        # the timeline to ``end``: each in-flight command from the instant it acts
+        switches = [(ta, c) for ta, c in list(self.commands)[1:] if ta < end]
+        points = sorted({ta for ta, _ in switches} | {t_pred, t_next})
+        now, predicted = t, None
+        for tp in points:
+            x = self._integrate(x, u, tp - now, d1, d2)
+            now = tp
+            if tp == t_pred:
+                predicted = x.copy()
+            if tp == t_next:
+                self.spool, self.spool_time, self.ahead = x[4 * n:5 * n].copy(), tp, x.copy()
+            for ta, c in switches:
+                if ta == tp:
+                    u = c
+        assert predicted is not None
+        p = predicted
+        effort = self.hyd.joint_torque(p[:n], p[2 * n:3 * n], p[3 * n:4 * n])
+        return Measurement(p[:n], p[n:2 * n], effort, p[2 * n:3 * n], p[3 * n:4 * n]), p[4 * n:5 * n].copy()
+
+
+class CompensatedController:
+    """Wraps a law so that its command is computed for the instant it acts, through the valve's lag.
+
+    ``update(t, state, reference)`` predicts the state at ``t + D`` (:class:`NominalPredictor`),
+    calls the wrapped law for ``t + D`` with the reference extrapolated there, and inverts the
+    nominal first-order spool lag over one period so that the nominal spool moves toward the
+    law's spool position with ``valve.compensation_time_constant`` (0: reach it in one period).
+    """
+
+    def __init__(self, inner: Controller, predictor: NominalPredictor, valve_tau: np.ndarray,
+                 compensation_tau: float, use_estimates: bool) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.predictor = predictor
+        self.use_estimates = use_estimates
+        n = predictor.n
+        tau = np.asarray(valve_tau, dtype=float) * np.ones(n)
+        dt = predictor.period
+        # one period of the nominal lag: xv+ = u + (xv - u) e; wanted xv+ = xv + (u_d - xv) g
+        decay = np.where(tau > 0.0, np.exp(-dt / np.where(tau > 0.0, tau, 1.0)), 0.0)
+        target = 1.0 if compensation_tau <= 0.0 else 1.0 - math.exp(-dt / compensation_tau)
+        self._spool_gain = np.where(tau > 0.0, target / (1.0 - decay), 1.0)
+        self.spool_hat = np.zeros(n)
+
+    @property
+    def signals(self) -> dict[str, np.ndarray]:
+        """The wrapped law's signals."""
+        return self.inner.signals
+
+    def __getattr__(self, name: str) -> Any:
+        # everything else (signal_array, gains, integrals, ...) is the wrapped law's
+        return getattr(self.inner, name)
+
+    def reset(self) -> None:
+        """Reset the wrapped law and forget the commands in flight."""
+        self.inner.reset()
+        self.predictor.reset()
+
+    def set_gains(self, values: dict[str, Any]) -> None:
+        """The wrapped law's run-time gains."""
+        self.inner.set_gains(values)
+
+    def update(self, t: float, state: Measurement, reference: ReferenceSample,
+               valves: ValveState | None = None) -> np.ndarray:
+        """Valve command for the sample at ``t`` [s], computed for the instant ``t + D`` it acts.
+
+        ``valves`` (the plant's ``valve_states``), when given, supplies the measured spool
+        position, and its held joints have their commands in flight nulled, as the plant does.
+        """
+        pred = self.predictor
+        n = pred.n
+        if valves is not None:
+            held = valves.held()
+            if held.any():
+                pred.null(held)
+        if self.use_estimates and hasattr(self.inner, "lumped_estimates"):
+            torque, force_rate = self.inner.lumped_estimates()
+        else:
+            torque, force_rate = np.zeros(n), np.zeros(n)
+        measured = None if valves is None else np.asarray(valves.spool, dtype=float)
+        predicted, spool = pred.predict(t, state, torque, force_rate, measured)
+        t_act = t + pred.delay
+        u_d = self.inner.update(t_act, predicted, extrapolate_reference(reference, pred.delay), valves)
+        u: np.ndarray = np.clip(spool + self._spool_gain * (u_d - spool), -1.0, 1.0)
+        self.spool_hat = spool
+        pred.push(t_act, u)
+        return u

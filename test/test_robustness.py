@@ -1,0 +1,176 @@
+"""Issue 11, controller side: actuation-delay and valve-lag compensation, the integrals' time base.
+
+Each closed-loop run is 10 s of the paper scenario: the start-up ramp is over by 7 s, and the
+3 s after it include the velocity reversal at 3 pi s, where friction shows (a documented shorter
+scenario than the 40 s of the README table, to keep the suite short).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from hydro_analysis.sim import simulate, valve_state
+from hydro_common.params_file import node_params
+from hydro_common.signals import ValveState
+from hydro_controller.base import SampleClock
+from hydro_controller.compensation import extrapolate_reference
+from hydro_controller.factory import make_controller
+from hydro_model.trajectories import trajectory_from_params
+from hydro_plant.plant import HydraulicManipulatorPlant, measure
+
+DURATION = 10.0
+C1, C2 = "mrbfnn_rise", "feedback_linearization"
+
+
+def rms(sections, kind: str, plant: dict | None = None, controller: dict | None = None) -> np.ndarray:
+    """RMS error after start-up per joint [rad]; fails the test if the run diverges."""
+    run = simulate(sections, kind, DURATION, overrides={"plant": plant or {}, "controller": controller or {}})
+    return np.array([j["rms_after_startup"] for j in run.metrics()["joints"]])
+
+
+@pytest.fixture(scope="module")
+def ideal(paper_sections) -> dict[str, np.ndarray]:
+    return {kind: rms(paper_sections, kind) for kind in (C1, C2)}
+
+
+# -- the prediction ------------------------------------------------------------------------------
+
+def test_reference_extrapolation_matches_the_reference_later(paper_sections):
+    traj = trajectory_from_params(node_params(paper_sections, "trajectory"), 3)
+    for t in (0.5, 3.0, 9.4):
+        ahead = extrapolate_reference(traj.sample(t), 0.002)
+        later = traj.sample(t + 0.002)
+        assert np.allclose(ahead.position, later.position, rtol=0, atol=1e-10)
+        assert np.allclose(ahead.velocity, later.velocity, rtol=0, atol=1e-8)
+
+
+def test_prediction_with_the_true_model_is_the_plant(paper_sections):
+    # nominal model = plant truth (no payload, friction or disturbance, nominal oil): the state the
+    # predictor gives for t + D equals the plant's at t + D, commands in flight included
+    sections = copy.deepcopy(paper_sections)
+    ctrl = sections["controller"]
+    sections["plant"].update({"payload.mass": 0.0, "hydraulics.bulk_modulus": ctrl["hydraulics.bulk_modulus"],
+                              "hydraulics.leakage_coefficient": ctrl["hydraulics.leakage_coefficient"],
+                              "friction.viscous": [0.0] * 3, "friction.coulomb": [0.0] * 3,
+                              "disturbance.enabled": False, "actuation.delay": 0.002,
+                              "valve.time_constant": [0.004] * 3})
+    ctrl.update({"timing.actuation_delay": 0.002, "valve.time_constant": [0.004] * 3,
+                 "timing.prediction_estimates": False, "timing.observer_time_constant": 0.0})
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    law = make_controller(node_params(sections, "controller"), C2)
+    pred = law.predictor
+    rng = np.random.default_rng(3)
+    predictions = {}
+    for k in range(60):
+        t = k * plant.control_period
+        if k in predictions:
+            want = predictions.pop(k)
+            got = measure(plant)
+            assert np.allclose(want.position, got.position, rtol=0, atol=1e-9), (k, want.position, got.position)
+            assert np.allclose(want.velocity, got.velocity, rtol=1e-6, atol=1e-9)
+            assert np.allclose(want.pressure_1, got.pressure_1, rtol=1e-7, atol=1.0)
+        u = np.clip(0.2 * rng.standard_normal(3), -1, 1)
+        state, _ = pred.predict(t, measure(plant), np.zeros(3), np.zeros(3))
+        if k % 2 == 0:
+            predictions[k + 2] = state
+        pred.push(t + 0.002, u)
+        plant.step(u)
+
+
+# -- delay ---------------------------------------------------------------------------------------
+
+def delayed(delay: float) -> tuple[dict, dict]:
+    return {"actuation.delay": delay}, {"timing.actuation_delay": delay}
+
+
+def test_delay_1ms_compensated_c1_within_2x_of_no_delay_and_half_of_c2(paper_sections, ideal):
+    plant, ctrl = delayed(0.001)
+    c1, c2 = rms(paper_sections, C1, plant, ctrl), rms(paper_sections, C2, plant, ctrl)
+    assert np.all(c1 <= 2.0 * ideal[C1]), (c1, ideal[C1])  # measured 1.00x (0.023 / 0.024 / 0.233 mrad)
+    assert np.all(c1 <= 0.5 * c2), (c1, c2)  # measured 0.07-0.21
+
+
+@pytest.mark.parametrize("delay", [0.0005, 0.002])
+def test_delay_compensated_c1_at_most_half_of_c2(paper_sections, delay):
+    plant, ctrl = delayed(delay)
+    c1, c2 = rms(paper_sections, C1, plant, ctrl), rms(paper_sections, C2, plant, ctrl)
+    assert np.all(c1 < 1e-3), c1  # stable: uncompensated, 1 ms gives several mrad on joints 2 and 3
+    assert np.all(c1 <= 0.5 * c2), (c1, c2)  # measured 0.21 / 0.07 / 0.10 at 2 ms
+
+
+def test_uncompensated_delay_is_what_the_compensation_removes(paper_sections, ideal):
+    # the failure the compensation fixes, measured the same way: 1 ms of delay, nominal delay 0
+    c1 = rms(paper_sections, C1, {"actuation.delay": 0.001})
+    assert np.all(c1[1:] > 20.0 * ideal[C1][1:]), (c1, ideal[C1])
+
+
+# -- valves --------------------------------------------------------------------------------------
+
+VALVE_CONTROLLER = {"valve_states.use": True, "acceleration.filter_time_constant": 0.001}
+
+
+@pytest.mark.parametrize("tau", [0.002, 0.005, 0.010])
+def test_valve_lag_with_nominal_30_percent_off(paper_sections, ideal, tau):
+    plant = {"valve.time_constant": [tau] * 3}
+    over = {**VALVE_CONTROLLER, "valve.time_constant": [1.3 * tau] * 3}
+    under = {**VALVE_CONTROLLER, "valve.time_constant": [0.7 * tau] * 3}
+    c1_over, c1_under = rms(paper_sections, C1, plant, over), rms(paper_sections, C1, plant, under)
+    c2 = rms(paper_sections, C2, plant, over)
+    pid = rms(paper_sections, "pid", plant, over)
+    for c1 in (c1_over, c1_under):
+        assert np.all(c1 <= 3.0 * ideal[C1]), (c1, ideal[C1])  # measured equal to the ideal valve
+        assert np.all(c1 <= 0.5 * c2), (c1, c2)
+    assert np.all(pid < 0.02), pid  # no controller diverges
+
+
+# -- time ----------------------------------------------------------------------------------------
+
+def test_sample_clock_counts_skipped_samples_and_caps_a_stall():
+    clock = SampleClock(0.001, 0.01)
+    assert clock.step(5.0) == 0.001  # first sample: one period
+    assert clock.step(5.0 + 0.001) == 0.001
+    assert clock.step(5.0 + 0.003) == 0.002  # one sample skipped: two periods, exactly
+    assert clock.step(5.0 + 0.0035) == pytest.approx(0.0005)  # off the grid: the real difference
+    assert clock.step(7.0) == 0.01 and clock.gap  # a stall: one capped step, the differentiator restarts
+    assert clock.step(7.001) == 0.001 and not clock.gap
+
+
+def paused_run(sections, kind: str, report: bool, pause=(8.0, 8.02), duration=9.0):
+    """The loop of hydro-sim with the valves held at null over ``pause`` [s]; with ``report`` the
+    controller is told (valve_states: applied 0, locked), else it is not."""
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    traj = trajectory_from_params(node_params(sections, "trajectory"), 3)
+    law = make_controller({**node_params(sections, "controller"), "valve_states.use": True}, kind)
+    dt = plant.control_period
+    out: dict[str, list[np.ndarray]] = {"u": [], "integrals": [], "error": []}
+    for k in range(round(duration / dt)):
+        t = k * dt
+        holding = pause[0] <= t < pause[1]
+        valves: ValveState | None = valve_state(plant)
+        if holding:
+            valves = ValveState(plant.spool, np.zeros(3), np.ones(3)) if report else None
+        meas, ref = measure(plant), traj.sample(t)
+        u = law.update(t, meas, ref, valves)
+        out["error"].append(meas.position - ref.position)
+        out["u"].append(u.copy())
+        out["integrals"].append(law.integrals.copy())
+        plant.step(np.zeros(3) if holding else u)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def test_integrals_stop_while_the_valves_are_held(paper_sections):
+    held = paused_run(paper_sections, C1, report=True)
+    blind = paused_run(paper_sections, C1, report=False)
+    start, end = 8000, 8020
+    # reported: nothing integrates during the pause
+    assert np.array_equal(held["integrals"][start], held["integrals"][end - 1])
+    # not reported: the RISE integrals wind up against the held valves
+    wound = np.abs(blind["integrals"][end - 1] - blind["integrals"][start])
+    assert np.all(wound > 1.0), wound  # measured 1.9-9 N*m on alpha2s2 alone in 20 ms
+    # so the reported pause recovers sooner: joints 2 and 3, 0.1-0.2 s after it (measured 0.2x, 0.2x)
+    late_held = np.abs(held["error"][end + 100:end + 200]).max(0)
+    late_blind = np.abs(blind["error"][end + 100:end + 200]).max(0)
+    assert np.all(late_held[1:] < 0.5 * late_blind[1:]), (late_held, late_blind)

@@ -82,6 +82,7 @@ class BacksteppingController:
         self._nn_params = params
         self.acceleration_source = params["acceleration.source"]
         self._filter_tau = params["acceleration.filter_time_constant"]
+        self._alpha = self.dt / (self._filter_tau + self.dt)  # the filter's gain over one period
         self.clock = SampleClock(self.dt, params["timing.max_step"])
         self.reset()
 
@@ -151,7 +152,8 @@ class BacksteppingController:
             self._v_prev = v.copy()
         raw = (v - self._v_prev) / dt if not self.clock.gap else self._a_filtered
         self._v_prev = v.copy()
-        self._a_filtered = self._a_filtered + dt / (self._filter_tau + dt) * (raw - self._a_filtered)
+        alpha = self._alpha if dt == self.dt else dt / (self._filter_tau + dt)
+        self._a_filtered = self._a_filtered + alpha * (raw - self._a_filtered)
         return self._a_filtered
 
     def lumped_estimates(self) -> tuple[np.ndarray, np.ndarray]:

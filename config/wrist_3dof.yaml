@@ -5,8 +5,8 @@
 #   plant       the plant's truth the controller does not know: payload, oil, friction, disturbances
 #   controller  the controller's nominal model and gains
 #
-# Where the values come from: NOTES.md section 2 asks for plausible heavy-duty values since the
-# paper's source [18] is not given. Supply 21 MPa and bulk modulus ~700 MPa as NOTES.md suggests;
+# Where the values come from: the paper takes its wrist's parameters from a reference [18] it does
+# not give, so these are plausible heavy-duty values. Supply 21 MPa and bulk modulus ~700 MPa;
 # joint 1 a low-speed high-torque motor of 628 cm^3/rev (1e-4 m^3/rad); joints 2, 3 cylinders of
 # 40 mm bore / 25 mm rod (A1 = 1.257e-3 m^2, A2 = 7.66e-4 m^2) on a 0.5 m / 0.15 m linkage; valves
 # of ~38 L/min (motor) and ~7 L/min (cylinders) at 10 MPa drop. Chamber dead volumes include hoses.

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-#: Start-up phase of eq. (44): the ramp ``1 - exp(-0.01 t^3)`` is over by about 7 s (NOTES.md).
+#: Start-up phase of eq. (44): the ramp ``1 - exp(-0.01 t^3)`` is over by about 7 s (docs/model.md §9).
 STARTUP_END_S = 7.0
 
 

@@ -2,16 +2,16 @@
 
 One law, eqs. (29)-(33), with two switches: ``use_nn`` (the network estimates ``hat Delta_t1``,
 ``hat Delta_t2`` of eqs. 21-24) and ``use_rise`` (the integrals ``alpha2s2`` of eq. 30 and
-``u_s2`` of eq. 33). C1 has both; C2 has neither (NOTES.md); the ablations one each.
+``u_s2`` of eq. 33). C1 has both; C2 has neither (docs/model.md §6); the ablations one each.
 
-``y_ddot`` (the input of network 1 and part of ``alpha2_dot``, NOTES.md section 2) is not
+``y_ddot`` (the input of network 1 and part of ``alpha2_dot``, docs/model.md §7-8) is not
 measured. Two estimates, chosen by ``acceleration.source``:
 
 - ``differentiated`` (default): the backward difference of the measured velocity through a
   first-order low-pass (``acceleration.filter_time_constant``). In simulation it is within 1 % of
   the true acceleration (test_controllers.py measures it).
-- ``model``: ``M^-1 (S x3 - C y_dot - G + hat Delta_t1)`` on the nominal model, as NOTES.md
-  suggests, with the previous update's ``hat Delta_t1`` (which breaks the loop through network 1's
+- ``model``: ``M^-1 (S x3 - C y_dot - G + hat Delta_t1)`` on the nominal model (docs/model.md §8),
+  with the previous update's ``hat Delta_t1`` (which breaks the loop through network 1's
   input) and, when the RISE integral is on, ``-alpha2s2`` added to it: that integral converges to
   the lumped torque uncertainty. Without it the estimate is off by the whole model error (payload,
   friction, disturbance: several rad/s^2 on the paper scenario), which ``k1 k2 M`` then magnifies in

@@ -2,7 +2,7 @@
 
 Inputs are normalised before the Gaussian: each input coordinate ``x_k`` is divided by a range
 ``r_k``, so one width ``b`` (in normalised units) serves inputs of different units. Eqs. (18)-(19)
-are read with the width meaning of NOTES.md: ``h_j = exp(-||x/r - c_j||^2 / (2 b^2))``, with the
+are read with the width meaning of docs/model.md §6: ``h_j = exp(-||x/r - c_j||^2 / (2 b^2))``, with the
 centres ``c_j`` in normalised units.
 
 The functions are compiled (numba) so the control law can call them from its compiled kernel;
@@ -48,7 +48,7 @@ def gaussian_activations(x: np.ndarray, x_dot: np.ndarray, centres: np.ndarray, 
 @compiled
 def adaptive_rate(W: np.ndarray, tau: np.ndarray, gamma: np.ndarray, bound: np.ndarray, rate_bound: np.ndarray
                   ) -> np.ndarray:  # pragma: no cover - compiled
-    """Eq. (23): ``W_dot = sat_M(Proj_W(Gamma tau))`` per joint (NOTES.md definitions).
+    """Eq. (23): ``W_dot = sat_M(Proj_W(Gamma tau))`` per joint (definitions in docs/model.md §6).
 
     ``Proj`` zeroes a component that would push a weight sitting on its bound ``+-bound``
     further out; ``sat_M`` scales a joint's whole rate vector down to norm ``rate_bound``.

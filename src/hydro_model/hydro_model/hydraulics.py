@@ -1,4 +1,4 @@
-"""Valve-controlled actuator hydraulics: eqs. (2)-(8) and (14)-(15), as corrected in NOTES.md.
+"""Valve-controlled actuator hydraulics: eqs. (2)-(8) and (14)-(15), as corrected in docs/model.md.
 
 One function per equation; the plant integrates them with its true parameters and the controllers
 evaluate ``f1``, ``f2``, ``f3`` with the nominal ones, through the same :class:`HydraulicModel`.
@@ -112,7 +112,7 @@ class HydraulicModel:
     def pressure_derivatives(self, u: np.ndarray, p1: np.ndarray, p2: np.ndarray, xs: np.ndarray,
                              xs_dot: np.ndarray, d1: np.ndarray | None = None, d2: np.ndarray | None = None
                              ) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. (2) as corrected in NOTES.md: ``p1_dot``, ``p2_dot`` [Pa/s].
+        """Eq. (2) as corrected in docs/model.md: ``p1_dot``, ``p2_dot`` [Pa/s].
 
         ``u`` is the spool position actually reached (after saturation and valve lag);
         ``d1``, ``d2`` [Pa/s] are the unmodelled terms of eq. (2).
@@ -135,7 +135,7 @@ class HydraulicModel:
 
     def force_dynamics_terms(self, u_sign: np.ndarray, y: np.ndarray, y_dot: np.ndarray, p1: np.ndarray,
                              p2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``f1``, ``f2``, ``f3`` of eq. (15), derived in NOTES.md section 2.
+        """``f1``, ``f2``, ``f3`` of eq. (15), derived in docs/model.md §4.
 
         ``x3_dot = f1 u - f2 - f3 + Delta_t2``. ``u_sign`` selects ``R1``, ``R2`` (eq. 8); pass the
         sum ``u_a + u_s1 + u_s2``, whose sign is that of ``u`` because ``f1 > 0``.

@@ -65,7 +65,7 @@ def pressure_rates(spool: np.ndarray, p1: np.ndarray, p2: np.ndarray, xs: np.nda
                    A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray, kt: np.ndarray, ps: float,
                    pr: float, beta: float, Ct: np.ndarray, d1: np.ndarray, d2: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Eqs. (2)-(4), (7) as corrected in NOTES.md: ``p1_dot``, ``p2_dot`` [Pa/s] per joint."""
+    """Eqs. (2)-(4), (7) as corrected in docs/model.md: ``p1_dot``, ``p2_dot`` [Pa/s] per joint."""
     n = p1.size
     p1_dot = np.empty(n)
     p2_dot = np.empty(n)
@@ -94,7 +94,7 @@ def force_dynamics_terms(u_sign: np.ndarray, xs: np.ndarray, S: np.ndarray, y_do
                          p2: np.ndarray, A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray,
                          kt: np.ndarray, ps: float, pr: float, beta: float, Ct: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """``f1``, ``f2``, ``f3`` of eq. (15) (NOTES.md section 2) per joint."""
+    """``f1``, ``f2``, ``f3`` of eq. (15) (docs/model.md §4) per joint."""
     n = p1.size
     f1 = np.empty(n)
     f2 = np.empty(n)

@@ -67,6 +67,7 @@ class Probe:
         self.refs: dict[int, tuple[np.ndarray, ...]] = {}
         self.commands: list[np.ndarray] = []
         self.pressures: dict[int, tuple[np.ndarray, ...]] = {}
+        self.valves: dict[int, tuple[np.ndarray, ...]] = {}
         js, ref = JointStateCodec(NAMES), ReferenceCodec(NAMES)
         ap = JointStateCodec(NAMES, "actuator_pressures")
         cmd = CommandCodec(len(NAMES))
@@ -79,12 +80,19 @@ class Probe:
             stamp, *arrays = ap.decode(data)
             self.pressures[stamp] = tuple(arrays)
 
+        valves = JointStateCodec(NAMES, "valve_states")
+
+        def on_valves(data: bytes) -> None:
+            stamp, *arrays = valves.decode(data)
+            self.valves[stamp] = tuple(arrays)
+
         def on_ref(data: bytes) -> None:
             stamp, *arrays = ref.decode(data)
             self.refs[stamp] = tuple(arrays)
 
         self.node.create_subscription(JointState, "joint_states", on_state, qos(5000), raw=True)
         self.node.create_subscription(JointState, "actuator_pressures", on_pressures, qos(5000), raw=True)
+        self.node.create_subscription(JointState, "valve_states", on_valves, qos(5000), raw=True)
         self.node.create_subscription(JointTrajectory, "reference", on_ref, qos(5000, transient_local=True), raw=True)
         self.node.create_subscription(Float64MultiArray, "valve_command", lambda d: self.commands.append(cmd.decode(d)),
                                       qos(5000), raw=True)
@@ -104,7 +112,8 @@ def lockstep_in_process() -> Iterator[dict[str, Any]]:
         nodes = [
             PlantNode(context=ctx, parameter_overrides=params(
                 mode="lockstep", duration=DURATION, **{"start.joint_states_subscribers": 2,
-                                                       "start.actuator_pressures_subscribers": 2})),
+                                                       "start.actuator_pressures_subscribers": 2,
+                                                       "start.valve_states_subscribers": 1})),
             TrajectoryNode(context=ctx, parameter_overrides=params(
                 use_sim_time=True, **{"start.reference_subscribers": 2})),
             ControllerNode(context=ctx, parameter_overrides=params(use_sim_time=True, controller_type="mrbfnn_rise")),
@@ -137,6 +146,13 @@ def test_in_process_lockstep_equals_hydro_sim_and_tracks(lockstep_in_process: di
     assert np.array_equal(np.array([probe.pressures[s][0] for s in stamps]), sim.series["pressure_1"])
     assert np.array_equal(reference, sim.series["reference"])
     assert np.array_equal(np.array(probe.commands), sim.series["command"])
+    # valve_states: one per sample, same stamps; the spool, and the command applied over the period before
+    assert sorted(probe.valves) == stamps
+    assert np.array_equal(np.array([probe.valves[s][0] for s in stamps]), sim.series["spool"])
+    applied = np.array([probe.valves[s][1] for s in stamps])
+    assert np.array_equal(applied[0], np.zeros(3))
+    assert np.array_equal(applied[1:], np.clip(sim.series["command"][:-1], -1.0, 1.0))
+    assert not np.any(np.array([probe.valves[s][2] for s in stamps]))  # no load-holding valve locked
     err = np.abs(position - reference)
     assert np.all(err.max(axis=0) < 2e-3), err.max(axis=0)  # C1 start-up: measured 0.03-0.3 mrad
     assert np.all(np.sqrt(np.mean(err**2, axis=0)) < 1e-3)
@@ -386,6 +402,40 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
     cmd_pub.publish(command_msg(np.array([0.1, 0.1, 0.1])))
     spin_until(executor, lambda: plant.commands == 2, 5.0, "the command after the timeout")
     assert not plant._timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
+
+
+def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """The command acts within the period it arrived in: the valve_states sample that closes that
+    period shows it applied, the one before does not (it used to wait for the next tick)."""
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="realtime", command_timeout_periods=1000, **{"start.actuator_pressures_subscribers": 0,
+                                                          "start.valve_states_subscribers": 1}))
+    executor.add_node(plant)
+    valves: dict[int, np.ndarray] = {}
+    codec = JointStateCodec(NAMES, "valve_states")
+
+    def on_valves(data: bytes) -> None:
+        stamp, _, applied, _ = codec.decode(data)
+        valves[stamp] = applied
+
+    tester.create_subscription(JointState, "valve_states", on_valves, qos(5000), raw=True)
+    tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: plant.state == "running" and len(valves) > 5, 10.0, "the realtime plant to run")
+    u = np.array([0.3, -0.2, 0.1])
+    cmd_pub.publish(command_msg(u))
+    spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
+    received = plant.last_received_ns
+    spin_until(executor, lambda: any(s > received + 2 * DT_NS for s in valves), 5.0, "the samples after it")
+    after = min(s for s in valves if s >= received)  # the sample that ends the period of the arrival
+    before = max(s for s in valves if s < received)
+    assert np.array_equal(valves[before], np.zeros(3))
+    assert plant.arrival.count == 1
+    if plant.late_applied:  # a loaded machine: the plant took the message after it had integrated that period
+        after += DT_NS
+    assert np.array_equal(valves[after], u), (received, after, plant.late_applied)
+    assert np.array_equal(valves[after - DT_NS], np.zeros(3))  # and not a period earlier
 
 
 def test_trajectory_publishes_ahead_by_sim_time(ros: tuple[Any, LeanExecutor, Any]) -> None:

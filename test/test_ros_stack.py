@@ -171,14 +171,17 @@ def test_bag_records_every_message_of_a_lockstep_run(tmp_path: Path) -> None:
     assert counts["/reference"] >= 500
 
 
-def test_lockstep_equals_hydro_sim_with_actuation_delay_and_servo_valves(tmp_path: Path) -> None:
-    """The plant's truth beyond the ideal loop: a delay of 1.7 periods (queued, switching inside
-    a substep) and second-order servo valves; lockstep still equals hydro-sim to the last bit."""
+def test_lockstep_equals_hydro_sim_with_delay_servo_valves_and_noisy_sensors(tmp_path: Path) -> None:
+    """The plant's truth beyond the ideal loop, all on: a delay of 1.7 periods (queued, switching
+    inside a substep), second-order servo valves, noisy and quantised sensors. Lockstep equals
+    hydro-sim to the last bit, measurement and truth; both score the truth."""
     config = yaml.safe_load(CONFIG.read_text())
     plant = config["plant"]["ros__parameters"]
     plant["actuation"] = {"delay": 0.0017}
     plant["valve"] = {"time_constant": [0.0, 0.0, 0.0], "natural_frequency": [600.0, 400.0, 400.0],
                       "damping": [0.7, 0.5, 0.9]}
+    plant["sensors"] = {"position_resolution": [2 * np.pi / 2**20] * 3, "position_noise": [1e-5] * 3,
+                        "velocity_noise": [1e-3] * 3, "pressure_noise": [5e4] * 3, "seed": 11}
     path = tmp_path / "loop.yaml"
     path.write_text(yaml.safe_dump(config))
     duration = 1.5
@@ -187,8 +190,10 @@ def test_lockstep_equals_hydro_sim_with_actuation_delay_and_servo_valves(tmp_pat
     assert proc.returncode == 0, proc.stdout + proc.stderr
     sim = simulate(path, None, duration)
     series = np.load(tmp_path / "out" / "timeseries.npz")
-    for key in ("position", "velocity", "effort"):
+    assert series["valid"].all()
+    for key in ("position", "velocity", "effort", "measured_position", "measured_velocity", "reference"):
         assert np.array_equal(series[key], sim.series[key]), key
+    assert not np.array_equal(series["position"], series["measured_position"])  # the truth, not the sensors
     ideal = simulate(CONFIG, None, duration)
     assert not np.array_equal(ideal.series["position"], sim.series["position"])  # the features act
     stack_metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())

@@ -6,6 +6,9 @@
 its metrics on. Optional topics add series with their own time axes: ``actuator_pressures``
 (its stamps), ``valve_command`` and ``controller/signals`` (no header: their bag times, moved onto
 the stamp time line by the median offset between the bag times and stamps of ``joint_states``).
+With non-ideal sensors the plant publishes its true state on ``plant/true_joint_states``: when the
+bag has it for every paired sample, ``position``, ``velocity``, ``effort`` are the truth (what the
+report scores) and ``measured_position``, ``measured_velocity``, ``measured_effort`` the sensors'.
 The controller's name comes from ``/diagnostics`` (key ``controller_type``), else the bag's
 ``custom_data`` ``controller_type``, else the bag's name. Any number of joints, in
 ``joint_states.name`` order (other topics are reordered by their joint names where they have them).
@@ -25,7 +28,8 @@ from hydro_bag.bagtopics import REPORT_REQUIRED_TOPICS
 from hydro_bag.recorder import default_typestore
 from hydro_common.errors import CorruptBagError
 
-OPTIONAL_TOPICS = ("actuator_pressures", "valve_command", "controller/signals", "/diagnostics")
+OPTIONAL_TOPICS = ("actuator_pressures", "valve_command", "controller/signals", "/diagnostics",
+                   "plant/true_joint_states")
 
 
 @dataclass
@@ -56,6 +60,9 @@ class BagRun:
     pressure_2: TimedSeries | None = None
     command: TimedSeries | None = None
     signals: dict[str, TimedSeries] = field(default_factory=dict)
+    measured_position: np.ndarray | None = None  # the sensors' readings when the truth was recorded
+    measured_velocity: np.ndarray | None = None
+    measured_effort: np.ndarray | None = None
     unpaired: int = 0  # joint_states samples without a reference of the same stamp
     unused_references: int = 0  # reference points without a sample (e.g. published ahead of the run's end)
     duplicates: int = 0
@@ -88,6 +95,7 @@ class _Collected:
 
     names: list[str] | None = None
     states: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     duplicates: int = 0
     refs: dict[int, tuple[list[str], np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     pressures: list[tuple[int, list[str], np.ndarray, np.ndarray]] = field(default_factory=list)
@@ -124,6 +132,11 @@ def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
             n = len(names)
             out.states[stamp] = (raw.timestamp, _as_row(msg.position, n), _as_row(msg.velocity, n),
                                  _as_row(msg.effort, n))
+        elif what == "plant/true_joint_states":
+            names = list(msg.name)
+            m = len(names) or len(msg.position)
+            out.truth.setdefault(_stamp_ns(msg), (_as_row(msg.position, m), _as_row(msg.velocity, m),
+                                                  _as_row(msg.effort, m)))
         elif what == "reference":
             stamp = _stamp_ns(msg)
             if stamp not in out.refs and msg.points:
@@ -208,6 +221,7 @@ def _load(bag: Bag) -> BagRun:
                  duplicates=c.duplicates,
                  truncation=bag.truncation, counts={topic: info.count for topic, info in bag.topics.items()},
                  **cols)
+    _truth(c, run, stamps)
     offset = int(np.median([bag_ns - stamp for stamp, (bag_ns, *_) in c.states.items()]))
     _pressures(c, run)
     if c.commands:
@@ -215,6 +229,18 @@ def _load(bag: Bag) -> BagRun:
         run.command = TimedSeries(t_command, np.array([_as_row(u, n) for _, u in c.commands]))
     _signals(c, run, offset)
     return run
+
+
+def _truth(c: _Collected, run: BagRun, stamps: list[int]) -> None:
+    """Score the truth: ``position``, ``velocity``, ``effort`` from ``plant/true_joint_states``."""
+    if not c.truth:
+        return
+    if not all(s in c.truth for s in stamps) or any(c.truth[s][0].size != len(run.joint_names) for s in stamps):
+        run.notes.append("plant/true_joint_states does not cover every sample: the measurement is scored")
+        return
+    run.measured_position, run.measured_velocity, run.measured_effort = run.position, run.velocity, run.effort
+    run.position, run.velocity, run.effort = (np.array([c.truth[s][i] for s in stamps]) for i in range(3))
+    run.notes.append("scored on the plant's truth (plant/true_joint_states); joint_states carried the sensors")
 
 
 def _pressures(c: _Collected, run: BagRun) -> None:

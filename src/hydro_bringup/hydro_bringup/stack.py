@@ -51,12 +51,14 @@ from hydro_controller.params import CONTROLLER_TYPES, controller_specs
 from hydro_model.common import LOOP_SPECS
 from hydro_model.trajectories import REFERENCE_SPECS
 from hydro_plant.plant import plant_specs
+from hydro_plant.sensors import sensors_ideal
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.msgs import (
     DIAGNOSTICS,
     JOINT_STATES,
     REFERENCE,
+    TRUE_JOINT_STATES,
     SampleGrid,
 )
 from hydro_ros.node import DIAGNOSTICS_QOS, qos
@@ -156,6 +158,8 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
         "mode": opts.mode, "duration": float(opts.duration),
         "start.joint_states_subscribers": joint_states_subscribers,
         "start.actuator_pressures_subscribers": 1 + recorder, "start.command_publishers": 1,
+        # plant/true_joint_states exists with non-ideal sensors only; the plant ignores this count otherwise
+        "start.true_joint_states_subscribers": 1 + recorder, "start.valve_states_subscribers": int(recorder),
         "start.clock_subscribers": 2 + recorder if lockstep else 0})  # trajectory, controller, recorder
     # realtime does not wait for the reference subscribers: the plant is already running, and the
     # controller and this monitor read transient-local history (a volatile recorder still needs the wait)
@@ -227,10 +231,15 @@ class NodeStartError(StackError):
 
 # -- the monitor -------------------------------------------------------------------------------
 class Monitor(Node):
-    """Collects the run from the messages: every ``joint_states`` and ``reference`` sample, by stamp."""
+    """Collects the run from the messages: every ``joint_states`` and ``reference`` sample, by stamp.
+
+    With non-ideal sensors (``expect_truth``) the plant publishes its true state on
+    ``plant/true_joint_states`` as well: the series ``position``, ``velocity``, ``effort`` are then
+    the truth (what the metrics score) and ``measured_*`` what ``joint_states`` carried.
+    """
 
     def __init__(self, names: Sequence[str], rate_hz: float, steps: int, lockstep: bool, measure: bool = True,
-                 **kwargs: Any) -> None:
+                 expect_truth: bool = False, **kwargs: Any) -> None:
         super().__init__(MONITOR_NAME, **kwargs)
         #: False where the plant runs on another host: this monitor then only follows the plant's
         #: status, and the barriers count the one monitor that measures (the plant's host's)
@@ -244,6 +253,10 @@ class Monitor(Node):
         self.series = {key: np.full((steps, n), np.nan) for key in (
             "position", "velocity", "effort", "reference", "reference_velocity", "reference_acceleration")}
         self.have_state = np.zeros(steps, dtype=bool)
+        self.expect_truth = expect_truth
+        self.truth = {key: np.full((steps, n), np.nan) for key in ("position", "velocity", "effort")}
+        self.have_truth = np.zeros(steps, dtype=bool)
+        self._early_truth: list[bytes] = []
         self.have_reference = np.zeros(steps, dtype=bool)
         self.arrival = np.full(steps, np.nan)  # perf_counter() at reception of each joint_states sample
         self.duplicates = 0
@@ -255,11 +268,14 @@ class Monitor(Node):
         self.diagnostic_count: dict[str, int] = {}
         self._js_codec = JointStateCodec(self.names)
         self._ref_codec = ReferenceCodec(self.names)
-        self.js_sub = self.ref_sub = None
+        self.js_sub = self.ref_sub = self.truth_sub = None
         if measure:
             self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_state, qos(5000), raw=True)
             self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference,
                                                     qos(5000, transient_local=True), raw=True)
+            if expect_truth:
+                self.truth_sub = self.create_subscription(JointState, TRUE_JOINT_STATES, self._on_truth, qos(5000),
+                                                          raw=True)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         #: messages written per topic, from the recorder's latest ``/recorder/status`` (empty: none seen)
         self.recorded: dict[str, int] = {}
@@ -293,6 +309,9 @@ class Monitor(Node):
             early, self._early_refs = self._early_refs, []
             for ref in early:
                 self._on_reference(ref)
+            early, self._early_truth = self._early_truth, []
+            for truth in early:
+                self._on_truth(truth)
         k = self._index(stamp)
         if k is None:
             return
@@ -303,6 +322,32 @@ class Monitor(Node):
         self.series["position"][k], self.series["velocity"][k], self.series["effort"][k] = q, v, tau
         self.have_state[k] = True
         self.last_index = max(self.last_index, k)
+
+    def _on_truth(self, msg: bytes) -> None:
+        if self.grid is None:
+            self._early_truth.append(msg)
+            return
+        try:
+            stamp, q, v, tau = self._js_codec.decode(msg)
+        except MessageError:
+            self.malformed += 1
+            return
+        k = self._index(stamp)
+        if k is None or self.have_truth[k]:
+            return
+        self.truth["position"][k], self.truth["velocity"][k], self.truth["effort"][k] = q, v, tau
+        self.have_truth[k] = True
+
+    def scored_series(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """The run's series (the truth in ``position``, ``velocity``, ``effort`` when the plant
+        published it, ``measured_*`` the sensors' readings) and the samples that carry the state."""
+        if not self.expect_truth:
+            return dict(self.series), self.have_state
+        series = {key: value for key, value in self.series.items() if key not in self.truth}
+        for key, value in self.truth.items():
+            series[key] = value
+            series[f"measured_{key}"] = self.series[key]
+        return series, self.have_state & self.have_truth
 
     def _on_reference(self, msg: bytes) -> None:
         if self.grid is None:
@@ -333,7 +378,8 @@ class Monitor(Node):
         if not all(n in names for n in NODE_NAMES):
             return False
         return self.js_sub is None or self.ref_sub is None or (
-            self.js_sub.get_publisher_count() >= 1 and self.ref_sub.get_publisher_count() >= 1)
+            self.js_sub.get_publisher_count() >= 1 and self.ref_sub.get_publisher_count() >= 1
+            and (self.truth_sub is None or self.truth_sub.get_publisher_count() >= 1))
 
     def plant_finished(self) -> bool:
         return self.diagnostics.get("plant", {}).get("state") == "finished"
@@ -354,7 +400,8 @@ class Monitor(Node):
         if not self.measure:
             return self.plant_finished()
         if self.lockstep:
-            return bool(self.have_state.all() and self.have_reference.all())
+            return bool(self.have_state.all() and self.have_reference.all()
+                        and (not self.expect_truth or self.have_truth.all()))
         return self.last_index >= self.steps - 1 or self.diagnostics.get("plant", {}).get("state") == "finished"
 
 
@@ -511,6 +558,10 @@ class StackRun:
         sections = read_params_file(opts.config)
         plant = node_params(sections, "plant")
         self.names, self.rate = loop_params(opts.config, plant)
+        try:
+            self.expect_truth = not sensors_ideal(plant, len(self.names), "plant")
+        except ConfigError:
+            self.expect_truth = False  # the plant node refuses the value itself, with its one line
         self.controller_name = opts.controller or str(
             node_params(sections, "controller").get("controller_type", CONTROLLER_TYPES[0]))
         self.steps = round(opts.duration * self.rate)
@@ -541,7 +592,7 @@ class StackRun:
         error = None
         start_error: HydroError | None = None
         monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
-                          measure="plant" in self.opts.nodes, context=context)
+                          measure="plant" in self.opts.nodes, expect_truth=self.expect_truth, context=context)
         executor.add_node(monitor)
         wall0 = time.perf_counter()
         try:
@@ -678,7 +729,8 @@ class StackRun:
 
     def _result(self, monitor: Monitor, exit_codes: dict[str, int], error: str | None, wall: float) -> StackResult:
         t = np.arange(self.steps) * (1.0 / self.rate)
-        valid = monitor.have_state & monitor.have_reference
+        series, have_state = monitor.scored_series()
+        valid = have_state & monitor.have_reference
         arrivals = monitor.arrival[monitor.have_state]
         span = float(arrivals.max() - arrivals.min()) if arrivals.size > 1 else float("nan")
         run = {
@@ -692,7 +744,7 @@ class StackRun:
             "nodes": list(self.opts.nodes), "measured": monitor.measure,
             "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
         }
-        return StackResult(self.controller_name, self.opts.mode, self.names, t, dict(monitor.series), valid,
+        return StackResult(self.controller_name, self.opts.mode, self.names, t, series, valid,
                            exit_codes, run)
 
 

@@ -1,7 +1,9 @@
 """``plant_node``: the simulated hydraulic arm as a ROS 2 node (wraps :class:`HydraulicManipulatorPlant`).
 
-Publishes ``joint_states`` and ``actuator_pressures`` (one sample, one stamp), applies
-``valve_command`` (zero-order hold), publishes ``/clock`` in lockstep and its health on
+Publishes ``joint_states`` and ``actuator_pressures`` (one sample, one stamp: what the sensors
+read, :mod:`hydro_plant.sensors`), ``valve_states`` (spool positions and the commands applied) and,
+with non-ideal sensors, the true state on ``plant/true_joint_states``; applies ``valve_command``
+(after the plant's ``actuation.delay``), publishes ``/clock`` in lockstep and its health on
 ``/diagnostics``. Two modes (parameter ``mode``):
 
 - ``lockstep``: the plant owns simulated time. Sample ``k`` is stamped ``k * dt`` (integer ns), then
@@ -10,11 +12,12 @@ Publishes ``joint_states`` and ``actuator_pressures`` (one sample, one stamp), a
   steps one period with it, and publishes sample ``k + 1`` and ``/clock``. The order is
   ``hydro-sim``'s, so the run is deterministic and equals it. No command, no step: after
   ``lockstep_warn_after`` seconds it warns (and says so on ``/diagnostics``) but keeps waiting.
-- ``realtime``: a steady-clock timer at ``control_rate_hz``. Each tick publishes the current sample
-  (wall-clock stamp on the grid ``epoch + k * dt``), then steps one period holding the latest
-  command (zero-order hold): the command computed from sample ``k`` arrives during period ``k``
-  and acts from tick ``k + 1``, one period of actuation delay, as on a machine whose controller
-  needs time to answer. A period is on time when the command arrived before the next tick. A
+- ``realtime``: a steady-clock timer at ``control_rate_hz``. Tick ``k`` integrates the period that
+  just ended, ``[t_(k-1), t_k]``, then publishes sample ``k`` (wall-clock stamp on the grid
+  ``epoch + k * dt``). A command acts from its measured arrival time within the period (steady
+  clock, relative to the grid) plus ``actuation.delay``: the plant integrates the part of the
+  period before it with the previous command and the rest with the new one, as a machine's valves
+  see it. A period is on time when the command arrived before the next tick. A
   command older than ``command_timeout_periods`` periods puts the valves to null (u = 0) until
   commands come back, with a warning and a WARN status. Until the first command the physics holds
   still (the arm rests, valves closed) while samples go out; its simulated time starts then.
@@ -40,9 +43,18 @@ from std_msgs.msg import Float64MultiArray
 
 from hydro_common.errors import MessageError
 from hydro_common.params import ParamSpec, parse_params
-from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs
+from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs, truth
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_ros.msgs import ACTUATOR_PRESSURES, CLOCK, DIAGNOSTICS, JOINT_STATES, VALVE_COMMAND, SampleGrid
+from hydro_ros.msgs import (
+    ACTUATOR_PRESSURES,
+    CLOCK,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    TRUE_JOINT_STATES,
+    VALVE_COMMAND,
+    VALVE_STATES,
+    SampleGrid,
+)
 from hydro_ros.node import (
     CLOCK_QOS,
     COMMAND_QOS,
@@ -50,6 +62,7 @@ from hydro_ros.node import (
     ERROR,
     OK,
     STATE_QOS,
+    VALVE_STATES_QOS,
     WARN,
     DropCounter,
     Histogram,
@@ -80,6 +93,10 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "matched actuator_pressures subscriptions awaited before the first sample", low=0, default=1),
     ParamSpec("start.command_publishers", int, "matched valve_command publishers awaited before the first "
               "sample", low=0, default=1),
+    ParamSpec("start.true_joint_states_subscribers", int, "matched plant/true_joint_states subscriptions "
+              "awaited before the first sample (published with non-ideal sensors only)", low=0, default=0),
+    ParamSpec("start.valve_states_subscribers", int, "matched valve_states subscriptions awaited before the first "
+              "sample", low=0, default=0),
     ParamSpec("start.clock_subscribers", int, "lockstep: matched /clock subscriptions awaited before the first "
               "sample", low=0, default=0),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
@@ -110,6 +127,8 @@ class PlantNode(HydroNode):
         self.warn_after_ns = int(own["lockstep_warn_after"] * 1e9)
         self.start_counts = (own["start.joint_states_subscribers"], own["start.actuator_pressures_subscribers"],
                              own["start.command_publishers"], own["start.clock_subscribers"])
+        self.truth_start, self.valve_start = own["start.true_joint_states_subscribers"], own[
+            "start.valve_states_subscribers"]
         self._A1, self._A2 = self.plant.hydraulics.A1, self.plant.hydraulics.A2
         self.plant.step(np.zeros(self.n))  # compiles the integrator before the first sample
         self.plant.reset()
@@ -119,6 +138,7 @@ class PlantNode(HydroNode):
         self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, STATE_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self._create_state_publishers()
         # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, self._on_command, COMMAND_QOS,
                                                 raw=True)
@@ -131,7 +151,7 @@ class PlantNode(HydroNode):
         self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
         self.state = "waiting"  # waiting -> running -> finished | failed
         self.k = 0  # index of the sample published last (or to publish next, before the start)
-        self.u = np.zeros(self.n)  # the held command
+        self.u = np.zeros(self.n)  # the latest command received
         self.published = 0
         self.commands = 0
         self.unexpected = 0
@@ -149,11 +169,16 @@ class PlantNode(HydroNode):
         self.on_time = 0
         self.late = 0
         self.missed_ticks = 0
+        self.early_ticks = 0
         self.startup_periods = 0
         self.timeouts = 0
         self.null_periods = 0
         self.lateness = Histogram()
         self.round_trip = Histogram()
+        self.arrival = Histogram()  # a command's reception after the start of its sample's period
+        self.late_applied = 0
+        self.last_received_ns = 0  # system clock
+        self.max_in_flight = 0
 
         self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
         self.create_timer(0.1, self._watchdog, clock=self._steady)
@@ -170,7 +195,9 @@ class PlantNode(HydroNode):
         js, ap, cmd, clock = self.start_counts
         return (self.js_pub.get_subscription_count() >= js and self.ap_pub.get_subscription_count() >= ap
                 and self.cmd_sub.get_publisher_count() >= cmd
-                and (self.clock_pub is None or self.clock_pub.get_subscription_count() >= clock))
+                and (self.clock_pub is None or self.clock_pub.get_subscription_count() >= clock)
+                and self.valve_pub.get_subscription_count() >= self.valve_start
+                and (self.truth_pub is None or self.truth_pub.get_subscription_count() >= self.truth_start))
 
     def _try_start(self) -> None:
         if self.state != "waiting" or not self.ready():
@@ -195,12 +222,40 @@ class PlantNode(HydroNode):
         self.js_pub.publish(self._js_codec.encode(stamp_ns, m.position, m.velocity, m.effort))
         x3 = self._A1 * m.pressure_1 - self._A2 * m.pressure_2
         self.ap_pub.publish(self._ap_codec.encode(stamp_ns, m.pressure_1, m.pressure_2, x3))
+        self._publish_plant_states(stamp_ns)
         if self.clock_pub is not None:
             self.clock_pub.publish(encode_clock(stamp_ns))
 
+    # -- valve states and the truth ----------------------------------------------------------
+    def _create_state_publishers(self) -> None:
+        """``valve_states`` always; ``plant/true_joint_states`` when the sensors are not ideal."""
+        self.valve_pub = self.create_publisher(JointState, VALVE_STATES, VALVE_STATES_QOS)
+        self._valve_codec = JointStateCodec(self.names, VALVE_STATES)
+        self._locked = np.zeros(self.n)  # load-holding valves: none modelled yet
+        self.truth_pub = (None if self.plant.sensors.ideal
+                          else self.create_publisher(JointState, TRUE_JOINT_STATES, STATE_QOS))
+        self._truth_codec = JointStateCodec(self.names, TRUE_JOINT_STATES)
+
+    def _publish_plant_states(self, stamp_ns: int) -> None:
+        """``valve_states`` of the sample (spool positions; the command acting at its instant, i.e.
+        over the end of the period that led to it), and the truth if the sensors are not ideal."""
+        plant = self.plant
+        self.valve_pub.publish(self._valve_codec.encode(stamp_ns, plant.spool, plant.applied_command, self._locked))
+        if self.truth_pub is not None:
+            t = truth(plant)
+            self.truth_pub.publish(self._truth_codec.encode(stamp_ns, t.position, t.velocity, t.effort))
+
     def _step(self, u: np.ndarray) -> bool:
-        """One period with ``u`` held; False (and the node failed) if the state is no longer finite."""
+        """Lockstep: hand over ``u`` and step one period; False (and the node failed) if it diverged."""
         self.plant.step(u)
+        return self._check_finite()
+
+    def _integrate(self) -> bool:
+        """Realtime: the period that ended, with the commands as they arrived; False if it diverged."""
+        self.plant.advance()
+        return self._check_finite()
+
+    def _check_finite(self) -> bool:
         if not np.all(np.isfinite(self.plant.x)):
             self.state = "failed"
             self.fail(f"the simulation diverged at t = {self.plant.t:.4f} s (non-finite state)")
@@ -213,7 +268,10 @@ class PlantNode(HydroNode):
         In realtime the physics holds still until the first valve command arrives (the machine rests
         with its valves closed while the controller starts); the sample grid goes on meanwhile.
         """
-        if (self.mode == "lockstep" or self.commands) and not self._step(self.u):
+        if self.mode == "lockstep":
+            if not self._step(self.u):
+                return False
+        elif self.commands and not self._integrate():
             return False
         self.k += 1
         if self.max_steps is not None and self.k >= self.max_steps:
@@ -234,7 +292,7 @@ class PlantNode(HydroNode):
         self._awaiting = True
         self._await_since = self._steady.now().nanoseconds
 
-    def _on_command(self, msg: bytes) -> None:
+    def _on_command(self, msg: bytes, info: dict[str, Any] | None) -> None:
         try:
             u = self._cmd_codec.decode(msg)
         except MessageError as exc:
@@ -257,6 +315,14 @@ class PlantNode(HydroNode):
         else:
             now = self._steady.now().nanoseconds
             self.u = u
+            # acts from its arrival within the current period (that of sample k), plus the delay
+            self.last_received_ns = self._received_ns(info)
+            arrival_ns = self.last_received_ns - self.grid.stamp_ns(self.k)
+            if arrival_ns < 0:  # received in a period the physics has integrated already: acts from now
+                self.late_applied += 1
+            self.arrival.add(arrival_ns * _US)
+            self.plant.command(u, arrival_ns * 1e-9)
+            self.max_in_flight = max(self.max_in_flight, self.plant.schedule.in_flight)
             self.commands += 1
             self._last_cmd = now
             if self._timed_out:
@@ -266,6 +332,13 @@ class PlantNode(HydroNode):
                 self._awaiting = False
                 self.on_time += 1
                 self.round_trip.add((now - self._published_at) * _US)
+
+    def _received_ns(self, info: dict[str, Any] | None) -> int:
+        """When the middleware received a message [ns, system clock, the realtime grid's clock]: a
+        command's arrival, not the moment this process got round to it (it may have been descheduled
+        meanwhile, while the machine it simulates goes on moving). Now, if the middleware gives none."""
+        received = info.get("received_timestamp") if info else None
+        return int(received) if received else self._system.now().nanoseconds
 
     def _watchdog(self) -> None:
         if self.mode != "lockstep" or not self._awaiting:
@@ -280,7 +353,7 @@ class PlantNode(HydroNode):
 
     # -- realtime ----------------------------------------------------------------------------
     def _tick(self) -> None:
-        """Publish the current sample, then step one period holding the latest command."""
+        """Integrate the periods that ended (with the commands as they arrived), then publish the sample."""
         if self.state != "running":
             return
         now = self._steady.now().nanoseconds
@@ -291,8 +364,11 @@ class PlantNode(HydroNode):
                 else:
                     self.startup_periods += 1  # the controller has not answered yet
             due = (now - self._epoch_steady) // self.grid.dt_ns
-            while self.k < due:  # the executor skipped ticks: the physics does not wait
-                self.missed_ticks += 1
+            if due <= self.k:  # sample k went out already and its period has not ended
+                self.early_ticks += 1
+                return
+            self.missed_ticks += max(0, due - self.k - 1)  # the executor skipped ticks: the physics does not wait
+            while self.k < due:
                 self._check_timeout(now)
                 if not self._advance():
                     return
@@ -300,8 +376,6 @@ class PlantNode(HydroNode):
         self._publish_sample(self.grid.stamp_ns(self.k))
         self._published_at = now
         self._awaiting = True
-        self._check_timeout(now)
-        self._advance()
 
     def _check_timeout(self, now: int) -> None:
         """Valves to null when the last command is older than the timeout."""
@@ -313,6 +387,7 @@ class PlantNode(HydroNode):
             self.get_logger().warning(f"no valve command for {(now - self._last_cmd) * 1e-6:.1f} ms "
                                       f"(timeout {self.timeout_ns * 1e-6:.1f} ms): valves to null")
         self.u = np.zeros(self.n)
+        self.plant.override(self.u)
         self.null_periods += 1
 
     # -- health ------------------------------------------------------------------------------
@@ -333,8 +408,11 @@ class PlantNode(HydroNode):
                 "periods": periods, "on_time": self.on_time, "late": self.late,
                 "on_time_share": self.on_time / periods if periods else float("nan"),
                 "startup_periods": self.startup_periods, "missed_ticks": self.missed_ticks,
+                "early_ticks": self.early_ticks,
                 "timeouts": self.timeouts, "null_periods": self.null_periods,
                 **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
+                **self.arrival.summary("command_arrival"), "max_commands_in_flight": self.max_in_flight,
+                "late_applied_commands": self.late_applied,
             })
         return values
 

@@ -32,6 +32,12 @@ SENSOR_SPECS: tuple[ParamSpec, ...] = (
 )
 
 
+def sensors_ideal(values: dict[str, Any], n: int, section: str = "") -> bool:
+    """True if the ``sensors.*`` values of a plant section give ideal sensors (the measurement is
+    the truth, and the plant publishes no separate truth topic); raises :class:`ConfigError`."""
+    return Sensors(values, n, section).ideal
+
+
 class Sensors:
     """Angle, velocity and pressure sensors of ``n`` joints (see the module docstring)."""
 

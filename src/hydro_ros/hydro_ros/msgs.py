@@ -33,7 +33,9 @@ from hydro_ros.topics import (  # noqa: F401
     DIAGNOSTICS,
     JOINT_STATES,
     REFERENCE,
+    TRUE_JOINT_STATES,
     VALVE_COMMAND,
+    VALVE_STATES,
 )
 
 #: Label of the joint dimension of ``valve_command`` and ``controller/signals``.

@@ -53,6 +53,7 @@ STATE_QOS = qos(STATE_DEPTH)
 REFERENCE_QOS = qos(REFERENCE_DEPTH, transient_local=True)
 COMMAND_QOS = qos(10)
 SIGNALS_QOS = qos(100)
+VALVE_STATES_QOS = qos(100)  # the contract: reliable, volatile, keep-last 100
 CLOCK_QOS = qos(1)
 DIAGNOSTICS_QOS = qos(10)
 

@@ -13,6 +13,8 @@ ACTUATOR_PRESSURES = "actuator_pressures"
 REFERENCE = "reference"
 VALVE_COMMAND = "valve_command"
 CONTROLLER_SIGNALS = "controller/signals"
+VALVE_STATES = "valve_states"
+TRUE_JOINT_STATES = "plant/true_joint_states"
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
 
@@ -23,6 +25,8 @@ CONTRACT_TOPICS: dict[str, str] = {
     REFERENCE: "trajectory_msgs/msg/JointTrajectory",
     VALVE_COMMAND: "std_msgs/msg/Float64MultiArray",
     CONTROLLER_SIGNALS: "std_msgs/msg/Float64MultiArray",
+    VALVE_STATES: "sensor_msgs/msg/JointState",
+    TRUE_JOINT_STATES: "sensor_msgs/msg/JointState",
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }

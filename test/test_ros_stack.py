@@ -198,3 +198,26 @@ def test_lockstep_equals_hydro_sim_with_delay_servo_valves_and_noisy_sensors(tmp
     assert not np.array_equal(ideal.series["position"], sim.series["position"])  # the features act
     stack_metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert json.dumps(stack_metrics, sort_keys=True) == json.dumps(sim.metrics(), sort_keys=True)
+
+
+@pytest.mark.skipif(not stack.recorder_available(), reason="hydro_bag.recorder_node is not installed")
+def test_a_bag_of_a_noisy_run_is_scored_on_the_truth(tmp_path: Path) -> None:
+    from hydro_analysis.bagseries import load_run
+
+    config = yaml.safe_load(CONFIG.read_text())
+    config["plant"]["ros__parameters"]["sensors"] = {"position_noise": [2e-5] * 3, "velocity_noise": [1e-3] * 3,
+                                                     "seed": 3}
+    path = tmp_path / "noisy.yaml"
+    path.write_text(yaml.safe_dump(config))
+    proc = hydro_stack(tmp_path / "out", "--config", str(path), "--mode", "lockstep", "--duration", "0.5",
+                       "--bag", str(tmp_path / "bag"), "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    assert counts["/valve_states"] == 500 and counts["/plant/true_joint_states"] == 500, counts
+    run = load_run(tmp_path / "bag")
+    sim = simulate(path, None, 0.5)
+    assert np.array_equal(run.position, sim.series["position"])  # the truth is what is scored
+    assert run.measured_position is not None
+    assert np.array_equal(run.measured_position, sim.series["measured_position"])
+    assert any("truth" in note for note in run.notes)

@@ -140,8 +140,9 @@ class PlantNode(HydroNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._create_state_publishers()
         # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
-        self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, self._on_command, COMMAND_QOS,
-                                                raw=True)
+        # two parameters: rclpy passes the message info too (the reception time, for realtime)
+        on_command: Any = self._on_command
+        self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
         self._cmd_codec = CommandCodec(self.n)

@@ -428,14 +428,16 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
     received = plant.last_received_ns
     spin_until(executor, lambda: any(s > received + 2 * DT_NS for s in valves), 5.0, "the samples after it")
-    after = min(s for s in valves if s >= received)  # the sample that ends the period of the arrival
-    before = max(s for s in valves if s < received)
-    assert np.array_equal(valves[before], np.zeros(3))
+    before = [s for s in valves if s < received]
+    assert before and all(np.array_equal(valves[s], np.zeros(3)) for s in before)  # not before its arrival
     assert plant.arrival.count == 1
-    if plant.late_applied:  # a loaded machine: the plant took the message after it had integrated that period
-        after += DT_NS
-    assert np.array_equal(valves[after], u), (received, after, plant.late_applied)
-    assert np.array_equal(valves[after - DT_NS], np.zeros(3))  # and not a period earlier
+    # the first sample after the arrival closes the period the command arrived in (samples of missed
+    # ticks are not published: then a later one); unless a loaded machine made the plant take the
+    # message after it had integrated that period, the command shows there already
+    after = min(s for s in valves if s >= received)
+    if not plant.late_applied:
+        assert np.array_equal(valves[after], u), (received, after)
+    assert np.array_equal(valves[max(valves)], u)
 
 
 def test_trajectory_publishes_ahead_by_sim_time(ros: tuple[Any, LeanExecutor, Any]) -> None:

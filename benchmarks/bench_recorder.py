@@ -47,13 +47,15 @@ def step_messages(steps: int = 50) -> list[tuple[str, str, bytes]]:
             for _, topic, msgtype, msg in contract_messages(result, 1_000_000, None)]
 
 
-def bench_write(size_mb: float, storage: str, folder: Path) -> Path:
+def bench_write(size_mb: float, storage: str, folder: Path, reorder: bool = False) -> Path:
+    """Write ``size_mb`` of lockstep messages; ``reorder``: as the recorder node does, held and
+    released in bag-time order after every lockstep cycle (one pass over the queues)."""
     cycle = step_messages()
     per_cycle = sum(len(d) for _, _, d in cycle)
     cycles = int(np.ceil(size_mb * MB / per_cycle))
-    bag = folder / f"bench_{storage}"
+    bag = folder / f"bench_{storage}{'_reorder' if reorder else ''}"
     t0 = time.perf_counter()
-    with BagRecorder(bag, storage=storage, flush_interval=0.5) as rec:
+    with BagRecorder(bag, storage=storage, flush_interval=0.5, reorder=reorder) as rec:
         for topic, msgtype, _ in cycle:
             if not rec.has_topic(topic):
                 rec.add_topic(topic, msgtype)
@@ -62,11 +64,14 @@ def bench_write(size_mb: float, storage: str, folder: Path) -> Path:
             for topic, _, data in cycle:
                 rec.write(topic, ns, data)
                 ns += 166_667  # ~6 messages per simulated ms
+            if reorder:
+                rec.release(ns)
     wall = time.perf_counter() - t0
     count = cycles * len(cycle)
     payload = cycles * per_cycle / MB
     files = sum(f.stat().st_size for f in bag.iterdir()) / MB
-    print(f"  write {storage:7s}: {count} messages, {payload:.1f} MB payload ({files:.1f} MB on disk) in "
+    label = storage + ("+reorder" if reorder else "")
+    print(f"  write {label:15s}: {count} messages, {payload:.1f} MB payload ({files:.1f} MB on disk) in "
           f"{wall:.2f} s: {count / wall:,.0f} msgs/s, {payload / wall:.1f} MB/s")
     return bag
 
@@ -80,7 +85,7 @@ def bench_read(bag: Path) -> None:
             count += 1
             size += len(msg.data)
     wall = time.perf_counter() - t0
-    print(f"  read  {bag.name.removeprefix('bench_'):7s}: {count} messages in {wall:.2f} s: {count / wall:,.0f} "
+    print(f"  read  {bag.name.removeprefix('bench_'):15s}: {count} messages in {wall:.2f} s: {count / wall:,.0f} "
           f"msgs/s, {size / MB / wall:.1f} MB/s")
 
 
@@ -142,6 +147,7 @@ def main() -> None:
         print(f"== recorder core: writing a {args.size_mb:g} MB bag of lockstep messages")
         for storage in ("mcap", "sqlite3"):
             bench_read(bench_write(args.size_mb, storage, folder))
+        bench_read(bench_write(args.size_mb, "mcap", folder, reorder=True))
         print(f"== recorder overhead: hydro-stack lockstep, {args.duration:g} s simulated, with and without --bag")
         if args.skip_stack:
             print("  skipped (--skip-stack)")

@@ -6,8 +6,11 @@ zstd file or message compression), what our recorder writes, and bags cut short.
 log-time order, as raw CDR bytes.
 
 * ``metadata.yaml`` is parsed here, for every version rosbag2 has written; each storage file is
-  read by a storage-level reader: MCAP by the ``mcap`` library (its seeking reader, with the
-  file's summary and chunk indexes), sqlite3 by rosbags' sqlite3 storage reader. A topic's
+  read by a storage-level reader: a finalised MCAP file by rosbags' MCAP storage reader (the
+  ``mcap`` library's seeking reader for a file rosbags does not take, e.g. another profile than
+  ``ros2``), sqlite3 by rosbags' sqlite3 storage reader. rosbags' reader, not the ``mcap``
+  library's, for the common case because it is faster: 409,000 against 117,000 messages/s in
+  log-time order on a bag of 120,000 lockstep messages, in the same run (load average 9). A topic's
   messages are read from the storage it is in, whatever QoS the metadata lists for it: rosbag2
   writes equivalent profiles differently in the two places (:mod:`hydro_bag.bagqos`), which made
   rosbags' bag-level Reader drop such topics without a word.
@@ -33,7 +36,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO, Protocol, Self
+from typing import Any, BinaryIO, NamedTuple, Protocol, Self
 
 import yaml
 import zstandard
@@ -41,6 +44,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from rosbags.interfaces import ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import ReaderError
+from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
 from hydro_bag.bagqos import parse_profiles
@@ -75,9 +79,11 @@ class BagTopic:
     serialization_format: str = "cdr"
 
 
-@dataclass(frozen=True)
-class BagMessage:
-    """One message: topic, type, bag timestamp [ns] (receive time) and its serialized CDR bytes."""
+class BagMessage(NamedTuple):
+    """One message: topic, type, bag timestamp [ns] (receive time) and its serialized CDR bytes.
+
+    A named tuple, not a dataclass: a bag holds millions of them, and this is 3x cheaper to make.
+    """
 
     topic: str
     msgtype: str
@@ -126,6 +132,7 @@ class _McapStorage:
         self.declared = declared
         self.truncation: str | None = None
         self.scan: McapScan | None = None
+        self.rosbags: McapReader | None = None
         self._file: BinaryIO | None = None
         self.topics: dict[str, BagTopic] = {}
         self.channels: dict[int, tuple[str, str]] = {}  # channel id -> (topic, type)
@@ -142,6 +149,11 @@ class _McapStorage:
             raise CorruptBagError(label, f"{path.name} is not a readable MCAP file: {_reason(exc)}") from exc
 
     def _open_indexed(self) -> None:
+        try:
+            self._open_rosbags()
+            return
+        except ReaderError:  # not the ros2 profile, or an index rosbags does not take: the mcap library
+            self.rosbags = None
         self._file = self.path.open("rb")
         self.reader = SeekingReader(self._file, record_size_limit=1 << 30)
         summary = self.reader.get_summary()
@@ -155,6 +167,22 @@ class _McapStorage:
         count = stats.message_count
         self.start_ns: int | None = stats.message_start_time if count else None
         self.end_ns: int | None = stats.message_end_time if count else None
+
+    def _open_rosbags(self) -> None:
+        reader = McapReader(self.path)
+        reader.open()
+        self.rosbags = reader
+        self.connections = list(reader.connections)
+        for conn in self.connections:
+            ext = conn.ext
+            qos = tuple(ext.offered_qos_profiles) if isinstance(ext, ConnectionExtRosbag2) else ()
+            fmt = ext.serialization_format if isinstance(ext, ConnectionExtRosbag2) else "cdr"
+            _add_topic(self.topics, BagTopic(conn.topic, conn.msgtype, conn.msgcount, qos, conn.msgdef.data,
+                                             conn.digest, fmt))
+        meta = reader.metadata
+        count = meta.message_count
+        self.start_ns = meta.start_time if count else None
+        self.end_ns = meta.end_time - 1 if count else None
 
     def _open_scan(self, why: str = "") -> None:
         scan = scan_mcap(self.path)
@@ -182,6 +210,9 @@ class _McapStorage:
                                              meta.get("topic_type_hash", ""), ch.message_encoding))
 
     def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
+        if self.rosbags is not None:
+            yield from self._rosbags_messages(topics, start, stop)
+            return
         ids = [cid for cid, (topic, _) in self.channels.items() if topic in topics]
         if not ids:
             return
@@ -199,7 +230,20 @@ class _McapStorage:
         except _LIBRARY_ERRORS as exc:
             raise CorruptBagError(self.label, f"{self.path.name}: corrupt message data: {_reason(exc)}") from exc
 
+    def _rosbags_messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
+        assert self.rosbags is not None
+        conns = [c for c in self.connections if c.topic in topics]
+        if not conns:
+            return
+        try:
+            for conn, timestamp, data in self.rosbags.messages(conns, start, stop):
+                yield BagMessage(conn.topic, conn.msgtype, timestamp, bytes(data))
+        except _LIBRARY_ERRORS as exc:
+            raise CorruptBagError(self.label, f"{self.path.name}: corrupt message data: {_reason(exc)}") from exc
+
     def close(self) -> None:
+        if self.rosbags is not None and self.rosbags.bio is not None:
+            self.rosbags.close()
         if self._file is not None:
             self._file.close()
             self._file = None
@@ -437,12 +481,12 @@ class Bag:
         dctx = zstandard.ZstdDecompressor()
         for msg in messages:
             try:
-                data = dctx.decompressobj().decompress(msg.data)
+                data = dctx.decompressobj().decompress(msg.data)  # one frame per message
             except zstandard.ZstdError as exc:
                 raise CorruptBagError(str(self.path), f"{msg.topic}: a message at bag time {msg.timestamp} ns does "
                                                       f"not decompress ({self.info.compression_format}): {exc}") \
                     from exc
-            yield replace(msg, data=data)
+            yield msg._replace(data=data)
 
     def close(self) -> None:
         """Release the storage files (and decompressed or recovered copies, if any were made)."""

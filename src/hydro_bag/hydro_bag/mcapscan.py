@@ -8,20 +8,24 @@ and keeps everything up to the first record that is cut off; :func:`iter_message
 records again and yields the messages in log-time order.
 
 Why StreamReader, not a repair: the other way to read such a file is to append what is missing
-(data end, summary with the chunk indexes, footer) to a copy, after which every standard reader
-takes it. ``benchmarks/bench_cut_short.py`` measures both on a 1.9 MB cut-short bag of the stack
-(MEASURE):
+(data end, summary with schemas, channels, statistics and chunk indexes, footer), after which every
+standard reader takes it. ``benchmarks/bench_cut_short.py --size-mb 20 --repeats 5`` measures both
+on a 23 MB bag of the stack's lockstep messages cut at 90 % (103,306 readable messages; medians,
+2 cores shared with other work, load average 7.8-10.1):
 
-=====================================================  =========
-StreamReader: scan, then read every message             T_STREAM
-repair: copy, scan, append the summary                  T_REPAIR
-repair, then read every message with the SeekingReader  T_REPAIR_READ
-=====================================================  =========
+============================================================  =======
+StreamReader, in place: scan, then read every message          3.28 s
+repair: copy the file, scan it, append the summary and footer  1.58 s
+then read every message: mcap's SeekingReader                  3.68 s
+then read every message: rosbags' storage-level McapReader     1.04 s
+============================================================  =======
 
-Reading the file in place is as fast as repairing it and then reading, writes nothing (a bag on
-read-only media, or one another process still holds, stays as it is) and needs no free space for
-a copy, so the tools read cut-short bags in place. ``mcap`` itself reads such a file the same way
-(``StreamReader``), which is why a killed recorder's bag stays readable by the ``mcap`` library.
+Repairing and reading with the faster reader takes 2.63 s, 0.80 of reading in place. The tools
+still read in place: a repair must not touch the bag (it is the evidence of the crash, may be on
+read-only media, or shared), so it would go to a copy, made again on every open, which needs free
+space as large as the bag; the in-place read writes nothing, and a cut-short bag is the rare case.
+``mcap`` itself reads such a file the same way (``StreamReader``), which is why a killed
+recorder's bag stays readable by the ``mcap`` library.
 """
 
 from __future__ import annotations

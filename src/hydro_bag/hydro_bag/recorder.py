@@ -67,7 +67,8 @@ def default_typestore() -> Typestore:
 
 @dataclass
 class TopicStats:
-    """What was written on one topic: type, message count, first and last bag timestamp [ns]."""
+    """One topic: type, messages taken (written, or held to be written in order), first and last
+    bag timestamp [ns] written."""
 
     msgtype: str
     count: int = 0
@@ -140,8 +141,7 @@ class BagRecorder:
         self._held: list[tuple[int, str, bytes | memoryview]] = []  # (bag time, topic, data), arrival order
         self._last_written = -1
         self.late = 0
-        self._start: int | None = None
-        self._end: int | None = None
+        self._start: int | None = None  # earliest bag time written [ns]
         self._last_flush = clock()
         self._pending = 0
         self._closed = False
@@ -192,6 +192,7 @@ class BagRecorder:
         if topic not in self._topics or self._closed:
             self._check_open()
             raise BagError(str(self.path), f"topic {topic} was not added")
+        self._stats[topic].count += 1  # counted when taken: a held message is the recorder's to write
         if self.reorder:
             self._held.append((timestamp_ns, topic, data))
         else:
@@ -229,15 +230,16 @@ class BagRecorder:
         self._sink.write(channel, timestamp_ns, data)
         if timestamp_ns < self._last_written:
             self.late += 1
+            if self._start is None or timestamp_ns < self._start:
+                self._start = timestamp_ns
         else:
             self._last_written = timestamp_ns
+        if self._start is None:
+            self._start = timestamp_ns
         stats = self._stats[topic]
-        stats.count += 1
         if stats.first_ns is None:
             stats.first_ns = timestamp_ns
         stats.last_ns = timestamp_ns
-        self._start = timestamp_ns if self._start is None else min(self._start, timestamp_ns)
-        self._end = timestamp_ns if self._end is None else max(self._end, timestamp_ns)
         self._pending += 1
 
     def flush_if_due(self) -> bool:
@@ -269,7 +271,8 @@ class BagRecorder:
 
     @property
     def counts(self) -> dict[str, int]:
-        """Messages written per topic (every added topic, zero included)."""
+        """Messages taken per topic (every added topic, zero included): written, or held to be
+        written by :meth:`release` or :meth:`close` (see :attr:`held`)."""
         return {topic: s.count for topic, s in self._stats.items()}
 
     @property
@@ -291,7 +294,8 @@ class BagRecorder:
             self.release()
             self._closed = True
             topics = [WrittenTopic(spec, self._stats[name].count) for name, (_, spec) in self._topics.items()]
-            doc = metadata_document(self.storage, self._sink.path.name, topics, self._start, self._end, self._custom)
+            end = self._last_written if self._start is not None else None  # the latest time written
+            doc = metadata_document(self.storage, self._sink.path.name, topics, self._start, end, self._custom)
             try:
                 self._sink.close(dump_metadata(doc["rosbag2_bagfile_information"]))
                 tmp = self.path / "metadata.yaml.tmp"

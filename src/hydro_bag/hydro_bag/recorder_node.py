@@ -387,7 +387,7 @@ class RecorderNode(Node):
                 "lost": {t: n for t, n in self.lost.items() if n}, "matched": dict(self._matched)}
 
     def counts(self) -> dict[str, int]:
-        """Messages written per requested topic."""
+        """Messages taken per requested topic (written, or held to be written in bag-time order)."""
         have = self.recorder.counts
         return {t: have.get(t, 0) for t in self.wanted}
 

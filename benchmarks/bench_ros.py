@@ -176,6 +176,8 @@ def realtime_summary(info: dict[str, Any]) -> dict[str, Any]:
         "tick_lateness_p99_us": float(plant.get("tick_lateness_p99_us", "nan")),
         "plant_round_trip_p50_us": float(plant.get("command_round_trip_p50_us", "nan")),
         "plant_round_trip_p99_us": float(plant.get("command_round_trip_p99_us", "nan")),
+        **{f"arrival_{q}_us": float(plant.get(f"command_arrival_{q}_us", "nan")) for q in ("p50", "p90", "p99", "max")},
+        "late_applied": int(plant.get("late_applied_commands", 0)),
         "exit_codes": info["exit_codes"],
     }
 
@@ -213,6 +215,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  of which: input age p50 {rt['input_age_p50_us']:.0f} us, update p50 {rt['compute_p50_us']:.0f} us; "
               f"tick lateness p99 {rt['tick_lateness_p99_us']:.0f} us; at the plant, publish -> command received "
               f"p50 {rt['plant_round_trip_p50_us']:.0f} us p99 {rt['plant_round_trip_p99_us']:.0f} us")
+        print(f"  command acts (reception after its sample's period start): p50 {rt['arrival_p50_us']:.0f} us, "
+              f"p90 {rt['arrival_p90_us']:.0f} us, p99 {rt['arrival_p99_us']:.0f} us, "
+              f"max {rt['arrival_max_us']:.0f} us; taken after its period was integrated: {rt['late_applied']}")
         print(f"  exit codes {rt['exit_codes']}; {load()}")
 
     print(f"\n## lockstep: {args.lockstep_duration:g} simulated s, three node processes", flush=True)

@@ -550,3 +550,44 @@ def test_runtime_gain_changes_are_validated(ros: tuple[Any, LeanExecutor, Any]) 
     assert controller.refused_gain_changes == 3 and controller.gain_changes == 1
     assert list(controller.get_parameter("gains.k2").value) == node_params(read_params_file(CONFIG),
                                                                            "controller")["gains.k2"]
+
+
+@pytest.mark.parametrize("delay", [0.0003, 0.001, 0.0025])
+def test_in_process_lockstep_equals_hydro_sim_for_every_delay(delay: float) -> None:
+    """Delays inside a substep, of exactly one period, and queued past two periods, with servo valves
+    and noisy sensors: the lockstep plant node equals hydro-sim to the last bit, measurement and truth."""
+    duration, steps = 0.3, 300
+    plant_overrides = {"actuation.delay": delay, "valve.natural_frequency": [500.0, 400.0, 400.0],
+                       "valve.damping": [0.6, 0.8, 0.7], "sensors.position_noise": [1e-5] * 3,
+                       "sensors.pressure_noise": [3e4] * 3, "sensors.seed": 5}
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        probe = Probe(ctx, executor)
+        truth: dict[int, np.ndarray] = {}
+        codec = JointStateCodec(NAMES, "plant/true_joint_states")
+        probe.node.create_subscription(JointState, "plant/true_joint_states",
+                                       lambda d: truth.setdefault(codec.decode(d)[0], codec.decode(d)[1]),
+                                       qos(5000), raw=True)
+        nodes = [
+            PlantNode(context=ctx, parameter_overrides=params(
+                mode="lockstep", duration=duration, **plant_overrides,
+                **{"start.joint_states_subscribers": 2, "start.actuator_pressures_subscribers": 2,
+                   "start.true_joint_states_subscribers": 1, "start.valve_states_subscribers": 1})),
+            TrajectoryNode(context=ctx, parameter_overrides=params(
+                use_sim_time=True, **{"start.reference_subscribers": 2})),
+            ControllerNode(context=ctx, parameter_overrides=params(use_sim_time=True, controller_type="mrbfnn_rise")),
+        ]
+        for node in nodes:
+            executor.add_node(node)
+        try:
+            spin_until(executor, lambda: len(probe.states) >= steps and len(truth) >= steps, 120.0,
+                       f"{steps} lockstep samples")
+        finally:
+            executor.shutdown()
+            for node in [*nodes, probe.node]:
+                node.destroy_node()
+    stamps = [k * DT_NS for k in range(steps)]
+    sim = simulate(CONFIG, "mrbfnn_rise", duration, overrides={"plant": plant_overrides})
+    assert np.array_equal(np.array([probe.states[s][0] for s in stamps]), sim.series["measured_position"])
+    assert np.array_equal(np.array([truth[s] for s in stamps]), sim.series["position"])
+    assert np.array_equal(np.array([probe.valves[s][0] for s in stamps]), sim.series["spool"])

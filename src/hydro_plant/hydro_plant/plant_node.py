@@ -412,7 +412,8 @@ class PlantNode(HydroNode):
                 "early_ticks": self.early_ticks,
                 "timeouts": self.timeouts, "null_periods": self.null_periods,
                 **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
-                **self.arrival.summary("command_arrival"), "max_commands_in_flight": self.max_in_flight,
+                **self.arrival.summary("command_arrival"), "command_arrival_p90_us": self.arrival.percentile(90.0),
+                "max_commands_in_flight": self.max_in_flight,
                 "late_applied_commands": self.late_applied,
             })
         return values

@@ -12,6 +12,7 @@ import copy
 import numpy as np
 import pytest
 
+from hydro_analysis.robustness import SENSORS, chatter
 from hydro_analysis.sim import simulate, valve_state
 from hydro_common.params_file import node_params
 from hydro_common.signals import ValveState
@@ -174,3 +175,23 @@ def test_integrals_stop_while_the_valves_are_held(paper_sections):
     late_held = np.abs(held["error"][end + 100:end + 200]).max(0)
     late_blind = np.abs(blind["error"][end + 100:end + 200]).max(0)
     assert np.all(late_held[1:] < 0.5 * late_blind[1:]), (late_held, late_blind)
+
+
+# -- sensors -------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def noisy(paper_sections) -> dict[str, object]:
+    plant = {k: [v] * 3 for k, v in SENSORS.items()}
+    return {kind: simulate(paper_sections, kind, DURATION, overrides={"plant": plant}) for kind in (C1, C2)}
+
+
+def test_sensor_noise_c1_at_most_half_of_c2(noisy):
+    c1, c2 = ([j["rms_after_startup"] for j in noisy[k].metrics()["joints"]] for k in (C1, C2))
+    assert np.all(np.array(c1) <= 0.5 * np.array(c2)), (c1, c2)  # measured 0.20 / 0.07 / 0.11
+
+
+@pytest.mark.xfail(strict=True, reason="open: the noise reaches the valves through the law's high-gain terms "
+                   "(docs/robustness.md, measured 0.33 / 0.34 / 0.089)")
+def test_sensor_noise_does_not_chatter_the_valves(noisy):
+    run = noisy[C1]
+    assert np.all(chatter(run.t, run.series["command"]) < 0.02)

@@ -16,6 +16,9 @@ per joint [mrad] of the paper scenario. The rows:
 * ``all together``: 1 ms delay, 5 ms valves and the sensors, with every compensation.
 
 ``--uncompensated`` adds each row with the controller's default (no compensation) for comparison.
+``--rows`` picks rows by name; ``--figure PATH`` plots C1's tracking error in the compensated
+realtime run against ``hydro-sim`` with ``actuation.delay`` equal to that run's median
+sample-to-command latency (the controller's ``latency_p50_us``), with the same controller.
 The README's table comes from ``hydro-robustness --config config/wrist_3dof.yaml --duration 20
 --out out/robustness``. The second table is the valve command's RMS content above 50 Hz
 (fraction of full spool travel, after start-up), with and without sensor noise.
@@ -118,6 +121,41 @@ def _realtime_cell(config: str, kind: str, controller: dict[str, Any], duration:
     return {"row": "realtime", "controller": kind, "rms": [j["rms_after_startup"] for j in metrics["joints"]]}
 
 
+def realtime_figure(config: str, out: Path, duration: float, controller: dict[str, Any], path: Path) -> Path:
+    """C1's error per joint in the compensated realtime run under ``out`` against ``hydro-sim`` with
+    the run's median latency as ``actuation.delay``; writes ``path`` and returns it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = out / "realtime" / "mrbfnn_rise-compensated"
+    data = np.load(folder / "timeseries.npz")
+    run = json.loads((folder / "run.json").read_text())
+    latency = float(run["diagnostics"]["controller"]["latency_p50_us"]) * 1e-6
+    sim = simulate(config, "mrbfnn_rise", duration, overrides={"plant": {"actuation.delay": latency},
+                                                               "controller": controller})
+    valid = data["valid"].astype(bool)
+    t_rt, e_rt = data["t"][valid], (data["position"] - data["reference"])[valid]
+    e_sim = sim.series["position"] - sim.series["reference"]
+    n = e_sim.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * n), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        ax.plot(t_rt, 1e3 * e_rt[:, j], lw=0.8, label="realtime (hydro-stack, separate processes)")
+        ax.plot(sim.t, 1e3 * e_sim[:, j], lw=0.8, label=f"lockstep / hydro-sim, delay {1e6 * latency:.0f} us")
+        ax.axvspan(0.0, STARTUP_END_S, color="0.9", zorder=0)
+        ax.set_ylabel(f"joint {j + 1} error [mrad]")
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle("C1 tracking error: realtime against lockstep with the median latency")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _format(cell: dict[str, Any] | None) -> str:
     if cell is None:
         return ""
@@ -145,8 +183,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     parser.add_argument("--uncompensated", action="store_true", help="also every row without the compensation")
     parser.add_argument("--no-realtime", action="store_true", help="skip the realtime row (needs ROS 2)")
-    parser.add_argument("--realtime-delay", type=float, default=0.0005,
-                        help="controller timing.actuation_delay for the realtime row [s] (default 0.0005)")
+    parser.add_argument("--rows", nargs="+", default=None, help="only these rows (names as in the table)")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="PNG of C1's error in realtime against lockstep at the median latency")
+    parser.add_argument("--realtime-delay", type=float, default=0.001,
+                        help="controller timing.actuation_delay for the realtime row [s] (default 0.001: the "
+                        "plant node applies a command from its first tick after the command arrives)")
     args = parser.parse_args(argv)
     if not args.duration > STARTUP_END_S:
         parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
@@ -158,8 +200,14 @@ def main(argv: list[str] | None = None) -> int:
     n = len(sections["/**"]["joint_names"])
     controllers = tuple(args.controllers)
     spec = rows(n)
+    if args.rows is not None:
+        unknown = sorted(set(args.rows) - set(spec))
+        if unknown:
+            parser.error(f"unknown rows {unknown}; the rows are {list(spec)}")
+        spec = {k: v for k, v in spec.items() if k in args.rows}
     names: list[str] = []
     jobs = []
+    realtime_controller = {"timing.actuation_delay": args.realtime_delay}
     for name, (plant, controller) in spec.items():
         if name == "realtime":
             continue
@@ -171,12 +219,12 @@ def main(argv: list[str] | None = None) -> int:
             jobs += [(args.config, label, kind, plant, ctrl, args.duration) for kind in controllers]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = list(pool.map(_cell, jobs))
-    if not args.no_realtime:
-        variants = [("realtime", {"timing.actuation_delay": args.realtime_delay})]
+    if not args.no_realtime and "realtime" in spec:
+        variants = [("realtime", realtime_controller)]
         if args.uncompensated:
             variants.append(("realtime, uncompensated", {}))
         for label, ctrl in variants:
-            names.insert(names.index("all together"), label)
+            names.insert(names.index("all together") if "all together" in names else len(names), label)
             for kind in controllers:
                 cell = _realtime_cell(args.config, kind, ctrl, args.duration, args.out)
                 cell["row"] = label
@@ -185,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     by = {(r["row"], r["controller"]): r for r in results}
     chat = ["| valve command > 50 Hz, RMS | " + " | ".join(LABELS[c] for c in controllers) + " |",
             "|---" * (len(controllers) + 1) + "|"]
-    for name in ("ideal", "sensors"):
+    for name in [r for r in ("ideal", "sensors") if r in names]:
         cells = [" / ".join(f"{v:.3g}" for v in by[(name, c)].get("chatter", [])) for c in controllers]
         chat.append(f"| {name} | " + " | ".join(cells) + " |")
     text += "\n\n" + "\n".join(chat) + "\n\n(fraction of full spool travel, t >= 7 s, joint 1 / 2 / 3)"
@@ -193,6 +241,12 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "table.md").write_text(text + "\n")
     (args.out / "all.json").write_text(json.dumps(results, indent=2) + "\n")
     print(text)
+    if args.figure is not None:
+        try:
+            print(f"wrote {realtime_figure(args.config, args.out, args.duration, realtime_controller, args.figure)}")
+        except (OSError, KeyError) as exc:
+            print(f"hydro-robustness: no realtime run to plot under {args.out}: {exc}", file=sys.stderr)
+            return 2
     return 0
 
 

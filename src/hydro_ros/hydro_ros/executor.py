@@ -12,6 +12,30 @@ It serves subscriptions, timers, services (the parameter services), clients, gua
 waitables (QoS event handlers). Callbacks run one at a time, so callback groups need no checking;
 coroutine callbacks must finish without awaiting (none of the hydro callbacks is a coroutine). A
 callback that raises propagates out of :meth:`spin_once`, as with rclpy's executors.
+
+Kept because it wins on the loop. ``benchmarks/bench_handwritten.py`` (a ping-pong between two
+processes, JointState and Float64MultiArray as CDR bytes on raw subscriptions, round trips/s,
+median of rounds) puts it far ahead of ``SingleThreadedExecutor`` and level with
+``rclpy.experimental.EventsExecutor``, ahead or behind with the load (2 cores shared with other
+work, load average 7-10):
+
+    run (rounds x round trips)   LeanExecutor   EventsExecutor   SingleThreadedExecutor
+    3 x 2000, load 9               6152           8372             1813
+    3 x 3000, load 10              4319           3535              803
+    5 x 2000, load 10              4762           5610             1419
+
+On the stack's own loop it wins clearly: ``hydro-stack --mode realtime --duration 5`` (C1, three node
+processes plus the in-process monitor), run twice with each executor in all four processes
+(``EventsExecutor`` put in by editing :func:`~hydro_ros.node.run_node` and ``hydro-stack`` for the
+run; load average 11-12): the monitor paired 2909 and 4407 of the 5000 samples with
+``LeanExecutor``, 175 and 361 with ``EventsExecutor``, whose ``spin_once`` serves one event per
+call where the nodes and the monitor are written for a wake that does all the ready work (the
+plant's on-time share was 0.78-0.79 against 0.81-0.82, the controller's sample-to-command p50
+0.76-0.88 ms against 0.82-1.05 ms). So the nodes keep this executor.
+
+Private parts of rclpy: rclpy has no public API for an executor's wait (its own executors use the
+same C-extension ``WaitSet`` and entity handles through ``rclpy.impl``), so those are used where
+marked; the entity lists come from the nodes' public properties.
 """
 
 from __future__ import annotations
@@ -26,7 +50,7 @@ from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
 from rclpy.guard_condition import GuardCondition
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # private: see above
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
@@ -105,8 +129,8 @@ class LeanExecutor:
     def _entity_signature(self) -> tuple[int, ...]:
         ids: list[int] = []
         for node in self._nodes:
-            lists: tuple[list[Any], ...] = (node._subscriptions, node._timers, node._services, node._clients,
-                                            node._guards)
+            lists: tuple[list[Any], ...] = (list(node.subscriptions), list(node.timers), list(node.services),
+                                            list(node.clients), list(node.guards))
             for entities in lists:
                 ids.extend(id(e) for e in entities)
                 ids.append(-1)
@@ -117,13 +141,18 @@ class LeanExecutor:
     def _rebuild(self) -> None:
         self._stack.close()
         self._stack = ExitStack()
-        subs, timers, services, clients, guards, waitables = [], [], [], [], [], []
+        subs: list[Any] = []
+        timers: list[Any] = []
+        services: list[Any] = []
+        clients: list[Any] = []
+        guards: list[Any] = []
+        waitables: list[Any] = []
         for node in self._nodes:
-            subs += node._subscriptions
-            timers += node._timers
-            services += node._services
-            clients += node._clients
-            guards += node._guards
+            subs += node.subscriptions
+            timers += node.timers
+            services += node.services
+            clients += node.clients
+            guards += node.guards
             waitables += list(node.waitables)
         entered: list[list[Any]] = [[], [], [], [], []]
         kinds: tuple[list[Any], ...] = (subs, timers, services, clients, guards)
@@ -155,6 +184,7 @@ class LeanExecutor:
         self._stack.enter_context(self._sigint.handle)
         # typed Optional because it is None before init(); a context an executor spins is initialised
         self._stack.enter_context(self._context.handle)  # type: ignore[arg-type]
+        # private: rclpy has no public wait set (its own executors build this one)
         self._wait_set = _rclpy.WaitSet(
             len(self._subs) + extra_subs, len(self._guards) + 2 + extra_gcs, len(self._timers) + extra_timers,
             len(self._clients) + extra_clients, len(self._services) + extra_services, events,
@@ -197,6 +227,8 @@ class LeanExecutor:
         else:  # do not sleep past the next look at the slow entities
             until_slow = int((self._next_slow - now) * 1e9) + 1
             timeout_ns = until_slow if timeout_ns < 0 else min(timeout_ns, until_slow)
+        # private from here on: waiting, the ready handles and take_message / call_timer /
+        # service_take_request / take_response are the C extension's, as in rclpy's executors
         ws.wait(timeout_ns)
         if not self._context.ok():
             raise ExternalShutdownException()
@@ -251,6 +283,8 @@ class LeanExecutor:
             msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
             if msg_info is None:
                 return
+            # private: rclpy keeps the result of its own check of the callback's signature only here;
+            # checking the signature again would be a second rule that could disagree with rclpy's
             if sub._callback_type is Subscription.CallbackType.MessageOnly:
                 _finish(sub.callback(msg_info[0]))
             else:

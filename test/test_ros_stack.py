@@ -221,3 +221,28 @@ def test_a_bag_of_a_noisy_run_is_scored_on_the_truth(tmp_path: Path) -> None:
     assert run.measured_position is not None
     assert np.array_equal(run.measured_position, sim.series["measured_position"])
     assert any("truth" in note for note in run.notes)
+
+
+def test_lockstep_equals_hydro_sim_with_the_controller_on_valve_states(tmp_path: Path) -> None:
+    """A controller that reads valve_states (valve compensation on the measured spool, integrals held
+    on null valves) with 1 ms of delay and 5 ms valves: lockstep still equals hydro-sim to the bit."""
+    config = yaml.safe_load(CONFIG.read_text())
+    config["plant"]["ros__parameters"].update({"actuation": {"delay": 0.001},
+                                               "valve": {"time_constant": [0.005, 0.005, 0.005]}})
+    ctrl = config["controller"]["ros__parameters"]
+    ctrl.update({"timing": {"actuation_delay": 0.001}, "valve_states": {"use": True},
+                 "valve": {"time_constant": [0.0065, 0.0065, 0.0065]}})
+    ctrl["acceleration"]["filter_time_constant"] = 0.001
+    path = tmp_path / "loop.yaml"
+    path.write_text(yaml.safe_dump(config))
+    duration = 1.0
+    proc = hydro_stack(tmp_path / "out", "--config", str(path), "--mode", "lockstep", "--duration", str(duration),
+                       "--quiet")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    sim = simulate(path, None, duration)
+    series = np.load(tmp_path / "out" / "timeseries.npz")
+    assert series["valid"].all()
+    for key in ("position", "velocity", "reference"):
+        assert np.array_equal(series[key], sim.series[key]), key
+    blind = simulate(path, None, duration, overrides={"controller": {"valve_states.use": False}})
+    assert not np.array_equal(blind.series["position"], sim.series["position"])  # the valve states are used

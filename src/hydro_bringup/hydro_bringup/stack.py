@@ -153,13 +153,16 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
     recorder = opts.bag is not None
     sim = {"use_sim_time": lockstep}
     joint_states_subscribers = 2 + (0 if lockstep else 1) + recorder
+    # a controller with valve_states.use waits for each sample's valve_states: the plant must too
+    valve_reader = bool(node_params(read_params_file(opts.config), "controller").get("valve_states.use", False))
     # the plant is the clock source: it stamps with sample times and needs no /clock subscription
     plant = NodeLaunch("plant", "hydro_plant.plant_node", {
         "mode": opts.mode, "duration": float(opts.duration),
         "start.joint_states_subscribers": joint_states_subscribers,
         "start.actuator_pressures_subscribers": 1 + recorder, "start.command_publishers": 1,
         # plant/true_joint_states exists with non-ideal sensors only; the plant ignores this count otherwise
-        "start.true_joint_states_subscribers": 1 + recorder, "start.valve_states_subscribers": int(recorder),
+        "start.true_joint_states_subscribers": 1 + recorder,
+        "start.valve_states_subscribers": int(recorder) + valve_reader,
         "start.clock_subscribers": 2 + recorder if lockstep else 0})  # trajectory, controller, recorder
     # realtime does not wait for the reference subscribers: the plant is already running, and the
     # controller and this monitor read transient-local history (a volatile recorder still needs the wait)

@@ -14,6 +14,10 @@ answered; only the newest sample is answered (an older one waiting for its partn
 ``gains.*`` (backstepping laws) and ``pid.*`` can be changed at run time with
 ``set_parameters``: the controller's ``set_gains`` validates them, and a refused change returns its
 reason. Every other parameter is read-only.
+
+With ``valve_states.use`` the plant's ``valve_states`` (spool position, applied command, locked)
+is a third half of the sample: a set is complete with it, and the core controller gets it (the
+valve compensation reads the spool, the integrals stop on held joints).
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
-from hydro_common.signals import Measurement
+from hydro_common.signals import Measurement, ValveState
 from hydro_controller.factory import make_controller
 from hydro_controller.params import controller_specs
 from hydro_model.trajectories import ReferenceSample
@@ -46,6 +50,7 @@ from hydro_ros.msgs import (
     JOINT_STATES,
     REFERENCE,
     VALVE_COMMAND,
+    VALVE_STATES,
     SampleGrid,
 )
 from hydro_ros.node import (
@@ -128,6 +133,13 @@ class ControllerNode(HydroNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         warn = self.get_logger().warning
         self.drops = {topic: DropCounter(warn, topic) for topic in (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE)}
+        self.use_valves = bool(values["valve_states.use"])
+        self._valves: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        if self.use_valves:
+            self._vs_codec = JointStateCodec(self.names, VALVE_STATES)
+            self.drops[VALVE_STATES] = DropCounter(warn, VALVE_STATES)
+            self.vs_sub = self.create_subscription(JointState, VALVE_STATES, self._on_valve_states, qos(depth),
+                                                   raw=True)
 
         self._states: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._pressures: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -177,6 +189,9 @@ class ControllerNode(HydroNode):
     def _on_pressures(self, msg: bytes) -> None:
         self._accept_sample(ACTUATOR_PRESSURES, self._ap_codec, self._pressures, msg, lambda p1, p2, _x3: (p1, p2))
 
+    def _on_valve_states(self, msg: bytes) -> None:
+        self._accept_sample(VALVE_STATES, self._vs_codec, self._valves, msg, lambda xv, u, lock: (xv, u, lock))
+
     def _accept_sample(self, topic: str, codec: JointStateCodec, store: dict, msg: bytes,
                        keep: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple]) -> None:
         """Decode one half of a sample (state or pressures), drop it with a reason if malformed
@@ -221,7 +236,8 @@ class ControllerNode(HydroNode):
 
     # -- the update --------------------------------------------------------------------------
     def _try(self, stamp: int) -> None:
-        if self.started and stamp in self._states and stamp in self._pressures and stamp in self._refs:
+        if (self.started and stamp in self._states and stamp in self._pressures and stamp in self._refs
+                and (not self.use_valves or stamp in self._valves)):
             self._answer(stamp)
 
     def _try_start(self) -> None:
@@ -239,6 +255,7 @@ class ControllerNode(HydroNode):
         q, v, tau = self._states.pop(stamp)
         p1, p2 = self._pressures.pop(stamp)
         ref = self._refs.pop(stamp)
+        valves = ValveState(*self._valves.pop(stamp)) if self.use_valves else None
         if self.grid is None:  # wall time: count periods from the first set answered
             self.grid = SampleGrid(self._rate, stamp)
         try:
@@ -249,7 +266,7 @@ class ControllerNode(HydroNode):
             self.input_age.add((self._system.now().nanoseconds - stamp) * 1e-3)
         t0 = time.perf_counter()
         try:
-            u = self.controller.update(t, Measurement(q, v, tau, p1, p2), ref)
+            u = self.controller.update(t, Measurement(q, v, tau, p1, p2), ref, valves)
         except Exception as exc:
             self.fail(f"{self.controller.name}.update failed at t = {t:.4f} s: {type(exc).__name__}: {exc}")
             return
@@ -281,7 +298,7 @@ class ControllerNode(HydroNode):
     def _forget(self, stamp: int) -> None:
         """Mark ``stamp`` answered and drop everything buffered for it or earlier."""
         self.last_stamp = stamp
-        for pending in (self._states, self._pressures):
+        for pending in (self._states, self._pressures, self._valves):
             for old in [s for s in pending if s <= stamp]:
                 del pending[old]
                 self.unpaired += 1

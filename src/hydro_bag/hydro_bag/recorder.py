@@ -26,6 +26,7 @@ import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -55,6 +56,7 @@ __all__ = ["METADATA_VERSION", "STORAGES", "BagRecorder", "TopicStats", "default
 _BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-journal", ".db3-wal", ".db3-shm", ".yaml", ".yaml.tmp")
 
 _TYPESTORE: Typestore | None = None
+_BAG_TIME = itemgetter(0)
 
 
 def default_typestore() -> Typestore:
@@ -215,7 +217,7 @@ class BagRecorder:
                 self._held = [m for m in held if m[0] >= before_ns]
             else:
                 self._held = []
-        ready.sort(key=lambda m: m[0])  # stable: equal times keep arrival order
+        ready.sort(key=_BAG_TIME)  # stable: equal times keep arrival order
         for timestamp_ns, topic, data in ready:
             self._put(topic, timestamp_ns, data)
         return len(ready)

@@ -324,7 +324,10 @@ class RecorderNode(Node):
         """
         cutoff = received_ns - REORDER_MARGIN_NS
         if self.sim_time:
-            sim = self.timeline.at(cutoff) if self._clock_topic in self.wanted else None
+            if self._clock_topic not in self.wanted:
+                self.recorder.release()  # stamped with the node clock as handled: in order already
+                return
+            sim = self.timeline.at(cutoff)
             if sim is None:
                 return  # before the first /clock: held until it comes (or until the bag is closed)
             cutoff = sim

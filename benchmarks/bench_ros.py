@@ -43,6 +43,7 @@ from hydro_controller.factory import make_controller
 from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
 from hydro_ros.executor import LeanExecutor
+from hydro_ros.looptime import PeriodProfile
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "wrist_3dof.yaml"
@@ -151,41 +152,128 @@ def core_loop(steps: int) -> float:
 
 
 # -- the stack -----------------------------------------------------------------------------------------
-def stack_run(mode: str, duration: float, out: Path, fifo: int = 0) -> dict[str, Any]:
+def stack_run(mode: str, duration: float, out: Path, fifo: int = 0, in_process: bool = False) -> tuple[dict, dict]:
+    """One ``hydro-stack`` run: its ``run.json`` and ``metrics.json`` contents."""
     result = run_stack(StackOptions(config=CONFIG, controller="mrbfnn_rise", mode=mode, duration=duration, out=out,
-                                    fifo_priority=fifo, progress=False))
+                                    fifo_priority=fifo, in_process=in_process, progress=False))
     info = result.run
     if not result.ok:
         print(f"  warning: the {mode} run reported {info.get('error') or result.exit_codes}", file=sys.stderr)
-    return info
+    return info, result.metrics()
 
 
-def realtime_summary(info: dict[str, Any]) -> dict[str, Any]:
+def _f(values: dict[str, Any], key: str) -> float:
+    return float(values.get(key, "nan"))
+
+
+def realtime_summary(info: dict[str, Any], metrics: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The realtime figures of one run, from the plant's and the controller's last ``/diagnostics``."""
     plant, ctrl = info["diagnostics"].get("plant", {}), info["diagnostics"].get("controller", {})
     on_time, late, missed = (int(plant.get(k, 0)) for k in ("on_time", "late", "missed_ticks"))
     periods = on_time + late + missed
-    return {
+    out: dict[str, Any] = {
         "periods": periods, "on_time": on_time, "late": late, "missed_ticks": missed,
         "on_time_share": on_time / periods if periods else float("nan"),
         "timeouts": int(plant.get("timeouts", 0)),
-        "latency_p50_us": float(ctrl.get("latency_p50_us", "nan")),
-        "latency_p99_us": float(ctrl.get("latency_p99_us", "nan")),
-        "latency_max_us": float(ctrl.get("latency_max_us", "nan")),
-        "input_age_p50_us": float(ctrl.get("input_age_p50_us", "nan")),
-        "compute_p50_us": float(ctrl.get("compute_p50_us", "nan")),
-        "tick_lateness_p99_us": float(plant.get("tick_lateness_p99_us", "nan")),
-        "plant_round_trip_p50_us": float(plant.get("command_round_trip_p50_us", "nan")),
-        "plant_round_trip_p99_us": float(plant.get("command_round_trip_p99_us", "nan")),
-        **{f"arrival_{q}_us": float(plant.get(f"command_arrival_{q}_us", "nan")) for q in ("p50", "p90", "p99", "max")},
-        "late_applied": int(plant.get("late_applied_commands", 0)),
-        "exit_codes": info["exit_codes"],
+        "exit_codes": info["exit_codes"], "in_process": info.get("in_process", False),
     }
+    for key in ("latency", "input_age", "compute", "arrival_joint_states", "arrival_actuator_pressures",
+                "answer_take", "answer_update", "answer_publish", "answer_signals", "answer_total"):
+        for q in ("p50", "p99", "max"):
+            out[f"controller_{key}_{q}_us"] = _f(ctrl, f"{key}_{q}_us")
+    for key in ("tick_lateness", "tick_step", "tick_publish", "tick_total", "command_round_trip",
+                "command_arrival", "command_handling"):
+        for q in ("p50", "p99", "max"):
+            out[f"plant_{key}_{q}_us"] = _f(plant, f"{key}_{q}_us")
+    for side, values in (("plant", plant), ("controller", ctrl)):
+        out[f"{side}_gc_collections"] = sum(int(values.get(f"gc_collections_gen{g}", 0)) for g in range(3))
+        out[f"{side}_gc_pause_max_us"] = _f(values, "gc_pause_max_us")
+        out[f"{side}_gc_pause_total_ms"] = _f(values, "gc_pause_total_ms")
+    out["plant_kept_objects"] = int(plant.get("tick_kept_objects", 0))
+    out["controller_kept_objects"] = int(ctrl.get("answer_kept_objects", 0))
+    if metrics:
+        out["rms_after_startup_mrad"] = [1e3 * j["rms_after_startup"] for j in metrics["joints"]]
+        out["max_abs_mrad"] = [1e3 * j["max_abs"] for j in metrics["joints"]]
+    return out
+
+
+def print_realtime(rt: dict[str, Any]) -> None:
+    """The on-time share, the sample-to-command latency and where a period's time went."""
+    ms = 1e-3
+    print(f"  periods on time       {100 * rt['on_time_share']:8.3f} %   (target >= 99.9 %; "
+          f"{rt['late']} late, {rt['missed_ticks']} ticks missed, {rt['timeouts']} timeouts, of {rt['periods']})")
+    print(f"  sample -> command p50 {rt['controller_latency_p50_us'] * ms:8.3f} ms  "
+          f"p99 {rt['controller_latency_p99_us'] * ms:.3f} ms  max {rt['controller_latency_max_us'] * ms:.3f} ms"
+          "   (target p99 <= 1 ms)")
+    if "rms_after_startup_mrad" in rt:
+        print("  tracking RMS after start-up " + ", ".join(f"{v:.2f}" for v in rt["rms_after_startup_mrad"])
+              + " mrad; max |e| " + ", ".join(f"{v:.1f}" for v in rt["max_abs_mrad"]) + " mrad")
+    print("  where the time goes, us (p50 / p99 / max):")
+    rows = [
+        ("plant: tick wake-up late by", "plant_tick_lateness"),
+        ("plant: integrate the ended period", "plant_tick_step"),
+        ("plant: measure, encode, publish the sample", "plant_tick_publish"),
+        ("controller: joint_states in, after its stamp", "controller_arrival_joint_states"),
+        ("controller: actuator_pressures in, after stamp", "controller_arrival_actuator_pressures"),
+        ("controller: set complete, after its stamp", "controller_input_age"),
+        ("controller: decode and pair (take)", "controller_answer_take"),
+        ("controller: law update", "controller_answer_update"),
+        ("controller: encode and publish the command", "controller_answer_publish"),
+        ("controller: controller/signals", "controller_answer_signals"),
+        ("plant: command in, after the sample went out", "plant_command_round_trip"),
+        ("plant: decode and schedule a command", "plant_command_handling"),
+    ]
+    for label, key in rows:
+        print(f"    {label:48s} {rt[key + '_p50_us']:7.0f} {rt[key + '_p99_us']:7.0f} {rt[key + '_max_us']:8.0f}")
+    print(f"  garbage collections: plant {rt['plant_gc_collections']} "
+          f"({rt['plant_gc_pause_total_ms']:.2f} ms in all, max {rt['plant_gc_pause_max_us']:.0f} us), controller "
+          f"{rt['controller_gc_collections']} ({rt['controller_gc_pause_total_ms']:.2f} ms, max "
+          f"{rt['controller_gc_pause_max_us']:.0f} us); tracked objects left by the hot path: "
+          f"plant {rt['plant_kept_objects']}, controller {rt['controller_kept_objects']} in {rt['periods']} periods")
+    print(f"  exit codes {rt['exit_codes']}; {load()}")
+
+
+def instrumentation_cost(periods: int = 20000) -> float:
+    """Cost of the controller's per-period profile (four phases) [us per period], in this process."""
+    profile = PeriodProfile("answer", ("take", "update", "publish", "signals"))
+    start = time.perf_counter()
+    for _ in range(periods):
+        profile.begin()
+        profile.lap("take")
+        profile.lap("update")
+        profile.lap("publish")
+        profile.lap("signals")
+        profile.end()
+    return (time.perf_counter() - start) / periods * 1e6
+
+
+class CpuHogs:
+    """``count`` CPU-bound processes (busy loops) for the loaded-machine figures, stopped by PID."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+        self.processes: list[subprocess.Popen] = []
+
+    def __enter__(self) -> CpuHogs:
+        for _ in range(self.count):
+            self.processes.append(subprocess.Popen([sys.executable, "-c", "while True: pass"]))
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for p in self.processes:
+            p.kill()
+        for p in self.processes:
+            p.wait()
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--realtime-duration", type=float, default=60.0, help="seconds of realtime (default 60)")
-    parser.add_argument("--lockstep-duration", type=float, default=10.0, help="simulated seconds of lockstep")
+    parser.add_argument("--loaded-duration", type=float, default=None,
+                        help="seconds of realtime with two CPU-bound processes (default: --realtime-duration; "
+                             "0 skips)")
+    parser.add_argument("--lockstep-duration", type=float, default=10.0, help="simulated seconds of lockstep "
+                        "(0 skips)")
     parser.add_argument("--pingpong", type=int, default=5000, help="timed round trips of the ping-pong")
     parser.add_argument("--fifo-priority", type=int, default=0,
                         help="also run realtime with the plant and controller SCHED_FIFO at this priority")
@@ -199,29 +287,38 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = Path(tempfile.mkdtemp(prefix="bench-ros-"))
     results: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "before": load()}}
+    loaded = args.realtime_duration if args.loaded_duration is None else args.loaded_duration
 
     print(f"# ROS stack benchmarks ({os.cpu_count()} CPUs, {load()})")
-    runs = [("realtime", 0)] + ([("realtime_fifo", args.fifo_priority)] if args.fifo_priority > 0 else [])
-    for name, fifo in runs:
-        print(f"\n## {name}: {args.realtime_duration:g} s at 1 kHz, three node processes"
-              + (f", plant and controller SCHED_FIFO {fifo}" if fifo else ""), flush=True)
-        info = stack_run("realtime", args.realtime_duration, out / name, fifo)
-        rt = realtime_summary(info)
+    cost = instrumentation_cost()
+    results["instrumentation_us_per_period"] = cost
+    print(f"  per-period instrumentation (hydro_ros.looptime, four phases): {cost:.1f} us per period")
+    runs: list[tuple[str, float, int, bool, int]] = []  # name, duration, fifo, in-process, CPU hogs
+    if args.realtime_duration > 0:
+        runs += [("realtime", args.realtime_duration, 0, False, 0),
+                 ("realtime_in_process", args.realtime_duration, 0, True, 0)]
+        if args.fifo_priority > 0:
+            runs.append(("realtime_fifo", args.realtime_duration, args.fifo_priority, False, 0))
+    if loaded > 0:
+        runs.append(("realtime_loaded", loaded, 0, False, 2))
+    for name, duration, fifo, in_process, hogs in runs:
+        print(f"\n## {name}: {duration:g} s at 1 kHz, "
+              + ("the three nodes in one process (--in-process)" if in_process else "three node processes")
+              + (f", plant and controller SCHED_FIFO {fifo}" if fifo else ", default scheduler")
+              + (f", with {hogs} CPU-bound processes running" if hogs else ""), flush=True)
+        with CpuHogs(hogs):
+            info, metrics = stack_run("realtime", duration, out / name, fifo, in_process)
+        rt = realtime_summary(info, metrics)
         results[name] = rt
-        print(f"  periods on time       {100 * rt['on_time_share']:8.3f} %   (target >= 99.9 %; "
-              f"{rt['late']} late, {rt['missed_ticks']} ticks missed, {rt['timeouts']} timeouts, of {rt['periods']})")
-        print(f"  sample -> command p50 {rt['latency_p50_us'] / 1e3:8.3f} ms  p99 {rt['latency_p99_us'] / 1e3:.3f} ms"
-              f"  max {rt['latency_max_us'] / 1e3:.3f} ms   (target p99 <= 1 ms)")
-        print(f"  of which: input age p50 {rt['input_age_p50_us']:.0f} us, update p50 {rt['compute_p50_us']:.0f} us; "
-              f"tick lateness p99 {rt['tick_lateness_p99_us']:.0f} us; at the plant, publish -> command received "
-              f"p50 {rt['plant_round_trip_p50_us']:.0f} us p99 {rt['plant_round_trip_p99_us']:.0f} us")
-        print(f"  command acts (reception after its sample's period start): p50 {rt['arrival_p50_us']:.0f} us, "
-              f"p90 {rt['arrival_p90_us']:.0f} us, p99 {rt['arrival_p99_us']:.0f} us, "
-              f"max {rt['arrival_max_us']:.0f} us; taken after its period was integrated: {rt['late_applied']}")
-        print(f"  exit codes {rt['exit_codes']}; {load()}")
+        print_realtime(rt)
 
+    if args.lockstep_duration <= 0:
+        results["machine"]["after"] = load()
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=2) + "\n")
+        return 0
     print(f"\n## lockstep: {args.lockstep_duration:g} simulated s, three node processes", flush=True)
-    info = stack_run("lockstep", args.lockstep_duration, out / "lockstep")
+    info, _ = stack_run("lockstep", args.lockstep_duration, out / "lockstep")
     steps_per_s = float(info["steps_per_wall_second"])
     stock = ping_pong(args.pingpong, lean=False)
     lean = ping_pong(args.pingpong, lean=True)
@@ -236,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  ping-pong, LeanExecutor     {lean['round_trips_per_s']:8.0f} round trips/s "
           f"(p50 {lean['rtt_p50_us']:.0f} us, p99 {lean['rtt_p99_us']:.0f} us)")
     print(f"  core loop alone (no ROS)    {core:8.0f} steps/s")
-    print(f"  lockstep / ping-pong        {100 * steps_per_s / stock['round_trips_per_s']:8.1f} %   (target >= 60 %)")
+    print(f"  lockstep / ping-pong        {100 * steps_per_s / stock['round_trips_per_s']:8.1f} %   (target >= 70 %)")
     print(f"  lockstep / (ping-pong + core work in series, {serial:.0f}/s) "
           f"{100 * steps_per_s / serial:6.1f} %")
     print(f"  {load()}")

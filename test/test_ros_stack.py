@@ -108,6 +108,17 @@ def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
     assert info["samples_received"] >= 0.5 * steps and int(plant["commands"]) >= 0.3 * steps, plant
     assert float(plant["on_time_share"]) >= 0.3, plant
     assert float(controller["latency_p50_us"]) < 10000.0, controller
+    # the per-period instrumentation (hydro_ros.looptime): one profile sample per published tick and
+    # per command sent, each phase no longer than its period's total, the collector's pauses counted
+    ticks = int(plant["tick_lateness_count"])
+    assert int(plant["tick_total_count"]) == int(plant["tick_step_count"]) == int(plant["tick_publish_count"]) == ticks
+    assert int(controller["answer_total_count"]) == int(controller["latency_count"]) == int(controller["updates"])
+    assert int(controller["arrival_joint_states_count"]) >= int(controller["updates"]) > 0
+    for node, prefix, phases in ((plant, "tick", ("step", "publish")),
+                                 (controller, "answer", ("take", "update", "publish", "signals"))):
+        for phase in phases:
+            assert float(node[f"{prefix}_{phase}_max_us"]) <= float(node[f"{prefix}_total_max_us"]) + 1.0, node
+        assert int(node["gc_pause_count"]) == sum(int(node[f"gc_collections_gen{g}"]) for g in range(3)), node
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["samples"] == info["samples_valid"] >= 0.5 * steps
     # the best realtime can do: 0.03, 7.7, 28 mrad (the law is sensitive to the 1 ms delay); late

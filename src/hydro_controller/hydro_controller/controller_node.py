@@ -42,6 +42,7 @@ from hydro_controller.factory import make_controller
 from hydro_controller.params import controller_specs
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
+from hydro_ros.looptime import GcPauses, PeriodProfile
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     COMPUTE_TIME,
@@ -153,6 +154,12 @@ class ControllerNode(HydroNode):
         self.compute = Histogram(resolution_us=1.0)
         self.latency = Histogram()  # wall mode: sample stamp -> command published [us]
         self.input_age = Histogram()  # wall mode: sample stamp -> its set complete here [us]
+        # wall mode: sample stamp -> its message's callback here (publish, middleware, wake-up) [us]
+        self.arrival = {topic: Histogram() for topic in (JOINT_STATES, ACTUATOR_PRESSURES)
+                        + ((VALVE_STATES,) if self.use_valves else ())}
+        # a completed sample's callback: decode and pairing ("take"), update, command publish, signals [us]
+        self.profile = PeriodProfile("answer", ("take", "update", "publish", "signals"))
+        self.gc_pauses = GcPauses.install()
         self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_timer(own["diagnostics_period"], self.publish_diagnostics, clock=steady_clock())
@@ -196,12 +203,16 @@ class ControllerNode(HydroNode):
                        keep: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple]) -> None:
         """Decode one half of a sample (state or pressures), drop it with a reason if malformed
         or stale, else store it by stamp and answer the sample if it is now complete."""
+        self.profile.begin()
+        received = time.time_ns()  # the stamps' clock (system time), without an rclpy Time object
         try:
             stamp, a, b, c = codec.decode(msg)
             self._check_stamp(stamp)
         except MessageError as exc:
             self.drops[topic].drop(exc.reason, exc.message)
             return
+        if not self.sim_time:
+            self.arrival[topic].add((received - stamp) * 1e-3)
         if self._stale(stamp):
             self.drops[topic].drop("stale", f"stamp {stamp} ns is not after the last answered one")
             return
@@ -210,6 +221,7 @@ class ControllerNode(HydroNode):
         self._try(stamp)
 
     def _on_reference(self, msg: bytes) -> None:
+        self.profile.begin()
         try:
             stamp, x, xd, xdd, xddd = self._ref_codec.decode(msg)
             self._check_stamp(stamp)
@@ -256,6 +268,7 @@ class ControllerNode(HydroNode):
         p1, p2 = self._pressures.pop(stamp)
         ref = self._refs.pop(stamp)
         valves = ValveState(*self._valves.pop(stamp)) if self.use_valves else None
+        self.profile.lap("take")
         if self.grid is None:  # wall time: count periods from the first set answered
             self.grid = SampleGrid(self._rate, stamp)
         try:
@@ -263,7 +276,7 @@ class ControllerNode(HydroNode):
         except MessageError:
             t = (stamp - self.grid.origin_ns) * 1e-9
         if not self.sim_time:
-            self.input_age.add((self._system.now().nanoseconds - stamp) * 1e-3)
+            self.input_age.add((time.time_ns() - stamp) * 1e-3)
         t0 = time.perf_counter()
         try:
             u = self.controller.update(t, Measurement(q, v, tau, p1, p2), ref, valves)
@@ -271,6 +284,7 @@ class ControllerNode(HydroNode):
             self.fail(f"{self.controller.name}.update failed at t = {t:.4f} s: {type(exc).__name__}: {exc}")
             return
         compute = time.perf_counter() - t0
+        self.profile.lap("update")
         self._forget(stamp)
         if not np.all(np.isfinite(u)):
             self.bad_commands += 1
@@ -279,11 +293,14 @@ class ControllerNode(HydroNode):
             return
         self.cmd_pub.publish(self._cmd_codec.encode(u))
         if not self.sim_time:
-            self.latency.add((self._system.now().nanoseconds - stamp) * 1e-3)
+            self.latency.add((time.time_ns() - stamp) * 1e-3)
+        self.profile.lap("publish")
         self.updates += 1
         self.compute.add(compute * 1e6)
         if self.publish_signals:
             self._publish_signals(compute)
+        self.profile.lap("signals")
+        self.profile.end()
 
     def _publish_signals(self, compute: float) -> None:
         signals = self.controller.signals
@@ -336,6 +353,10 @@ class ControllerNode(HydroNode):
         if not self.sim_time:
             values.update(self.latency.summary("latency"))
             values.update(self.input_age.summary("input_age"))
+            for topic, hist in self.arrival.items():
+                values.update(hist.summary(f"arrival_{topic}"))
+        values.update(self.profile.summary())
+        values.update(self.gc_pauses.summary())
         for topic, counter in self.drops.items():
             values[f"dropped_{topic}"] = counter.total
             if counter.counts:

@@ -31,6 +31,7 @@ simulated seconds (the node keeps running, idle, until it is stopped). No mathem
 from __future__ import annotations
 
 import sys
+from time import perf_counter_ns
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,7 @@ from hydro_common.errors import MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs, truth
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
+from hydro_ros.looptime import GcPauses, PeriodProfile
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -177,6 +179,10 @@ class PlantNode(HydroNode):
         self.lateness = Histogram()
         self.round_trip = Histogram()
         self.arrival = Histogram()  # a command's reception after the start of its sample's period
+        # realtime: a tick's integration of the ended periods and its sample's publishing [us]
+        self.profile = PeriodProfile("tick", ("step", "publish"))
+        self.command_cost = Histogram(resolution_us=1.0)  # realtime: decoding and scheduling a command [us]
+        self.gc_pauses = GcPauses.install()
         self.late_applied = 0
         self.last_received_ns = 0  # system clock
         self.max_in_flight = 0
@@ -294,6 +300,7 @@ class PlantNode(HydroNode):
         self._await_since = self._steady.now().nanoseconds
 
     def _on_command(self, msg: bytes, info: dict[str, Any] | None) -> None:
+        t0 = perf_counter_ns()
         try:
             u = self._cmd_codec.decode(msg)
         except MessageError as exc:
@@ -333,6 +340,7 @@ class PlantNode(HydroNode):
                 self._awaiting = False
                 self.on_time += 1
                 self.round_trip.add((now - self._published_at) * _US)
+            self.command_cost.add((perf_counter_ns() - t0) * _US)
 
     def _received_ns(self, info: dict[str, Any] | None) -> int:
         """When the middleware received a message [ns, system clock, the realtime grid's clock]: a
@@ -357,6 +365,7 @@ class PlantNode(HydroNode):
         """Integrate the periods that ended (with the commands as they arrived), then publish the sample."""
         if self.state != "running":
             return
+        self.profile.begin()
         now = self._steady.now().nanoseconds
         if self.published:
             if self._awaiting:  # no command came during the last period
@@ -373,10 +382,13 @@ class PlantNode(HydroNode):
                 self._check_timeout(now)
                 if not self._advance():
                     return
+        self.profile.lap("step")
         self.lateness.add((now - (self._epoch_steady + self.k * self.grid.dt_ns)) * _US)
         self._publish_sample(self.grid.stamp_ns(self.k))
         self._published_at = now
         self._awaiting = True
+        self.profile.lap("publish")
+        self.profile.end()
 
     def _check_timeout(self, now: int) -> None:
         """Valves to null when the last command is older than the timeout."""
@@ -412,7 +424,9 @@ class PlantNode(HydroNode):
                 "early_ticks": self.early_ticks,
                 "timeouts": self.timeouts, "null_periods": self.null_periods,
                 **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
-                **self.arrival.summary("command_arrival"), "command_arrival_p90_us": self.arrival.percentile(90.0),
+                **self.arrival.summary("command_arrival"), **self.profile.summary(), **self.gc_pauses.summary(),
+                **self.command_cost.summary("command_handling"),
+                "command_arrival_p90_us": self.arrival.percentile(90.0),
                 "max_commands_in_flight": self.max_in_flight,
                 "late_applied_commands": self.late_applied,
             })

@@ -102,19 +102,23 @@ class Histogram:
     """Fixed-bin histogram of durations in microseconds: constant memory and cost per sample.
 
     Percentiles are exact to ``resolution_us`` (the bin width) for values below
-    ``resolution_us * bins``; larger values land in the last bin (``max`` stays exact).
+    ``resolution_us * bins``; larger values land in the last bin (``max`` stays exact). The bins
+    are a Python list: :meth:`add` is on the nodes' hot paths, and indexing a list costs a fifth
+    of a NumPy array's.
     """
 
     def __init__(self, resolution_us: float = 5.0, bins: int = 20000) -> None:
         self.resolution_us = resolution_us
-        self.counts = np.zeros(bins, dtype=np.int64)
+        self._per_us = 1.0 / resolution_us
+        self.counts = [0] * bins
+        self._last = bins - 1
         self.count = 0
         self.max = float("nan")
         self._sum = 0.0
 
     def add(self, value_us: float) -> None:
-        i = int(value_us / self.resolution_us) if value_us > 0.0 else 0
-        self.counts[min(i, self.counts.size - 1)] += 1
+        i = int(value_us * self._per_us) if value_us > 0.0 else 0
+        self.counts[i if i < self._last else self._last] += 1
         self.count += 1
         self._sum += value_us
         if not value_us <= self.max:  # also the first sample (max is NaN)
@@ -137,7 +141,7 @@ class Histogram:
         if self.count == 0:
             return float("nan")
         i = int(limit_us / self.resolution_us)
-        return float(self.counts[:i].sum()) / self.count
+        return float(sum(self.counts[:i])) / self.count
 
     def summary(self, prefix: str) -> dict[str, float]:
         """``{prefix_p50_us, prefix_p99_us, prefix_max_us, prefix_count}`` for diagnostics."""

@@ -3,7 +3,7 @@
 <package format="3">
   <name>hydro_bag</name>
   <version>0.1.0</version>
-  <description>rosbag2 recording, reading and replay of the hydro stack's topics (rosbags library).</description>
+  <description>rosbag2 bags: recording the hydro stack's topics as rosbag2 Jazzy writes them, reading what rosbag2 writes (metadata 1-9, MCAP and sqlite3, zstd), replay and hydro-bag info.</description>
   <maintainer email="hydro@example.com">hydro team</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>hydro_common</exec_depend>

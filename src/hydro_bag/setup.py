@@ -14,7 +14,8 @@ setup(
     zip_safe=False,
     maintainer="hydro team",
     maintainer_email="hydro@example.com",
-    description="rosbag2 recording, reading and replay of the hydro stack's topics (rosbags library).",
+    description=("rosbag2 bags: recording the hydro stack's topics as rosbag2 Jazzy writes them, reading what "
+                 "rosbag2 writes (metadata 1-9, MCAP and sqlite3, zstd), replay and hydro-bag info."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

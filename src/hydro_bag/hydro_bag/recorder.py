@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import sqlite3
 import time
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import suppress
 from dataclasses import dataclass
 from operator import itemgetter
 from pathlib import Path
@@ -57,6 +59,12 @@ _BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-journal", ".db3-wal", ".db3-shm", "
 
 _TYPESTORE: Typestore | None = None
 _BAG_TIME = itemgetter(0)
+#: What a storage file raises when it cannot be written (a full disk, a removed folder).
+_WRITE_ERRORS = (OSError, sqlite3.Error)
+
+
+def _why(exc: BaseException) -> str:
+    return (exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)) or type(exc).__name__
 
 
 def default_typestore() -> Typestore:
@@ -136,8 +144,8 @@ class BagRecorder:
         try:
             self.path.mkdir(parents=True)
             self._sink: McapSink | Sqlite3Sink = sink_class(self.path / f"{self.path.name}_0{sink_class.suffix}")
-        except OSError as exc:
-            raise BagError(str(self.path), f"cannot create the bag: {exc.strerror or exc}") from exc
+        except _WRITE_ERRORS as exc:
+            raise BagError(str(self.path), f"cannot create the bag: {_why(exc)}") from exc
         self._topics: dict[str, tuple[int, TopicSpec]] = {}
         self._stats: dict[str, TopicStats] = {}
         self._held: list[tuple[int, str, bytes | memoryview]] = []  # (bag time, topic, data), arrival order
@@ -169,7 +177,7 @@ class BagRecorder:
         spec = TopicSpec(topic, msgtype, tuple(qos), msgdef, rihs01)
         try:
             channel = self._sink.add_topic(spec)
-        except (OSError, ValueError) as exc:
+        except (*_WRITE_ERRORS, ValueError) as exc:
             raise BagError(str(self.path), f"cannot add topic {topic}: {exc}") from exc
         self._topics[topic] = (channel, spec)
         self._stats[topic] = TopicStats(msgtype)
@@ -229,7 +237,10 @@ class BagRecorder:
 
     def _put(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
         channel, _ = self._topics[topic]
-        self._sink.write(channel, timestamp_ns, data)
+        try:
+            self._sink.write(channel, timestamp_ns, data)
+        except _WRITE_ERRORS as exc:  # a full disk, a vanished folder: one line, not a traceback
+            raise BagError(str(self.path), f"cannot write the bag: {_why(exc)}") from exc
         if timestamp_ns < self._last_written:
             self.late += 1
             if self._start is None or timestamp_ns < self._start:
@@ -264,8 +275,8 @@ class BagRecorder:
             fd = self._sink.fileno()
             if fsync and fd is not None:
                 os.fsync(fd)
-        except OSError as exc:
-            raise BagError(str(self.path), f"cannot write the bag: {exc.strerror or exc}") from exc
+        except _WRITE_ERRORS as exc:
+            raise BagError(str(self.path), f"cannot write the bag: {_why(exc)}") from exc
         self._pending = 0
         self._last_flush = self._clock()
 
@@ -303,8 +314,8 @@ class BagRecorder:
                 tmp = self.path / "metadata.yaml.tmp"
                 tmp.write_text(dump_metadata(doc))
                 tmp.replace(self.path / "metadata.yaml")
-            except OSError as exc:
-                raise BagError(str(self.path), f"cannot finalise the bag: {exc.strerror or exc}") from exc
+            except _WRITE_ERRORS as exc:
+                raise BagError(str(self.path), f"cannot finalise the bag: {_why(exc)}") from exc
         return self.counts
 
     def _check_open(self) -> None:
@@ -316,4 +327,8 @@ class BagRecorder:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        self.close()
+        if exc is None:
+            self.close()
+            return
+        with suppress(BagError):  # finalise what can be, but let the first error be the one reported
+            self.close()

@@ -519,7 +519,10 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             if not node.closed:
-                node.finish()
+                try:
+                    node.finish()
+                except HydroError as exc:  # e.g. the disk that filled up cannot take the summary either
+                    print(f"recorder_node: {exc}", file=sys.stderr, flush=True)
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -12,13 +12,15 @@ per joint [mrad] of the paper scenario. The rows:
 * ``sensors``: the issue's sensors (angle resolution 2 pi / 2^20 rad, noise 1e-5 rad, 1e-3 rad/s,
   0.05 MPa), nothing to compensate;
 * ``realtime``: ``hydro-stack --mode realtime`` (separate processes, default scheduler); compensated
-  with ``timing.actuation_delay`` = ``--realtime-delay``;
+  with ``timing.actuation_delay`` = ``--realtime-delay``, by default the median time from a sample
+  to its command's arrival at the plant (the plant's ``command_arrival_p50_us``) measured in an
+  uncompensated C1 realtime run first;
 * ``all together``: 1 ms delay, 5 ms valves and the sensors, with every compensation.
 
 ``--uncompensated`` adds each row with the controller's default (no compensation) for comparison.
 ``--rows`` picks rows by name; ``--figure PATH`` plots C1's tracking error in the compensated
 realtime run against ``hydro-sim`` with ``actuation.delay`` equal to that run's median
-sample-to-command latency (the controller's ``latency_p50_us``), with the same controller.
+command arrival (the plant's ``command_arrival_p50_us``), with the same controller.
 The README's table comes from ``hydro-robustness --config config/wrist_3dof.yaml --duration 20
 --out out/robustness``. The second table is the valve command's RMS content above 50 Hz
 (fraction of full spool travel, after start-up), with and without sensor noise.
@@ -118,7 +120,14 @@ def _realtime_cell(config: str, kind: str, controller: dict[str, Any], duration:
     if done.returncode != 0:
         return {"row": "realtime", "controller": kind, "error": done.stderr.strip().splitlines()[-1:]}
     metrics = json.loads((folder / "metrics.json").read_text())
-    return {"row": "realtime", "controller": kind, "rms": [j["rms_after_startup"] for j in metrics["joints"]]}
+    run = json.loads((folder / "run.json").read_text())
+    return {"row": "realtime", "controller": kind, "rms": [j["rms_after_startup"] for j in metrics["joints"]],
+            "arrival_p50_s": median_arrival(run)}
+
+
+def median_arrival(run: dict[str, Any]) -> float:
+    """The median time [s] from a sample to its command acting at the plant, from ``run.json``."""
+    return float(run["diagnostics"]["plant"]["command_arrival_p50_us"]) * 1e-6
 
 
 def realtime_figure(config: str, out: Path, duration: float, controller: dict[str, Any], path: Path) -> Path:
@@ -132,7 +141,7 @@ def realtime_figure(config: str, out: Path, duration: float, controller: dict[st
     folder = out / "realtime" / "mrbfnn_rise-compensated"
     data = np.load(folder / "timeseries.npz")
     run = json.loads((folder / "run.json").read_text())
-    latency = float(run["diagnostics"]["controller"]["latency_p50_us"]) * 1e-6
+    latency = median_arrival(run)
     sim = simulate(config, "mrbfnn_rise", duration, overrides={"plant": {"actuation.delay": latency},
                                                                "controller": controller})
     valid = data["valid"].astype(bool)
@@ -186,9 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rows", nargs="+", default=None, help="only these rows (names as in the table)")
     parser.add_argument("--figure", type=Path, default=None,
                         help="PNG of C1's error in realtime against lockstep at the median latency")
-    parser.add_argument("--realtime-delay", type=float, default=0.001,
-                        help="controller timing.actuation_delay for the realtime row [s] (default 0.001: the "
-                        "plant node applies a command from its first tick after the command arrives)")
+    parser.add_argument("--realtime-delay", type=float, default=None,
+                        help="controller timing.actuation_delay for the realtime row [s] (default: the median "
+                        "command arrival measured in an uncompensated C1 realtime run)")
     args = parser.parse_args(argv)
     if not args.duration > STARTUP_END_S:
         parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
@@ -207,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         spec = {k: v for k, v in spec.items() if k in args.rows}
     names: list[str] = []
     jobs = []
-    realtime_controller = {"timing.actuation_delay": args.realtime_delay}
+    realtime_controller: dict[str, Any] = {}
     for name, (plant, controller) in spec.items():
         if name == "realtime":
             continue
@@ -220,15 +229,28 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = list(pool.map(_cell, jobs))
     if not args.no_realtime and "realtime" in spec:
-        variants = [("realtime", realtime_controller)]
-        if args.uncompensated:
-            variants.append(("realtime, uncompensated", {}))
-        for label, ctrl in variants:
-            names.insert(names.index("all together") if "all together" in names else len(names), label)
-            for kind in controllers:
-                cell = _realtime_cell(args.config, kind, ctrl, args.duration, args.out)
-                cell["row"] = label
-                results.append(cell)
+        at = names.index("all together") if "all together" in names else len(names)
+        delay = args.realtime_delay
+        if delay is None or args.uncompensated:
+            probe = _realtime_cell(args.config, "mrbfnn_rise", {}, args.duration, args.out)
+            if "arrival_p50_s" not in probe:
+                print(f"hydro-robustness: the realtime probe failed: {probe.get('error')}", file=sys.stderr)
+                return 2
+            delay = probe["arrival_p50_s"] if delay is None else delay
+            if args.uncompensated:
+                names.insert(at, "realtime, uncompensated")
+                probe["row"] = "realtime, uncompensated"
+                results.append(probe)
+                for kind in [k for k in controllers if k != "mrbfnn_rise"]:
+                    results.append({**_realtime_cell(args.config, kind, {}, args.duration, args.out),
+                                    "row": "realtime, uncompensated"})
+        realtime_controller["timing.actuation_delay"] = delay
+        label = f"realtime (nominal delay {1e6 * delay:.0f} us)"
+        names.insert(at, label)
+        for kind in controllers:
+            cell = _realtime_cell(args.config, kind, realtime_controller, args.duration, args.out)
+            cell["row"] = label
+            results.append(cell)
     text = table(results, names, controllers)
     by = {(r["row"], r["controller"]): r for r in results}
     chat = ["| valve command > 50 Hz, RMS | " + " | ".join(LABELS[c] for c in controllers) + " |",

@@ -16,7 +16,7 @@ answered; only the newest sample is answered (an older one waiting for its partn
 reason. Every other parameter is read-only.
 
 With ``valve_states.use`` the plant's ``valve_states`` (spool position, applied command, locked)
-is a third half of the sample: a set is complete with it, and the core controller gets it (the
+is a third part of the sample: a set is complete with it, and the core controller gets it (the
 valve compensation reads the spool, the integrals stop on held joints).
 """
 

@@ -51,6 +51,16 @@ plant:
       smoothing_velocity: 0.01                # rad/s
     valve:
       time_constant: [0.0, 0.0, 0.0]          # s; Assumption 1: proportional valves
+      natural_frequency: [0.0, 0.0, 0.0]      # rad/s; > 0: second-order servo valve (docs/plant_truth.md)
+      damping: [0.7, 0.7, 0.7]                # of the second-order valve
+    actuation:
+      delay: 0.0                              # s; the command of the sample at t_k acts from t_k + delay
+    sensors:                                  # ideal by default: joint_states is the truth
+      position_resolution: [0.0, 0.0, 0.0]    # rad, encoder step
+      position_noise: [0.0, 0.0, 0.0]         # rad, std
+      velocity_noise: [0.0, 0.0, 0.0]         # rad/s, std
+      pressure_noise: [0.0, 0.0, 0.0]         # Pa, std (each chamber)
+      seed: 0
     integration:
       substeps: 2
     initial:

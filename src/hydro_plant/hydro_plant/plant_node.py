@@ -365,18 +365,18 @@ class PlantNode(HydroNode):
         """Integrate the periods that ended (with the commands as they arrived), then publish the sample."""
         if self.state != "running":
             return
-        self.profile.begin()
         now = self._steady.now().nanoseconds
+        due = (now - self._epoch_steady) // self.grid.dt_ns
+        if self.published and due <= self.k:  # a late timer catching up: sample k is out, its period not over
+            self.early_ticks += 1
+            return
+        self.profile.begin()
         if self.published:
             if self._awaiting:  # no command came during the last period
                 if self.commands:
                     self.late += 1
                 else:
                     self.startup_periods += 1  # the controller has not answered yet
-            due = (now - self._epoch_steady) // self.grid.dt_ns
-            if due <= self.k:  # sample k went out already and its period has not ended
-                self.early_ticks += 1
-                return
             self.missed_ticks += max(0, due - self.k - 1)  # the executor skipped ticks: the physics does not wait
             while self.k < due:
                 self._check_timeout(now)

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -152,10 +153,12 @@ def core_loop(steps: int) -> float:
 
 
 # -- the stack -----------------------------------------------------------------------------------------
-def stack_run(mode: str, duration: float, out: Path, fifo: int = 0, in_process: bool = False) -> tuple[dict, dict]:
+def stack_run(mode: str, duration: float, out: Path, fifo: int = 0, in_process: bool = False,
+              params: dict[str, dict[str, Any]] | None = None, loop_nice: bool = True) -> tuple[dict, dict]:
     """One ``hydro-stack`` run: its ``run.json`` and ``metrics.json`` contents."""
     result = run_stack(StackOptions(config=CONFIG, controller="mrbfnn_rise", mode=mode, duration=duration, out=out,
-                                    fifo_priority=fifo, in_process=in_process, progress=False))
+                                    fifo_priority=fifo, in_process=in_process, progress=False, params=params or {},
+                                    loop_nice=loop_nice))
     info = result.run
     if not result.ok:
         print(f"  warning: the {mode} run reported {info.get('error') or result.exit_codes}", file=sys.stderr)
@@ -189,6 +192,8 @@ def realtime_summary(info: dict[str, Any], metrics: dict[str, Any] | None = None
         out[f"{side}_gc_collections"] = sum(int(values.get(f"gc_collections_gen{g}", 0)) for g in range(3))
         out[f"{side}_gc_pause_max_us"] = _f(values, "gc_pause_max_us")
         out[f"{side}_gc_pause_total_ms"] = _f(values, "gc_pause_total_ms")
+    out["plant_ticks_with_gc"] = int(plant.get("tick_with_gc", 0))
+    out["controller_answers_with_gc"] = int(ctrl.get("answer_with_gc", 0))
     out["plant_kept_objects"] = int(plant.get("tick_kept_objects", 0))
     out["controller_kept_objects"] = int(ctrl.get("answer_kept_objects", 0))
     if metrics:
@@ -220,7 +225,7 @@ def print_realtime(rt: dict[str, Any]) -> None:
         ("controller: law update", "controller_answer_update"),
         ("controller: encode and publish the command", "controller_answer_publish"),
         ("controller: controller/signals", "controller_answer_signals"),
-        ("plant: command in, after the sample went out", "plant_command_round_trip"),
+        ("plant: command in, after the tick woke", "plant_command_round_trip"),
         ("plant: decode and schedule a command", "plant_command_handling"),
     ]
     for label, key in rows:
@@ -228,7 +233,8 @@ def print_realtime(rt: dict[str, Any]) -> None:
     print(f"  garbage collections: plant {rt['plant_gc_collections']} "
           f"({rt['plant_gc_pause_total_ms']:.2f} ms in all, max {rt['plant_gc_pause_max_us']:.0f} us), controller "
           f"{rt['controller_gc_collections']} ({rt['controller_gc_pause_total_ms']:.2f} ms, max "
-          f"{rt['controller_gc_pause_max_us']:.0f} us); tracked objects left by the hot path: "
+          f"{rt['controller_gc_pause_max_us']:.0f} us); inside a tick {rt['plant_ticks_with_gc']}, inside an answer "
+          f"{rt['controller_answers_with_gc']}; tracked objects left by the hot path: "
           f"plant {rt['plant_kept_objects']}, controller {rt['controller_kept_objects']} in {rt['periods']} periods")
     print(f"  exit codes {rt['exit_codes']}; {load()}")
 
@@ -247,6 +253,62 @@ def instrumentation_cost(periods: int = 20000) -> float:
     return (time.perf_counter() - start) / periods * 1e6
 
 
+#: A/B candidates: name -> (what B changes, A's and B's stack options: in_process, params by node)
+CANDIDATES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
+    "gc_when_idle": ("garbage collection at the loop's idle points (B) instead of CPython's automatic (A)",
+                     {"params": {"plant": {"gc_when_idle": False}, "controller": {"gc_when_idle": False}}},
+                     {"params": {"plant": {"gc_when_idle": True}, "controller": {"gc_when_idle": True}}}),
+    "loop_nice": ("the loop's processes at niceness -5, their session groups too, the monitor at +5 (B) "
+                  "against every process at the inherited niceness (A)", {"loop_nice": False}, {"loop_nice": True}),
+    "in_process": ("the three nodes in one process (B) against three processes (A)",
+                   {"in_process": False}, {"in_process": True}),
+}
+
+
+def ab_runs(name: str, rounds: int, duration: float, out: Path, in_process: bool | None) -> dict[str, Any]:
+    """Interleaved A, B, A, B... runs of one candidate (the load falls on both alike); totals and ratios."""
+    what, a_opts, b_opts = CANDIDATES[name]
+    print(f"\n## A/B {name}: {what}; {rounds} rounds of {duration:g} s each, interleaved", flush=True)
+    runs: dict[str, list[dict[str, Any]]] = {"A": [], "B": []}
+    for r in range(rounds):
+        for side, opts in (("A", a_opts), ("B", b_opts)) if r % 2 == 0 else (("B", b_opts), ("A", a_opts)):
+            proc = opts.get("in_process", bool(in_process))
+            info, metrics = stack_run("realtime", duration, out / f"ab_{name}_{side}{r}", 0, proc, opts.get("params"),
+                                      opts.get("loop_nice", True))
+            rt = realtime_summary(info, metrics)
+            runs[side].append(rt)
+            print(f"  round {r + 1} {side}: {100 * rt['on_time_share']:7.3f} % on time, {rt['timeouts']} timeouts, "
+                  f"latency p50 {rt['controller_latency_p50_us']:.0f} us p99 {rt['controller_latency_p99_us']:.0f} us "
+                  f"max {rt['controller_latency_max_us']:.0f} us; answer max {rt['controller_answer_total_max_us']:.0f}"
+                  f" us; collections plant+controller {rt['plant_gc_collections']}+{rt['controller_gc_collections']}, "
+                  f"inside a tick or an answer {rt['plant_ticks_with_gc']}+{rt['controller_answers_with_gc']}; "
+                  f"{load()}",
+                  flush=True)
+    summary: dict[str, Any] = {}
+    for side in ("A", "B"):
+        rs = runs[side]
+        periods = sum(r["periods"] for r in rs)
+        summary[side] = {
+            "on_time_share": sum(r["on_time"] for r in rs) / periods if periods else float("nan"),
+            "timeouts": sum(r["timeouts"] for r in rs),
+            "latency_p50_us": float(np.median([r["controller_latency_p50_us"] for r in rs])),
+            "latency_p99_us": float(np.median([r["controller_latency_p99_us"] for r in rs])),
+            "runs": rs}
+    a, b = summary["A"], summary["B"]
+    missed_a, missed_b = 1.0 - a["on_time_share"], 1.0 - b["on_time_share"]
+    summary["ratios_b_over_a"] = {"periods_not_on_time": missed_b / missed_a if missed_a else float("nan"),
+                                  "latency_p50": b["latency_p50_us"] / a["latency_p50_us"],
+                                  "latency_p99": b["latency_p99_us"] / a["latency_p99_us"]}
+    ratios = summary["ratios_b_over_a"]
+    print(f"  A: {100 * a['on_time_share']:.3f} % on time, {a['timeouts']} timeouts, latency p50/p99 (rounds' median) "
+          f"{a['latency_p50_us']:.0f}/{a['latency_p99_us']:.0f} us")
+    print(f"  B: {100 * b['on_time_share']:.3f} % on time, {b['timeouts']} timeouts, latency p50/p99 (rounds' median) "
+          f"{b['latency_p50_us']:.0f}/{b['latency_p99_us']:.0f} us")
+    print(f"  B/A: periods not on time x{ratios['periods_not_on_time']:.2f}, latency p50 x{ratios['latency_p50']:.2f}, "
+          f"p99 x{ratios['latency_p99']:.2f}")
+    return summary
+
+
 class CpuHogs:
     """``count`` CPU-bound processes (busy loops) for the loaded-machine figures, stopped by PID."""
 
@@ -256,7 +318,9 @@ class CpuHogs:
 
     def __enter__(self) -> CpuHogs:
         for _ in range(self.count):
-            self.processes.append(subprocess.Popen([sys.executable, "-c", "while True: pass"]))
+            # each in its own session, as another user's work would be (autogroup scheduling)
+            self.processes.append(subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                                                   start_new_session=True))
         return self
 
     def __exit__(self, *_exc: object) -> None:
@@ -277,6 +341,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pingpong", type=int, default=5000, help="timed round trips of the ping-pong")
     parser.add_argument("--fifo-priority", type=int, default=0,
                         help="also run realtime with the plant and controller SCHED_FIFO at this priority")
+    parser.add_argument("--ab", choices=sorted(CANDIDATES), action="append", default=[],
+                        help="an A/B comparison of a candidate change, interleaved runs (repeatable)")
+    parser.add_argument("--ab-rounds", type=int, default=4, help="rounds of each A/B (A and B once each)")
+    parser.add_argument("--ab-duration", type=float, default=15.0, help="seconds of each A/B run")
+    parser.add_argument("--ab-in-process", action="store_true", help="A/B runs with the nodes in one process")
     parser.add_argument("--json", type=Path, default=None, help="write the numbers here too")
     parser.add_argument("--echo", choices=("stock", "lean"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -311,6 +380,9 @@ def main(argv: list[str] | None = None) -> int:
         rt = realtime_summary(info, metrics)
         results[name] = rt
         print_realtime(rt)
+
+    for name in args.ab:
+        results[f"ab_{name}"] = ab_runs(name, args.ab_rounds, args.ab_duration, out, args.ab_in_process)
 
     if args.lockstep_duration <= 0:
         results["machine"]["after"] = load()

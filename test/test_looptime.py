@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 import time
 
-from hydro_ros.looptime import GcPauses, PeriodProfile
+from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
 
 
 def test_period_profile_times_each_phase_and_the_total() -> None:
@@ -56,3 +56,32 @@ def test_gc_pauses_counts_collections_by_generation() -> None:
     assert pauses.pauses.count >= count + 2 and pauses.pauses.max > 0.0
     values = pauses.summary()
     assert values["gc_collections_gen2"] == pauses.by_generation[2] and values["gc_pause_total_ms"] > 0.0
+
+
+def test_idle_collector_moves_collections_out_of_the_profiled_periods() -> None:
+    GcPauses.install()
+    threshold = gc.get_threshold()
+    gc.set_threshold(100, 10, 10)
+    try:
+        for hold, inside in ((False, True), (True, False)):
+            if hold:
+                IdleCollector.hold()
+            profile = PeriodProfile("p", ("work",))
+            garbage: list[object] = []
+            try:
+                for _ in range(200):
+                    profile.begin()
+                    garbage.append([[] for _ in range(20)])  # crosses generation 0's threshold every few periods
+                    if len(garbage) > 20:
+                        garbage.pop(0)
+                    profile.lap("work")
+                    profile.end()
+                    IdleCollector.collect_if_due()  # the idle point, outside the period
+                assert (profile.collected_in > 0) == inside, (hold, profile.collected_in)
+            finally:
+                if hold:
+                    before = IdleCollector.collections
+                    IdleCollector.release()
+                    assert before > 0 and gc.isenabled()
+    finally:
+        gc.set_threshold(*threshold)

@@ -137,6 +137,11 @@ class StackOptions:
     progress: bool = True
     #: the nodes this hydro-stack starts (the others run elsewhere: another hydro-stack, another host)
     nodes: tuple[str, ...] = NODE_NAMES
+    #: realtime: the loop first (the plant and controller processes, or the in-process stack, at
+    #: REALTIME_NICE, this monitor at MONITOR_NICE; where allowed); False keeps the inherited niceness
+    loop_nice: bool = True
+    #: more parameters by node name, over the plan's (benchmarks/bench_ros.py's A/B runs)
+    params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 def plan(opts: StackOptions) -> list[NodeLaunch]:
@@ -174,9 +179,11 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
         **({"controller_type": opts.controller} if opts.controller else {})})
     launches = [plant, trajectory, controller]
     if not lockstep:  # on 2 cores the loop's two nodes get the CPU first, the monitor (this process) last
-        launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name],
+        launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name] if opts.loop_nice else None,
                                   "fifo_priority": opts.fifo_priority if launch.name in ("plant", "controller") else 0})
                     for launch in launches]
+    launches = [NodeLaunch(**{**launch.__dict__, "params": {**launch.params, **opts.params[launch.name]}})
+                if launch.name in opts.params else launch for launch in launches]
     # a subset (--nodes): the barriers stay those of the whole stack, whose other nodes run elsewhere
     launches = [launch for launch in launches if launch.name in opts.nodes]
     if opts.bag is not None:
@@ -576,7 +583,7 @@ class StackRun:
 
     def run(self) -> StackResult:
         niceness = os.getpriority(os.PRIO_PROCESS, 0)
-        if self.opts.mode == "realtime" and not self.opts.in_process:
+        if self.opts.mode == "realtime" and self.opts.loop_nice and not self.opts.in_process:
             set_niceness(MONITOR_NICE)  # before rclpy.init: the middleware's threads inherit it
         try:
             return self._run()

@@ -42,7 +42,7 @@ from hydro_controller.factory import make_controller
 from hydro_controller.params import controller_specs
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
-from hydro_ros.looptime import GcPauses, PeriodProfile
+from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     COMPUTE_TIME,
@@ -88,6 +88,8 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "command (the plant; a recorder)", low=0, default=1),
     ParamSpec("start.signals_subscribers", int, "matched controller/signals subscriptions awaited before the "
               "first command", low=0, default=0),
+    ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
+              "(hydro_ros.looptime.IdleCollector)", default=False),
 )
 
 
@@ -116,6 +118,8 @@ class ControllerNode(HydroNode):
         self._rate = values["control_rate_hz"]
 
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        if own["gc_when_idle"]:
+            self.collect_when_idle()
         depth = 10 if self.sim_time else 1  # realtime: only the newest sample matters
         # the loop's topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
@@ -301,6 +305,7 @@ class ControllerNode(HydroNode):
             self._publish_signals(compute)
         self.profile.lap("signals")
         self.profile.end()
+        IdleCollector.collect_if_due()  # the command is out: nothing is due before the next sample
 
     def _publish_signals(self, compute: float) -> None:
         signals = self.controller.signals
@@ -357,6 +362,7 @@ class ControllerNode(HydroNode):
                 values.update(hist.summary(f"arrival_{topic}"))
         values.update(self.profile.summary())
         values.update(self.gc_pauses.summary())
+        values.update({"gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections})
         for topic, counter in self.drops.items():
             values[f"dropped_{topic}"] = counter.total
             if counter.counts:
@@ -364,6 +370,7 @@ class ControllerNode(HydroNode):
         return values
 
     def publish_diagnostics(self) -> None:
+        IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
         dropped = sum(c.total for c in self.drops.values())
         if self.failure is not None:
             level, message = ERROR, self.failure

@@ -46,7 +46,7 @@ from hydro_common.errors import MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs, truth
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_ros.looptime import GcPauses, PeriodProfile
+from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -103,6 +103,8 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "sample", low=0, default=0),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
+    ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
+              "(hydro_ros.looptime.IdleCollector)", default=False),
 )
 
 _US = 1e-3  # ns -> us
@@ -136,6 +138,8 @@ class PlantNode(HydroNode):
         self.plant.reset()
 
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        if own["gc_when_idle"]:
+            self.collect_when_idle()
         self.js_pub = self.create_publisher(JointState, JOINT_STATES, STATE_QOS)
         self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, STATE_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
@@ -341,6 +345,7 @@ class PlantNode(HydroNode):
                 self.on_time += 1
                 self.round_trip.add((now - self._published_at) * _US)
             self.command_cost.add((perf_counter_ns() - t0) * _US)
+        IdleCollector.collect_if_due()  # the period's command is in: nothing is due before the next tick
 
     def _received_ns(self, info: dict[str, Any] | None) -> int:
         """When the middleware received a message [ns, system clock, the realtime grid's clock]: a
@@ -425,6 +430,7 @@ class PlantNode(HydroNode):
                 "timeouts": self.timeouts, "null_periods": self.null_periods,
                 **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
                 **self.arrival.summary("command_arrival"), **self.profile.summary(), **self.gc_pauses.summary(),
+                "gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections,
                 **self.command_cost.summary("command_handling"),
                 "command_arrival_p90_us": self.arrival.percentile(90.0),
                 "max_commands_in_flight": self.max_in_flight,
@@ -433,6 +439,7 @@ class PlantNode(HydroNode):
         return values
 
     def publish_diagnostics(self) -> None:
+        IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
         if self.failure is not None:
             level, message = ERROR, self.failure
         elif self._stalled:

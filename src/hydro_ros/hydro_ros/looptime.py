@@ -5,7 +5,9 @@ a ``gc.get_count`` per period; ``benchmarks/bench_ros.py`` prints the cost per p
 and the controller report the :meth:`PeriodProfile.summary` of their hot path in ``/diagnostics``
 (so ``hydro-stack`` keeps it in ``run.json``) and the benchmark prints the breakdown.
 
-- :class:`PeriodProfile`: one :class:`~hydro_ros.node.Histogram` per named phase of a period
+- :class:`Histogram`: fixed bins of durations [us], constant cost per sample (no ROS here: the
+  nodes re-export it from :mod:`hydro_ros.node`).
+- :class:`PeriodProfile`: one :class:`Histogram` per named phase of a period
   [us], filled by :meth:`PeriodProfile.lap` between :meth:`PeriodProfile.begin` and
   :meth:`PeriodProfile.end`, and the container objects a period leaves behind (the collector's
   young-generation count, ``gc.get_count()[0]``: allocations minus deallocations of tracked
@@ -13,6 +15,9 @@ and the controller report the :meth:`PeriodProfile.summary` of their hot path in
   would count every block but walks the allocator's arenas: 16 us per call with the nodes' heap.
 - :class:`GcPauses`: every collection of the process (``gc.callbacks``): its duration [us] by
   generation. A pause falls on whatever callback runs when a generation's threshold is crossed.
+- :class:`IdleCollector`: the collector moved out of the loop: automatic collection off while a
+  node holds it, the same collections (same thresholds, same generations) run at the hot path's
+  idle points instead, after a period's command is out.
 """
 
 from __future__ import annotations
@@ -21,10 +26,61 @@ import gc
 import time
 from typing import Any
 
-from hydro_ros.node import Histogram
+import numpy as np
 
 _perf_ns = time.perf_counter_ns
 _gc_count = gc.get_count
+
+
+class Histogram:
+    """Fixed-bin histogram of durations in microseconds: constant memory and cost per sample.
+
+    Percentiles are exact to ``resolution_us`` (the bin width) for values below
+    ``resolution_us * bins``; larger values land in the last bin (``max`` stays exact). The bins
+    are a Python list: :meth:`add` is on the nodes' hot paths, and indexing a list costs a fifth
+    of a NumPy array's.
+    """
+
+    def __init__(self, resolution_us: float = 5.0, bins: int = 20000) -> None:
+        self.resolution_us = resolution_us
+        self._per_us = 1.0 / resolution_us
+        self.counts = [0] * bins
+        self._last = bins - 1
+        self.count = 0
+        self.max = float("nan")
+        self._sum = 0.0
+
+    def add(self, value_us: float) -> None:
+        i = int(value_us * self._per_us) if value_us > 0.0 else 0
+        self.counts[i if i < self._last else self._last] += 1
+        self.count += 1
+        self._sum += value_us
+        if not value_us <= self.max:  # also the first sample (max is NaN)
+            self.max = value_us
+
+    @property
+    def mean(self) -> float:
+        return self._sum / self.count if self.count else float("nan")
+
+    def percentile(self, q: float) -> float:
+        """The upper edge of the bin holding the ``q``-th percentile [us] (NaN when empty)."""
+        if self.count == 0:
+            return float("nan")
+        rank = max(1, int(np.ceil(q / 100.0 * self.count)))
+        i = int(np.searchsorted(np.cumsum(self.counts), rank))
+        return min((i + 1) * self.resolution_us, self.max)
+
+    def share_below(self, limit_us: float) -> float:
+        """Share of the samples below ``limit_us`` (to the bin width)."""
+        if self.count == 0:
+            return float("nan")
+        i = int(limit_us / self.resolution_us)
+        return float(sum(self.counts[:i])) / self.count
+
+    def summary(self, prefix: str) -> dict[str, float]:
+        """``{prefix_p50_us, prefix_p99_us, prefix_max_us, prefix_count}`` for diagnostics."""
+        return {f"{prefix}_p50_us": self.percentile(50.0), f"{prefix}_p99_us": self.percentile(99.0),
+                f"{prefix}_max_us": self.max, f"{prefix}_count": self.count}
 
 
 class PeriodProfile:
@@ -38,6 +94,8 @@ class PeriodProfile:
         # period resets the count, and that period counts as none)
         self.kept_objects = 0
         self.growing_periods = 0  # periods that ended with more tracked objects than they began with
+        self.collected_in = 0  # periods with a garbage collection inside (GcPauses installed)
+        self._c0 = 0
         self._t0 = 0
         self._t = 0
         self._b0 = 0
@@ -45,6 +103,7 @@ class PeriodProfile:
     def begin(self) -> None:
         """Start a period."""
         self._b0 = _gc_count()[0]
+        self._c0 = GcPauses.collections
         self._t0 = self._t = _perf_ns()
 
     def lap(self, phase: str) -> None:
@@ -56,6 +115,8 @@ class PeriodProfile:
     def end(self) -> None:
         """End the period: its total and the tracked objects it left behind."""
         self.total.add((self._t - self._t0) * 1e-3)
+        if GcPauses.collections != self._c0:
+            self.collected_in += 1
         grown = _gc_count()[0] - self._b0
         if grown > 0:
             self.kept_objects += grown
@@ -68,6 +129,7 @@ class PeriodProfile:
             values.update(hist.summary(f"{self.prefix}_{name}"))
         values.update(self.total.summary(f"{self.prefix}_total"))
         values[f"{self.prefix}_kept_objects"] = self.kept_objects
+        values[f"{self.prefix}_with_gc"] = self.collected_in
         values[f"{self.prefix}_growing_periods"] = self.growing_periods
         return values
 
@@ -81,6 +143,8 @@ class GcPauses:
     """
 
     _installed: GcPauses | None = None
+    #: collections seen since the monitor was installed (class-wide: :class:`PeriodProfile` reads it)
+    collections = 0
 
     def __init__(self) -> None:
         self.pauses = Histogram(resolution_us=1.0, bins=100000)
@@ -101,6 +165,7 @@ class GcPauses:
             self._start = _perf_ns()
             return
         pause = (_perf_ns() - self._start) * 1e-3
+        GcPauses.collections += 1
         self.pauses.add(pause)
         self.total_us += pause
         self.by_generation[info.get("generation", 0)] += 1
@@ -111,3 +176,46 @@ class GcPauses:
         values.update(self.pauses.summary("gc_pause"))
         values["gc_pause_total_ms"] = self.total_us * 1e-3
         return values
+
+
+class IdleCollector:
+    """Automatic garbage collection off while a node holds it; collections at idle points instead.
+
+    CPython collects when an allocation crosses generation 0's threshold, so a pause lands inside
+    whatever runs then: a law update, a publish. Held, :meth:`collect_if_due` makes the same
+    decision (a young generation over its threshold; the older generations by their counts, as
+    CPython does) at a moment the caller chooses: the plant once a period's command is in, the
+    controller once its command is out, and each node's diagnostics timer as a backstop. Holders
+    are counted per process (the in-process stack's nodes share the collector); the last
+    :meth:`release` turns automatic collection back on.
+    """
+
+    holders = 0
+    collections = 0
+
+    @classmethod
+    def hold(cls) -> None:
+        """Turn automatic collection off (until every holder has released it)."""
+        if cls.holders == 0:
+            gc.disable()
+        cls.holders += 1
+
+    @classmethod
+    def release(cls) -> None:
+        """One holder fewer; automatic collection back on when none is left."""
+        if cls.holders > 0:
+            cls.holders -= 1
+            if cls.holders == 0:
+                gc.enable()
+
+    @classmethod
+    def collect_if_due(cls) -> None:
+        """Collect the generation CPython would collect now, if any (a few hundred ns when none)."""
+        if cls.holders == 0:
+            return
+        c0, c1, c2 = gc.get_count()
+        t0, t1, t2 = gc.get_threshold()
+        if c0 < t0:
+            return
+        cls.collections += 1
+        gc.collect(2 if c1 >= t1 and c2 >= t2 else 1 if c1 >= t1 else 0)

@@ -20,7 +20,6 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -33,6 +32,8 @@ from rclpy.task import Future
 from hydro_common.errors import HydroError
 from hydro_common.params_file import read_params_file
 from hydro_ros.executor import LeanExecutor
+from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
+from hydro_ros.looptime import IdleCollector
 from hydro_ros.params import describe_error
 
 #: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
@@ -98,57 +99,6 @@ class DropCounter:
             self._since_warn = 0
 
 
-class Histogram:
-    """Fixed-bin histogram of durations in microseconds: constant memory and cost per sample.
-
-    Percentiles are exact to ``resolution_us`` (the bin width) for values below
-    ``resolution_us * bins``; larger values land in the last bin (``max`` stays exact). The bins
-    are a Python list: :meth:`add` is on the nodes' hot paths, and indexing a list costs a fifth
-    of a NumPy array's.
-    """
-
-    def __init__(self, resolution_us: float = 5.0, bins: int = 20000) -> None:
-        self.resolution_us = resolution_us
-        self._per_us = 1.0 / resolution_us
-        self.counts = [0] * bins
-        self._last = bins - 1
-        self.count = 0
-        self.max = float("nan")
-        self._sum = 0.0
-
-    def add(self, value_us: float) -> None:
-        i = int(value_us * self._per_us) if value_us > 0.0 else 0
-        self.counts[i if i < self._last else self._last] += 1
-        self.count += 1
-        self._sum += value_us
-        if not value_us <= self.max:  # also the first sample (max is NaN)
-            self.max = value_us
-
-    @property
-    def mean(self) -> float:
-        return self._sum / self.count if self.count else float("nan")
-
-    def percentile(self, q: float) -> float:
-        """The upper edge of the bin holding the ``q``-th percentile [us] (NaN when empty)."""
-        if self.count == 0:
-            return float("nan")
-        rank = max(1, int(np.ceil(q / 100.0 * self.count)))
-        i = int(np.searchsorted(np.cumsum(self.counts), rank))
-        return min((i + 1) * self.resolution_us, self.max)
-
-    def share_below(self, limit_us: float) -> float:
-        """Share of the samples below ``limit_us`` (to the bin width)."""
-        if self.count == 0:
-            return float("nan")
-        i = int(limit_us / self.resolution_us)
-        return float(sum(self.counts[:i])) / self.count
-
-    def summary(self, prefix: str) -> dict[str, float]:
-        """``{prefix_p50_us, prefix_p99_us, prefix_max_us, prefix_count}`` for diagnostics."""
-        return {f"{prefix}_p50_us": self.percentile(50.0), f"{prefix}_p99_us": self.percentile(99.0),
-                f"{prefix}_max_us": self.max, f"{prefix}_count": self.count}
-
-
 def diagnostics(node: Node, level: bytes, message: str, values: Mapping[str, Any]) -> DiagnosticArray:
     """One ``DiagnosticArray`` with one status named after the node, values as strings."""
     status = DiagnosticStatus(level=level, name=node.get_fully_qualified_name().lstrip("/"), message=message,
@@ -179,6 +129,20 @@ class HydroNode(Node):
         super().__init__(name, **kwargs)
         self.done: Future = Future()
         self.failure: str | None = None
+        self._holds_collector = False
+
+    def collect_when_idle(self) -> None:
+        """Garbage collection off the hot path from now on (:class:`~hydro_ros.looptime.IdleCollector`):
+        the node calls ``IdleCollector.collect_if_due()`` at its idle points; destroying it releases."""
+        if not self._holds_collector:
+            self._holds_collector = True
+            IdleCollector.hold()
+
+    def destroy_node(self) -> None:
+        if self._holds_collector:
+            self._holds_collector = False
+            IdleCollector.release()
+        super().destroy_node()
 
     def fail(self, message: str) -> None:
         if self.failure is None:

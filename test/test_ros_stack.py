@@ -5,6 +5,7 @@ lockstep runs give identical ``joint_states``, realtime holds the loop, a failin
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -257,3 +258,26 @@ def test_lockstep_equals_hydro_sim_with_the_controller_on_valve_states(tmp_path:
         assert np.array_equal(series[key], sim.series[key]), key
     blind = simulate(path, None, duration, overrides={"controller": {"valve_states.use": False}})
     assert not np.array_equal(blind.series["position"], sim.series["position"])  # the valve states are used
+
+
+def test_in_process_realtime_runs_the_loop_first_and_restores_the_scheduling(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """In one process the loop gets the loop's niceness (and its session group's, where allowed)
+    for the run; afterwards both are as before, and the run's own counters are consistent."""
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain()))
+    niceness, group = os.getpriority(os.PRIO_PROCESS, 0), stack.autogroup_niceness()
+    seen: list[int] = []
+    make_nodes = stack.StackRun._make_nodes
+
+    def spy(self: Any, context: Any) -> Any:
+        seen.append(os.getpriority(os.PRIO_PROCESS, 0))
+        return make_nodes(self, context)
+
+    monkeypatch.setattr(stack.StackRun, "_make_nodes", spy)
+    result = stack.run_stack(stack.StackOptions(config=CONFIG, controller="pid", mode="realtime", duration=1.0,
+                                                in_process=True, progress=False))
+    assert os.getpriority(os.PRIO_PROCESS, 0) == niceness and stack.autogroup_niceness() == group
+    if os.geteuid() == 0:  # allowed to lower its niceness (an unprivileged run keeps its own)
+        assert seen == [stack.REALTIME_NICE["plant"]]
+    plant = result.run["diagnostics"]["plant"]
+    assert plant["state"] == "finished" and int(plant["tick_total_count"]) == int(plant["tick_lateness_count"]) > 0

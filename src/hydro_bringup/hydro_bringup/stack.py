@@ -487,6 +487,26 @@ def set_niceness(value: int) -> bool:
     return True
 
 
+def autogroup_niceness() -> int | None:
+    """The niceness of this process's autogroup (its session's scheduling group); None without one."""
+    try:
+        with open("/proc/self/autogroup") as group:
+            return int(group.read().split()[-1])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def set_autogroup_niceness(value: int) -> bool:
+    """Set the autogroup's niceness: with autogroup scheduling a process's own niceness weighs only
+    within its session, the group's against the other sessions. False if refused or absent."""
+    try:
+        with open("/proc/self/autogroup", "w") as group:
+            group.write(str(value))
+    except OSError:
+        return False
+    return True
+
+
 def normal_scheduling(pid: int) -> None:
     """Put every thread of process ``pid`` back on the normal scheduler (SCHED_OTHER)."""
     try:
@@ -583,12 +603,19 @@ class StackRun:
 
     def run(self) -> StackResult:
         niceness = os.getpriority(os.PRIO_PROCESS, 0)
-        if self.opts.mode == "realtime" and self.opts.loop_nice and not self.opts.in_process:
+        group = autogroup_niceness()
+        realtime = self.opts.mode == "realtime" and self.opts.loop_nice
+        if realtime and not self.opts.in_process:
             set_niceness(MONITOR_NICE)  # before rclpy.init: the middleware's threads inherit it
+        elif realtime:  # the loop runs in this process: it gets the loop's niceness, session group included
+            set_niceness(REALTIME_NICE["plant"])
+            set_autogroup_niceness(REALTIME_NICE["plant"])
         try:
             return self._run()
         finally:
             set_niceness(niceness)
+            if realtime and self.opts.in_process and group is not None:
+                set_autogroup_niceness(group)
 
     def _run(self) -> StackResult:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -5,9 +5,12 @@ Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--runs 8] 
 1. The paper scenario in-process, **process start included**: ``hydro-sim`` as a new process, C1,
    ``--duration`` simulated seconds, with ``--engine compiled`` against ``--engine reference`` (the
    Python loop with pinocchio: today's code before the compiled engine), measured in the same run;
-   real-time factors and their ratio (target: >= 50x real time on one core). A first compiled run
-   fills numba's cache (compile time printed) and is not counted.
-2. Campaign throughput: ``hydro-campaign`` on a local cluster of ``--workers`` processes, C1 and C2
+   real-time factors and their ratio (target: >= 50x real time on one core), from the wall time
+   and from the CPU time the process used (what one core of an idle machine would take: on a
+   shared machine the wall time also holds the waits for a core). A first compiled run fills
+   numba's cache (compile time printed) and is not counted.
+2. The same run inside one process after a warm-up (the loop alone), both engines.
+3. Campaign throughput: ``hydro-campaign`` on a local cluster of ``--workers`` processes, C1 and C2
    over ``--runs`` runs of ``--run-duration`` s: simulated seconds per wall second (process start,
    cluster start and report included), against serial ``hydro-sim`` (both engines) from part 1.
 
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -32,14 +36,21 @@ def _load() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "n/a"
 
 
-def _run(args: list[str]) -> float:
-    """Wall time [s] of one command, which must succeed."""
+def _run_timed(args: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system, the process and its children) [s] of one command."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall = time.perf_counter()
     proc = subprocess.run(args, capture_output=True, text=True)
     wall = time.perf_counter() - wall
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(args)} failed:\n{proc.stderr}")
-    return wall
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def _run(args: list[str]) -> float:
+    """Wall time [s] of one command, which must succeed."""
+    return _run_timed(args)[0]
 
 
 def bench_hydro_sim(duration: float, tmp: Path, repeats: int) -> dict[str, float]:
@@ -52,13 +63,32 @@ def bench_hydro_sim(duration: float, tmp: Path, repeats: int) -> dict[str, float
                      for _ in range(repeats))
     factors = {}
     for engine in ("reference", "compiled"):
-        wall = min(_run([*sim, "--duration", str(duration), "--engine", engine, "--out", str(tmp / engine)])
-                   for _ in range(repeats))
+        times = [_run_timed([*sim, "--duration", str(duration), "--engine", engine, "--out", str(tmp / engine)])
+                 for _ in range(repeats)]
+        wall = min(t[0] for t in times)
+        cpu = min(t[1] for t in times)
         factors[engine] = duration / wall
-        print(f"   --engine {engine:9s}: {wall:6.2f} s wall -> {duration / wall:6.1f}x real time")
+        print(f"   --engine {engine:9s}: {wall:6.2f} s wall -> {duration / wall:6.1f}x real time; "
+              f"{cpu:6.2f} s of CPU -> {duration / cpu:6.1f}x real time per core")
     print(f"   process start and set-up alone (a 1 ms run): {start_only:.2f} s")
     print(f"   compiled / reference: {factors['compiled'] / factors['reference']:.1f}x faster  (load {_load()})")
     return factors
+
+
+def bench_in_process(duration: float) -> None:
+    """The same run inside this process after a warm-up: the loop's speed without the process start."""
+    from hydro_analysis.sim import simulate
+
+    simulate(CONFIG, "mrbfnn_rise", 0.01, engine="compiled")
+    print(f"== simulate() in this process after a warm-up, C1, {duration:g} s (no process start, no file written)")
+    for engine in ("reference", "compiled"):
+        wall, cpu = time.perf_counter(), time.process_time()
+        simulate(CONFIG, "mrbfnn_rise", duration, engine=engine)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        print(f"   engine {engine:9s}: {duration / wall:6.1f}x real time ({wall:.2f} s wall); "
+              f"{duration / cpu:6.1f}x per core from the CPU time ({cpu:.2f} s), "
+              f"{1e6 * cpu / round(duration * 1000):.1f} us per period")
+    print(f"   (load {_load()})")
 
 
 def bench_campaign(runs: int, run_duration: float, workers: int, tmp: Path, serial: dict[str, float]) -> None:
@@ -92,6 +122,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         serial = bench_hydro_sim(args.duration, tmp, args.repeats)
+        bench_in_process(args.duration)
         bench_campaign(args.runs, args.run_duration, args.workers, tmp, serial)
 
 

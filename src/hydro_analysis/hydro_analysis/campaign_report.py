@@ -157,7 +157,8 @@ def _ratio_tables(spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[str]:
         return lines
     by_draw = {r["draw"]: r for r in rows}
     lines += ["", f"Median {ratio} per joint where each parameter entry lies in the lower and the upper third "
-              "of its drawn values (where the advantage holds, and where not):", "",
+              f"of its drawn values, and in brackets the share of those draws where {spec.controllers[0]} is "
+              "better (where the advantage holds, and where not):", "",
               "| parameter | range of the third | " + " | ".join(joints) + " |",
               "|---" * (2 + len(joints)) + "|"]
     for col in cols:
@@ -171,7 +172,8 @@ def _ratio_tables(spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[str]:
                 inside = [d for d in ratios if low <= float(by_draw[d][col]) <= high]
                 sel = [ratios[d] for d in inside if math.isfinite(ratios[d])]
                 span += [float(by_draw[d][col]) for d in inside]
-                cells.append(f"{np.median(sel):.3g}" if sel else "n/a")
+                share = 100.0 * sum(1 for x in sel if x < 1.0) / len(sel) if sel else 0.0
+                cells.append(f"{np.median(sel):.3g} ({share:.0f} %)" if sel else "n/a")
             rng = f"{min(span):.4g} .. {max(span):.4g}" if span else "n/a"
             lines.append(f"| {col} | {name}: {rng} | " + " | ".join(cells) + " |")
     return lines

@@ -146,4 +146,7 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     plant.steps += done
     plant.t = plant.steps * plant.control_period
     law.store()
+    clock = getattr(controller, "clock", None)
+    if clock is not None and done > 0:
+        clock.previous = (done - 1) * dt  # the last sample the compiled run answered
     return {name: series[:, i, :] for i, name in enumerate(SERIES)}, signal_table, failed

@@ -1,18 +1,24 @@
 """Benchmarks of the ROS node stack (printed, not asserted).
 
 - realtime at ``control_rate_hz`` (1 kHz in the paper config) for ``--realtime-duration`` seconds,
-  the three nodes as processes (``hydro-stack --mode realtime``): the share of control periods
-  whose command arrived before the next tick, and the latency from a ``joint_states`` sample (its
-  stamp, the nominal tick time) to the valve command computed from it (published by the controller;
-  measured in the controller, same clock). Targets: >= 99.9 % on time, p99 <= 1 ms.
+  the three nodes as processes and again ``--in-process`` (``hydro-stack --mode realtime``): the
+  share of control periods whose command arrived before the next tick, the command timeouts, the
+  latency from a ``joint_states`` sample (its stamp, the nominal tick time) to the valve command
+  computed from it (measured in the controller, same clock), the tracking error, and where a
+  period's time went (the nodes' ``hydro_ros.looptime`` histograms from their last
+  ``/diagnostics``; docs/realtime.md). Targets: >= 99.9 % on time, p99 <= 1 ms, no timeout.
+- loaded: the same with two CPU-bound processes running (started and stopped by PID here).
+- ``--ab NAME``: a candidate change against the current code, interleaved rounds (A, B, B, A...)
+  so the load falls on both alike, with the B/A ratios.
 - lockstep: control steps per wall second of ``hydro-stack --mode lockstep``, next to a bare
   ping-pong (``JointState`` out, ``Float64MultiArray`` back) between two processes with rclpy's
-  ``SingleThreadedExecutor``, measured in the same run. Target: >= 60 % of the ping-pong rate.
+  ``SingleThreadedExecutor``, measured in the same run. Target: >= 70 % of the ping-pong rate.
   For scale: the core loop alone (``hydro-sim``'s work per step, no ROS) and the same ping-pong
   with the nodes' :class:`~hydro_ros.executor.LeanExecutor`.
 
-Usage: ``python benchmarks/bench_ros.py [--realtime-duration 60] [--lockstep-duration 10]
-[--fifo-priority N] [--json FILE]``. ``ROS_DOMAIN_ID`` is taken from the environment (default 42).
+Usage: ``python benchmarks/bench_ros.py [--realtime-duration 60] [--loaded-duration S]
+[--lockstep-duration 10] [--fifo-priority N] [--ab NAME [--ab-in-process] [--ab-rounds 4]
+[--ab-duration 15]] [--json FILE]``. ``ROS_DOMAIN_ID`` is taken from the environment (default 42).
 """
 
 from __future__ import annotations
@@ -154,11 +160,12 @@ def core_loop(steps: int) -> float:
 
 # -- the stack -----------------------------------------------------------------------------------------
 def stack_run(mode: str, duration: float, out: Path, fifo: int = 0, in_process: bool = False,
-              params: dict[str, dict[str, Any]] | None = None, loop_nice: bool = True) -> tuple[dict, dict]:
+              params: dict[str, dict[str, Any]] | None = None, loop_nice: bool = True,
+              affinity: dict[str, tuple[int, ...]] | None = None) -> tuple[dict, dict]:
     """One ``hydro-stack`` run: its ``run.json`` and ``metrics.json`` contents."""
     result = run_stack(StackOptions(config=CONFIG, controller="mrbfnn_rise", mode=mode, duration=duration, out=out,
                                     fifo_priority=fifo, in_process=in_process, progress=False, params=params or {},
-                                    loop_nice=loop_nice))
+                                    loop_nice=loop_nice, affinity=affinity or {}))
     info = result.run
     if not result.ok:
         print(f"  warning: the {mode} run reported {info.get('error') or result.exit_codes}", file=sys.stderr)
@@ -260,6 +267,8 @@ CANDIDATES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
                      {"params": {"plant": {"gc_when_idle": True}, "controller": {"gc_when_idle": True}}}),
     "loop_nice": ("the loop's processes at niceness -5, their session groups too, the monitor at +5 (B) "
                   "against every process at the inherited niceness (A)", {"loop_nice": False}, {"loop_nice": True}),
+    "affinity": ("the plant pinned to CPU 0 and the controller to CPU 1 (B) against no affinity (A)",
+                 {}, {"affinity": {"plant": (0,), "controller": (1,)}}),
     "in_process": ("the three nodes in one process (B) against three processes (A)",
                    {"in_process": False}, {"in_process": True}),
 }
@@ -274,7 +283,7 @@ def ab_runs(name: str, rounds: int, duration: float, out: Path, in_process: bool
         for side, opts in (("A", a_opts), ("B", b_opts)) if r % 2 == 0 else (("B", b_opts), ("A", a_opts)):
             proc = opts.get("in_process", bool(in_process))
             info, metrics = stack_run("realtime", duration, out / f"ab_{name}_{side}{r}", 0, proc, opts.get("params"),
-                                      opts.get("loop_nice", True))
+                                      opts.get("loop_nice", True), opts.get("affinity"))
             rt = realtime_summary(info, metrics)
             runs[side].append(rt)
             print(f"  round {r + 1} {side}: {100 * rt['on_time_share']:7.3f} % on time, {rt['timeouts']} timeouts, "

@@ -148,3 +148,15 @@ def test_spawn_wrapper_refuses_a_dead_parent_and_reports_a_missing_command() -> 
                            "'-m', 'hydro_bringup.spawn', '--parent', str(os.getpid()), '--', '/nonexistent/cmd']))"],
                           env=env, capture_output=True, text=True, timeout=30, check=False)
     assert proc.returncode == 127 and "cannot run /nonexistent/cmd" in proc.stderr
+
+
+def test_spawn_wrapper_sets_the_cpu_affinity_the_command_inherits() -> None:
+    cpu = min(os.sched_getaffinity(0))
+    proc = subprocess.run([PYTHON, "-c", "import subprocess, sys, os; sys.exit(subprocess.call([sys.executable, "
+                           f"'-m', 'hydro_bringup.spawn', '--parent', str(os.getpid()), '--cpus', '{cpu}', '--', "
+                           "sys.executable, '-c', 'import os; print(sorted(os.sched_getaffinity(0)))']))"],
+                          env=dict(os.environ), capture_output=True, text=True, timeout=30, check=False)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"[{cpu}]", proc.stdout + proc.stderr
+    opts = stack.StackOptions(config=CONFIG, mode="realtime", duration=1.0, affinity={"plant": (cpu,)})
+    launches = {launch.name: launch for launch in stack.plan(opts)}
+    assert launches["plant"].cpus == (cpu,) and launches["controller"].cpus == ()

@@ -89,6 +89,7 @@ class NodeLaunch:
     params_file: bool = True
     nice: int | None = None  # absolute niceness of the process (None: inherited); ignored if not allowed
     fifo_priority: int = 0  # > 0: SCHED_FIFO at this priority (realtime, --fifo-priority); ignored if refused
+    cpus: tuple[int, ...] = ()  # the CPUs the process may run on (empty: any)
 
     def command(self, config: Path) -> list[str]:
         """The command line, with the venv's python (the one running ``hydro-stack``).
@@ -140,6 +141,8 @@ class StackOptions:
     #: realtime: the loop first (the plant and controller processes, or the in-process stack, at
     #: REALTIME_NICE, this monitor at MONITOR_NICE; where allowed); False keeps the inherited niceness
     loop_nice: bool = True
+    #: CPUs by node name (separate processes; benchmarks/bench_ros.py's A/B runs)
+    affinity: dict[str, tuple[int, ...]] = field(default_factory=dict)
     #: more parameters by node name, over the plan's (benchmarks/bench_ros.py's A/B runs)
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -182,8 +185,8 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
         launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name] if opts.loop_nice else None,
                                   "fifo_priority": opts.fifo_priority if launch.name in ("plant", "controller") else 0})
                     for launch in launches]
-    launches = [NodeLaunch(**{**launch.__dict__, "params": {**launch.params, **opts.params[launch.name]}})
-                if launch.name in opts.params else launch for launch in launches]
+    launches = [NodeLaunch(**{**launch.__dict__, "params": {**launch.params, **opts.params.get(launch.name, {})},
+                              "cpus": opts.affinity.get(launch.name, ())}) for launch in launches]
     # a subset (--nodes): the barriers stay those of the whole stack, whose other nodes run elsewhere
     launches = [launch for launch in launches if launch.name in opts.nodes]
     if opts.bag is not None:
@@ -426,7 +429,7 @@ class NodeProcess:
         # its own session: a Ctrl-C in the terminal reaches hydro-stack only, which stops the nodes
         # in order (the recorder last); the wrapper ties the child to our life and sets its
         # scheduling before exec, where a preexec_fn would run in a fork of our threaded process
-        command = wrap(launch.command(config), os.getpid(), launch.nice, launch.fifo_priority)
+        command = wrap(launch.command(config), os.getpid(), launch.nice, launch.fifo_priority, launch.cpus)
         self.proc = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, env=env,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
 

@@ -192,10 +192,11 @@ def test_codecs_write_and_read_the_standard_messages(names: list[str]) -> None:
     stamp, *arrays = ref.decode(serialize_message(reference_msg(names, 42, x, y, z, w)))
     assert stamp == 42 and all(np.array_equal(a, b) for a, b in zip(arrays, (x, y, z, w), strict=True))
     cmd = CommandCodec(n)
-    m = deserialize_message(cmd.encode(x), Float64MultiArray)
-    assert np.array_equal(m.data, x) and [(d.label, d.size, d.stride) for d in m.layout.dim] == [("joints", n, n)]
-    assert np.array_equal(cmd.decode(serialize_message(command_msg(x))), x)
-    assert np.array_equal(cmd.decode(serialize_message(Float64MultiArray(data=list(x)))), x)  # data only
+    u = rng.uniform(-1.0, 1.0, size=n)  # a spool command is in [-1, 1]; anything else is dropped
+    m = deserialize_message(cmd.encode(u), Float64MultiArray)
+    assert np.array_equal(m.data, u) and [(d.label, d.size, d.stride) for d in m.layout.dim] == [("joints", n, n)]
+    assert np.array_equal(cmd.decode(serialize_message(command_msg(u))), u)
+    assert np.array_equal(cmd.decode(serialize_message(Float64MultiArray(data=list(u)))), u)  # data only
     sig = SignalsCodec(["z1", "z2", "compute_time"], n)
     rows = np.vstack([x, y, np.full(n, 1e-4)])
     decoded = read_signals(deserialize_message(sig.encode(rows), Float64MultiArray))

@@ -99,6 +99,27 @@ def markdown(groups: Sequence[tuple[list[dict[str, Any]], list[Path], Path]], ou
     return "\n".join(lines)
 
 
+def sample_gaps(t: np.ndarray) -> str | None:
+    """What is missing from a run's sample times ``t`` [s] (states paired with references), or None.
+
+    The period is the median step; a step of more than 1.5 periods is a gap of ``round(step /
+    period) - 1`` samples (the recorder lost them, or the loop skipped them).
+    """
+    if t.size < 3:
+        return None
+    steps = np.diff(t)
+    period = float(np.median(steps))
+    if not period > 0.0:
+        return None
+    big = steps > 1.5 * period
+    if not big.any():
+        return None
+    missing = int(np.sum(np.rint(steps[big] / period) - 1))
+    worst = int(np.argmax(steps))
+    return (f"{missing} samples missing in {int(big.sum())} gaps (of {t.size + missing}; the largest "
+            f"{steps[worst]:.4g} s after t = {t[worst]:.4f} s): the metrics cover only the samples present")
+
+
 def report(bags: Sequence[Path], out: Path, config: Path | None = None, startup_end: float = STARTUP_END_S,
            figures: bool = True, force: bool = False, log: TextIO | None = None) -> list[dict[str, Any]]:
     """Read ``bags``, write ``out/metrics.json``, ``out/metrics.md`` and the figures; return the entries.
@@ -113,6 +134,8 @@ def report(bags: Sequence[Path], out: Path, config: Path | None = None, startup_
         run = load_run(bag)
         if run.truncation:
             print(f"hydro-report: warning: {bag}: {run.truncation}", file=log, flush=True)
+        if gaps := sample_gaps(run.t):
+            print(f"hydro-report: warning: {bag}: {gaps}", file=log, flush=True)
         for note in run.notes:
             print(f"hydro-report: note: {bag}: {note}", file=log, flush=True)
         runs.append(run)

@@ -55,6 +55,8 @@ from hydro_plant.sensors import sensors_ideal
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.msgs import (
+    ACTUATOR_PRESSURES,
+    CLOCK,
     DIAGNOSTICS,
     JOINT_STATES,
     REFERENCE,
@@ -236,6 +238,15 @@ def loop_params(config: Path, plant: dict[str, Any]) -> tuple[list[str], float]:
     if rate is None:
         raise ConfigError(f"{config}: control_rate_hz", f"missing required parameter: {LOOP_SPECS[1].doc()}")
     return [str(n) for n in plant["joint_names"]], float(rate)
+
+
+def published_samples(monitor: Monitor) -> int:
+    """Samples the plant published: its last status's count, or what the monitor received if more."""
+    try:
+        said = int(monitor.diagnostics.get("plant", {}).get("samples", "0"))
+    except ValueError:
+        said = 0
+    return max(said, int(monitor.have_state.sum()))
 
 
 class NodeStartError(StackError):
@@ -739,7 +750,7 @@ class StackRun:
                 wall = time.perf_counter() - started
                 sim = count / self.rate
                 self.log(f"{100 * count // self.steps:3d} %  t = {sim:6.2f} s  ({sim / wall:5.2f}x real time)")
-        if opts.bag is not None and monitor.lockstep:
+        if opts.bag is not None:
             self._wait_for_recorder(spin, monitor, processes, nodes)
         # the plant's and controller's last status (published when the plant finishes / every second)
         seen = dict(monitor.diagnostic_count)
@@ -751,19 +762,28 @@ class StackRun:
 
     def _wait_for_recorder(self, spin: Callable[[float], None], monitor: Monitor,
                            processes: Sequence[NodeProcess], nodes: Sequence[Node]) -> None:
-        """Hold the nodes up until the recorder has written every sample the monitor saw.
+        """Hold the nodes up until the recorder has written every sample the plant published.
 
         Stopping a publisher drops what its writer still holds for a slower subscriber, so the
-        run ends only when the recorder has caught up (or ``stall_timeout`` passes with no progress).
+        run ends only when the recorder has caught up on every per-sample topic. If it stops
+        progressing for ``stall_timeout`` s, the run fails with :class:`StackError` naming what the
+        bag lacks: a bag that silently misses samples is worse than none.
         """
-        want = int(monitor.have_state.sum())
-        last, last_change = -1, time.monotonic()
-        while (got := monitor.recorded.get(JOINT_STATES, monitor.recorded.get("/" + JOINT_STATES, 0))) < want:
-            if got != last:
-                last, last_change = got, time.monotonic()
+        want = published_samples(monitor)
+        topics = (JOINT_STATES, ACTUATOR_PRESSURES, *((CLOCK,) if monitor.lockstep else ()))
+
+        def got(topic: str) -> int:
+            name = topic.lstrip("/")
+            return max(monitor.recorded.get(name, 0), monitor.recorded.get("/" + name, 0))
+
+        last: tuple[int, ...] = ()
+        last_change = time.monotonic()
+        while (counts := tuple(got(t) for t in topics)) and min(counts) < want:
+            if counts != last:
+                last, last_change = counts, time.monotonic()
             elif time.monotonic() - last_change > self.opts.stall_timeout:
-                self.log(f"the recorder has written {got} of {want} joint_states samples and stopped progressing")
-                return
+                lost = ", ".join(f"{want - n} of {want} {t}" for t, n in zip(topics, counts, strict=True) if n < want)
+                raise StackError(f"the recorder lost messages: {lost} are not in the bag {self.opts.bag}")
             spin(0.05)
             self._check(processes, nodes)
 

@@ -39,7 +39,9 @@ from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.factory import make_controller
+from hydro_controller.input_bounds import LIMIT_SPECS, InputBounds
 from hydro_controller.params import controller_specs
+from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
 from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
@@ -90,6 +92,9 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "first command", low=0, default=0),
     ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
               "(hydro_ros.looptime.IdleCollector)", default=False),
+    ParamSpec("max_stamp_lead", float, "a message stamped further ahead of this node's clock is dropped (it would "
+              "silence the controller until its time); 0: no limit", "s", low=0.0, default=1.0),
+    *LIMIT_SPECS,
 )
 
 
@@ -116,6 +121,10 @@ class ControllerNode(HydroNode):
         self.sim_time: bool = self.get_parameter("use_sim_time").value
         self.grid: SampleGrid | None = SampleGrid(values["control_rate_hz"]) if self.sim_time else None
         self._rate = values["control_rate_hz"]
+        self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
+        urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
+        self.bounds = InputBounds.from_limits(urdf.lowerPositionLimit, urdf.upperPositionLimit, urdf.velocityLimit,
+                                              values["hydraulics.supply_pressure"], own)
 
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         if own["gc_when_idle"]:
@@ -193,6 +202,9 @@ class ControllerNode(HydroNode):
     def _check_stamp(self, stamp: int) -> None:
         if self.grid is not None:
             self.grid.index(stamp)  # raises MessageError off the grid
+        if self._max_lead_ns and stamp - self.get_clock().now().nanoseconds > self._max_lead_ns:
+            raise MessageError("future", f"stamp {stamp * 1e-9:.3f} s is more than {self._max_lead_ns * 1e-9:g} s "
+                               f"ahead of this node's clock")
 
     def _on_joint_states(self, msg: bytes) -> None:
         self._accept_sample(JOINT_STATES, self._js_codec, self._states, msg, lambda q, v, tau: (q, v, tau))
@@ -212,6 +224,10 @@ class ControllerNode(HydroNode):
         try:
             stamp, a, b, c = codec.decode(msg)
             self._check_stamp(stamp)
+            if topic == JOINT_STATES:  # nothing absurd may reach the law's state (integrals, weights, filters)
+                self.bounds.check_state(a, b)
+            else:
+                self.bounds.check_pressures(a, b)
         except MessageError as exc:
             self.drops[topic].drop(exc.reason, exc.message)
             return
@@ -229,6 +245,7 @@ class ControllerNode(HydroNode):
         try:
             stamp, x, xd, xdd, xddd = self._ref_codec.decode(msg)
             self._check_stamp(stamp)
+            self.bounds.check_reference(x, xd, xdd, xddd)
         except MessageError as exc:
             self.drops[REFERENCE].drop(exc.reason, exc.message)
             return

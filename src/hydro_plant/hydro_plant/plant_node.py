@@ -74,6 +74,7 @@ from hydro_ros.node import (
     run_node,
     steady_clock,
 )
+from hydro_ros.owner import CommandOwner
 from hydro_ros.params import declare_and_read
 
 NODE_NAME = "plant"
@@ -101,6 +102,8 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "sample", low=0, default=0),
     ParamSpec("start.clock_subscribers", int, "lockstep: matched /clock subscriptions awaited before the first "
               "sample", low=0, default=0),
+    ParamSpec("command_owner", str, "the node whose valve_command is obeyed (e.g. controller); empty: the first "
+              "publisher matched. Any other publisher matched refuses every command (hydro_ros.owner)", default=""),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
     ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
@@ -153,6 +156,7 @@ class PlantNode(HydroNode):
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
         self._cmd_codec = CommandCodec(self.n)
         self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
+        self.owner = CommandOwner(self, self.cmd_sub, own["command_owner"])
 
         self._steady = steady_clock()
         self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
@@ -310,6 +314,9 @@ class PlantNode(HydroNode):
         except MessageError as exc:
             self.drops.drop(exc.reason, exc.message)
             return
+        if (refused := self.owner.admit()) is not None:
+            self.drops.drop("foreign_publisher", f"{refused}; not applied")
+            return
         if self.mode == "lockstep":
             if not self._awaiting:
                 self.unexpected += 1
@@ -416,7 +423,8 @@ class PlantNode(HydroNode):
             "sim_time": self.grid.time(max(self.published - 1, 0)),
             "commands": self.commands, "dropped_commands": self.drops.total,
             "dropped_by_reason": self.drops.counts, "unexpected_commands": self.unexpected,
-            "command_publishers": self.cmd_sub.get_publisher_count(),
+            "command_publishers": self.cmd_sub.get_publisher_count(), "command_owner": self.owner.owner,
+            "foreign_publishers": ",".join(self.owner.intruders),
         }
         if self.mode == "lockstep":
             values["stalls"] = self.stalls
@@ -440,8 +448,12 @@ class PlantNode(HydroNode):
 
     def publish_diagnostics(self) -> None:
         IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
+        self.owner.look()
         if self.failure is not None:
             level, message = ERROR, self.failure
+        elif self.owner.intruders:
+            level, message = ERROR, (f"valve_command: publisher(s) {', '.join(self.owner.intruders)} besides "
+                                     f"{self.owner.owner}; commands refused")
         elif self._stalled:
             level, message = WARN, f"lockstep stalled: waiting for the valve command of sample {self.k}"
         elif self._timed_out:

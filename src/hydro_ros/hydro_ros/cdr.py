@@ -331,10 +331,16 @@ class CommandCodec:
         return self._t.pack(self._t.head, (u,))
 
     def decode(self, data: bytes) -> np.ndarray:
-        """The checked command; an empty layout is accepted (data-only, as ``ros2 topic pub`` sends)."""
-        if self._t.matches(data, 0):
-            return self._t.arrays(data, ("valve_command.data",))[0]
-        return _decode(self._parse, data)
+        """The checked command; an empty layout is accepted (data-only, as ``ros2 topic pub`` sends).
+
+        A spool command outside [-1, 1] raises ``MessageError`` (reason ``range``): it is dropped,
+        never clipped, since a sender that computes 3.0 is not one whose 1.0 can be trusted.
+        """
+        fast = self._t.matches(data, 0)
+        u = self._t.arrays(data, ("valve_command.data",))[0] if fast else _decode(self._parse, data)
+        if not all(-1.0 <= x <= 1.0 for x in u.tolist()):
+            raise MessageError("range", f"valve_command.data {u.tolist()} outside [-1, 1]")
+        return u
 
     def _parse(self, r: _Reader) -> np.ndarray:
         dims = []

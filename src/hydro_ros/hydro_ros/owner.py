@@ -1,0 +1,78 @@
+"""One owner per command interface: which publisher of a command topic a node takes commands from.
+
+ros2_control gives each command interface one owner; here the plant's ``valve_command`` has one
+publisher it obeys, the controller matched first (its node name is kept, so a restarted controller
+is the owner again) or one named by a parameter. rclpy does not tell which publisher a received
+message came from (its ``MessageInfo`` has no publisher GID in Jazzy), so the rule uses the graph:
+commands are taken only while the owner is the one publisher matched. While another publisher is
+matched every command is dropped (counted as ``foreign_publisher``) and the node reports ERROR
+naming the intruder; the plant's command timeout then puts the valves to null and locks them.
+A stray publisher can stop the arm, never drive it. DDS security (SROS2) is what keeps one out.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from rclpy.node import Node
+from rclpy.subscription import Subscription
+
+#: Seconds between two looks at the graph for the publishers' names (the count is read per message).
+LOOK_PERIOD = 0.2
+#: Seconds between looks while the matched count disagrees with the last look (a publisher came or left).
+RELOOK_PERIOD = 0.01
+
+
+class CommandOwner:
+    """Admits a command only while its topic has exactly one matched publisher, the owner.
+
+    ``owner`` is a node name (``controller`` or ``/ns/controller``); empty: the first publisher
+    seen. :meth:`admit` is cheap (the matched count, and the names at most every
+    :data:`LOOK_PERIOD`); :attr:`intruders` names the other publishers matched at the last look.
+    """
+
+    def __init__(self, node: Node, subscription: Subscription, owner: str = "",
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._node = node
+        self._sub = subscription
+        self._topic = subscription.topic_name
+        self.owner = _qualified(owner) if owner else ""
+        self._clock = clock
+        self._looked = -1.0
+        self._owner_alone = False
+        self.intruders: list[str] = []
+        self.refused = 0
+
+    def look(self) -> None:
+        """Read the topic's publishers from the graph (the status calls it too, so it is fresh without commands)."""
+        self._looked = self._clock()
+        names = [_qualified(f"{i.node_namespace.rstrip('/')}/{i.node_name}")
+                 for i in self._node.get_publishers_info_by_topic(self._topic)]
+        if not self.owner and len(names) == 1:
+            self.owner = names[0]  # the first publisher matched
+            self._node.get_logger().info(f"{self._topic}: commands from {self.owner} (its owner)")
+        others = sorted(n for n in names if n != self.owner)
+        if others != self.intruders and others:
+            self._node.get_logger().error(f"{self._topic}: publisher(s) {', '.join(others)} besides the owner "
+                                          f"{self.owner or '(none yet)'}; every command is refused while they are")
+        self.intruders = others
+        self._owner_alone = names == [self.owner]
+
+    def admit(self) -> str | None:
+        """None if a command just received may be applied, else why not (for the drop counter)."""
+        count = self._sub.get_publisher_count()
+        since = self._clock() - self._looked
+        stale_view = (count == 1) != self._owner_alone or (count > 1 and not self.intruders)
+        if since > LOOK_PERIOD or (stale_view and since > RELOOK_PERIOD):
+            self.look()
+        if count == 1 and self._owner_alone:
+            return None
+        self.refused += 1
+        if self.intruders:
+            return f"publisher(s) {', '.join(self.intruders)} besides the owner {self.owner or '(none yet)'}"
+        return f"no owner ({self.owner or 'the first publisher'}) alone on {self._topic}"
+
+
+def _qualified(name: str) -> str:
+    return name if name.startswith("/") else "/" + name

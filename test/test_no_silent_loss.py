@@ -1,0 +1,54 @@
+"""No silent loss (issue 8, item 5): a bag with gaps is warned about, a recorder that lost messages fails the run."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bag_helpers import contract_messages
+from conftest import PAPER_CONFIG
+from hydro_analysis.report import report, sample_gaps
+from hydro_analysis.sim import simulate
+from hydro_bag.recorder import BagRecorder, default_typestore
+from hydro_bringup import stack
+from hydro_common.errors import StackError
+
+
+def test_sample_gaps() -> None:
+    t = np.arange(100) * 1e-3
+    assert sample_gaps(t) is None
+    holes = np.delete(t, [10, 11, 12, 50])
+    text = sample_gaps(holes)
+    assert text is not None and text.startswith("4 samples missing in 2 gaps (of 100; the largest 0.004 s")
+
+
+def test_report_warns_on_a_bag_with_gaps(tmp_path: Path) -> None:
+    run = simulate(PAPER_CONFIG, "pid", 0.3)
+    lost = {stamp * 1_000_000 for stamp in (40, 41, 42, 200)}  # joint_states samples a recorder lost
+    store = default_typestore()
+    with BagRecorder(tmp_path / "bag", flush_interval=None) as rec:
+        for ns, topic, msgtype, msg in contract_messages(run, 1_000_000, "pid", slice(None)):
+            if topic == "/joint_states" and ns in lost:
+                continue
+            if not rec.has_topic(topic):
+                rec.add_topic(topic, msgtype)
+            rec.write(topic, ns, store.serialize_cdr(msg, msgtype))
+    log = io.StringIO()
+    report([tmp_path / "bag"], tmp_path / "out", figures=False, log=log)
+    assert "warning" in log.getvalue() and "4 samples missing in 2 gaps (of 300" in log.getvalue(), log.getvalue()
+
+
+def test_a_recorder_that_stops_short_fails_the_run_naming_the_loss(tmp_path: Path) -> None:
+    run = stack.StackRun(stack.StackOptions(config=PAPER_CONFIG, duration=1.0, bag=tmp_path / "bag",
+                                            stall_timeout=0.3))
+    monitor = SimpleNamespace(lockstep=True, have_state=np.ones(1000, dtype=bool),
+                              diagnostics={"plant": {"samples": "1000"}},
+                              recorded={"/joint_states": 1000, "/actuator_pressures": 990, "/clock": 1000})
+    with pytest.raises(StackError, match=r"recorder lost messages: 10 of 1000 actuator_pressures are not in the bag"):
+        run._wait_for_recorder(lambda _t: None, monitor, [], [])  # type: ignore[arg-type]
+    monitor.recorded["/actuator_pressures"] = 1000
+    run._wait_for_recorder(lambda _t: None, monitor, [], [])  # type: ignore[arg-type]  # all there: returns

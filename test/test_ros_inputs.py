@@ -1,0 +1,209 @@
+"""Sane inputs, no poisoned state (issue 8, item 4): what the controller and the plant refuse, changing nothing.
+
+The controller drops reference points outside the URDF joint limits or the configured velocity,
+acceleration and jerk bounds, measurements no sensor of the arm gives (1e308), and sets stamped far
+ahead of its clock; after them, its commands are bit for bit those of a controller that never saw
+them (its integrals, weights and filters were not touched). The plant drops a command outside
+[-1, 1] instead of clipping it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from hydro_common.errors import MessageError
+from hydro_common.params_file import node_params, read_params_file
+from hydro_common.signals import Measurement
+from hydro_controller.controller_node import ControllerNode
+from hydro_controller.factory import make_controller
+from hydro_model.trajectories import ReferenceSample
+from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec
+from hydro_ros.executor import LeanExecutor
+from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS
+from ros_helpers import CONFIG, ros_context, ros_domain, spin_until
+
+NAMES = ["joint1", "joint2", "joint3"]
+DT_NS = 1_000_000
+P1, P2 = np.array([8.0e6, 9.0e6, 9.5e6]), np.array([5.0e6, 5.0e6, 5.0e6])
+
+
+@pytest.fixture
+def loop() -> Iterator[dict[str, Any]]:
+    """A controller node (sim time) on a private domain and our client's publishers."""
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        client = Node("client", context=ctx)
+        executor.add_node(client)
+        controller = ControllerNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True)])
+        executor.add_node(controller)
+        commands: list[np.ndarray] = []
+        codec = CommandCodec(3)
+        client.create_subscription(Float64MultiArray, "valve_command", lambda b: commands.append(codec.decode(b)),
+                                   COMMAND_QOS, raw=True)
+        pubs = {"js": client.create_publisher(JointState, "joint_states", STATE_QOS),
+                "ap": client.create_publisher(JointState, "actuator_pressures", STATE_QOS),
+                "ref": client.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)}
+        spin_until(executor, lambda: all(s.get_publisher_count() for s in (controller.js_sub, controller.ap_sub,
+                   controller.ref_sub)) and controller.cmd_pub.get_subscription_count() and controller.started,
+                   20.0, "matching")
+        try:
+            yield {"executor": executor, "controller": controller, "commands": commands, **pubs}
+        finally:
+            executor.shutdown()
+            for node in (controller, client):
+                node.destroy_node()
+
+
+def _state(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = k * 1e-3
+    return np.array([0.01 * t, -0.02 * t, 0.005]), np.array([0.01, -0.02, 0.0]), np.zeros(3)
+
+
+def _ref(k: int) -> ReferenceSample:
+    t = k * 1e-3
+    return ReferenceSample(np.array([0.1 * t, 0.05, -0.05]), np.array([0.1, 0.0, 0.0]), np.zeros(3), np.zeros(3))
+
+
+def _send(loop: dict[str, Any], k: int, state: tuple[np.ndarray, ...] | None = None,
+          ref: ReferenceSample | None = None, pressures: tuple[np.ndarray, np.ndarray] | None = None,
+          stamp_ns: int | None = None) -> None:
+    stamp = k * DT_NS if stamp_ns is None else stamp_ns
+    q, v, tau = state if state is not None else _state(k)
+    r = ref if ref is not None else _ref(k)
+    p1, p2 = pressures if pressures is not None else (P1, P2)
+    loop["ref"].publish(ReferenceCodec(NAMES).encode(stamp, r.position, r.velocity, r.acceleration, r.jerk))
+    loop["js"].publish(JointStateCodec(NAMES).encode(stamp, q, v, tau))
+    loop["ap"].publish(JointStateCodec(NAMES, "actuator_pressures").encode(stamp, p1, p2, np.zeros(3)))
+
+
+def _drops(loop: dict[str, Any]) -> dict[str, dict[str, int]]:
+    return {topic: dict(counter.counts) for topic, counter in loop["controller"].drops.items()}
+
+
+def test_bad_inputs_are_dropped_and_leave_the_state_untouched(loop: dict[str, Any]) -> None:
+    ex, commands = loop["executor"], loop["commands"]
+    _send(loop, 1)
+    spin_until(ex, lambda: len(commands) == 1, 20.0, "the answer to a valid set")  # the path works
+    huge = np.array([1e308, 0.0, 0.0])
+    bad_sets = [
+        {"ref": ReferenceSample(np.array([0.0, 1.5, 0.0]), np.zeros(3), np.zeros(3), np.zeros(3))},  # past the URDF
+        {"ref": ReferenceSample(np.zeros(3), np.array([0.0, 0.0, 5.0]), np.zeros(3), np.zeros(3))},  # too fast
+        {"ref": ReferenceSample(np.zeros(3), np.zeros(3), np.array([100.0, 0.0, 0.0]), np.zeros(3))},
+        {"ref": ReferenceSample(huge, huge, huge, huge)},
+        {"state": (huge, np.zeros(3), np.zeros(3))},
+        {"state": (np.zeros(3), np.array([0.0, 1e6, 0.0]), np.zeros(3))},
+        {"pressures": (np.array([1e308, 1e6, 1e6]), P2)},
+    ]
+    for i, change in enumerate(bad_sets):
+        _send(loop, 2 + i, **change)
+    _send(loop, 20, stamp_ns=5_000_000_000 + 20 * DT_NS)  # a whole set stamped 5 s ahead
+    expected_drops = {"joint_states": 2 + 1, "actuator_pressures": 1 + 1, "reference": 4 + 1}
+    spin_until(ex, lambda: all(loop["controller"].drops[t].total >= n for t, n in expected_drops.items()), 20.0,
+               "the bad halves to be dropped")
+    drops = _drops(loop)
+    assert drops["reference"] == {"bounds": 4, "future": 1}, drops
+    assert drops["joint_states"] == {"bounds": 2, "future": 1}, drops
+    assert drops["actuator_pressures"] == {"bounds": 1, "future": 1}, drops
+    assert len(commands) == 1 and loop["controller"].updates == 1
+    # not silenced by the stamp from the future, and the state as if nothing had come
+    for k in (30, 31):
+        _send(loop, k)
+    spin_until(ex, lambda: len(commands) == 3, 20.0, "answers after the bad input")
+    sections = read_params_file(CONFIG)
+    clean = make_controller(node_params(sections, "controller"))
+    for k, u in zip((1, 30, 31), commands, strict=True):
+        q, v, tau = _state(k)
+        expected = clean.update(k * 1e-3, Measurement(q, v, tau, P1, P2), _ref(k))
+        assert np.array_equal(u, expected), k
+        assert np.all(np.isfinite(u))
+
+
+def test_plant_refuses_commands_outside_the_valve_range() -> None:
+    codec = CommandCodec(3)
+    for u in ([1.0 + 1e-12, 0.0, 0.0], [0.0, -3.0, 0.0], [0.0, 0.0, 1e308]):
+        with pytest.raises(MessageError) as info:
+            codec.decode(codec.encode(np.array(u)))
+        assert info.value.reason == "range"
+    assert np.array_equal(codec.decode(codec.encode(np.array([1.0, -1.0, 0.5]))), [1.0, -1.0, 0.5])
+
+
+def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
+    """The first controller matched owns valve_command; a second publisher makes every command refused
+    and the plant's status ERROR naming it; when it leaves, the owner's commands are taken again."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from hydro_plant.plant_node import PlantNode
+
+    codec = CommandCodec(3)
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        plant = PlantNode(context=ctx, parameter_overrides=[
+            Parameter("mode", value="lockstep"), Parameter("start.joint_states_subscribers", value=0),
+            Parameter("start.actuator_pressures_subscribers", value=0)])
+        owner_node, stray_node = Node("controller", context=ctx), Node("stray", context=ctx)
+        for node in (plant, owner_node, stray_node):
+            executor.add_node(node)
+        try:
+            owner = owner_node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            spin_until(executor, lambda: plant.state == "running", 20.0, "the plant to start")
+
+            def command(pub: Any, expect: int) -> None:
+                pub.publish(codec.encode(np.full(3, 0.01)))
+                spin_until(executor, lambda: plant.commands + plant.drops.total >= expect, 20.0, "the command")
+
+            command(owner, 1)
+            assert plant.commands == 1 and plant.owner.owner == "/controller"
+            stray = stray_node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            spin_until(executor, lambda: plant.cmd_sub.get_publisher_count() == 2
+                       and len(plant.get_publishers_info_by_topic("/valve_command")) == 2, 20.0, "the second publisher")
+            command(stray, 2)
+            command(owner, 3)  # the owner's too: while a stranger is on the topic, nobody drives the arm
+            assert plant.commands == 1 and plant.drops.counts == {"foreign_publisher": 2}, plant.drops.counts
+            statuses: list[Any] = []
+            plant.diag_pub.publish = lambda msg: statuses.append(msg.status[0])  # type: ignore[method-assign]
+            plant.publish_diagnostics()  # it reads the graph: the status names the stranger
+            assert statuses[-1].level == DiagnosticStatus.ERROR and "/stray" in statuses[-1].message
+            assert plant.stats()["foreign_publishers"] == "/stray"
+            stray_node.destroy_publisher(stray)
+            spin_until(executor, lambda: plant.cmd_sub.get_publisher_count() == 1
+                       and len(plant.get_publishers_info_by_topic("/valve_command")) == 1, 20.0, "the stray to leave")
+            executor.spin_until(lambda: False, timeout_sec=0.3)
+            command(owner, 4)
+            assert plant.commands == 2 and not plant.owner.intruders
+        finally:
+            executor.shutdown()
+            for node in (plant, owner_node, stray_node):
+                node.destroy_node()
+
+
+def test_a_named_owner_refuses_anyone_else() -> None:
+    from hydro_plant.plant_node import PlantNode
+
+    codec = CommandCodec(3)
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        plant = PlantNode(context=ctx, parameter_overrides=[
+            Parameter("mode", value="lockstep"), Parameter("start.joint_states_subscribers", value=0),
+            Parameter("start.actuator_pressures_subscribers", value=0), Parameter("command_owner", value="controller")])
+        impostor = Node("impostor", context=ctx)
+        for node in (plant, impostor):
+            executor.add_node(node)
+        try:
+            pub = impostor.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            spin_until(executor, lambda: plant.state == "running", 20.0, "the plant to start")
+            pub.publish(codec.encode(np.zeros(3)))
+            spin_until(executor, lambda: plant.drops.total == 1, 20.0, "the command to be refused")
+            assert plant.commands == 0 and plant.drops.counts == {"foreign_publisher": 1}
+        finally:
+            executor.shutdown()
+            for node in (plant, impostor):
+                node.destroy_node()

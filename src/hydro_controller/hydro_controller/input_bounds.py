@@ -17,8 +17,6 @@ is never touched by it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from hydro_common.errors import MessageError
@@ -38,54 +36,61 @@ LIMIT_SPECS: tuple[ParamSpec, ...] = (
 )
 
 
-@dataclass(frozen=True)
 class InputBounds:
-    """Per-joint bounds [rad, rad/s, rad/s^2, rad/s^3, Pa]; see the module docstring."""
+    """Per-joint bounds [rad, rad/s, rad/s^2, rad/s^3, Pa]; see the module docstring.
 
-    lower: np.ndarray
-    upper: np.ndarray
-    velocity: np.ndarray
-    reference_velocity: np.ndarray
-    reference_acceleration: np.ndarray
-    reference_jerk: np.ndarray
-    supply_pressure: float
+    Each check is one comparison of the stacked values against stacked bounds (a few us: it runs
+    for every message of the loop); only a failing one spends time on naming what failed.
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, velocity: np.ndarray, reference_velocity: np.ndarray,
+                 reference_acceleration: np.ndarray, reference_jerk: np.ndarray, supply_pressure: float) -> None:
+        n = len(lower)
+        inf = np.full(n, np.inf)
+        margin = POSITION_MARGIN * (upper - lower)
+        ps = float(supply_pressure)
+        self.n = n
+        self._ref = (np.concatenate([lower, -inf, -inf, -inf]),
+                     np.concatenate([upper, reference_velocity, reference_acceleration, reference_jerk]),
+                     ("reference position", "reference |velocity|", "reference |acceleration|", "reference |jerk|"),
+                     ("rad", "rad/s", "rad/s^2", "rad/s^3"))
+        self._state = (np.concatenate([lower - margin, -inf]),
+                       np.concatenate([upper + margin, VELOCITY_FACTOR * velocity]),
+                       ("measured position", "measured |velocity|"), ("rad", "rad/s"))
+        self._pressures = (np.full(2 * n, -ps), np.full(2 * n, PRESSURE_FACTOR * ps),
+                           ("measured pressure_1", "measured pressure_2"), ("Pa", "Pa"))
 
     @classmethod
     def from_limits(cls, lower: np.ndarray, upper: np.ndarray, velocity: np.ndarray, supply_pressure: float,
                     params: dict[str, np.ndarray]) -> InputBounds:
         """From the URDF limits and the parsed :data:`LIMIT_SPECS` values."""
+        velocity = np.asarray(velocity, float)
         ref_velocity = np.where(params["limits.reference_velocity"] > 0.0, params["limits.reference_velocity"],
                                 velocity)
-        return cls(np.asarray(lower, float), np.asarray(upper, float), np.asarray(velocity, float), ref_velocity,
-                   params["limits.reference_acceleration"], params["limits.reference_jerk"], float(supply_pressure))
+        return cls(np.asarray(lower, float), np.asarray(upper, float), velocity, ref_velocity,
+                   np.asarray(params["limits.reference_acceleration"], float),
+                   np.asarray(params["limits.reference_jerk"], float), supply_pressure)
 
     def check_reference(self, x: np.ndarray, xd: np.ndarray, xdd: np.ndarray, xddd: np.ndarray) -> None:
         """Raise :class:`MessageError` (``bounds``) for a point the arm cannot follow."""
-        _within("reference position", x, self.lower, self.upper, "rad")
-        _within("reference velocity", np.abs(xd), None, self.reference_velocity, "rad/s")
-        _within("reference acceleration", np.abs(xdd), None, self.reference_acceleration, "rad/s^2")
-        _within("reference jerk", np.abs(xddd), None, self.reference_jerk, "rad/s^3")
+        _check(np.concatenate([x, np.abs(xd), np.abs(xdd), np.abs(xddd)]), self.n, *self._ref)
 
     def check_state(self, q: np.ndarray, v: np.ndarray) -> None:
         """Raise :class:`MessageError` (``bounds``) for a joint state no sensor of this arm gives."""
-        margin = POSITION_MARGIN * (self.upper - self.lower)
-        _within("measured position", q, self.lower - margin, self.upper + margin, "rad")
-        _within("measured velocity", np.abs(v), None, VELOCITY_FACTOR * self.velocity, "rad/s")
+        _check(np.concatenate([q, np.abs(v)]), self.n, *self._state)
 
     def check_pressures(self, p1: np.ndarray, p2: np.ndarray) -> None:
         """Raise :class:`MessageError` (``bounds``) for a chamber pressure no circuit of this supply gives."""
-        lo, hi = -self.supply_pressure, PRESSURE_FACTOR * self.supply_pressure
-        _within("measured pressure_1", p1, lo, hi, "Pa")
-        _within("measured pressure_2", p2, lo, hi, "Pa")
+        _check(np.concatenate([p1, p2]), self.n, *self._pressures)
 
 
-def _within(what: str, values: np.ndarray, low: np.ndarray | float | None, high: np.ndarray | float,
-            unit: str) -> None:
-    bad = values > high
-    if low is not None:
-        bad |= values < low
-    if np.any(bad):
-        j = int(np.argmax(bad))
-        lo = "" if low is None else f"{np.broadcast_to(low, values.shape)[j]:g} .. "
-        raise MessageError("bounds", f"{what} of joint {j + 1} is {values[j]:g} {unit}, outside "
-                           f"{lo}{np.broadcast_to(high, values.shape)[j]:g} {unit}")
+def _check(values: np.ndarray, n: int, low: np.ndarray, high: np.ndarray, what: tuple[str, ...],
+           units: tuple[str, ...]) -> None:
+    bad = (values < low) | (values > high)
+    if not bad.any():
+        return
+    i = int(np.argmax(bad))
+    field, joint = divmod(i, n)
+    lo = "" if np.isinf(low[i]) else f"{low[i]:g} .. "
+    raise MessageError("bounds", f"{what[field]} of joint {joint + 1} is {values[i]:g} {units[field]}, outside "
+                       f"{lo}{high[i]:g} {units[field]}")

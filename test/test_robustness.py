@@ -15,7 +15,7 @@ import pytest
 from hydro_analysis.robustness import SENSORS, chatter
 from hydro_analysis.sim import simulate, valve_state
 from hydro_common.params_file import node_params
-from hydro_common.signals import ValveState
+from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import SampleClock
 from hydro_controller.compensation import extrapolate_reference
 from hydro_controller.factory import make_controller
@@ -48,36 +48,45 @@ def test_reference_extrapolation_matches_the_reference_later(paper_sections):
         assert np.allclose(ahead.velocity, later.velocity, rtol=0, atol=1e-8)
 
 
-def test_prediction_with_the_true_model_is_the_plant(paper_sections):
+@pytest.mark.parametrize("delay", [0.002, 0.0005])
+def test_prediction_with_the_true_model_is_the_plant(paper_sections, delay):
     # nominal model = plant truth (no payload, friction or disturbance, nominal oil): the state the
-    # predictor gives for t + D equals the plant's at t + D, commands in flight included
+    # predictor gives for t + D, and the one it runs on to for the next sample (the new command
+    # included when D is shorter than a period), equal the plant's
     sections = copy.deepcopy(paper_sections)
     ctrl = sections["controller"]
     sections["plant"].update({"payload.mass": 0.0, "hydraulics.bulk_modulus": ctrl["hydraulics.bulk_modulus"],
                               "hydraulics.leakage_coefficient": ctrl["hydraulics.leakage_coefficient"],
                               "friction.viscous": [0.0] * 3, "friction.coulomb": [0.0] * 3,
-                              "disturbance.enabled": False, "actuation.delay": 0.002,
+                              "disturbance.enabled": False, "actuation.delay": delay,
                               "valve.time_constant": [0.004] * 3})
-    ctrl.update({"timing.actuation_delay": 0.002, "valve.time_constant": [0.004] * 3,
+    ctrl.update({"timing.actuation_delay": delay, "valve.time_constant": [0.004] * 3,
                  "timing.prediction_estimates": False, "timing.observer_time_constant": 0.0})
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
     law = make_controller(node_params(sections, "controller"), C2)
     pred = law.predictor
     rng = np.random.default_rng(3)
-    predictions = {}
+    steps_ahead = round(delay / plant.control_period)
+    predictions: dict[int, object] = {}
+    ahead = None
     for k in range(60):
         t = k * plant.control_period
-        if k in predictions:
-            want = predictions.pop(k)
-            got = measure(plant)
+        got = measure(plant)
+        want_list = [predictions.pop(k)] if k in predictions else []
+        if ahead is not None:
+            want_list.append(ahead)
+        for want in want_list:
             assert np.allclose(want.position, got.position, rtol=0, atol=1e-9), (k, want.position, got.position)
             assert np.allclose(want.velocity, got.velocity, rtol=1e-6, atol=1e-9)
             assert np.allclose(want.pressure_1, got.pressure_1, rtol=1e-7, atol=1.0)
         u = np.clip(0.2 * rng.standard_normal(3), -1, 1)
-        state, _ = pred.predict(t, measure(plant), np.zeros(3), np.zeros(3))
-        if k % 2 == 0:
-            predictions[k + 2] = state
-        pred.push(t + 0.002, u)
+        state, _ = pred.predict(t, got, np.zeros(3), np.zeros(3))
+        if steps_ahead * plant.control_period == delay and k % 2 == 0:
+            predictions[k + steps_ahead] = state
+        pred.push(t + delay, u)
+        n = 3
+        x = pred.ahead
+        ahead = Measurement(x[:n], x[n:2 * n], np.zeros(n), x[2 * n:3 * n], x[3 * n:4 * n])
         plant.step(u)
 
 

@@ -80,6 +80,8 @@ class NominalPredictor:
         self.spool = np.zeros(self.n)  # nominal spool estimate at self.spool_time
         self.spool_time = -math.inf
         self.ahead: np.ndarray | None = None  # the model's state one period after the last sample
+        # (state at the prediction's instant, that instant, the next sample's, d1, d2) until push()
+        self._unfinished: tuple[np.ndarray, float, float, np.ndarray, np.ndarray] | None = None
         # what the model misses, learnt from its one-period prediction error [N*m], [N/s]
         self.residual_torque = np.zeros(self.n)
         self.residual_force_rate = np.zeros(self.n)
@@ -99,8 +101,19 @@ class NominalPredictor:
         self.residual_force_rate += g * e_x3 / dt
 
     def push(self, t_act: float, u: np.ndarray) -> None:
-        """Record the command ``u`` (saturated, as the plant applies it) acting from ``t_act`` [s]."""
-        self.commands.append((float(t_act), np.clip(np.asarray(u, dtype=float), -1.0, 1.0)))
+        """Record the command ``u`` (saturated, as the plant applies it) acting from ``t_act`` [s].
+
+        When the last prediction's horizon ended before the next sample (a delay shorter than a
+        period), the model runs on from there to the next sample with ``u``, for the observer and
+        the spool estimate.
+        """
+        u = np.clip(np.asarray(u, dtype=float), -1.0, 1.0)
+        self.commands.append((float(t_act), u))
+        if self._unfinished is not None:
+            x, t_from, t_next, d1, d2 = self._unfinished
+            self._unfinished = None
+            x = self._integrate(x, u, t_next - t_from, d1, d2)
+            self.spool, self.spool_time, self.ahead = x[4 * self.n:5 * self.n].copy(), t_next, x
 
     def null(self, joints: np.ndarray) -> None:
         """The plant holds these joints' valves at null (``joints`` a boolean mask): so does the model."""
@@ -152,10 +165,11 @@ class NominalPredictor:
         d2 = np.ascontiguousarray(lumped_force_rate, dtype=float) + self.residual_force_rate
         u = self._acting(t)
         t_pred, t_next = t + self.delay, t + self.period
-        end = max(t_pred, t_next)
+        # up to the next sample when it comes first; else push() finishes with the new command
+        end = t_pred
         # the timeline to ``end``: each in-flight command from the instant it acts
         switches = [(ta, c) for ta, c in list(self.commands)[1:] if ta < end]
-        points = sorted({ta for ta, _ in switches} | {t_pred, t_next})
+        points = sorted({ta for ta, _ in switches} | {t_pred} | ({t_next} if t_next <= t_pred else set()))
         now, predicted = t, None
         for tp in points:
             x = self._integrate(x, u, tp - now, d1, d2)
@@ -168,6 +182,8 @@ class NominalPredictor:
                 if ta == tp:
                     u = c
         assert predicted is not None
+        if t_next > t_pred:
+            self._unfinished = (predicted.copy(), t_pred, t_next, d1, d2)
         p = predicted
         effort = self.hyd.joint_torque(p[:n], p[2 * n:3 * n], p[3 * n:4 * n])
         return Measurement(p[:n], p[n:2 * n], effort, p[2 * n:3 * n], p[3 * n:4 * n]), p[4 * n:5 * n].copy()

@@ -61,6 +61,10 @@ plant:
       velocity_noise: [0.0, 0.0, 0.0]         # rad/s, std
       pressure_noise: [0.0, 0.0, 0.0]         # Pa, std (each chamber)
       seed: 0
+    load_holding:                             # the safety layer's valves (docs/safety.md)
+      enabled: true
+      internal_leakage_share: [0.1, 0.002, 0.002]   # of the leakage, inside the actuator: motor, piston seals
+      brake_torque: [2500.0, 0.0, 0.0]        # N m: joint 1's spring-applied holding brake
     integration:
       substeps: 2
     initial:

@@ -54,6 +54,7 @@ from hydro_plant.plant import plant_specs
 from hydro_plant.sensors import sensors_ideal
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
+from hydro_ros.lifecycle import LifecycleClient
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -68,6 +69,9 @@ from hydro_ros.topics import CONTRACT_TOPICS
 
 MODES = ("lockstep", "realtime")
 NODE_NAMES = ("plant", "trajectory", "controller")
+#: The managed (lifecycle) nodes, in the order they are activated: the controller answers the plant's
+#: first sample, so it is active before the plant starts publishing.
+MANAGED_NODES = ("controller", "plant")
 MONITOR_NAME = "stack_monitor"
 #: Every topic of docs/interfaces.md (what ``--bag`` records).
 RECORDER_STATUS = "/recorder/status"
@@ -167,7 +171,7 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
     valve_reader = bool(node_params(read_params_file(opts.config), "controller").get("valve_states.use", False))
     # the plant is the clock source: it stamps with sample times and needs no /clock subscription
     plant = NodeLaunch("plant", "hydro_plant.plant_node", {
-        "mode": opts.mode, "duration": float(opts.duration),
+        "autostart": False, "mode": opts.mode, "duration": float(opts.duration),
         "start.joint_states_subscribers": joint_states_subscribers,
         "start.actuator_pressures_subscribers": 1 + recorder, "start.command_publishers": 1,
         # plant/true_joint_states exists with non-ideal sensors only; the plant ignores this count otherwise
@@ -180,7 +184,8 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
     trajectory = NodeLaunch("trajectory", "hydro_trajectory.trajectory_node",
                             {**sim, "start.reference_subscribers": reference_subscribers})
     controller = NodeLaunch("controller", "hydro_controller.controller_node", {
-        **sim, "start.command_subscribers": 1 + recorder, "start.signals_subscribers": int(recorder),
+        **sim, "autostart": False, "start.command_subscribers": 1 + recorder,
+        "start.signals_subscribers": int(recorder),
         **({"controller_type": opts.controller} if opts.controller else {})})
     launches = [plant, trajectory, controller]
     if not lockstep:  # on 2 cores the loop's two nodes get the CPU first, the monitor (this process) last
@@ -725,6 +730,7 @@ class StackRun:
             executor.spin_once(timeout_sec=timeout)
 
         deadline = time.monotonic() + opts.startup_timeout
+        self._bring_up(spin, monitor, processes, nodes, deadline)
         while not monitor.connected():
             self._check(processes, nodes)
             if time.monotonic() > deadline:
@@ -759,6 +765,29 @@ class StackRun:
                 monitor.diagnostic_count.get(n, 0) <= seen.get(n, 0) for n in ("plant", "controller")):
             spin(0.05)
             self._check(processes, nodes)
+
+    def _bring_up(self, spin: Callable[[float], None], monitor: Monitor, processes: Sequence[NodeProcess],
+                  nodes: Sequence[Node], deadline: float) -> None:
+        """Configure every managed node, then activate them in :data:`MANAGED_NODES` order, through
+        their standard lifecycle services (the same calls a lifecycle manager makes)."""
+        names = [name for name in MANAGED_NODES if any(launch.name == name for launch in self.launches)]
+        clients = [LifecycleClient(monitor, name) for name in names]
+        try:
+            while not all(c.ready() for c in clients):
+                self._check(processes, nodes)
+                if time.monotonic() > deadline:
+                    missing = [c.target for c in clients if not c.ready()]
+                    raise StackError(f"the lifecycle services of {', '.join(missing)} did not appear within "
+                                     f"{self.opts.startup_timeout} s")
+                spin(0.05)
+            for transition, order in (("configure", clients), ("activate", clients)):
+                for client in order:
+                    client.change_state(transition, spin, timeout=max(1.0, deadline - time.monotonic()))
+                    self._check(processes, nodes)
+            self.log(f"configured and activated {', '.join(names)}")
+        finally:
+            for client in clients:
+                client.destroy(monitor)
 
     def _wait_for_recorder(self, spin: Callable[[float], None], monitor: Monitor,
                            processes: Sequence[NodeProcess], nodes: Sequence[Node]) -> None:

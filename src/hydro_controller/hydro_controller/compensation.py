@@ -24,7 +24,14 @@ import pinocchio as pin
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import Controller
 from hydro_model.hydraulics import HydraulicModel
-from hydro_model.kernels import TABLE_ROWS, VALVE_FIRST_ORDER, VALVE_PROPORTIONAL, rk4_combine, stage_rates
+from hydro_model.kernels import (
+    SAFETY_RELEASED,
+    TABLE_ROWS,
+    VALVE_FIRST_ORDER,
+    VALVE_PROPORTIONAL,
+    rk4_combine,
+    stage_rates,
+)
 from hydro_model.rigid_body import RigidBodyModel
 from hydro_model.trajectories import ReferenceSample
 
@@ -69,7 +76,7 @@ class NominalPredictor:
         columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
                    "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": zero, "coulomb": zero, "inv_tau": inv_tau,
                    "lag": np.where(self.lag, VALVE_FIRST_ORDER, VALVE_PROPORTIONAL), "omega": zero,
-                   "zeta": np.ones(n)}
+                   "zeta": np.ones(n), **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()}}
         self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
         self.reset()
 

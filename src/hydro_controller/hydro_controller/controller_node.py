@@ -8,6 +8,13 @@ or inf, or (with sim time) a stamp off the sample grid is dropped, counted and w
 (throttled); a stamp older than the last set answered is dropped as stale. The first command goes
 out once ``valve_command`` (and ``controller/signals``) have the ``start.*`` subscribers matched.
 
+Managed node (lifecycle): ``configure`` creates the subscriptions and publishers, ``activate``
+starts answering (with wall time from a fresh law and empty buffers; with sim time the pending
+samples are answered, so lockstep goes on), ``deactivate`` stops answering (the plant's command
+timeout then puts it in its safe hold), ``cleanup`` releases the entities, ``shutdown`` ends the
+process. ``autostart`` (default true) configures and activates the node once built, as ``ros2 run``
+starts it; ``hydro-stack`` sets it false and drives the transitions through the standard services.
+
 Time: with ``use_sim_time`` (lockstep) the core sees ``t_k = k * dt`` with ``k`` recovered exactly
 from the stamp (``k * dt_ns``); with wall time (realtime) ``k`` counts periods from the first set
 answered; only the newest sample is answered (an older one waiting for its partner is dropped).
@@ -31,6 +38,8 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -60,6 +69,7 @@ from hydro_ros.node import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
     ERROR,
+    MANAGED_NODE_SPECS,
     OK,
     REFERENCE_DEPTH,
     REFERENCE_QOS,
@@ -67,7 +77,7 @@ from hydro_ros.node import (
     WARN,
     DropCounter,
     Histogram,
-    HydroNode,
+    ManagedHydroNode,
     diagnostics,
     freeze_heap,
     qos,
@@ -95,6 +105,7 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("max_stamp_lead", float, "a message stamped further ahead of this node's clock is dropped (it would "
               "silence the controller until its time); 0: no limit", "s", low=0.0, default=1.0),
     *LIMIT_SPECS,
+    *MANAGED_NODE_SPECS,
 )
 
 
@@ -103,8 +114,8 @@ def is_runtime_parameter(name: str) -> bool:
     return name.startswith(RUNTIME_PREFIXES)
 
 
-class ControllerNode(HydroNode):
-    """The controller in a node; see the module docstring."""
+class ControllerNode(ManagedHydroNode):
+    """The controller in a managed node; see the module docstring."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -119,51 +130,60 @@ class ControllerNode(HydroNode):
                            self.n, NODE_NAME)
         self.publish_signals: bool = own["publish_signals"]
         self.sim_time: bool = self.get_parameter("use_sim_time").value
-        self.grid: SampleGrid | None = SampleGrid(values["control_rate_hz"]) if self.sim_time else None
         self._rate = values["control_rate_hz"]
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
         self.bounds = InputBounds.from_limits(urdf.lowerPositionLimit, urdf.upperPositionLimit, urdf.velocityLimit,
                                               values["hydraulics.supply_pressure"], own)
-
-        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
-        if own["gc_when_idle"]:
-            self.collect_when_idle()
-        depth = 10 if self.sim_time else 1  # realtime: only the newest sample matters
+        self._diagnostics_period = own["diagnostics_period"]
+        self._start_counts = (own["start.command_subscribers"], own["start.signals_subscribers"])
+        self.use_valves = bool(values["valve_states.use"])
         # the loop's topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
+        self._vs_codec = JointStateCodec(self.names, VALVE_STATES)
         self._ref_codec = ReferenceCodec(self.names)
         self._cmd_codec = CommandCodec(self.n)
         self._sig_codec: SignalsCodec | None = None
-        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, qos(depth),
-                                               raw=True)
-        self.ap_sub = self.create_subscription(JointState, ACTUATOR_PRESSURES, self._on_pressures, qos(depth),
-                                               raw=True)
-        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, REFERENCE_QOS,
-                                                raw=True)
-        self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND, COMMAND_QOS)
-        self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS, SIGNALS_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         warn = self.get_logger().warning
         self.drops = {topic: DropCounter(warn, topic) for topic in (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE)}
-        self.use_valves = bool(values["valve_states.use"])
-        self._valves: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         if self.use_valves:
-            self._vs_codec = JointStateCodec(self.names, VALVE_STATES)
             self.drops[VALVE_STATES] = DropCounter(warn, VALVE_STATES)
-            self.vs_sub = self.create_subscription(JointState, VALVE_STATES, self._on_valve_states, qos(depth),
-                                                   raw=True)
+        self.gain_changes = 0
+        self.refused_gain_changes = 0
+        self.gc_pauses = GcPauses.install()
+        self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._entities: list[Any] = []
+        # created by configure, released by cleanup (Any: the hot paths do not test them for None)
+        self.js_sub: Any = None
+        self.ap_sub: Any = None
+        self.vs_sub: Any = None
+        self.ref_sub: Any = None
+        self.cmd_pub: Any = None
+        self.sig_pub: Any = None
+        self.diag_pub: Any = None
+        self._start_timer: Timer | None = None
+        self._reset_run()
+        self.get_logger().info(f"{self.controller.name} controller, {self.n} joints, "
+                               + ("sim time" if self.sim_time else "wall time"))
+        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        if own["gc_when_idle"]:
+            self.collect_when_idle()
+        if own["autostart"]:
+            self.start_by_itself()
 
+    def _reset_run(self) -> None:
+        """Buffers and counters as at construction (and after ``cleanup``)."""
+        self.grid: SampleGrid | None = SampleGrid(self._rate) if self.sim_time else None
         self._states: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._pressures: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._valves: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._refs: dict[int, ReferenceSample] = {}
         self.last_stamp: int | None = None  # stamp of the last set answered
         self.updates = 0
         self.unpaired = 0
         self.bad_commands = 0
-        self.gain_changes = 0
-        self.refused_gain_changes = 0
         self.compute = Histogram(resolution_us=1.0)
         self.latency = Histogram()  # wall mode: sample stamp -> command published [us]
         self.input_age = Histogram()  # wall mode: sample stamp -> its set complete here [us]
@@ -172,15 +192,68 @@ class ControllerNode(HydroNode):
                         + ((VALVE_STATES,) if self.use_valves else ())}
         # a completed sample's callback: decode and pairing ("take"), update, command publish, signals [us]
         self.profile = PeriodProfile("answer", ("take", "update", "publish", "signals"))
-        self.gc_pauses = GcPauses.install()
-        self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.create_timer(own["diagnostics_period"], self.publish_diagnostics, clock=steady_clock())
-        self._start_counts = (own["start.command_subscribers"], own["start.signals_subscribers"])
         self.started = False
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def configure(self) -> None:
+        """Create the subscriptions, the publishers and the diagnostics timer."""
+        depth = 10 if self.sim_time else 1  # realtime: only the newest sample matters
+        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, qos(depth),
+                                               raw=True)
+        self.ap_sub = self.create_subscription(JointState, ACTUATOR_PRESSURES, self._on_pressures, qos(depth),
+                                               raw=True)
+        self.vs_sub = (self.create_subscription(JointState, VALVE_STATES, self._on_valve_states, qos(depth), raw=True)
+                       if self.use_valves else None)
+        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, REFERENCE_QOS,
+                                                raw=True)
+        self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND, COMMAND_QOS)
+        self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS, SIGNALS_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self._entities = [e for e in (self.js_sub, self.ap_sub, self.vs_sub, self.ref_sub, self.cmd_pub, self.sig_pub,
+                                      self.diag_pub) if e is not None]
+        self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
+                                                clock=steady_clock()))
+
+    def activate(self) -> None:
+        """Answer samples once the command's subscribers (``start.*``) have matched.
+
+        With wall time the buffers are emptied first (what came in while inactive is stale) and the
+        law starts afresh from the next measured state; with sim time the pending samples are
+        answered, so a lockstep loop goes on where it stopped.
+        """
+        if not self.sim_time:
+            for pending in (self._states, self._pressures, self._valves):
+                pending.clear()
+            self.grid = None
+            self.controller.reset()
         self._start_timer = self.create_timer(0.005, self._try_start, clock=steady_clock())
-        self.get_logger().info(f"{self.controller.name} controller, {self.n} joints, "
-                               + ("sim time" if self.sim_time else "wall time"))
+
+    def deactivate(self) -> None:
+        """Stop answering: no command goes out, so the plant's timeout puts it in its safe hold."""
+        self.started = False
+        self._stop_start_timer()
+
+    def cleanup(self) -> None:
+        """Release every entity; the law and the buffers start afresh at the next configure."""
+        self._stop_start_timer()
+        for entity in self._entities:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            else:
+                self.destroy_publisher(entity)
+        self._entities = []
+        self.js_sub = self.ap_sub = self.vs_sub = self.ref_sub = None
+        self.cmd_pub = self.sig_pub = self.diag_pub = None
+        self.controller.reset()
+        self._reset_run()
+
+    def _stop_start_timer(self) -> None:
+        if self._start_timer is not None:
+            self._start_timer.cancel()
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
 
     def _warm_up(self, values: dict[str, Any]) -> None:
         """One update on a resting state, then ``reset()``: compiles the law before the first sample."""
@@ -279,8 +352,7 @@ class ControllerNode(HydroNode):
         if self.cmd_pub.get_subscription_count() < commands or self.sig_pub.get_subscription_count() < signals:
             return
         self.started = True
-        self._start_timer.cancel()
-        self.destroy_timer(self._start_timer)
+        self._stop_start_timer()
         for stamp in sorted(self._states):
             self._try(stamp)
 
@@ -367,7 +439,8 @@ class ControllerNode(HydroNode):
     def stats(self) -> dict[str, Any]:
         """Counters and timing (the values of the ``/diagnostics`` status)."""
         values: dict[str, Any] = {
-            "controller_type": self.controller.name, "updates": self.updates,
+            "controller_type": self.controller.name, "lifecycle_state": self.lifecycle_state,
+            "updates": self.updates,
             "unpaired_samples": self.unpaired, "non_finite_commands": self.bad_commands,
             "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
             **self.compute.summary("compute"),
@@ -388,9 +461,13 @@ class ControllerNode(HydroNode):
 
     def publish_diagnostics(self) -> None:
         IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
+        if self.diag_pub is None:  # not configured
+            return
         dropped = sum(c.total for c in self.drops.values())
         if self.failure is not None:
             level, message = ERROR, self.failure
+        elif not self.started:
+            level, message = OK, f"{self.lifecycle_state}: not commanding"
         elif self.updates == 0:
             level, message = OK, "waiting for a complete state and reference"
         elif dropped or self.bad_commands:

@@ -112,7 +112,10 @@ def force_dynamics_terms(u_sign: np.ndarray, xs: np.ndarray, S: np.ndarray, y_do
 
 #: Rows of the plant's packed per-joint parameter table (see :func:`stage_rates`).
 TABLE_ROWS = ("l1", "l2", "y0", "l0", "A1", "A2", "V01", "V02", "kt", "Ct", "viscous", "coulomb", "inv_tau", "lag",
-              "omega", "zeta")
+              "omega", "zeta", "ports_open", "brake_k", "brake_b", "brake_cap", "brake_anchor")
+#: The safety layer's rows with the load-holding valves open and the holding brakes released (the
+#: plant's :meth:`lock` changes them; docs/safety.md).
+SAFETY_RELEASED = {"ports_open": 1.0, "brake_k": 0.0, "brake_b": 0.0, "brake_cap": 0.0, "brake_anchor": 0.0}
 
 #: Per-joint valve models (the ``lag`` row of the table): the spool follows the command at once,
 #: with a first-order lag, or as a second-order servo valve.
@@ -173,15 +176,22 @@ def stage_rates_into(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, tab
     for i in range(n):
         y, v, p1, p2, xv, xw = x[i], x[n + i], x[2 * n + i], x[3 * n + i], x[4 * n + i], x[5 * n + i]
         lag = table[13, i]
-        spool = min(max(xv, -1.0), 1.0) if lag > 0.0 else u[i]
+        # a closed load-holding valve (ports_open = 0) closes both actuator ports: no valve flow and no
+        # flow disturbance reach the chambers; the actuator's internal leakage (the Ct row) remains
+        ports_open = table[16, i]
+        spool = (min(max(xv, -1.0), 1.0) if lag > 0.0 else u[i]) * ports_open
         xs, S, _ = joint_kinematics(is_cylinder[i], y, table[0, i], table[1, i], table[2, i], table[3, i])
         A1, A2 = table[4, i], table[5, i]
         p1_dot, p2_dot = joint_pressure_rates(spool, p1, p2, xs, S * v, A1, A2, table[6, i], table[7, i],
-                                              table[8, i], ps, pr, beta, table[9, i], 0.5 * dt2[i] / A1,
-                                              0.5 * dt2[i] / A2)
+                                              table[8, i], ps, pr, beta, table[9, i], 0.5 * dt2[i] / A1 * ports_open,
+                                              0.5 * dt2[i] / A2 * ports_open)
+        # an engaged holding brake: a stiff spring-damper to where it engaged, at most its capacity
+        # (its rows are zero when released; the anchor slides when it slips; docs/safety.md)
+        brake = table[17, i] * (y - table[20, i]) + table[18, i] * v
+        brake = min(max(brake, -table[19, i]), table[19, i])
         dx[i] = v
         dx[n + i] = (S * (A1 * p1 - A2 * p2) + dt1[i]
-                     - table[10, i] * v - table[11, i] * math.tanh(v / v_smooth))
+                     - table[10, i] * v - table[11, i] * math.tanh(v / v_smooth) - brake)
         dx[2 * n + i] = p1_dot
         dx[3 * n + i] = p2_dot
         dx[4 * n + i], dx[5 * n + i] = spool_rates(lag, u[i], xv, xw, table[12, i], table[14, i], table[15, i])

@@ -29,6 +29,7 @@ from hydro_model.common import COMMON_SPECS, joint_count
 from hydro_model.disturbances import DISTURBANCE_SPECS, Disturbance
 from hydro_model.hydraulics import MODEL_SPECS, HydraulicModel
 from hydro_model.kernels import (
+    SAFETY_RELEASED,
     TABLE_ROWS,
     VALVE_FIRST_ORDER,
     VALVE_PROPORTIONAL,
@@ -44,6 +45,9 @@ from hydro_plant.sensors import SENSOR_SPECS, Sensors
 #: Largest |eigenvalue| * step of the valve dynamics the RK4 substep may see: RK4 is stable up to
 #: about 2.8 on the real and imaginary axes; the margin keeps the spool from ringing numerically.
 RK4_STABLE = 2.5
+#: Natural frequency of an engaged holding brake on the joint's inertia [rad/s] (2 pi 100 Hz: brake
+#: discs and shaft), critically damped; far below what the RK4 substeps resolve (0.3 / substep at 2 kHz).
+BRAKE_OMEGA = 2.0 * np.pi * 100.0
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("payload.mass", float, "point mass carried at payload.frame", "kg", low=0.0, default=0.0),
@@ -62,6 +66,14 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               length=PER_JOINT, low=0.0, low_open=True, high=100.0, default=0.7),
     ParamSpec("actuation.delay", float, "actuation delay: the command computed from the sample at t_k acts "
               "from t_k + delay (in realtime, from its arrival + delay)", "s", low=0.0, high=1.0, default=0.0),
+    ParamSpec("load_holding.enabled", bool, "model the load-holding valves of the safety layer: lock() closes "
+              "both ports of every actuator (and engages the motors' holding brakes)", default=False),
+    ParamSpec("load_holding.internal_leakage_share", float, "share of hydraulics.leakage_coefficient inside the "
+              "actuator, left when its ports are closed (the rest passes between the ports outside it, through the "
+              "servo valve, and the closed valves cut it off)", "1", length=PER_JOINT, low=0.0, high=1.0,
+              default=0.0),
+    ParamSpec("load_holding.brake_torque", float, "capacity of the spring-applied holding brake engaged with the "
+              "load-holding valves (motors); 0: no brake", "N*m", length=PER_JOINT, low=0.0, default=0.0),
     ParamSpec("integration.substeps", int, "RK4 substeps per control period", low=1, high=1000, default=2),
     ParamSpec("initial.position", float, "initial joint angles", "rad", length=PER_JOINT, default=0.0),
     ParamSpec("initial.pressure_2", float, "initial chamber-2 pressure; p1 is set for static equilibrium",
@@ -129,11 +141,63 @@ class HydraulicManipulatorPlant:
         columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
                    "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": self.viscous, "coulomb": self.coulomb,
                    "inv_tau": self._inv_tau, "lag": self.valve_model, "omega": self.valve_omega,
-                   "zeta": self.valve_zeta}
+                   "zeta": self.valve_zeta, **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()}}
         self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
+        self._rows = {name: TABLE_ROWS.index(name) for name in TABLE_ROWS}
+        self._load_holding(p, section)
         self._initial_position = p["initial.position"]
         self._initial_p2 = p["initial.pressure_2"]
         self.reset()
+
+    def _load_holding(self, p: dict[str, Any], section: str) -> None:
+        """The load-holding valves and holding brakes of the safety layer (:meth:`lock`)."""
+        self.load_holding: bool = p["load_holding.enabled"]
+        self.locked = False
+        self._locked_leakage = p["load_holding.internal_leakage_share"] * self.hydraulics.Ct
+        self._brake_torque = p["load_holding.brake_torque"]
+        # the brake's spring-damper acts on the joint's effective inertia 1 / (M^-1)_ii at the start pose
+        inertia = 1.0 / np.diag(np.linalg.inv(self.rigid_body.mass_matrix(p["initial.position"])))
+        braked = self._brake_torque > 0.0
+        self._brake_k = np.where(braked, inertia * BRAKE_OMEGA**2, 0.0)
+        self._brake_b = np.where(braked, 2.0 * inertia * BRAKE_OMEGA, 0.0)
+
+    def lock(self) -> None:
+        """Close the load-holding valves (no-op unless ``load_holding.enabled``).
+
+        Both ports of every actuator close: neither valve flow nor the flow disturbance of eq. (43)
+        reaches the chambers, and of the leakage only the actuator's own internal part
+        (``load_holding.internal_leakage_share``) is left; motor joints with a brake have it engaged
+        where they are. docs/safety.md derives what then holds the arm.
+        """
+        if not self.load_holding or self.locked:
+            return
+        t, r, n = self._table, self._rows, self.n
+        t[r["ports_open"]] = 0.0
+        t[r["Ct"]] = self._locked_leakage
+        t[r["brake_k"]] = self._brake_k
+        t[r["brake_b"]] = self._brake_b
+        t[r["brake_cap"]] = self._brake_torque
+        t[r["brake_anchor"]] = self.x[:n]
+        self.locked = True
+
+    def unlock(self) -> None:
+        """Open the load-holding valves and release the brakes."""
+        if not self.locked:
+            return
+        t, r = self._table, self._rows
+        t[r["Ct"]] = self.hydraulics.Ct
+        for name, value in SAFETY_RELEASED.items():
+            t[r[name]] = value
+        self.locked = False
+
+    def _brake_slip(self) -> None:
+        """A brake whose spring would pass its capacity has slipped: its anchor follows the joint."""
+        t, r, n = self._table, self._rows, self.n
+        k, anchor = t[r["brake_k"]], t[r["brake_anchor"]]
+        braked = k > 0.0
+        limit = np.where(braked, t[r["brake_cap"]] / np.where(braked, k, 1.0), 0.0)
+        y = self.x[:n]
+        anchor[braked] = (y - np.clip(y - anchor, -limit, limit))[braked]
 
     def _valve_models(self, section: str) -> np.ndarray:
         """Per joint: proportional, first-order or second-order valve, checked against the RK4 step."""
@@ -184,6 +248,7 @@ class HydraulicManipulatorPlant:
         self.x = np.concatenate([y, v, p1, p2, np.zeros(self.n), np.zeros(self.n)])
         self.schedule.reset()
         self.sensors.reset()
+        self.unlock()
 
     @property
     def state(self) -> PlantState:
@@ -295,6 +360,8 @@ class HydraulicManipulatorPlant:
                     start, u = r, nxt
                     x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
         self.x = x
+        if self.locked:
+            self._brake_slip()
         self.steps += 1
         self.t = self.steps * self.control_period  # no accumulated round-off in the clock
         self.sensors.draw()

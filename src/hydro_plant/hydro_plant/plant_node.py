@@ -18,12 +18,25 @@ with non-ideal sensors, the true state on ``plant/true_joint_states``; applies `
   clock, relative to the grid) plus ``actuation.delay``: the plant integrates the part of the
   period before it with the previous command and the rest with the new one, as a machine's valves
   see it. A period is on time when the command arrived before the next tick. A
-  command older than ``command_timeout_periods`` periods puts the valves to null (u = 0) until
-  commands come back, with a warning and a WARN status. Until the first command the physics holds
-  still (the arm rests, valves closed) while samples go out; its simulated time starts then.
+  command older than ``command_timeout_periods`` periods puts the plant in its safe hold (below)
+  until commands come back, with a warning and a WARN status. Until the first command the physics
+  holds still (the arm rests, valves closed) while samples go out; its simulated time starts then.
 
-The first sample goes out once the expected subscribers and command publisher have matched
-(``start.*`` parameters), so nobody misses it. ``duration`` > 0 stops the run after that many
+Managed node (lifecycle): ``configure`` creates the publishers, the command subscription and the
+timers; the first ``activate`` waits for the expected subscribers and command publisher
+(``start.*`` parameters), so nobody misses the first sample, then runs. ``deactivate`` puts the
+plant in its safe hold and refuses commands (dropped, counted as ``inactive``); as a machine's
+hardware does when inactive, a realtime plant goes on publishing its state. The next ``activate``
+takes commands again (in lockstep a sample whose command was refused meanwhile is stepped in the
+hold, so the loop goes on). ``cleanup`` releases everything and resets the simulation to its
+initial state; ``shutdown`` ends the process. ``autostart`` (default true) configures and activates
+the node once built, as ``ros2 run`` starts it; ``hydro-stack`` sets it false and drives the
+transitions through the standard services.
+
+Safety layer (docs/safety.md): ``safe_hold`` = valves null (commands in flight dropped) and the
+load-holding valves locked, entered on a command timeout or deactivate, left with the first
+command accepted; ``/diagnostics`` carries ``safety_state`` (``running`` or ``safe_hold``) and
+``safety_reason``, ``valve_states`` the locks in ``effort``. ``duration`` > 0 stops the run after that many
 simulated seconds (the node keeps running, idle, until it is stopped). No mathematics here beyond
 ``x3 = A1 p1 - A2 p2`` for the ``actuator_pressures`` effort field.
 """
@@ -37,6 +50,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -62,13 +76,14 @@ from hydro_ros.node import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
     ERROR,
+    MANAGED_NODE_SPECS,
     OK,
     STATE_QOS,
     VALVE_STATES_QOS,
     WARN,
     DropCounter,
     Histogram,
-    HydroNode,
+    ManagedHydroNode,
     diagnostics,
     freeze_heap,
     run_node,
@@ -86,8 +101,8 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               choices=MODES, default="realtime"),
     ParamSpec("duration", float, "simulated time after which the plant stops stepping; 0 runs until stopped",
               "s", low=0.0, default=0.0),
-    ParamSpec("command_timeout_periods", int, "realtime: valves to null when the last command is older "
-              "than this many control periods", low=1, high=1000000, default=5),
+    ParamSpec("command_timeout_periods", int, "realtime: safe hold (valves null, load-holding valves locked) "
+              "when the last command is older than this many control periods", low=1, high=1000000, default=3),
     ParamSpec("lockstep_warn_after", float, "lockstep: warn when a command is awaited longer than this",
               "s", low=0.0, low_open=True, default=2.0),
     ParamSpec("start.joint_states_subscribers", int,
@@ -108,13 +123,14 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               low=0.0, low_open=True, default=1.0),
     ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
               "(hydro_ros.looptime.IdleCollector)", default=False),
+    *MANAGED_NODE_SPECS,
 )
 
 _US = 1e-3  # ns -> us
 
 
-class PlantNode(HydroNode):
-    """The plant in a node; see the module docstring for the protocol."""
+class PlantNode(ManagedHydroNode):
+    """The plant in a managed node; see the module docstring for the protocol and the lifecycle."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -127,7 +143,8 @@ class PlantNode(HydroNode):
         self.mode: str = own["mode"]
         self.names = list(self.plant.joint_names)
         self.n = self.plant.n
-        self.grid = SampleGrid(values["control_rate_hz"])
+        self._rate = values["control_rate_hz"]
+        self.grid = SampleGrid(self._rate)
         dt = self.plant.control_period
         self.max_steps = max(1, round(own["duration"] / dt)) if own["duration"] > 0.0 else None
         self.timeout_ns = own["command_timeout_periods"] * self.grid.dt_ns
@@ -136,36 +153,53 @@ class PlantNode(HydroNode):
                              own["start.command_publishers"], own["start.clock_subscribers"])
         self.truth_start, self.valve_start = own["start.true_joint_states_subscribers"], own[
             "start.valve_states_subscribers"]
+        self._diagnostics_period = own["diagnostics_period"]
         self._A1, self._A2 = self.plant.hydraulics.A1, self.plant.hydraulics.A2
         self.plant.step(np.zeros(self.n))  # compiles the integrator before the first sample
         self.plant.reset()
-
-        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
-        if own["gc_when_idle"]:
-            self.collect_when_idle()
-        self.js_pub = self.create_publisher(JointState, JOINT_STATES, STATE_QOS)
-        self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, STATE_QOS)
-        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
-        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self._create_state_publishers()
-        # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
-        # two parameters: rclpy passes the message info too (the reception time, for realtime)
-        on_command: Any = self._on_command
-        self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
         self._cmd_codec = CommandCodec(self.n)
+        self._valve_codec = JointStateCodec(self.names, VALVE_STATES)
+        self._truth_codec = JointStateCodec(self.names, TRUE_JOINT_STATES)
         self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
-        self.owner = CommandOwner(self, self.cmd_sub, own["command_owner"])
-
+        self._command_owner: str = own["command_owner"]
+        self.owner: Any = None  # CommandOwner of the valve_command subscription, made by configure
         self._steady = steady_clock()
         self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
-        self.state = "waiting"  # waiting -> running -> finished | failed
+        self._entities: list[Any] = []
+        # created by configure, released by cleanup (Any: the hot paths do not test them for None)
+        self.js_pub: Any = None
+        self.ap_pub: Any = None
+        self.clock_pub: Any = None
+        self.diag_pub: Any = None
+        self.cmd_sub: Any = None
+        self.valve_pub: Any = None
+        self.truth_pub: Any = None
+        self._reset_run()
+        self.get_logger().info(
+            f"{self.mode} plant, {self.n} joints at {self._rate} Hz"
+            + (f", {self.max_steps} steps" if self.max_steps else ""))
+        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        if own["gc_when_idle"]:
+            self.collect_when_idle()
+        if own["autostart"]:
+            self.start_by_itself()
+
+    def _reset_run(self) -> None:
+        """The run's state and counters as at construction (and after ``cleanup``)."""
+        self.state = "unconfigured"  # unconfigured -> idle -> waiting -> running -> finished | failed
+        self.grid = SampleGrid(self._rate)
         self.k = 0  # index of the sample published last (or to publish next, before the start)
-        self.u = np.zeros(self.n)  # the latest command received
+        self.u = np.zeros(self.n)  # the latest command accepted (null in the safe hold)
+        #: ``running``, or ``safe_hold`` (valves null, load-holding valves locked); why, in ``safety_reason``
+        self.safety = "running"
+        self.safety_reason = ""
+        self.safe_holds: dict[str, int] = {}  # entries into the safe hold, by reason
         self.published = 0
         self.commands = 0
         self.unexpected = 0
+        self.inactive_commands = 0
         # lockstep
         self._awaiting = False
         self._await_since = 0
@@ -173,6 +207,7 @@ class PlantNode(HydroNode):
         self._stalled = False
         # realtime
         self._tick_timer: Timer | None = None
+        self._start_timer: Timer | None = None
         self._epoch_steady = 0
         self._last_cmd: int | None = None
         self._published_at = 0
@@ -195,14 +230,96 @@ class PlantNode(HydroNode):
         self.last_received_ns = 0  # system clock
         self.max_in_flight = 0
 
-        self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
-        self.create_timer(0.1, self._watchdog, clock=self._steady)
-        self.create_timer(own["diagnostics_period"], self.publish_diagnostics, clock=self._steady)
-        self.get_logger().info(
-            f"{self.mode} plant, {self.n} joints at {values['control_rate_hz']} Hz"
-            + (f", {self.max_steps} steps" if self.max_steps else "") + "; waiting for subscribers "
-            f"(joint_states {self.start_counts[0]}, actuator_pressures {self.start_counts[1]}, "
-            f"valve_command publishers {self.start_counts[2]})")
+    # -- lifecycle ---------------------------------------------------------------------------
+    def configure(self) -> None:
+        """Create the publishers, the command subscription and the timers; the plant is ``idle``."""
+        self.js_pub = self.create_publisher(JointState, JOINT_STATES, STATE_QOS)
+        self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, STATE_QOS)
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.valve_pub = self.create_publisher(JointState, VALVE_STATES, VALVE_STATES_QOS)
+        self.truth_pub = (None if self.plant.sensors.ideal
+                          else self.create_publisher(JointState, TRUE_JOINT_STATES, STATE_QOS))
+        # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
+        # two parameters: rclpy passes the message info too (the reception time, for realtime)
+        on_command: Any = self._on_command
+        self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
+        self.owner = CommandOwner(self, self.cmd_sub, self._command_owner)
+        self._entities = [e for e in (self.js_pub, self.ap_pub, self.clock_pub, self.diag_pub, self.valve_pub,
+                                      self.truth_pub, self.cmd_sub) if e is not None]
+        self._entities.append(self.create_timer(0.1, self._watchdog, clock=self._steady))
+        self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
+                                                clock=self._steady))
+        self.state = "idle"
+
+    def activate(self) -> None:
+        """First activation: wait for the ``start.*`` subscribers, then run. Later ones: take commands
+        again (the safe hold ends with the first one; lockstep: a sample whose command was refused
+        while inactive is stepped in the hold, so the loop goes on)."""
+        if self.state == "idle":
+            self.state = "waiting"
+            self.get_logger().info(
+                f"waiting for subscribers (joint_states {self.start_counts[0]}, actuator_pressures "
+                f"{self.start_counts[1]}, valve_command publishers {self.start_counts[2]})")
+            self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
+            return
+        if self.mode == "lockstep" and self.state == "running" and self._awaiting and self.inactive_commands:
+            self.inactive_commands = 0
+            self._awaiting = False
+            if self._advance():
+                self._publish_sample(self.grid.stamp_ns(self.k))
+                self._await()
+
+    def deactivate(self) -> None:
+        """Valves to null, load-holding valves locked; commands are refused until activate."""
+        self._enter_safe_hold("inactive", "deactivated")
+        if self.state == "waiting":  # not started yet: back to idle
+            self._stop_start_timer()
+            self.state = "idle"
+
+    def cleanup(self) -> None:
+        """Release every entity and reset the simulation to its initial state."""
+        self._stop_start_timer()
+        if self._tick_timer is not None:
+            self.destroy_timer(self._tick_timer)
+        for entity in self._entities:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            else:
+                self.destroy_publisher(entity)
+        self._entities = []
+        self.js_pub = self.ap_pub = self.clock_pub = self.diag_pub = self.cmd_sub = None
+        self.valve_pub = self.truth_pub = self.owner = None
+        self.plant.reset()
+        self._reset_run()
+
+    def _stop_start_timer(self) -> None:
+        if self._start_timer is not None:
+            self._start_timer.cancel()
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
+
+    # -- the safety layer --------------------------------------------------------------------
+    def _enter_safe_hold(self, reason: str, detail: str) -> None:
+        """Valves to null and load-holding valves locked, for ``reason`` (kept in ``safety_reason``)."""
+        self.u = np.zeros(self.n)
+        self.plant.override(self.u)  # commands still in flight (actuation delay) do not act either
+        self.plant.lock()
+        if self.safety != "safe_hold" or self.safety_reason != reason:
+            self.safety, self.safety_reason = "safe_hold", reason
+            self.safe_holds[reason] = self.safe_holds.get(reason, 0) + 1
+            # throttled: on a loaded machine short timeouts may come and go many times a second
+            self.get_logger().warning(f"safe hold ({reason}): {detail}; valves null, load-holding valves locked "
+                                      f"(safe holds so far: {self.safe_holds})", throttle_duration_sec=1.0)
+
+    def _release(self) -> None:
+        self.plant.unlock()
+        if self.safety != "running":
+            self.get_logger().info(f"valve commands accepted again after the safe hold ({self.safety_reason})",
+                                   throttle_duration_sec=1.0)
+            self.safety, self.safety_reason = "running", ""
 
     # -- start -------------------------------------------------------------------------------
     def ready(self) -> bool:
@@ -217,8 +334,7 @@ class PlantNode(HydroNode):
     def _try_start(self) -> None:
         if self.state != "waiting" or not self.ready():
             return
-        self._start_timer.cancel()
-        self.destroy_timer(self._start_timer)
+        self._stop_start_timer()
         self.state = "running"
         self.get_logger().info("subscribers matched: running")
         if self.mode == "lockstep":
@@ -242,20 +358,12 @@ class PlantNode(HydroNode):
             self.clock_pub.publish(encode_clock(stamp_ns))
 
     # -- valve states and the truth ----------------------------------------------------------
-    def _create_state_publishers(self) -> None:
-        """``valve_states`` always; ``plant/true_joint_states`` when the sensors are not ideal."""
-        self.valve_pub = self.create_publisher(JointState, VALVE_STATES, VALVE_STATES_QOS)
-        self._valve_codec = JointStateCodec(self.names, VALVE_STATES)
-        self._locked = np.zeros(self.n)  # load-holding valves: none modelled yet
-        self.truth_pub = (None if self.plant.sensors.ideal
-                          else self.create_publisher(JointState, TRUE_JOINT_STATES, STATE_QOS))
-        self._truth_codec = JointStateCodec(self.names, TRUE_JOINT_STATES)
-
     def _publish_plant_states(self, stamp_ns: int) -> None:
         """``valve_states`` of the sample (spool positions; the command acting at its instant, i.e.
         over the end of the period that led to it), and the truth if the sensors are not ideal."""
         plant = self.plant
-        self.valve_pub.publish(self._valve_codec.encode(stamp_ns, plant.spool, plant.applied_command, self._locked))
+        locked = np.full(self.n, 1.0 if plant.locked else 0.0)  # every joint's valves lock together
+        self.valve_pub.publish(self._valve_codec.encode(stamp_ns, plant.spool, plant.applied_command, locked))
         if self.truth_pub is not None:
             t = truth(plant)
             self.truth_pub.publish(self._truth_codec.encode(stamp_ns, t.position, t.velocity, t.effort))
@@ -317,6 +425,12 @@ class PlantNode(HydroNode):
         if (refused := self.owner.admit()) is not None:
             self.drops.drop("foreign_publisher", f"{refused}; not applied")
             return
+        if not self.is_active:
+            self.inactive_commands += 1
+            self.drops.drop("inactive", f"the plant is {self.lifecycle_state}; not applied")
+            return
+        if self.safety != "running":
+            self._release()
         if self.mode == "lockstep":
             if not self._awaiting:
                 self.unexpected += 1
@@ -344,9 +458,7 @@ class PlantNode(HydroNode):
             self.max_in_flight = max(self.max_in_flight, self.plant.schedule.in_flight)
             self.commands += 1
             self._last_cmd = now
-            if self._timed_out:
-                self._timed_out = False
-                self.get_logger().info("valve commands are back")
+            self._timed_out = False
             if self._awaiting and self.state == "running":  # the first command since the sample went out
                 self._awaiting = False
                 self.on_time += 1
@@ -384,7 +496,7 @@ class PlantNode(HydroNode):
             return
         self.profile.begin()
         if self.published:
-            if self._awaiting:  # no command came during the last period
+            if self._awaiting and self.is_active:  # no command came during the last period
                 if self.commands:
                     self.late += 1
                 else:
@@ -403,16 +515,14 @@ class PlantNode(HydroNode):
         self.profile.end()
 
     def _check_timeout(self, now: int) -> None:
-        """Valves to null when the last command is older than the timeout."""
-        if self._last_cmd is None or now - self._last_cmd <= self.timeout_ns:
+        """Safe hold when the last command is older than the timeout (inactive: the hold is on already)."""
+        if self._last_cmd is None or now - self._last_cmd <= self.timeout_ns or self.safety_reason == "inactive":
             return
         if not self._timed_out:
             self._timed_out = True
             self.timeouts += 1
-            self.get_logger().warning(f"no valve command for {(now - self._last_cmd) * 1e-6:.1f} ms "
-                                      f"(timeout {self.timeout_ns * 1e-6:.1f} ms): valves to null")
-        self.u = np.zeros(self.n)
-        self.plant.override(self.u)
+            self._enter_safe_hold("command_timeout", f"no valve command for {(now - self._last_cmd) * 1e-6:.1f} "
+                                  f"ms (timeout {self.timeout_ns * 1e-6:.1f} ms)")
         self.null_periods += 1
 
     # -- health ------------------------------------------------------------------------------
@@ -423,8 +533,11 @@ class PlantNode(HydroNode):
             "sim_time": self.grid.time(max(self.published - 1, 0)),
             "commands": self.commands, "dropped_commands": self.drops.total,
             "dropped_by_reason": self.drops.counts, "unexpected_commands": self.unexpected,
-            "command_publishers": self.cmd_sub.get_publisher_count(), "command_owner": self.owner.owner,
-            "foreign_publishers": ",".join(self.owner.intruders),
+            "command_publishers": self.cmd_sub.get_publisher_count() if self.cmd_sub is not None else 0,
+            "command_owner": self.owner.owner if self.owner is not None else "",
+            "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
+            "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
+            "safety_reason": self.safety_reason or "none", "safe_holds": self.safe_holds,
         }
         if self.mode == "lockstep":
             values["stalls"] = self.stalls
@@ -448,6 +561,8 @@ class PlantNode(HydroNode):
 
     def publish_diagnostics(self) -> None:
         IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
+        if self.diag_pub is None:  # not configured
+            return
         self.owner.look()
         if self.failure is not None:
             level, message = ERROR, self.failure
@@ -456,8 +571,8 @@ class PlantNode(HydroNode):
                                      f"{self.owner.owner}; commands refused")
         elif self._stalled:
             level, message = WARN, f"lockstep stalled: waiting for the valve command of sample {self.k}"
-        elif self._timed_out:
-            level, message = WARN, "valve command timeout: valves at null"
+        elif self.safety != "running":
+            level, message = WARN, f"safe hold ({self.safety_reason}): valves null, load-holding valves locked"
         elif self.state == "waiting":
             level, message = OK, "waiting for subscribers"
         else:

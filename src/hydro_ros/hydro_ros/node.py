@@ -24,12 +24,15 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from hydro_common.errors import HydroError
+from hydro_common.errors import HydroError, StackError
+from hydro_common.params import ParamSpec
 from hydro_common.params_file import read_params_file
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
@@ -37,6 +40,8 @@ from hydro_ros.looptime import IdleCollector
 from hydro_ros.params import describe_error
 
 #: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
+RCLError = _rclpy.RCLError
+
 STATE_DEPTH = 100
 #: Keep-last depth of ``reference`` on both sides; the trajectory node keeps its horizon below half.
 REFERENCE_DEPTH = 1000
@@ -154,6 +159,142 @@ class HydroNode(Node):
 
     def publish_diagnostics(self) -> None:
         """Publish the node's health; subclasses override."""
+
+
+#: The parameter every managed node declares (``hydro-stack`` sets it false and drives the transitions).
+MANAGED_NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("autostart", bool, "configure and activate the node by itself once it is built (as `ros2 run` "
+              "starts it); false: it waits unconfigured for a lifecycle manager's transitions", default=True),
+)
+
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
+
+
+class ManagedHydroNode(LifecycleNodeMixin, HydroNode):
+    """A :class:`HydroNode` that is a ROS 2 managed (lifecycle) node, as ``rclpy.lifecycle.Node``.
+
+    The standard services (``~/change_state``, ``~/get_state``, ...) drive the standard state
+    machine: unconfigured -> configure -> inactive -> activate -> active, and back with deactivate,
+    cleanup, shutdown. Subclasses put their work in :meth:`configure`, :meth:`activate`,
+    :meth:`deactivate`, :meth:`cleanup` (each returns nothing and raises :class:`HydroError` to
+    refuse the transition; the reason is logged, rclpy's own wrapper would swallow it). A
+    shutdown, from any state, ends :func:`run_node` with exit code 0. Parameters are read and
+    checked in the constructor, so a bad one stops the node before any transition.
+    """
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        HydroNode.__init__(self, name, **kwargs)
+        LifecycleNodeMixin.__init__(self)
+        self._active = False  # kept here: the hot paths ask on every message
+        service = self._service_change_state
+        service.callback = self._guarded_change_state(service.callback)
+
+    def _guarded_change_state(self, callback: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
+        """``change_state`` that answers ``success = False`` to a transition the current state does not
+        have (rclpy raises there, which would end the node's spin: any client could stop the node)."""
+
+        def change_state(request: Any, response: Any) -> Any:
+            try:
+                return callback(request, response)
+            except RCLError as exc:
+                self.get_logger().warning(f"lifecycle transition {request.transition.id} "
+                                          f"{request.transition.label!r} refused in state {self.lifecycle_state}: "
+                                          f"{str(exc).split(',')[0]}")
+                response.success = False
+                return response
+
+        return change_state
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The label of the current lifecycle state (``unconfigured``, ``inactive``, ``active``, ...)."""
+        return str(self._state_machine.current_state[1])
+
+    @property
+    def is_active(self) -> bool:
+        """True in the ``active`` state (from the end of ``activate`` to the start of ``deactivate``)."""
+        return self._active
+
+    def start_by_itself(self) -> None:
+        """Configure, then activate (``autostart``); raises :class:`StackError` if either is refused."""
+        for label, trigger in (("configure", self.trigger_configure), ("activate", self.trigger_activate)):
+            if trigger() != SUCCESS:
+                raise StackError(f"{self.get_name()}: the {label} transition failed"
+                                 + (f": {self.transition_error}" if self.transition_error else ""))
+
+    #: Why the last transition was refused (None: it was not).
+    transition_error: str | None = None
+
+    def _transition(self, what: str, work: Callable[[], None]) -> TransitionCallbackReturn:
+        try:
+            work()
+        except HydroError as exc:
+            self.transition_error = str(exc)
+            self.get_logger().error(f"{what} refused: {exc}")
+            return FAILURE
+        except Exception as exc:  # a bug: rclpy would swallow it silently; error processing follows
+            self.transition_error = f"{type(exc).__name__}: {exc}"
+            self.get_logger().error(f"{what} failed: {self.transition_error}")
+            return TransitionCallbackReturn.ERROR
+        self.transition_error = None
+        self.get_logger().info(f"{what}: now {_GOAL[what]}")
+        return SUCCESS
+
+    # rclpy's transition callbacks; the subclasses override the plain methods below
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition("configure", self.configure)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        ret = self._transition("activate", self.activate)
+        self._active = ret == SUCCESS
+        return ret
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        return self._transition("deactivate", self.deactivate)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition("cleanup", self.cleanup)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        ret = self._transition("shutdown", lambda: self.shut_down(state.label))
+        if not self.done.done():
+            self.done.set_result(0)
+        return ret
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: put the node into its safe state, back to unconfigured."""
+        self._active = False
+        return self._transition("error processing", self.shut_down_on_error)
+
+    def configure(self) -> None:
+        """unconfigured -> inactive: create the node's publishers, subscriptions and timers."""
+
+    def activate(self) -> None:
+        """inactive -> active: start the node's work."""
+
+    def deactivate(self) -> None:
+        """active -> inactive: stop the node's work (its safe state)."""
+
+    def cleanup(self) -> None:
+        """inactive -> unconfigured: release what :meth:`configure` created."""
+
+    def shut_down(self, previous: str) -> None:
+        """Any state -> finalized (``previous`` is the state's label): stop and release everything."""
+        if previous == "active":
+            self.deactivate()
+        if previous in ("active", "inactive"):
+            self.cleanup()
+
+    def shut_down_on_error(self) -> None:
+        """After a transition raised: to the safe state and release what was created."""
+        self.shut_down("active")
+
+
+_GOAL = {"configure": "inactive", "activate": "active", "deactivate": "inactive", "cleanup": "unconfigured",
+         "shutdown": "finalized", "error processing": "unconfigured"}
 
 
 def freeze_heap() -> None:

@@ -37,10 +37,11 @@ SERIES = ("position", "velocity", "effort", "pressure_1", "pressure_2", "spool",
           "reference_acceleration", "command")
 
 #: Parameters the compiled engine implements (a name, or a prefix ending in "."); any other one set
-#: away from its default is a feature it does not know, and the reference path runs.
+#: away from its default is a feature it does not know, and the reference path runs. ``load_holding.``
+#: acts only when the plant node's safety layer locks the valves, which a simulation never does.
 PLANT_KNOWN = ("joint_names", "control_rate_hz", "robot_description_file", "reference.", "actuator.", "valve.",
                "hydraulics.", "payload.", "friction.", "actuation.delay", "integration.", "initial.", "sensors.",
-               "disturbance.")
+               "disturbance.", "load_holding.")
 CONTROLLER_KNOWN = ("joint_names", "control_rate_hz", "robot_description_file", "reference.", "actuator.",
                     "valve.flow_gain", "hydraulics.", "payload.", "gains.", "nn1.", "nn2.", "acceleration.",
                     "controller_type", "pid.")

@@ -18,6 +18,8 @@ from collections.abc import Callable
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 
+#: What the graph names an endpoint whose node it has not discovered yet.
+UNKNOWN = "_NODE_NAME_UNKNOWN_"
 #: Seconds between two looks at the graph for the publishers' names (the count is read per message).
 LOOK_PERIOD = 0.2
 #: Seconds between looks while the matched count disagrees with the last look (a publisher came or left).
@@ -49,6 +51,9 @@ class CommandOwner:
         self._looked = self._clock()
         names = [_qualified(f"{i.node_namespace.rstrip('/')}/{i.node_name}")
                  for i in self._node.get_publishers_info_by_topic(self._topic)]
+        if len(names) == 1 and UNKNOWN in names[0]:  # discovered before its node's name: alone, so taken
+            self.intruders, self._owner_alone = [], True
+            return
         if not self.owner and len(names) == 1:
             self.owner = names[0]  # the first publisher matched
             self._node.get_logger().info(f"{self._topic}: commands from {self.owner} (its owner)")

@@ -772,6 +772,13 @@ class StackRun:
         their standard lifecycle services (the same calls a lifecycle manager makes)."""
         names = [name for name in MANAGED_NODES if any(launch.name == name for launch in self.launches)]
         clients = [LifecycleClient(monitor, name) for name in names]
+
+        def spin_checked(timeout: float) -> None:
+            spin(timeout)
+            # a node that exited (a bad parameter) ends the wait with its own reason; its services may
+            # linger in the graph, or be another process's of the same name
+            self._check(processes, nodes)
+
         try:
             while not all(c.ready() for c in clients):
                 self._check(processes, nodes)
@@ -782,7 +789,7 @@ class StackRun:
                 spin(0.05)
             for transition, order in (("configure", clients), ("activate", clients)):
                 for client in order:
-                    client.change_state(transition, spin, timeout=max(1.0, deadline - time.monotonic()))
+                    client.change_state(transition, spin_checked, timeout=max(1.0, deadline - time.monotonic()))
                     self._check(processes, nodes)
             self.log(f"configured and activated {', '.join(names)}")
         finally:

@@ -42,36 +42,46 @@ class CommandOwner:
         self.owner = _qualified(owner) if owner else ""
         self._clock = clock
         self._looked = -1.0
-        self._owner_alone = False
+        self._names: set[str] = set()
         self.intruders: list[str] = []
         self.refused = 0
 
     def look(self) -> None:
-        """Read the topic's publishers from the graph (the status calls it too, so it is fresh without commands)."""
+        """Read the topic's publishers from the graph (the status calls it too, so it is fresh without commands).
+
+        The graph is only a view: it can list a publisher before its node's name is known (a
+        placeholder name), twice, or after it left, while the matched count (the middleware's) is
+        exact. So the count decides whether a second publisher is there; the names only say who.
+        """
         self._looked = self._clock()
-        names = [_qualified(f"{i.node_namespace.rstrip('/')}/{i.node_name}")
-                 for i in self._node.get_publishers_info_by_topic(self._topic)]
-        if len(names) == 1 and UNKNOWN in names[0]:  # discovered before its node's name: alone, so taken
-            self.intruders, self._owner_alone = [], True
-            return
-        if not self.owner and len(names) == 1:
-            self.owner = names[0]  # the first publisher matched
+        names = {_qualified(f"{i.node_namespace.rstrip('/')}/{i.node_name}")
+                 for i in self._node.get_publishers_info_by_topic(self._topic)}
+        self._names = {n for n in names if UNKNOWN not in n}
+        if not self.owner and len(self._names) == 1 and self._sub.get_publisher_count() == 1:
+            self.owner = next(iter(self._names))  # the first publisher matched
             self._node.get_logger().info(f"{self._topic}: commands from {self.owner} (its owner)")
-        others = sorted(n for n in names if n != self.owner)
+        others = self._strangers(self._sub.get_publisher_count())
         if others != self.intruders and others:
             self._node.get_logger().error(f"{self._topic}: publisher(s) {', '.join(others)} besides the owner "
                                           f"{self.owner or '(none yet)'}; every command is refused while they are")
         self.intruders = others
-        self._owner_alone = names == [self.owner]
+
+    def _strangers(self, count: int) -> list[str]:
+        """Who, besides the owner, publishes: with one publisher matched, someone only if the owner is not
+        in the view at all (a stranger alone); with more, every other name (or an unnamed one)."""
+        others = sorted(self._names - {self.owner}) if self.owner else []
+        if count <= 1:
+            return others if self.owner and self._names and self.owner not in self._names else []
+        return others or ["(an unnamed publisher)"]
 
     def admit(self) -> str | None:
         """None if a command just received may be applied, else why not (for the drop counter)."""
         count = self._sub.get_publisher_count()
         since = self._clock() - self._looked
-        stale_view = (count == 1) != self._owner_alone or (count > 1 and not self.intruders)
+        stale_view = bool(self.intruders) != (count > 1) or (count == 1 and not self._names)
         if since > LOOK_PERIOD or (stale_view and since > RELOOK_PERIOD):
             self.look()
-        if count == 1 and self._owner_alone:
+        if count == 1 and not self.intruders:
             return None
         self.refused += 1
         if self.intruders:

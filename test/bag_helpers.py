@@ -19,6 +19,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from domains import ros_domain as ros_domain  # re-exported: the tests take their domain from here
+from domains import taint
 from hydro_analysis.sim import RunResult
 from hydro_bag.recorder import BagRecorder, default_typestore
 
@@ -35,6 +36,7 @@ def wait_until(condition: Callable[[], bool], timeout: float, what: str, poll: f
 @contextmanager
 def ros_node(name: str, domain: int) -> Iterator[Node]:
     """A node in its own context on ``domain`` (no signal handlers); shut down on exit."""
+    taint(domain)
     context = Context()
     rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     node = Node(name, context=context)

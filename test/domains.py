@@ -1,9 +1,13 @@
 """ROS_DOMAIN_IDs for tests: each concurrent pytest process gets a private block of domains.
 
-A process claims one of eight blocks of 10 domains (1-80) with an exclusive lock on a file in the
+A process claims one of four blocks of 25 domains (1-100) with an exclusive lock on a file in the
 temporary folder, held until it exits, so two test runs on one machine (two worktrees, CI and a
-developer) never share a domain; each test then takes the next domain of its block. Domains 81-100
-are left for ad-hoc runs by hand.
+developer) never share a domain; each test then takes the next domain of its block.
+
+A domain that this process itself joined (:func:`taint`: a context of the test process) is not
+handed out again while an untouched one is left: rclpy keeps a context's DDS participant alive as
+long as any of its nodes is, so a node a test did not destroy would still be matched, for example
+as a second ``valve_command`` publisher, by the node processes of a later test on that domain.
 """
 
 from __future__ import annotations
@@ -15,12 +19,13 @@ import tempfile
 from pathlib import Path
 from typing import IO
 
-BLOCKS = 8
-PER_BLOCK = 10
+BLOCKS = 4
+PER_BLOCK = 25
 
 _held: IO[str] | None = None
 _block: int | None = None
 _next = itertools.count()
+_tainted: set[int] = set()
 
 
 def _claim_block() -> int:
@@ -34,7 +39,7 @@ def _claim_block() -> int:
             continue
         _held = f
         return block
-    return os.getpid() % BLOCKS  # more than eight runs at once: share a block, spread by PID
+    return os.getpid() % BLOCKS  # more than four runs at once: share a block, spread by PID
 
 
 def ros_domain() -> int:
@@ -42,4 +47,15 @@ def ros_domain() -> int:
     global _block
     if _block is None:
         _block = _claim_block()
-    return 1 + _block * PER_BLOCK + next(_next) % PER_BLOCK
+    first = None
+    for _ in range(PER_BLOCK):
+        domain = 1 + _block * PER_BLOCK + next(_next) % PER_BLOCK
+        first = domain if first is None else first
+        if domain not in _tainted:
+            return domain
+    return first  # every domain of the block was joined here: reuse in turn
+
+
+def taint(domain: int) -> None:
+    """Mark ``domain`` as joined by this process (a context of the test process itself)."""
+    _tainted.add(domain)

@@ -22,6 +22,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from domains import ros_domain as ros_domain  # re-exported: the tests take their domain from here
+from domains import taint
 from hydro_ros.executor import LeanExecutor
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,6 +42,7 @@ def ros_env(domain: int, **extra: str) -> dict[str, str]:
 def ros_context(domain: int, args: Sequence[str] = ()) -> Iterator[Context]:
     """An initialised rclpy context on ``domain`` (no signal handlers), shut down at the end."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    taint(domain)
     context = Context()
     rclpy.init(args=["--ros-args", *args] if args else [], context=context, domain_id=domain,
                signal_handler_options=SignalHandlerOptions.NO)

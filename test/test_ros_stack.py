@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
+from domains import taint
 from hydro_analysis.sim import simulate
 from hydro_bringup import stack
 from hydro_common.errors import StackError
@@ -264,7 +265,9 @@ def test_in_process_realtime_runs_the_loop_first_and_restores_the_scheduling(tmp
                                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """In one process the loop gets the loop's niceness (and its session group's, where allowed)
     for the run; afterwards both are as before, and the run's own counters are consistent."""
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain()))
+    domain = ros_domain()
+    taint(domain)  # the nodes run in this process
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     niceness, group = os.getpriority(os.PRIO_PROCESS, 0), stack.autogroup_niceness()
     seen: list[int] = []
     make_nodes = stack.StackRun._make_nodes

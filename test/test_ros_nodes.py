@@ -516,7 +516,7 @@ def test_bad_parameters_stop_the_node_processes_with_a_message() -> None:
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for module, extra, _ in cases]
     try:
-        outputs = [p.communicate(timeout=60)[0] for p in procs]
+        outputs = [p.communicate(timeout=180)[0] for p in procs]  # start-up may compile
     finally:
         for p in procs:
             if p.poll() is None:

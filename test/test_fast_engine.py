@@ -92,3 +92,58 @@ def test_a_parameter_the_compiled_engine_does_not_know_sends_the_run_to_the_refe
     assert "plant.friction.viscous" in run.engine
     zero = {"plant": {"friction.viscous": [0.0] * 3, "friction.coulomb": [0.0] * 3}}
     assert simulate(PAPER_CONFIG, "mrbfnn_rise", 0.02, overrides=zero, engine="auto").engine == "compiled"
+
+
+def test_compiled_rk4_splits_periods_at_command_arrivals_as_the_reference(plant_values) -> None:
+    """The realtime plant's compiled RK4 (commands switching inside periods, valve lag, the
+    load-holding lock) follows the reference path's pinocchio steps to round-off."""
+    from hydro_plant.fast import compiled_rk4
+    from hydro_plant.plant import HydraulicManipulatorPlant
+
+    values = {**plant_values, "valve.time_constant": [0.003] * 3, "load_holding.enabled": True}
+    ref, fast = HydraulicManipulatorPlant(values), HydraulicManipulatorPlant(values)
+    rk4 = compiled_rk4(fast)
+    assert rk4 is not None
+    fast.rk4 = rk4
+    rng = np.random.default_rng(3)
+    for k in range(400):
+        u, after = rng.uniform(-0.3, 0.3, 3), float(rng.uniform(0.0, 1e-3))
+        for plant in (ref, fast):
+            plant.command(u, after)
+            if k == 250:
+                plant.lock()
+            plant.advance()
+    assert ref.locked and fast.locked
+    scale = np.abs(ref.x) + 1.0
+    assert np.max(np.abs(fast.x - ref.x) / scale) < 1e-9
+    assert not np.array_equal(ref.x[:3], plant_values["initial.position"])  # the arm moved
+
+
+def test_a_restored_checkpoint_repeats_the_period_exactly(plant_values) -> None:
+    """The realtime plant integrates a period early and goes back when a second command comes:
+    checkpoint, advance, restore, then the second command gives what both commands at once give."""
+    from hydro_plant.plant import HydraulicManipulatorPlant
+
+    values = {**plant_values, "sensors.position_noise": [1e-5] * 3, "load_holding.enabled": True,
+              "actuation.delay": 0.0015}
+    early, direct = HydraulicManipulatorPlant(values), HydraulicManipulatorPlant(values)
+    rng = np.random.default_rng(5)
+    for k in range(60):
+        first, second = rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.3, 0.3, 3)
+        direct.command(first, 2e-4)
+        direct.command(second, 7e-4)
+        if k == 40:
+            direct.lock()
+        direct.advance()
+        early.command(first, 2e-4)
+        saved = early.checkpoint()
+        early.advance()  # integrated at the first command's arrival ...
+        early.restore(saved)  # ... taken back when the second came
+        early.command(second, 7e-4)
+        if k == 40:
+            early.lock()
+        early.advance()
+        np.testing.assert_array_equal(early.x, direct.x)
+        np.testing.assert_array_equal(early.sensors.read(*np.split(early.x[:12], 4)),
+                                      direct.sensors.read(*np.split(direct.x[:12], 4)))
+    assert early.locked and early.steps == direct.steps == 60

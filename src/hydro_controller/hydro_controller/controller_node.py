@@ -53,7 +53,7 @@ from hydro_controller.params import controller_specs
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
-from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
+from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     COMPUTE_TIME,
@@ -69,6 +69,7 @@ from hydro_ros.node import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
     ERROR,
+    LOOP_NODE_SPECS,
     MANAGED_NODE_SPECS,
     OK,
     REFERENCE_DEPTH,
@@ -106,6 +107,7 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "silence the controller until its time); 0: no limit", "s", low=0.0, default=1.0),
     *LIMIT_SPECS,
     *MANAGED_NODE_SPECS,
+    *LOOP_NODE_SPECS,
 )
 
 
@@ -168,6 +170,7 @@ class ControllerNode(ManagedHydroNode):
         self.get_logger().info(f"{self.controller.name} controller, {self.n} joints, "
                                + ("sim time" if self.sim_time else "wall time"))
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        set_timer_slack(own["timer_slack_ns"])
         if own["gc_when_idle"]:
             self.collect_when_idle()
         if own["autostart"]:

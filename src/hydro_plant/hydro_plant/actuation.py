@@ -49,6 +49,15 @@ class CommandSchedule:
         self._pending: list[Switch] = []
         self._seq = 0
 
+    def snapshot(self) -> tuple[np.ndarray, list[Switch], int]:
+        """What :meth:`restore` needs to put the queue back as it is now."""
+        return self.acting, list(self._pending), self._seq
+
+    def restore(self, saved: tuple[np.ndarray, list[Switch], int]) -> None:
+        """The queue as it was at :meth:`snapshot` (its commands are never changed in place)."""
+        self.acting, pending, self._seq = saved
+        self._pending = list(pending)
+
     @property
     def in_flight(self) -> int:
         """Number of commands scheduled that have not acted yet."""

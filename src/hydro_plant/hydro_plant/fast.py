@@ -11,6 +11,7 @@ act from a period's start, :func:`delay_periods`) and ideal sensors.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -105,3 +106,34 @@ def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, s
         _stage(x, k3, h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 2], d2[j + 2], chain, ws, k4)
         x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
     return x
+
+
+def compiled_rk4(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarray] | None:
+    """One RK4 step of ``plant`` as one compiled call, a drop-in for its :attr:`rk4
+    <hydro_plant.plant.HydraulicManipulatorPlant.rk4>`; ``None`` where the URDF is not a serial chain.
+
+    The realtime plant node uses it: there a period is split at each command's measured arrival,
+    which :func:`advance_period` (a command held over whole periods) does not do, so the plant's own
+    :meth:`~hydro_plant.plant.HydraulicManipulatorPlant.advance` keeps the schedule, the switches,
+    the sensors and the safety layer, and only the step's four stages leave Python. The step reads
+    the plant's parameter table at each call (the safety layer edits it in place).
+    """
+    if chain_of(plant.rigid_body) is None:
+        return None
+    n = plant.n
+    chain = SerialChain(plant.rigid_body).arrays()
+    hyd = plant.hydraulics
+    is_cylinder, ps, pr, beta, v_smooth = hyd.linkage.is_cylinder, hyd.ps, hyd.pr, hyd.beta, plant.smoothing_velocity
+    ws = period_workspace(n)
+    no_lag = np.zeros(n)  # advance() sets the proportional valves' spools itself, at each switch
+    d1 = np.empty((3, n))
+    d2 = np.empty((3, n))
+
+    def rk4(x: np.ndarray, u: np.ndarray, h: float, a1: np.ndarray, a2: np.ndarray, b1: np.ndarray,
+            b2: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
+        d1[0], d1[1], d1[2] = a1, b1, c1
+        d2[0], d2[1], d2[2] = a2, b2, c2
+        return advance_period(x, u, no_lag, h, 1, d1, d2, plant._table, is_cylinder, ps, pr, beta, v_smooth, chain,
+                              ws)
+
+    return rk4

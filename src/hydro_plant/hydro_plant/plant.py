@@ -16,6 +16,7 @@ command and the rest with the new one: a switch is exact, and no step is taken a
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -98,6 +99,20 @@ class PlantState:
     spool_velocity: np.ndarray  # 1/s
 
 
+@dataclass(frozen=True)
+class PlantCheckpoint:
+    """A plant's state, time, safety table, command queue and sensor noise
+    (:meth:`HydraulicManipulatorPlant.checkpoint`)."""
+
+    x: np.ndarray
+    steps: int
+    t: float
+    table: np.ndarray
+    locked: bool
+    schedule: Any
+    sensors: Any
+
+
 class HydraulicManipulatorPlant:
     """Fixed-step simulator of an n-joint valve-controlled hydraulic arm.
 
@@ -147,6 +162,9 @@ class HydraulicManipulatorPlant:
         self._load_holding(p, section)
         self._initial_position = p["initial.position"]
         self._initial_p2 = p["initial.pressure_2"]
+        #: one RK4 step, ``_rk4``'s signature: the realtime node swaps in the compiled one
+        #: (:func:`hydro_plant.fast.compiled_rk4`); lockstep and hydro-sim's reference path keep this
+        self.rk4: Callable[..., np.ndarray] = self._rk4
         self.reset()
 
     def _load_holding(self, p: dict[str, Any], section: str) -> None:
@@ -250,6 +268,23 @@ class HydraulicManipulatorPlant:
         self.sensors.reset()
         self.unlock()
 
+    def checkpoint(self) -> PlantCheckpoint:
+        """Everything :meth:`advance` changes, to go back with :meth:`restore`.
+
+        The realtime node integrates a period as soon as its command is in (the sample is then
+        ready when the period ends) and goes back if anything else arrives before the period ends.
+        """
+        return PlantCheckpoint(self.x.copy(), self.steps, self.t, self._table.copy(), self.locked,
+                               self.schedule.snapshot(), self.sensors.snapshot())
+
+    def restore(self, saved: PlantCheckpoint) -> None:
+        """The plant exactly as at :meth:`checkpoint` (the same arithmetic follows from there)."""
+        self.x = saved.x.copy()
+        self.steps, self.t, self.locked = saved.steps, saved.t, saved.locked
+        self._table[...] = saved.table  # in place: a compiled step reads this array
+        self.schedule.restore(saved.schedule)
+        self.sensors.restore(saved.sensors)
+
     @property
     def state(self) -> PlantState:
         """A copy of the current state."""
@@ -346,7 +381,7 @@ class HydraulicManipulatorPlant:
                 x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
             j = 2 * k
             if k not in inside:
-                x = self._rk4(x, u, h, d1[j], d2[j], d1[j + 1], d2[j + 1], d1[j + 2], d2[j + 2])
+                x = self.rk4(x, u, h, d1[j], d2[j], d1[j + 1], d2[j + 1], d1[j + 2], d2[j + 2])
                 continue
             start = 0.0
             ends = [r for r, _ in inside[k]] + [h]
@@ -355,7 +390,7 @@ class HydraulicManipulatorPlant:
                 piece = r - start
                 if piece > 0.0:
                     e1, e2 = self.disturbance.over(t0 + k * h + start + np.array([0.0, 0.5 * piece, piece]))
-                    x = self._rk4(x, u, piece, e1[0], e2[0], e1[1], e2[1], e1[2], e2[2])
+                    x = self.rk4(x, u, piece, e1[0], e2[0], e1[1], e2[1], e1[2], e2[2])
                 if nxt is not None:
                     start, u = r, nxt
                     x[4 * self.n:5 * self.n][no_lag] = u[no_lag]

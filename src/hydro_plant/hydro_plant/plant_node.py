@@ -58,9 +58,10 @@ from std_msgs.msg import Float64MultiArray
 
 from hydro_common.errors import MessageError
 from hydro_common.params import ParamSpec, parse_params
+from hydro_plant.fast import compiled_rk4
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs, truth
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
+from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -76,6 +77,7 @@ from hydro_ros.node import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
     ERROR,
+    LOOP_NODE_SPECS,
     MANAGED_NODE_SPECS,
     OK,
     STATE_QOS,
@@ -121,9 +123,17 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "publisher matched. Any other publisher matched refuses every command (hydro_ros.owner)", default=""),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
+    ParamSpec("realtime_engine", str, "realtime: each RK4 step as one compiled call (hydro_plant.fast; "
+              "the model's rigid body compiled, checked against pinocchio) or pinocchio's ABA called from Python "
+              "(reference, as lockstep and hydro-sim's reference path)", choices=("compiled", "reference"),
+              default="compiled"),
+    ParamSpec("early_integration", bool, "realtime: integrate a period as soon as its command is in (taken back "
+              "if another comes before the period ends), so the tick that ends it only publishes; false: the tick "
+              "integrates", default=True),
     ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
               "(hydro_ros.looptime.IdleCollector)", default=False),
     *MANAGED_NODE_SPECS,
+    *LOOP_NODE_SPECS,
 )
 
 _US = 1e-3  # ns -> us
@@ -155,6 +165,12 @@ class PlantNode(ManagedHydroNode):
             "start.valve_states_subscribers"]
         self._diagnostics_period = own["diagnostics_period"]
         self._A1, self._A2 = self.plant.hydraulics.A1, self.plant.hydraulics.A2
+        self._early_enabled: bool = own["early_integration"]
+        self.engine = "reference"
+        if self.mode == "realtime" and own["realtime_engine"] == "compiled":
+            rk4 = compiled_rk4(self.plant)
+            if rk4 is not None:  # else the URDF is no serial chain: pinocchio's ABA it is
+                self.plant.rk4, self.engine = rk4, "compiled"
         self.plant.step(np.zeros(self.n))  # compiles the integrator before the first sample
         self.plant.reset()
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
@@ -181,6 +197,7 @@ class PlantNode(ManagedHydroNode):
             f"{self.mode} plant, {self.n} joints at {self._rate} Hz"
             + (f", {self.max_steps} steps" if self.max_steps else ""))
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        set_timer_slack(own["timer_slack_ns"])
         if own["gc_when_idle"]:
             self.collect_when_idle()
         if own["autostart"]:
@@ -225,6 +242,10 @@ class PlantNode(ManagedHydroNode):
         # realtime: a tick's integration of the ended periods and its sample's publishing [us]
         self.profile = PeriodProfile("tick", ("step", "publish"))
         self.command_cost = Histogram(resolution_us=1.0)  # realtime: decoding and scheduling a command [us]
+        # realtime: the period integrated as soon as its command is in, and how often that was undone
+        self._early: Any = None  # the PlantCheckpoint before it
+        self.early_cost = Histogram(resolution_us=1.0)
+        self.early_undone = 0
         self.gc_pauses = GcPauses.install()
         self.late_applied = 0
         self.last_received_ns = 0  # system clock
@@ -304,6 +325,7 @@ class PlantNode(ManagedHydroNode):
     # -- the safety layer --------------------------------------------------------------------
     def _enter_safe_hold(self, reason: str, detail: str) -> None:
         """Valves to null and load-holding valves locked, for ``reason`` (kept in ``safety_reason``)."""
+        self._undo_early()
         self.u = np.zeros(self.n)
         self.plant.override(self.u)  # commands still in flight (actuation delay) do not act either
         self.plant.lock()
@@ -315,6 +337,7 @@ class PlantNode(ManagedHydroNode):
                                       f"(safe holds so far: {self.safe_holds})", throttle_duration_sec=1.0)
 
     def _release(self) -> None:
+        self._undo_early()
         self.plant.unlock()
         if self.safety != "running":
             self.get_logger().info(f"valve commands accepted again after the safe hold ({self.safety_reason})",
@@ -394,6 +417,8 @@ class PlantNode(ManagedHydroNode):
         if self.mode == "lockstep":
             if not self._step(self.u):
                 return False
+        elif self._early is not None:  # integrated when its command came in
+            self._early = None
         elif self.commands and not self._integrate():
             return False
         self.k += 1
@@ -454,6 +479,7 @@ class PlantNode(ManagedHydroNode):
             if arrival_ns < 0:  # received in a period the physics has integrated already: acts from now
                 self.late_applied += 1
             self.arrival.add(arrival_ns * _US)
+            self._undo_early()  # a second command in this period: the period is integrated again
             self.plant.command(u, arrival_ns * 1e-9)
             self.max_in_flight = max(self.max_in_flight, self.plant.schedule.in_flight)
             self.commands += 1
@@ -464,7 +490,28 @@ class PlantNode(ManagedHydroNode):
                 self.on_time += 1
                 self.round_trip.add((now - self._published_at) * _US)
             self.command_cost.add((perf_counter_ns() - t0) * _US)
+            self._integrate_early()
         IdleCollector.collect_if_due()  # the period's command is in: nothing is due before the next tick
+
+    def _integrate_early(self) -> None:
+        """Realtime: integrate the current period now that its command is in, so the tick that ends
+        it only publishes (the sample-to-command chain then holds no integration). What comes
+        before the period ends (another command, a safe hold) takes it back (:meth:`_undo_early`)."""
+        if (not self._early_enabled or self._early is not None or self.state != "running" or not self.published or not self.commands
+                or not self.is_active or self.safety != "running"):
+            return
+        t0 = perf_counter_ns()
+        saved = self.plant.checkpoint()
+        if self._integrate():
+            self._early = saved
+            self.early_cost.add((perf_counter_ns() - t0) * _US)
+
+    def _undo_early(self) -> None:
+        """Take back the early integration of the current period (its inputs changed)."""
+        if self._early is not None:
+            self.plant.restore(self._early)
+            self._early = None
+            self.early_undone += 1
 
     def _received_ns(self, info: dict[str, Any] | None) -> int:
         """When the middleware received a message [ns, system clock, the realtime grid's clock]: a
@@ -529,7 +576,7 @@ class PlantNode(ManagedHydroNode):
     def stats(self) -> dict[str, Any]:
         """Counters and timing of the run so far (the values of the ``/diagnostics`` status)."""
         values: dict[str, Any] = {
-            "mode": self.mode, "state": self.state, "samples": self.published,
+            "mode": self.mode, "engine": self.engine, "state": self.state, "samples": self.published,
             "sim_time": self.grid.time(max(self.published - 1, 0)),
             "commands": self.commands, "dropped_commands": self.drops.total,
             "dropped_by_reason": self.drops.counts, "unexpected_commands": self.unexpected,
@@ -553,6 +600,7 @@ class PlantNode(ManagedHydroNode):
                 **self.arrival.summary("command_arrival"), **self.profile.summary(), **self.gc_pauses.summary(),
                 "gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections,
                 **self.command_cost.summary("command_handling"),
+                **self.early_cost.summary("early_step"), "early_steps_undone": self.early_undone,
                 "command_arrival_p90_us": self.arrival.percentile(90.0),
                 "max_commands_in_flight": self.max_in_flight,
                 "late_applied_commands": self.late_applied,

@@ -65,6 +65,15 @@ class Sensors:
         self._noise = np.zeros(4 * self.n)
         self.draw()
 
+    def snapshot(self) -> tuple[Any, np.ndarray] | None:
+        """The noise generator's state and the current sample's noise (``None`` without noise)."""
+        return (self._rng.bit_generator.state, self._noise) if self.noisy else None
+
+    def restore(self, saved: tuple[Any, np.ndarray] | None) -> None:
+        """The noise as it was at :meth:`snapshot`."""
+        if saved is not None:
+            self._rng.bit_generator.state, self._noise = saved
+
     def draw(self) -> None:
         """Draw the noise of the next sample (the plant calls it once per sample)."""
         if self.noisy:

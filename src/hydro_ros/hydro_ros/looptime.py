@@ -18,11 +18,16 @@ and the controller report the :meth:`PeriodProfile.summary` of their hot path in
 - :class:`IdleCollector`: the collector moved out of the loop: automatic collection off while a
   node holds it, the same collections (same thresholds, same generations) run at the hot path's
   idle points instead, after a period's command is out.
+- :func:`set_timer_slack`: the kernel's timer slack of the calling thread (Linux lets a timed wait
+  end up to 50 us late by default, to batch wake-ups; the loop's timed waits want none).
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import gc
+import sys
 import time
 from typing import Any
 
@@ -219,3 +224,26 @@ class IdleCollector:
             return
         cls.collections += 1
         gc.collect(2 if c1 >= t1 and c2 >= t2 else 1 if c1 >= t1 else 0)
+
+
+#: ``prctl`` option of Linux: the calling thread's timer slack [ns] (``<linux/prctl.h>``).
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
+
+
+def set_timer_slack(slack_ns: int) -> int | None:
+    """Set the calling thread's timer slack to ``slack_ns`` [ns] (Linux ``prctl``; unprivileged).
+
+    Threads started afterwards inherit it (the middleware's threads are started when the node's
+    context is). Returns the slack now in force [ns], or ``None`` where the call is not available
+    (not Linux): the loop then runs with the system's default.
+    """
+    if not sys.platform.startswith("linux") or slack_ns < 1:
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) != 0:
+            return None
+        return int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+    except (OSError, AttributeError):
+        return None

@@ -167,6 +167,13 @@ MANAGED_NODE_SPECS: tuple[ParamSpec, ...] = (
               "starts it); false: it waits unconfigured for a lifecycle manager's transitions", default=True),
 )
 
+#: Parameters of the nodes on the realtime loop (the plant and the controller).
+LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("timer_slack_ns", int, "the loop thread's kernel timer slack (Linux prctl; the default 50 us "
+              "lets the period's timed wait end that late); 0 keeps the system's", "ns", low=0,
+              high=50_000_000, default=1),
+)
+
 SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE
 

@@ -497,8 +497,8 @@ class PlantNode(ManagedHydroNode):
         """Realtime: integrate the current period now that its command is in, so the tick that ends
         it only publishes (the sample-to-command chain then holds no integration). What comes
         before the period ends (another command, a safe hold) takes it back (:meth:`_undo_early`)."""
-        if (not self._early_enabled or self._early is not None or self.state != "running" or not self.published or not self.commands
-                or not self.is_active or self.safety != "running"):
+        if (not self._early_enabled or self._early is not None or self.state != "running" or not self.published
+                or not self.commands or not self.is_active or self.safety != "running"):
             return
         t0 = perf_counter_ns()
         saved = self.plant.checkpoint()

@@ -432,6 +432,7 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
     before = [s for s in valves if s < received]
     assert before and all(np.array_equal(valves[s], np.zeros(3)) for s in before)  # not before its arrival
     assert plant.arrival.count == 1
+    assert plant.early_cost.count == 1  # integrated as it came in: the tick that ended the period only published
     # the first sample after the arrival closes the period the command arrived in (samples of missed
     # ticks are not published: then a later one); unless a loaded machine made the plant take the
     # message after it had integrated that period, the command shows there already

@@ -85,3 +85,31 @@ def test_idle_collector_moves_collections_out_of_the_profiled_periods() -> None:
                     assert before > 0 and gc.isenabled()
     finally:
         gc.set_threshold(*threshold)
+
+
+def test_overload_monitor_trips_above_the_late_share_and_clears_after_a_clean_window() -> None:
+    from hydro_ros.looptime import OverloadMonitor
+
+    m = OverloadMonitor(window=10, max_late_share=0.2, resume_late_share=0.1, auto_resume=True)
+    assert [m.record(True) for _ in range(9)] == [None] * 9  # no decision before a full window
+    assert m.record(False) is True and m.tripped and m.trips == 1  # 9 of 10 late
+    events = [m.record(False) for _ in range(10)]
+    assert events[-1] is False and not m.tripped and events[:-1] == [None] * 9  # a whole clean window after
+    # exactly the limit is not above it; one more late period is
+    for late in [True, True] + [False] * 8:
+        assert m.record(late) is None
+    assert m.late_in_window == 2 and not m.tripped
+    assert m.record(True) is None and m.late_in_window == 2  # the oldest late one left the window
+    assert m.record(False) is None and m.late_in_window == 1
+    assert m.record(True) is None and m.late_in_window == 2
+    assert m.record(True) is True and m.late_in_window == 3 and m.trips == 2
+
+
+def test_overload_monitor_without_auto_resume_stays_tripped() -> None:
+    from hydro_ros.looptime import OverloadMonitor
+
+    m = OverloadMonitor(window=4, max_late_share=0.25, resume_late_share=0.0, auto_resume=False)
+    for late in (True, True, False, False):
+        m.record(late)
+    assert m.tripped
+    assert all(m.record(False) is None for _ in range(50)) and m.tripped and m.worst_share == 0.5

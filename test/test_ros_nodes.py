@@ -442,6 +442,45 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
     assert np.array_equal(valves[max(valves)], u)
 
 
+def test_realtime_plant_trips_to_its_safe_hold_when_the_loop_cannot_keep_up(ros: tuple[Any, LeanExecutor, Any]
+                                                                              ) -> None:
+    """A controller that answers only every other sample (half the periods late, never three in a
+    row: no command timeout) trips the overload: valves null, locked, an ERROR status; answering
+    every sample again clears it and the commands act again."""
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="realtime", command_timeout_periods=3, **{"start.actuator_pressures_subscribers": 0,
+                                                       "overload.window": 0.2, "overload.max_late_share": 0.3,
+                                                       "overload.resume_late_share": 0.3}))
+    executor.add_node(plant)
+    codec = JointStateCodec(NAMES, "joint_states")
+    u = np.array([0.05, 0.05, 0.05])
+    every = [2]
+
+    def answer(data: bytes) -> None:
+        stamp = codec.decode(data)[0]
+        if (stamp // DT_NS) % every[0] == 0:
+            cmd_pub.publish(command_msg(u))
+
+    diags: list[Any] = []
+    tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    tester.create_subscription(JointState, "joint_states", answer, STATE_QOS, raw=True)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: plant.commands > 5, 10.0, "the plant to take commands")  # the path works
+    spin_until(executor, lambda: plant.overload.trips == 1, 20.0, "the overload trip")
+    assert plant.safety == "safe_hold" and plant.safety_reason == "overload" and plant.plant.locked
+    assert np.array_equal(plant.plant.applied_command, np.zeros(3))
+    spin_until(executor, lambda: any(d.status[0].level == d.status[0].ERROR and "overload" in d.status[0].message
+                                     for d in diags), 5.0, "an ERROR status naming the overload")
+    spin_until(executor, lambda: plant.drops.counts.get("overload", 0) > 3, 5.0, "commands refused in the hold")
+    assert np.array_equal(plant.plant.applied_command, np.zeros(3))  # refused, not applied
+    every[0] = 1
+    spin_until(executor, lambda: not plant.overload.tripped and plant.safety == "running", 30.0,
+               "the overload to clear once every sample is answered")
+    spin_until(executor, lambda: np.array_equal(plant.plant.applied_command, u), 5.0, "the commands to act again")
+    assert not plant.plant.locked
+
+
 def test_trajectory_publishes_ahead_by_sim_time(ros: tuple[Any, LeanExecutor, Any]) -> None:
     ctx, executor, tester = ros
     node = TrajectoryNode(context=ctx, parameter_overrides=params(use_sim_time=True, horizon=0.1))

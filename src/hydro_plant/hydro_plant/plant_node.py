@@ -56,12 +56,12 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from hydro_common.errors import MessageError
+from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_plant.fast import compiled_rk4
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs, truth
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile, set_timer_slack
+from hydro_ros.looptime import GcPauses, IdleCollector, OverloadMonitor, PeriodProfile, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -127,6 +127,16 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "the model's rigid body compiled, checked against pinocchio) or pinocchio's ABA called from Python "
               "(reference, as lockstep and hydro-sim's reference path)", choices=("compiled", "reference"),
               default="compiled"),
+    ParamSpec("overload.window", float, "realtime: the sliding window over which late periods are counted", "s",
+              low=0.0, low_open=True, default=1.0),
+    ParamSpec("overload.max_late_share", float, "realtime: more than this share of the window's periods late "
+              "(no command within the period, or a tick missed) trips the plant to its safe hold, reason "
+              "overload; 1 turns the trip off", low=0.0, high=1.0, default=0.2),
+    ParamSpec("overload.resume_late_share", float, "realtime: after an overload trip, commands are obeyed again "
+              "once a whole window has passed since the trip with at most this share late", low=0.0, high=1.0,
+              default=0.05),
+    ParamSpec("overload.auto_resume", bool, "realtime: resume after an overload trip by itself (false: stay in "
+              "the safe hold until the node is deactivated and activated again)", default=True),
     ParamSpec("early_integration", bool, "realtime: integrate a period as soon as its command is in (taken back "
               "if another comes before the period ends), so the tick that ends it only publishes; false: the tick "
               "integrates", default=True),
@@ -166,6 +176,12 @@ class PlantNode(ManagedHydroNode):
         self._diagnostics_period = own["diagnostics_period"]
         self._A1, self._A2 = self.plant.hydraulics.A1, self.plant.hydraulics.A2
         self._early_enabled: bool = own["early_integration"]
+        if own["overload.resume_late_share"] > own["overload.max_late_share"]:
+            raise ConfigError(f"{NODE_NAME}.overload.resume_late_share",
+                              f"{own['overload.resume_late_share']} is above overload.max_late_share "
+                              f"({own['overload.max_late_share']}): the trip would clear as it trips")
+        self._overload_args = (max(1, round(own["overload.window"] / dt)), own["overload.max_late_share"],
+                               own["overload.resume_late_share"], own["overload.auto_resume"])
         self.engine = "reference"
         if self.mode == "realtime" and own["realtime_engine"] == "compiled":
             rk4 = compiled_rk4(self.plant)
@@ -213,6 +229,7 @@ class PlantNode(ManagedHydroNode):
         self.safety = "running"
         self.safety_reason = ""
         self.safe_holds: dict[str, int] = {}  # entries into the safe hold, by reason
+        self.overload = OverloadMonitor(*self._overload_args)  # realtime: late periods, the overload trip
         self.published = 0
         self.commands = 0
         self.unexpected = 0
@@ -454,7 +471,7 @@ class PlantNode(ManagedHydroNode):
             self.inactive_commands += 1
             self.drops.drop("inactive", f"the plant is {self.lifecycle_state}; not applied")
             return
-        if self.safety != "running":
+        if self.safety != "running" and not self.overload.tripped:
             self._release()
         if self.mode == "lockstep":
             if not self._awaiting:
@@ -470,6 +487,13 @@ class PlantNode(ManagedHydroNode):
             if self._advance():
                 self._publish_sample(self.grid.stamp_ns(self.k))
                 self._await()
+        elif self.overload.tripped:  # the overload's safe hold: the command is timed, not applied
+            self._last_cmd = self._steady.now().nanoseconds
+            self._timed_out = False
+            if self._awaiting and self.state == "running":
+                self._awaiting = False
+                self.on_time += 1
+            self.drops.drop("overload", "the plant is in its overload safe hold; not applied")
         else:
             now = self._steady.now().nanoseconds
             self.u = u
@@ -543,12 +567,17 @@ class PlantNode(ManagedHydroNode):
             return
         self.profile.begin()
         if self.published:
+            late = False
             if self._awaiting and self.is_active:  # no command came during the last period
                 if self.commands:
                     self.late += 1
+                    late = True
                 else:
                     self.startup_periods += 1  # the controller has not answered yet
-            self.missed_ticks += max(0, due - self.k - 1)  # the executor skipped ticks: the physics does not wait
+            missed = max(0, due - self.k - 1)
+            self.missed_ticks += missed  # the executor skipped ticks: the physics does not wait
+            if self.commands and (self.safety == "running" or self.overload.tripped):
+                self._watch_load(late, missed)
             while self.k < due:
                 self._check_timeout(now)
                 if not self._advance():
@@ -561,9 +590,27 @@ class PlantNode(ManagedHydroNode):
         self.profile.lap("publish")
         self.profile.end()
 
+    def _watch_load(self, late: bool, missed: int) -> None:
+        """Count the periods that ended (a missed tick is a late period) and trip or clear the overload."""
+        monitor = self.overload
+        for i in range(1 + missed):
+            change = monitor.record(late or i > 0)
+            if change is True:
+                share = monitor.late_share
+                self._enter_safe_hold("overload", f"{100 * share:.0f} % of the last {monitor.window} periods "
+                                      f"late (limit {100 * monitor.max_late / monitor.window:.0f} %): the loop "
+                                      "cannot keep up")
+                self.get_logger().error(f"overload: {100 * share:.0f} % of the last {monitor.window} periods late; "
+                                        "safe hold until the loop keeps up again", throttle_duration_sec=1.0)
+                self.publish_diagnostics()
+            elif change is False:
+                self.get_logger().info("overload cleared: the loop keeps up again; the next command is obeyed",
+                                       throttle_duration_sec=1.0)
+
     def _check_timeout(self, now: int) -> None:
         """Safe hold when the last command is older than the timeout (inactive: the hold is on already)."""
-        if self._last_cmd is None or now - self._last_cmd <= self.timeout_ns or self.safety_reason == "inactive":
+        if (self._last_cmd is None or now - self._last_cmd <= self.timeout_ns
+                or self.safety_reason in ("inactive", "overload")):
             return
         if not self._timed_out:
             self._timed_out = True
@@ -604,6 +651,8 @@ class PlantNode(ManagedHydroNode):
                 "command_arrival_p90_us": self.arrival.percentile(90.0),
                 "max_commands_in_flight": self.max_in_flight,
                 "late_applied_commands": self.late_applied,
+                "overload_trips": self.overload.trips, "overload_tripped": self.overload.tripped,
+                "late_share_window": self.overload.late_share, "late_share_window_max": self.overload.worst_share,
             })
         return values
 
@@ -619,6 +668,10 @@ class PlantNode(ManagedHydroNode):
                                      f"{self.owner.owner}; commands refused")
         elif self._stalled:
             level, message = WARN, f"lockstep stalled: waiting for the valve command of sample {self.k}"
+        elif self.overload.tripped:
+            level, message = ERROR, (f"overload: {100 * self.overload.late_share:.0f} % of the last "
+                                     f"{self.overload.window} periods late; safe hold, valves null, load-holding "
+                                     "valves locked")
         elif self.safety != "running":
             level, message = WARN, f"safe hold ({self.safety_reason}): valves null, load-holding valves locked"
         elif self.state == "waiting":

@@ -247,3 +247,62 @@ def set_timer_slack(slack_ns: int) -> int | None:
         return int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
     except (OSError, AttributeError):
         return None
+
+
+class OverloadMonitor:
+    """The share of late periods over a sliding window, and the overload trip decided on it.
+
+    ``window`` periods (the plant: ``overload.window`` seconds of them) are kept as one flag each;
+    :meth:`record` adds the periods that just ended. The monitor trips when more than
+    ``max_late_share`` of a full window was late, and (with ``auto_resume``) clears once a whole
+    window has passed since the trip with at most ``resume_late_share`` of it late: a loop that
+    cannot keep up must stop the machine, one that keeps up again may resume it.
+    """
+
+    def __init__(self, window: int, max_late_share: float, resume_late_share: float, auto_resume: bool) -> None:
+        if window < 1:
+            raise ValueError("the overload window needs at least one period")
+        self.window = window
+        self.max_late = max_late_share * window
+        self.resume_late = resume_late_share * window
+        self.auto_resume = auto_resume
+        self._flags = bytearray(window)
+        self._i = 0
+        self._filled = 0
+        self.late_in_window = 0
+        self.tripped = False
+        self.trips = 0
+        self._since_trip = 0
+        self.worst_share = 0.0
+
+    @property
+    def late_share(self) -> float:
+        """Late periods over the periods of the window seen so far (0 before any)."""
+        return self.late_in_window / self._filled if self._filled else 0.0
+
+    def record(self, late: bool) -> bool | None:
+        """One period ended, late or not. Returns True when this period trips the monitor, False when
+        it clears it, None when nothing changes."""
+        flags, i = self._flags, self._i
+        self.late_in_window += int(late) - flags[i]
+        flags[i] = 1 if late else 0
+        self._i = (i + 1) % self.window
+        if self._filled < self.window:
+            self._filled += 1
+            if self._filled < self.window:
+                return None
+        share = self.late_in_window / self.window
+        if share > self.worst_share:
+            self.worst_share = share
+        if not self.tripped:
+            if self.late_in_window > self.max_late:
+                self.tripped = True
+                self.trips += 1
+                self._since_trip = 0
+                return True
+            return None
+        self._since_trip += 1
+        if self.auto_resume and self._since_trip >= self.window and self.late_in_window <= self.resume_late:
+            self.tripped = False
+            return False
+        return None

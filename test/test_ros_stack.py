@@ -81,9 +81,13 @@ def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
     assert plant["mode"] == "realtime" and plant["state"] == "finished"
     # a 1 kHz wall-clock grid, answered. Much looser bounds than the benchmark's targets: the test
     # suite may share this machine's 2 cores with other work, and realtime is what suffers from it
-    # (ticks the plant could not keep are stepped but not published)
-    assert info["samples_received"] >= 0.5 * steps and int(plant["commands"]) >= 0.3 * steps, plant
+    # (ticks the plant could not keep are stepped but not published); an overloaded machine trips the
+    # plant to its safe hold, where the commands still come but are timed, not applied
+    refused = dict(kv.split("=") for kv in plant["dropped_by_reason"].split(",") if kv)
+    answered = int(plant["commands"]) + int(refused.get("overload", 0))
+    assert info["samples_received"] >= 0.5 * steps and answered >= 0.3 * steps, plant
     assert float(plant["on_time_share"]) >= 0.3, plant
+    assert (plant["safety_reason"] == "overload") == (plant["overload_tripped"] == "True"), plant
     assert float(controller["latency_p50_us"]) < 10000.0, controller
     # the per-period instrumentation (hydro_ros.looptime): one profile sample per published tick and
     # per command sent, each phase no longer than its period's total, the collector's pauses counted

@@ -199,6 +199,8 @@ def realtime_summary(info: dict[str, Any], metrics: dict[str, Any] | None = None
         out[f"{side}_gc_collections"] = sum(int(values.get(f"gc_collections_gen{g}", 0)) for g in range(3))
         out[f"{side}_gc_pause_max_us"] = _f(values, "gc_pause_max_us")
         out[f"{side}_gc_pause_total_ms"] = _f(values, "gc_pause_total_ms")
+    out["plant_cpu_per_period_us"] = _f(plant, "cpu_per_period_us")
+    out["controller_cpu_per_update_us"] = _f(ctrl, "cpu_per_update_us")
     out["plant_ticks_with_gc"] = int(plant.get("tick_with_gc", 0))
     out["controller_answers_with_gc"] = int(ctrl.get("answer_with_gc", 0))
     out["plant_kept_objects"] = int(plant.get("tick_kept_objects", 0))
@@ -220,6 +222,8 @@ def print_realtime(rt: dict[str, Any]) -> None:
     if "rms_after_startup_mrad" in rt:
         print("  tracking RMS after start-up " + ", ".join(f"{v:.2f}" for v in rt["rms_after_startup_mrad"])
               + " mrad; max |e| " + ", ".join(f"{v:.1f}" for v in rt["max_abs_mrad"]) + " mrad")
+    print(f"  CPU time per period (every thread of the process): plant {rt['plant_cpu_per_period_us']:.0f} us, "
+          f"controller {rt['controller_cpu_per_update_us']:.0f} us per update")
     print("  where the time goes, us (p50 / p99 / max):")
     rows = [
         ("plant: tick wake-up late by", "plant_tick_lateness"),
@@ -299,7 +303,9 @@ def ab_runs(name: str, rounds: int, duration: float, out: Path, in_process: bool
             runs[side].append(rt)
             print(f"  round {r + 1} {side}: {100 * rt['on_time_share']:7.3f} % on time, {rt['timeouts']} timeouts, "
                   f"latency p50 {rt['controller_latency_p50_us']:.0f} us p99 {rt['controller_latency_p99_us']:.0f} us "
-                  f"max {rt['controller_latency_max_us']:.0f} us; answer max {rt['controller_answer_total_max_us']:.0f}"
+                  f"max {rt['controller_latency_max_us']:.0f} us; CPU per period plant "
+                  f"{rt['plant_cpu_per_period_us']:.0f} us, controller {rt['controller_cpu_per_update_us']:.0f} us; "
+                  f"answer max {rt['controller_answer_total_max_us']:.0f}"
                   f" us; collections plant+controller {rt['plant_gc_collections']}+{rt['controller_gc_collections']}, "
                   f"inside a tick or an answer {rt['plant_ticks_with_gc']}+{rt['controller_answers_with_gc']}; "
                   f"{load()}",

@@ -109,6 +109,37 @@ def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
         assert np.isfinite(joint["rms"]) and joint["max_abs"] < 0.5, joint
 
 
+def test_realtime_under_two_cpu_hogs_does_not_run_away(tmp_path: Path) -> None:
+    """Two CPU-bound processes at the loop's niceness share the two cores with the realtime stack:
+    the run either keeps up or trips the plant to its overload safe hold (and says so); the arm
+    never runs away (the runaways seen before the trip reached 1-4 rad)."""
+    import subprocess
+
+    hogs = []
+    try:
+        for _ in range(2):
+            hogs.append(subprocess.Popen(["nice", "-n", "-5", PYTHON, "-c", "while True: pass"],
+                                         start_new_session=True, stderr=subprocess.DEVNULL))
+        proc = hydro_stack(tmp_path, "--config", str(CONFIG), "--controller", "mrbfnn_rise", "--mode", "realtime",
+                           "--duration", "6", "--quiet")
+    finally:
+        for hog in hogs:
+            hog.kill()
+        for hog in hogs:
+            hog.wait()
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    info = json.loads((tmp_path / "run.json").read_text())
+    plant = info["diagnostics"]["plant"]
+    assert int(plant["periods"]) > 1000, plant  # the loop ran
+    tripped = int(plant["overload_trips"]) > 0
+    assert tripped == ("overload" in plant["safe_holds"]), plant
+    if not tripped:  # kept up: then it kept up well enough not to trip
+        assert float(plant["late_share_window_max"]) <= 0.2 + 1e-9, plant
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for joint in metrics["joints"]:
+        assert np.isfinite(joint["rms"]) and joint["max_abs"] < 0.5, (joint, plant)
+
+
 def test_a_failing_node_fails_the_run_with_its_message(tmp_path: Path) -> None:
     config = yaml.safe_load(CONFIG.read_text())
     config["plant"]["ros__parameters"]["hydraulics"]["bulk_modulus"] = -1.0

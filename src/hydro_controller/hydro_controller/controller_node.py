@@ -180,6 +180,7 @@ class ControllerNode(ManagedHydroNode):
         """Buffers and counters as at construction (and after ``cleanup``)."""
         self.grid: SampleGrid | None = SampleGrid(self._rate) if self.sim_time else None
         self._states: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._cpu_start: int | None = None  # process CPU time at the first update
         self._pressures: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._valves: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._refs: dict[int, ReferenceSample] = {}
@@ -392,6 +393,8 @@ class ControllerNode(ManagedHydroNode):
             self.latency.add((time.time_ns() - stamp) * 1e-3)
         self.profile.lap("publish")
         self.updates += 1
+        if self._cpu_start is None:
+            self._cpu_start = time.process_time_ns()
         self.compute.add(compute * 1e6)
         if self.publish_signals:
             self._publish_signals(compute)
@@ -447,6 +450,9 @@ class ControllerNode(ManagedHydroNode):
             "unpaired_samples": self.unpaired, "non_finite_commands": self.bad_commands,
             "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
             **self.compute.summary("compute"),
+            # every thread of the process (in-process: the other nodes' as well), per update after the first
+            "cpu_per_update_us": ((time.process_time_ns() - self._cpu_start) * 1e-3 / (self.updates - 1)
+                                  if self._cpu_start is not None and self.updates > 1 else float("nan")),
         }
         if not self.sim_time:
             values.update(self.latency.summary("latency"))

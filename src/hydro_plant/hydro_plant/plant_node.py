@@ -44,7 +44,7 @@ simulated seconds (the node keeps running, idle, until it is stopped). No mathem
 from __future__ import annotations
 
 import sys
-from time import perf_counter_ns
+from time import perf_counter_ns, process_time_ns
 from typing import Any
 
 import numpy as np
@@ -261,6 +261,7 @@ class PlantNode(ManagedHydroNode):
         self.command_cost = Histogram(resolution_us=1.0)  # realtime: decoding and scheduling a command [us]
         # realtime: the period integrated as soon as its command is in, and how often that was undone
         self._early: Any = None  # the PlantCheckpoint before it
+        self._cpu_start: int | None = None
         self.early_cost = Histogram(resolution_us=1.0)
         self.early_undone = 0
         self.gc_pauses = GcPauses.install()
@@ -383,6 +384,7 @@ class PlantNode(ManagedHydroNode):
         else:
             self.grid = self.grid.with_origin(self._system.now().nanoseconds)
             self._epoch_steady = self._steady.now().nanoseconds
+            self._cpu_start = process_time_ns()  # the process's CPU time per period, in stats()
             self._tick_timer = self.create_timer(self.grid.dt, self._tick, clock=self._steady)
             self._tick()
 
@@ -639,6 +641,9 @@ class PlantNode(ManagedHydroNode):
             periods = self.on_time + self.late
             values.update({
                 "periods": periods, "on_time": self.on_time, "late": self.late,
+                # every thread of the process (the middleware's too; in-process: the other nodes' as well)
+                "cpu_per_period_us": ((process_time_ns() - self._cpu_start) * _US / periods
+                                      if periods and self._cpu_start is not None else float("nan")),
                 "on_time_share": self.on_time / periods if periods else float("nan"),
                 "startup_periods": self.startup_periods, "missed_ticks": self.missed_ticks,
                 "early_ticks": self.early_ticks,

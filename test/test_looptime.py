@@ -113,3 +113,22 @@ def test_overload_monitor_without_auto_resume_stays_tripped() -> None:
         m.record(late)
     assert m.tripped
     assert all(m.record(False) is None for _ in range(50)) and m.tripped and m.worst_share == 0.5
+
+
+def test_histogram_percentiles_in_one_pass_equal_the_cumulative_sum() -> None:
+    import numpy as np
+
+    from hydro_ros.looptime import Histogram
+
+    rng = np.random.default_rng(11)
+    for n, scale in ((1, 10.0), (7, 3.0), (5000, 200.0), (3000, 1e6)):  # the last overflows into the last bin
+        h = Histogram(resolution_us=1.0, bins=2000)
+        for v in rng.gamma(2.0, scale, n):
+            h.add(float(v))
+        cum = np.cumsum(h.counts)
+        for q in (0.1, 50.0, 90.0, 99.0, 99.9, 100.0):
+            rank = max(1, int(np.ceil(q / 100.0 * h.count)))
+            expected = min((int(np.searchsorted(cum, rank)) + 1) * 1.0, h.max)
+            assert h.percentile(q) == expected, (n, q)
+        assert h.percentiles((50.0, 99.0)) == [h.percentile(50.0), h.percentile(99.0)]
+    assert np.isnan(Histogram().percentiles((50.0, 99.0))).all()

@@ -27,11 +27,10 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import math
 import sys
 import time
 from typing import Any
-
-import numpy as np
 
 _perf_ns = time.perf_counter_ns
 _gc_count = gc.get_count
@@ -69,11 +68,32 @@ class Histogram:
 
     def percentile(self, q: float) -> float:
         """The upper edge of the bin holding the ``q``-th percentile [us] (NaN when empty)."""
+        return self.percentiles((q,))[0]
+
+    def percentiles(self, qs: tuple[float, ...]) -> list[float]:
+        """:meth:`percentile` of each of ``qs`` (ascending), in one pass over the bins.
+
+        The pass stops at the last rank asked for, in plain Python: the nodes compute these on
+        their own thread for ``/diagnostics``, and turning the 20000-bin list into an array for
+        ``np.cumsum`` cost 0.5 ms per percentile on a quiet machine (a summary now 40 us), a stall of
+        20-40 ms of the loop per status under load (py-spy, docs/realtime.md).
+        """
         if self.count == 0:
-            return float("nan")
-        rank = max(1, int(np.ceil(q / 100.0 * self.count)))
-        i = int(np.searchsorted(np.cumsum(self.counts), rank))
-        return min((i + 1) * self.resolution_us, self.max)
+            return [float("nan")] * len(qs)
+        ranks = [max(1, math.ceil(q / 100.0 * self.count)) for q in qs]
+        out: list[float] = []
+        acc = 0
+        j = 0
+        for i, c in enumerate(self.counts):
+            if not c:
+                continue
+            acc += c
+            while j < len(ranks) and acc >= ranks[j]:
+                out.append(min((i + 1) * self.resolution_us, self.max))
+                j += 1
+            if j == len(ranks):
+                break
+        return out
 
     def share_below(self, limit_us: float) -> float:
         """Share of the samples below ``limit_us`` (to the bin width)."""
@@ -84,8 +104,9 @@ class Histogram:
 
     def summary(self, prefix: str) -> dict[str, float]:
         """``{prefix_p50_us, prefix_p99_us, prefix_max_us, prefix_count}`` for diagnostics."""
-        return {f"{prefix}_p50_us": self.percentile(50.0), f"{prefix}_p99_us": self.percentile(99.0),
-                f"{prefix}_max_us": self.max, f"{prefix}_count": self.count}
+        p50, p99 = self.percentiles((50.0, 99.0))
+        return {f"{prefix}_p50_us": p50, f"{prefix}_p99_us": p99, f"{prefix}_max_us": self.max,
+                f"{prefix}_count": self.count}
 
 
 class PeriodProfile:

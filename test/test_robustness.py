@@ -12,7 +12,7 @@ import copy
 import numpy as np
 import pytest
 
-from hydro_analysis.robustness import SENSORS, chatter
+from hydro_analysis.robustness import SENSORS, chatter, state_filter
 from hydro_analysis.sim import simulate, valve_state
 from hydro_common.params_file import node_params
 from hydro_common.signals import Measurement, ValveState
@@ -20,7 +20,7 @@ from hydro_controller.base import SampleClock
 from hydro_controller.compensation import extrapolate_reference
 from hydro_controller.factory import make_controller
 from hydro_model.trajectories import trajectory_from_params
-from hydro_plant.plant import HydraulicManipulatorPlant, measure
+from hydro_plant.plant import HydraulicManipulatorPlant, measure, truth
 
 DURATION = 10.0
 C1, C2 = "mrbfnn_rise", "feedback_linearization"
@@ -190,17 +190,59 @@ def test_integrals_stop_while_the_valves_are_held(paper_sections):
 
 @pytest.fixture(scope="module")
 def noisy(paper_sections) -> dict[str, object]:
+    """The issue's sensors: C1 and C2 with the state filter designed for them, and C1 without it."""
     plant = {k: [v] * 3 for k, v in SENSORS.items()}
-    return {kind: simulate(paper_sections, kind, DURATION, overrides={"plant": plant}) for kind in (C1, C2)}
+    runs = {kind: simulate(paper_sections, kind, DURATION, overrides={"plant": plant, "controller": state_filter(3)})
+            for kind in (C1, C2)}
+    runs["raw"] = simulate(paper_sections, C1, DURATION, overrides={"plant": plant})
+    runs["raw C2"] = simulate(paper_sections, C2, DURATION, overrides={"plant": plant})
+    return runs
 
 
-def test_sensor_noise_c1_at_most_half_of_c2(noisy):
-    c1, c2 = ([j["rms_after_startup"] for j in noisy[k].metrics()["joints"]] for k in (C1, C2))
-    assert np.all(np.array(c1) <= 0.5 * np.array(c2)), (c1, c2)  # measured 0.20 / 0.07 / 0.11
+def _rms(run) -> np.ndarray:
+    return np.array([j["rms_after_startup"] for j in run.metrics()["joints"]])
 
 
-@pytest.mark.xfail(strict=True, reason="open: the noise reaches the valves through the law's high-gain terms "
-                   "(docs/robustness.md, measured 0.33 / 0.34 / 0.089)")
+def test_sensor_noise_c1_at_most_half_of_c2(noisy, ideal):
+    c1, c2 = _rms(noisy[C1]), _rms(noisy[C2])
+    assert np.all(c1 <= 0.5 * c2), (c1, c2)  # measured 0.21 / 0.05 / 0.04 with the filter
+    assert np.all(c1 <= 2.0 * ideal[C1]), (c1, ideal[C1])  # measured 0.024 / 0.034 / 0.17 mrad (1.06 / 1.42 / 0.75x)
+    raw1, raw2 = _rms(noisy["raw"]), _rms(noisy["raw C2"])
+    assert np.all(raw1 <= 0.5 * raw2), (raw1, raw2)  # without the filter too: measured 0.21 / 0.07 / 0.10
+
+
+def test_state_filter_cuts_the_valve_chatter(noisy):
+    raw = chatter(noisy["raw"].t, noisy["raw"].series["command"])
+    filtered = chatter(noisy[C1].t, noisy[C1].series["command"])
+    assert np.all(raw > 0.05), raw  # the failure the filter addresses: measured 0.34 / 0.34 / 0.087
+    # measured 0.028 / 0.027 / 0.0074, a twelfth of the raw readings' chatter
+    assert np.all(filtered < 0.06) and np.all(filtered < 0.25 * raw), (filtered, raw)
+
+
+def test_state_filter_estimate_beats_the_readings(paper_sections):
+    # the estimate the law runs on is closer to the truth than the readings, velocity and pressures
+    sections = copy.deepcopy(paper_sections)
+    sections["plant"].update({k: [v] * 3 for k, v in SENSORS.items()})
+    sections["controller"].update(state_filter(3))
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    traj = trajectory_from_params(node_params(sections, "trajectory"), 3)
+    law = make_controller(node_params(sections, "controller"), C1)
+    dt = plant.control_period
+    err_v, err_read = [], []
+    for k in range(3000):
+        t = k * dt
+        true, meas = truth(plant), measure(plant)
+        u = law.update(t, meas, traj.sample(t))
+        if k >= 1000:
+            err_v.append(law.predictor.estimate[3:6] - true.velocity)
+            err_read.append(meas.velocity - true.velocity)
+        plant.step(u)
+    est, read = np.sqrt(np.mean(np.square(err_v), 0)), np.sqrt(np.mean(np.square(err_read), 0))
+    assert np.all(est < 0.8 * read), (est, read)  # measured 0.34 / 0.39 / 0.72 of the sensor's 1e-3 rad/s
+
+
+@pytest.mark.xfail(strict=True, reason="open: with the state filter 0.028 / 0.027 / 0.0074 (docs/robustness.md); "
+                   "a closed-loop mode at 50-150 Hz amplifies the estimate's noise")
 def test_sensor_noise_does_not_chatter_the_valves(noisy):
     run = noisy[C1]
     assert np.all(chatter(run.t, run.series["command"]) < 0.02)

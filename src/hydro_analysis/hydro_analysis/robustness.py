@@ -10,12 +10,14 @@ per joint [mrad] of the paper scenario. The rows:
   the nominal lag 30 % too slow, the measured spool (``valve_states.use``) and a 1 ms ``y_ddot``
   filter (docs/robustness.md);
 * ``sensors``: the issue's sensors (angle resolution 2 pi / 2^20 rad, noise 1e-5 rad, 1e-3 rad/s,
-  0.05 MPa), nothing to compensate;
+  0.05 MPa); compensated with the state filter (``controller: state_filter.*_noise`` set to the
+  sensors' noise: a Kalman filter on the nominal model, docs/robustness.md);
 * ``realtime``: ``hydro-stack --mode realtime`` (separate processes, default scheduler); compensated
   with ``timing.actuation_delay`` = ``--realtime-delay``, by default the median time from a sample
   to its command's arrival at the plant (the plant's ``command_arrival_p50_us``) measured in an
   uncompensated C1 realtime run first;
-* ``all together``: 1 ms delay, 5 ms valves and the sensors, with every compensation.
+* ``all together``: 1 ms delay, 5 ms valves and the sensors, with the delay and valve compensation
+  (the state filter on top of them diverges, docs/robustness.md).
 
 ``--uncompensated`` adds each row with the controller's default (no compensation) for comparison.
 ``--rows`` picks rows by name; ``--figure PATH`` plots C1's tracking error in the compensated
@@ -67,11 +69,18 @@ def rows(n: int) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
         out[f"delay {1e3 * d:g} ms"] = ({"actuation.delay": d}, {"timing.actuation_delay": d})
     for tau in (0.002, 0.005, 0.010):
         out[f"valve {1e3 * tau:g} ms"] = ({"valve.time_constant": [tau] * n}, valve_compensation(1.3 * tau, n))
-    out["sensors"] = (_per_joint(SENSORS, n), {})
+    out["sensors"] = (_per_joint(SENSORS, n), state_filter(n))
     out["realtime"] = ({}, {})
     out["all together"] = ({"actuation.delay": 0.001, "valve.time_constant": [0.005] * n, **_per_joint(SENSORS, n)},
                            {"timing.actuation_delay": 0.001, **valve_compensation(1.3 * 0.005, n)})
     return out
+
+
+def state_filter(n: int) -> dict[str, Any]:
+    """Controller settings of the state filter designed for the noise of :data:`SENSORS`."""
+    return {"state_filter.position_noise": [SENSORS["sensors.position_noise"]] * n,
+            "state_filter.velocity_noise": [SENSORS["sensors.velocity_noise"]] * n,
+            "state_filter.pressure_noise": [SENSORS["sensors.pressure_noise"]] * n}
 
 
 def valve_compensation(nominal_tau: float, n: int) -> dict[str, Any]:
@@ -255,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     by = {(r["row"], r["controller"]): r for r in results}
     chat = ["| valve command > 50 Hz, RMS | " + " | ".join(LABELS[c] for c in controllers) + " |",
             "|---" * (len(controllers) + 1) + "|"]
-    for name in [r for r in ("ideal", "sensors") if r in names]:
+    for name in [r for r in ("ideal", "sensors", "sensors, uncompensated") if r in names]:
         cells = [" / ".join(f"{v:.3g}" for v in by[(name, c)].get("chatter", [])) for c in controllers]
         chat.append(f"| {name} | " + " | ".join(cells) + " |")
     text += "\n\n" + "\n".join(chat) + "\n\n(fraction of full spool travel, t >= 7 s, joint 1 / 2 / 3)"

@@ -12,7 +12,9 @@ class Measurement:
     """What the sensors of a joint give the controller; one entry per joint.
 
     ``position`` [rad], ``velocity`` [rad/s], ``effort`` [N*m] (actuator torque, eq. 14),
-    chamber pressures ``pressure_1``, ``pressure_2`` [Pa].
+    chamber pressures ``pressure_1``, ``pressure_2`` [Pa]. ``acceleration`` [rad/s^2] is not
+    measured: a state estimate (``hydro_controller.compensation``'s filter) may supply its model's
+    acceleration there, which a law then uses for ``y_ddot``; sensors leave it ``None``.
     """
 
     position: np.ndarray
@@ -20,6 +22,7 @@ class Measurement:
     effort: np.ndarray
     pressure_1: np.ndarray
     pressure_2: np.ndarray
+    acceleration: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

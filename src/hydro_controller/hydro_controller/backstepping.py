@@ -137,8 +137,13 @@ class BacksteppingController:
         return self._signals
 
     def _acceleration(self, q: np.ndarray, v: np.ndarray, S: np.ndarray, p1: np.ndarray, p2: np.ndarray,
-                      dt: float) -> np.ndarray:
+                      dt: float, acceleration: np.ndarray | None = None) -> np.ndarray:
         """Estimate of ``y_ddot`` [rad/s^2] (``x2_dot``, not measured)."""
+        if acceleration is not None:  # a state filter's model acceleration, through the same low-pass
+            self._v_prev = None
+            alpha = self._alpha if dt == self.dt else dt / (self._filter_tau + dt)
+            self._a_filtered = self._a_filtered + alpha * (acceleration - self._a_filtered)
+            return self._a_filtered
         if self.acceleration_source == "model":
             # nominal model with the previous hat Delta_t1 (and, with RISE, the integral -alpha2s2,
             # which converges to the lumped torque uncertainty the model misses)
@@ -176,7 +181,7 @@ class BacksteppingController:
             kept = (self.integrals[:, held].copy(), self.w1.W[held].copy(), self.w2.W[held].copy())
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
         xs, S, dS = hyd.linkage.kinematics(q)
-        y_ddot = self._acceleration(q, v, S, p1, p2, dt)
+        y_ddot = self._acceleration(q, v, S, p1, p2, dt, state.acceleration)
         z1, z1_dot, z2, a_ref = errors(q, v, reference.position, reference.velocity, reference.acceleration, g[0],
                                        g[1])
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -51,6 +52,18 @@ def extrapolate_reference(ref: ReferenceSample, horizon: float) -> ReferenceSamp
     return ReferenceSample(x + h * (v + h * (a / 2.0 + h * j / 6.0)), v + h * (a + h * j / 2.0), a + h * j, j)
 
 
+@dataclass(frozen=True)
+class KalmanDesign:
+    """What the state filter is designed for: ``reading_noise`` ``(4, n)`` std of the readings (angle rad,
+    velocity rad/s, p1 and p2 Pa), ``state_noise`` ``(4, n)`` the model's error on the same states per
+    sqrt(s), ``drift`` ``(2, n)`` how fast the residual torque [N*m/sqrt(s)] and force rate
+    [N/s/sqrt(s)] wander."""
+
+    reading_noise: np.ndarray
+    state_noise: np.ndarray
+    drift: np.ndarray
+
+
 class NominalPredictor:
     """The nominal model's state at ``t + D`` given the measured state at ``t`` and the commands in flight.
 
@@ -60,8 +73,9 @@ class NominalPredictor:
     """
 
     def __init__(self, rigid_body: RigidBodyModel, hydraulics: HydraulicModel, delay: float, valve_tau: np.ndarray,
-                 period: float, observer_time_constant: float = 0.0) -> None:
+                 period: float, observer_time_constant: float = 0.0, kalman: KalmanDesign | None = None) -> None:
         self.rb = rigid_body
+        self.kalman_design = kalman
         self.observer_gain = 0.0 if observer_time_constant <= 0.0 else min(1.0, period / observer_time_constant)
         self.hyd = hydraulics
         self.n = n = rigid_body.n
@@ -92,6 +106,60 @@ class NominalPredictor:
         # what the model misses, learnt from its one-period prediction error [N*m], [N/s]
         self.residual_torque = np.zeros(self.n)
         self.residual_force_rate = np.zeros(self.n)
+        self.kalman_gain: np.ndarray | None = None  # (6n, 4n), designed at the first sample
+        self.estimate = np.zeros(4 * self.n)  # the state the last prediction started from
+
+    def _design_kalman(self, state: Measurement, spool: np.ndarray) -> np.ndarray:
+        """The steady-state Kalman gain of the one-period model linearised at ``state`` (valves still).
+
+        States ``[y, y_dot, p1, p2, d1, d2]`` (the last two the residual torque and force rate, random
+        walks), readings ``[y, y_dot, p1, p2]``; the linear model is the finite-difference Jacobian of
+        :meth:`_integrate` over one period, so the filter and the prediction share one model.
+        """
+        from scipy.linalg import solve_discrete_are  # type: ignore[import-untyped]
+
+        assert self.kalman_design is not None
+        n, dt = self.n, self.period
+        design = self.kalman_design
+        x0 = np.concatenate([state.position, state.velocity, state.pressure_1, state.pressure_2, spool, np.zeros(n)])
+        u, zero = np.clip(spool, -1.0, 1.0), np.zeros(n)
+        # coordinates scaled to the readings' noise, so the Riccati equation is well conditioned
+        scale = np.concatenate([design.reading_noise.ravel(), design.drift[0] * math.sqrt(dt),
+                                design.drift[1] * math.sqrt(dt)])
+        base = self._integrate(x0, u, dt, zero, zero)[:4 * n]
+        F = np.eye(6 * n)
+        for j in range(6 * n):
+            x, d1, d2 = x0.copy(), zero.copy(), zero.copy()
+            h = 1e-3 * scale[j]
+            if j < 4 * n:
+                x[j] += h
+            elif j < 5 * n:
+                d1[j - 4 * n] = h
+            else:
+                d2[j - 5 * n] = h
+            F[:4 * n, j] = (self._integrate(x, u, dt, d1, d2)[:4 * n] - base) / h
+        Fs = F * scale[None, :] / scale[:, None]
+        H = np.hstack([np.eye(4 * n), np.zeros((4 * n, 2 * n))])
+        Q = np.diag(np.concatenate([(design.state_noise.ravel() * math.sqrt(dt) / scale[:4 * n]) ** 2,
+                                    np.ones(2 * n)]))
+        R = np.eye(4 * n)
+        P = solve_discrete_are(Fs.T, H.T, Q, R)
+        Ks = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        gain: np.ndarray = Ks * scale[:, None] / scale[None, :4 * n]
+        return gain
+
+    def _filter(self, t: float, state: Measurement, x: np.ndarray, spool: np.ndarray) -> None:
+        """Replace the readings in ``x`` by the Kalman estimate (prior: the model's one-period prediction
+        from the last estimate), and the residuals by theirs."""
+        n, ahead = self.n, self.ahead
+        if self.kalman_gain is None:
+            self.kalman_gain = self._design_kalman(state, spool)
+        if ahead is None or abs(t - self.spool_time) > 1e-6 * self.period:
+            return  # the first sample, or after a gap: start from the readings
+        prior = np.concatenate([ahead[:4 * n], self.residual_torque, self.residual_force_rate])
+        post = prior + self.kalman_gain @ (x[:4 * n] - ahead[:4 * n])
+        x[:4 * n] = post[:4 * n]
+        self.residual_torque, self.residual_force_rate = post[4 * n:5 * n], post[5 * n:]
 
     def _learn(self, t: float, state: Measurement) -> None:
         """Correct the residual estimates by the error of the last one-period prediction, if it was for ``t``."""
@@ -164,10 +232,14 @@ class NominalPredictor:
         Also advances the spool estimate to ``t + period`` for the next call.
         """
         n = self.n
-        self._learn(t, state)
+        if self.kalman_design is None:
+            self._learn(t, state)
         if spool is None:
             spool = self.spool if self.spool_time > -math.inf else np.zeros(n)
         x = np.concatenate([state.position, state.velocity, state.pressure_1, state.pressure_2, spool, np.zeros(n)])
+        if self.kalman_design is not None:
+            self._filter(t, state, x, spool)
+        self.estimate = x[:4 * n].copy()
         d1 = np.ascontiguousarray(lumped_torque, dtype=float) + self.residual_torque
         d2 = np.ascontiguousarray(lumped_force_rate, dtype=float) + self.residual_force_rate
         u = self._acting(t)
@@ -193,7 +265,12 @@ class NominalPredictor:
             self._unfinished = (predicted.copy(), t_pred, t_next, d1, d2)
         p = predicted
         effort = self.hyd.joint_torque(p[:n], p[2 * n:3 * n], p[3 * n:4 * n])
-        return Measurement(p[:n], p[n:2 * n], effort, p[2 * n:3 * n], p[3 * n:4 * n]), p[4 * n:5 * n].copy()
+        acceleration = None
+        if self.kalman_design is not None:
+            # the model's acceleration at the estimate: y_ddot without differentiating a noisy velocity
+            acceleration = self._rates(p, np.zeros_like(p), 0.0, self._acting(t_pred), d1, d2)[n:2 * n].copy()
+        return (Measurement(p[:n], p[n:2 * n], effort, p[2 * n:3 * n], p[3 * n:4 * n], acceleration),
+                p[4 * n:5 * n].copy())
 
 
 class CompensatedController:

@@ -9,7 +9,7 @@ import numpy as np
 from hydro_common.params import parse_params
 from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
-from hydro_controller.compensation import CompensatedController, NominalPredictor
+from hydro_controller.compensation import CompensatedController, KalmanDesign, NominalPredictor
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidController
 from hydro_model.common import joint_count
@@ -40,7 +40,12 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
     dt = 1.0 / p["control_rate_hz"]
     kind = p["controller_type"]
     delay, valve_tau = p["timing.actuation_delay"], p["valve.time_constant"]
-    compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0))
+    rows = ("position", "velocity", "pressure", "pressure")
+    noise = np.vstack([p[f"state_filter.{r}_noise"] for r in rows])
+    filtered = bool(np.any(noise > 0.0))
+    kalman = KalmanDesign(np.maximum(noise, 1e-12), np.vstack([p[f"state_filter.{r}_model_error"] for r in rows]),
+                          np.vstack([p["state_filter.torque_drift"], p["state_filter.force_rate_drift"]]))
+    compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0)) or filtered
     if kind == "pid" and not compensate:
         pid = PidController(p, n, dt)
         pid.uses_valve_states = p["valve_states.use"]
@@ -54,7 +59,8 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
         use_nn, use_rise = BACKSTEPPING_VARIANTS[kind]
         law = BacksteppingController(kind, p, rb, hyd, dt, use_nn, use_rise)
     if compensate:
-        predictor = NominalPredictor(rb, hyd, delay, valve_tau, dt, p["timing.observer_time_constant"])
+        predictor = NominalPredictor(rb, hyd, delay, valve_tau, dt, p["timing.observer_time_constant"],
+                                     kalman if filtered else None)
         law = CompensatedController(law, predictor, valve_tau, p["valve.compensation_time_constant"],
                                     p["timing.prediction_estimates"])
     law.uses_valve_states = p["valve_states.use"]

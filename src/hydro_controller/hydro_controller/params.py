@@ -88,6 +88,17 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
               "proportional valve", "s", length=PER_JOINT, low=0.0, default=0.0),
     ParamSpec("valve.compensation_time_constant", float, "time constant with which the compensated nominal "
               "spool approaches the law's spool position; 0: within one period", "s", low=0.0, default=0.0),
+    *(ParamSpec(f"state_filter.{r}_noise", float, f"std of the {r} readings the state filter is designed for; "
+                "0 on every joint and reading: no filter, the readings as they are", unit, length=PER_JOINT, low=0.0,
+                default=0.0)
+      for r, unit in (("position", "rad"), ("velocity", "rad/s"), ("pressure", "Pa"))),
+    *(ParamSpec(f"state_filter.{r}_model_error", float, f"the nominal model's error on the {r} per sqrt(s)",
+                f"{unit}/sqrt(s)", length=PER_JOINT, low=0.0, default=default)
+      for r, unit, default in (("position", "rad", 1e-6), ("velocity", "rad/s", 1e-4), ("pressure", "Pa", 1e3))),
+    ParamSpec("state_filter.torque_drift", float, "how fast the torque the nominal model misses wanders",
+              "N*m/sqrt(s)", length=PER_JOINT, low=0.0, low_open=True, default=30.0),
+    ParamSpec("state_filter.force_rate_drift", float, "how fast the force rate the nominal model misses wanders",
+              "N/s/sqrt(s)", length=PER_JOINT, low=0.0, low_open=True, default=1.0e3),
     ParamSpec("controller_type", str, "control law", choices=CONTROLLER_TYPES, default="mrbfnn_rise"),
     ParamSpec("payload.mass", float, "nominal payload at payload.frame", "kg", low=0.0, default=0.0),
     ParamSpec("payload.frame", str, "URDF frame of the nominal payload", default="tool_flange"),

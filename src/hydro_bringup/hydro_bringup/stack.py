@@ -55,6 +55,7 @@ from hydro_plant.sensors import sensors_ideal
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.lifecycle import LifecycleClient
+from hydro_ros.middleware import bound_received_memory
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -638,6 +639,7 @@ class StackRun:
 
     def _run(self) -> StackResult:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        bound_received_memory()  # this process's readers and the nodes' (they inherit the environment)
         context = Context()
         args = ["--ros-args", "--params-file", str(self.opts.config)] if self.opts.in_process else []
         rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

@@ -44,6 +44,14 @@ _TIME = struct.Struct("<iI")
 _DIM = struct.Struct("<II")
 _JOINTS_LABEL = "joints"
 T = TypeVar("T")
+#: Bytes of ``header.frame_id`` a message may carry beyond the canonical layout (which has it empty).
+MAX_FRAME_ID = 256
+
+
+def _check_size(data: bytes, bound: int, what: str) -> None:
+    """Raise ``MessageError`` (reason ``size``) for a message longer than the topic's bound, before decoding."""
+    if len(data) > bound:
+        raise MessageError("size", f"{what}: {len(data)} bytes, more than the {bound} bytes bound of its topic")
 
 
 class _Writer:
@@ -248,6 +256,8 @@ class JointStateCodec:
         self.what = what
         self._t = _Template(_names_head(self.names), self.n, 3)
         self._fields = tuple(f"{what}.{f}" for f in ("position", "velocity", "effort"))
+        #: the size bound [bytes]: the canonical message of these joints with a frame_id of MAX_FRAME_ID
+        self.max_bytes = self._t.size + MAX_FRAME_ID + 8
 
     def encode(self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, effort: np.ndarray) -> bytes:
         first = CDR_LE + _TIME.pack(*_split(stamp_ns)) + self._t.head[12:]
@@ -259,6 +269,7 @@ class JointStateCodec:
             sec, nanosec = _TIME.unpack_from(data, 4)
             q, v, tau = self._t.arrays(data, self._fields)
             return sec * 1_000_000_000 + nanosec, q, v, tau
+        _check_size(data, self.max_bytes, self.what)
         return _decode(self._parse, data)
 
     def _parse(self, r: _Reader) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -284,6 +295,8 @@ class ReferenceCodec:
         w.buf = bytearray(_names_head(self.names))
         w.u32(1)  # one point
         self._t = _Template(bytes(w.buf), self.n, 4, _TIME.pack(0, 0))
+        #: the size bound [bytes]: the canonical point of these joints with a frame_id of MAX_FRAME_ID
+        self.max_bytes = self._t.size + MAX_FRAME_ID + 8
 
     def encode(self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
                jerk: np.ndarray) -> bytes:
@@ -296,6 +309,7 @@ class ReferenceCodec:
             sec, nanosec = _TIME.unpack_from(data, 4)
             x, xd, xdd, xddd = self._t.arrays(data, self._FIELDS)
             return sec * 1_000_000_000 + nanosec, x, xd, xdd, xddd
+        _check_size(data, self.max_bytes, "reference")
         return _decode(self._parse, data)
 
     def _parse(self, r: _Reader) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -326,6 +340,8 @@ class CommandCodec:
         w.buf += _DIM.pack(n, n)
         w.u32(0)  # data_offset
         self._t = _Template(bytes(w.buf), n, 1)
+        #: the size bound [bytes]: the canonical command of n joints (the largest valid layout) and padding
+        self.max_bytes = self._t.size + 8
 
     def encode(self, u: np.ndarray) -> bytes:
         return self._t.pack(self._t.head, (u,))
@@ -336,8 +352,11 @@ class CommandCodec:
         A spool command outside [-1, 1] raises ``MessageError`` (reason ``range``): it is dropped,
         never clipped, since a sender that computes 3.0 is not one whose 1.0 can be trusted.
         """
-        fast = self._t.matches(data, 0)
-        u = self._t.arrays(data, ("valve_command.data",))[0] if fast else _decode(self._parse, data)
+        if self._t.matches(data, 0):
+            u = self._t.arrays(data, ("valve_command.data",))[0]
+        else:
+            _check_size(data, self.max_bytes, "valve_command")
+            u = _decode(self._parse, data)
         if not all(-1.0 <= x <= 1.0 for x in u.tolist()):
             raise MessageError("range", f"valve_command.data {u.tolist()} outside [-1, 1]")
         return u

@@ -37,6 +37,7 @@ from hydro_common.params_file import read_params_file
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
 from hydro_ros.looptime import IdleCollector
+from hydro_ros.middleware import bound_received_memory
 from hydro_ros.params import describe_error
 
 #: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
@@ -375,6 +376,7 @@ def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str
     except HydroError as exc:
         print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
         return 2
+    bound_received_memory()  # before the middleware starts: its readers keep nothing of a taken message
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl reports a bad argument this way

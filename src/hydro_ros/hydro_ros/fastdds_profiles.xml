@@ -1,0 +1,30 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!-- Fast DDS profiles of the hydro nodes (hydro_ros.middleware; docs/safety.md, "Message size").
+     rmw_fastrtps's own defaults, except that readers allocate each received sample's buffer
+     and free it once taken (DYNAMIC) instead of growing a pool of buffers to the largest sample
+     ever received and keeping it (PREALLOCATED_WITH_REALLOC): a flood of big messages then leaves
+     nothing behind. Loaded only with RMW_FASTRTPS_USE_QOS_FROM_XML=1, which also leaves the
+     publication mode and data sharing to this file: they are set here as rmw_fastrtps sets them. -->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_reader profile_name="hydro reader" is_default_profile="true">
+      <qos>
+        <data_sharing>
+          <kind>OFF</kind>
+        </data_sharing>
+      </qos>
+      <historyMemoryPolicy>DYNAMIC</historyMemoryPolicy>
+    </data_reader>
+    <data_writer profile_name="hydro writer" is_default_profile="true">
+      <qos>
+        <publishMode>
+          <kind>SYNCHRONOUS</kind>
+        </publishMode>
+        <data_sharing>
+          <kind>OFF</kind>
+        </data_sharing>
+      </qos>
+      <historyMemoryPolicy>PREALLOCATED_WITH_REALLOC</historyMemoryPolicy>
+    </data_writer>
+  </profiles>
+</dds>

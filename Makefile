@@ -7,11 +7,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 PKGS := hydro_common hydro_model hydro_ros hydro_trajectory hydro_plant hydro_controller hydro_bag hydro_analysis hydro_bringup
 STAMP := $(VENV)/.hydro-setup
+# the ahead-of-time build of the compiled engine's kernels, redone when a kernel source changes
+AOT_STAMP := $(VENV)/.hydro-aot
+KERNEL_SRC := $(shell grep -l "@compiled" src/*/*/*.py) src/hydro_model/hydro_model/jit.py
 OUT ?= out/demo
 
 .PHONY: setup test demo lint bench clean
 
-setup: $(STAMP)
+setup: $(STAMP) $(AOT_STAMP)
 
 $(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/package.xml)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,6 +26,12 @@ $(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),src/$(p)/setup.py
 	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine compiled --quiet --out $(VENV)/warmup >/dev/null
 	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine reference --quiet --out $(VENV)/warmup >/dev/null
 	@touch $(STAMP)
+
+$(AOT_STAMP): $(STAMP) $(KERNEL_SRC)
+	@# hydro-sim then runs without importing numba (hydro_model.jit); without a C compiler it keeps the JIT
+	@echo "building the compiled engine's kernels ahead of time (about a minute)"
+	$(BIN)/python -m hydro_analysis.aot
+	@touch $(AOT_STAMP)
 
 test: setup
 	$(BIN)/python -m pytest -q -rs test  # -rs: the reason of every skipped test

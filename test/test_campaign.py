@@ -19,7 +19,8 @@ from hydro_analysis.campaign import main, read_runs_csv
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "wrist_3dof.yaml"
 
-#: 10 draws x 2 controllers = 20 runs; 1.0 s each keeps the whole file short on a loaded machine.
+#: 10 draws x 2 controllers = 20 runs; 4 s each: long enough that a worker can be killed while runs are
+#: outstanding (the compiled engine runs one in about 0.1 s of CPU), short on a loaded machine.
 SPEC = """\
 controllers: [mrbfnn_rise, feedback_linearization]
 duration: {duration}
@@ -33,7 +34,7 @@ parameters:
 """
 
 
-def _spec(tmp_path: Path, duration: float = 1.0, text: str | None = None) -> Path:
+def _spec(tmp_path: Path, duration: float = 4.0, text: str | None = None) -> Path:
     path = tmp_path / "spec.yaml"
     path.write_text(text if text is not None else SPEC.format(duration=duration))
     return path
@@ -158,9 +159,8 @@ def test_scheduler_and_two_worker_processes_give_the_same_table_when_one_worker_
             procs.append(_start(["distributed.cli.dask_worker", address, "--nthreads", "1", "--no-nanny",
                                  "--no-dashboard", "--name", f"w{i}"], tmp_path / f"worker{i}.log"))
         out = tmp_path / "out"
-        # longer runs, so that the kill lands while runs are still outstanding
         client = subprocess.Popen([sys.executable, "-m", "hydro_analysis.campaign", "--config", str(CONFIG),
-                                   "--spec", str(_spec(tmp_path, duration=1.0)), "--out", str(out),
+                                   "--spec", str(_spec(tmp_path)), "--out", str(out),
                                    "--scheduler", address, "--quiet"],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(client)

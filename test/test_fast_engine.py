@@ -3,13 +3,18 @@ path (same metrics on the paper scenario), and the runs it refuses, which the re
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
-from conftest import PAPER_CONFIG
+from conftest import PAPER_CONFIG, REPO
 from hydro_analysis import fastsim
 from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
+from hydro_model import jit
 from hydro_model.chain import SerialChain, check_against_pinocchio, forward_dynamics, rnea_derivatives
 from hydro_model.examples import serial_chain_urdf
 from hydro_model.rigid_body import RigidBodyModel, default_urdf_path
@@ -147,3 +152,36 @@ def test_a_restored_checkpoint_repeats_the_period_exactly(plant_values) -> None:
         np.testing.assert_array_equal(early.sensors.read(*np.split(early.x[:12], 4)),
                                       direct.sensors.read(*np.split(direct.x[:12], 4)))
     assert early.locked and early.steps == direct.steps == 60
+
+
+def test_the_kernel_digest_covers_every_module_that_defines_kernels() -> None:
+    """numba's cache misses a change of a called kernel in another file: the digest of these files
+    names the cache, so the list must hold every module with a kernel."""
+    src = REPO / "src"
+    defining = set()
+    for path in src.glob("*/hydro_*/*.py"):
+        if "@compiled" in path.read_text():
+            defining.add(f"{path.parent.name}.{path.stem}")
+    assert defining | {"hydro_model.jit"} == set(jit.KERNEL_MODULES)
+    assert len(jit.kernel_sources()) == len(jit.KERNEL_MODULES)
+
+
+def _hydro_sim(out, env_extra) -> subprocess.CompletedProcess[str]:
+    code = ("import sys; sys.argv = ['hydro-sim'] + sys.argv[1:]; from hydro_analysis.sim import main; "
+            "rc = main(); print('numba imported:', 'numba' in sys.modules, 'pinocchio imported:', "
+            "'pinocchio' in sys.modules); sys.exit(rc)")
+    env = {**os.environ, **env_extra}
+    return subprocess.run([sys.executable, "-c", code, "--config", str(PAPER_CONFIG), "--duration", "2", "--quiet",
+                           "--out", str(out)], capture_output=True, text=True, env=env, timeout=600, check=True)
+
+
+@pytest.mark.skipif(jit.aot_status() != "ahead-of-time build", reason=f"the kernels are not built ahead of time "
+                    f"({jit.aot_status()}); make setup builds them")
+def test_the_ahead_of_time_build_runs_without_numba_and_equals_the_jit_bit_for_bit(tmp_path) -> None:
+    aot = _hydro_sim(tmp_path / "aot", {})
+    jitted = _hydro_sim(tmp_path / "jit", {jit.AOT_ENV: "0"})
+    assert "numba imported: False" in aot.stdout and "numba imported: True" in jitted.stdout
+    with np.load(tmp_path / "aot" / "timeseries.npz") as a, np.load(tmp_path / "jit" / "timeseries.npz") as b:
+        assert set(a.files) == set(b.files)
+        for name in a.files:
+            assert np.array_equal(a[name], b[name]), name

@@ -4,8 +4,8 @@
 from Python (pinocchio for the rigid body); :func:`run_compiled` does the same loop, in the same
 order (measure at ``t_k``, reference at ``t_k``, update, step), with the compiled plant period of
 :mod:`hydro_plant.fast` and the compiled law of :mod:`hydro_controller.fast`. The reference and
-the disturbances of eq. (43) are sampled up front by the same Python functions the reference path
-calls (vectorised over the run). The metrics agree with the reference path to rounding (tests).
+the disturbances of eq. (43) are sampled up front by the same kernels the reference path calls
+(vectorised over the run). The metrics agree with the reference path to rounding (tests).
 
 :func:`unsupported` names the first feature of a run the compiled engine does not cover (the
 reference path then runs it): a controller other than the backstepping family, an actuation delay
@@ -125,10 +125,7 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     cp = CompiledPlant(plant)
     n, dt = plant.n, plant.control_period
     t = np.arange(steps) * dt
-    samples = [trajectory.sample(tk) for tk in t.tolist()]
-    ref = np.empty((4, steps, n))
-    for k, s in enumerate(samples):
-        ref[0, k], ref[1, k], ref[2, k], ref[3, k] = s.position, s.velocity, s.acceleration, s.jerk
+    ref = np.ascontiguousarray(trajectory.samples(t))
     # Delta_t1, Delta_t2 at every stage time t_k + j h / 2 of every period, as plant.advance asks them
     stage_times = (np.arange(plant.steps, plant.steps + steps) * dt)[:, None] + cp.half_steps * cp.step
     d1, d2 = plant.disturbance.over(stage_times.ravel())

@@ -30,6 +30,7 @@ from hydro_controller.base import Controller, PackedSignals
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
 from hydro_model.common import joint_count
+from hydro_model.jit import aot_status
 from hydro_model.trajectories import Trajectory, trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, truth
 
@@ -201,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     result.save(args.out)
     print(format_table([result.metrics()]))
-    print(f"engine: {result.engine}")
+    print(f"engine: {result.engine}" + (f", kernels: {aot_status()}" if result.engine == "compiled" else ""))
     print(f"wrote {args.out / 'metrics.json'} and {args.out / 'timeseries.npz'}")
     return 0
 

@@ -78,6 +78,16 @@ def _sym(M: np.ndarray, i: int, j: int) -> float:  # pragma: no cover - compiled
 
 
 @compiled
+def _dot(a: np.ndarray, b: np.ndarray) -> float:  # pragma: no cover - compiled
+    # a loop, not np.dot: numba's np.dot calls BLAS through scipy, whose import alone costs more
+    # than a compiled 40 s run's budget, for vectors of a few dozen entries
+    s = 0.0
+    for j in range(a.size):
+        s += a[j] * b[j]
+    return s
+
+
+@compiled
 def _sign(x: float) -> float:  # pragma: no cover - compiled
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
@@ -131,9 +141,9 @@ def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics:
         h2, _ = gaussian_activations(qcol, np.zeros((n, 1)), centres2, ranges2, inv_2b2_2)
         W1_dot = adaptive_rate(W1, h1 * z2.reshape((n, 1)), gamma1, bound1, rate_bound1)  # eq. (24), tau_1
         for i in range(n):
-            d1_hat[i] = np.dot(W1[i], h1[i])
-            d1_hat_dot[i] = np.dot(W1[i], h1_dot[i]) + np.dot(W1_dot[i], h1[i])
-            d2_hat[i] = np.dot(W2[i], h2[i])
+            d1_hat[i] = _dot(W1[i], h1[i])
+            d1_hat_dot[i] = _dot(W1[i], h1_dot[i]) + _dot(W1_dot[i], h1[i])
+            d2_hat[i] = _dot(W2[i], h2[i])
 
     # eq. (30): alpha2 = S^-1 [tau_ref - hat Delta_t1 - (kr1 + ks) z2 + alpha2s2], and its rate
     alpha2s2 = integrals[0]
@@ -181,8 +191,8 @@ def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics:
         signals[4, i] = alpha2_dot[i]
         signals[5, i] = d1_hat[i]
         signals[6, i] = d2_hat[i]
-        signals[7, i] = math.sqrt(np.dot(W1[i], W1[i]))
-        signals[8, i] = math.sqrt(np.dot(W2[i], W2[i]))
+        signals[7, i] = math.sqrt(_dot(W1[i], W1[i]))
+        signals[8, i] = math.sqrt(_dot(W2[i], W2[i]))
         signals[9, i] = alpha2s2[i]
         signals[10, i] = u_s2[i]
         signals[11, i] = y_ddot[i]

@@ -60,15 +60,43 @@ class Trajectory(Protocol):
 
     def velocities(self, times: np.ndarray) -> np.ndarray: ...
 
+    def samples(self, times: np.ndarray) -> np.ndarray: ...
+
+
+@compiled
+def paper_sine_shape(t: float, w: float, c: float) -> tuple[float, float, float, float]:  # pragma: no cover
+    """Eq. (44) per unit amplitude, ``sin(w t) (1 - exp(-c t^3))``, and its first three time
+    derivatives at ``t`` [s] (``w`` [rad/s], ``c`` [1/s^3])."""
+    e = math.exp(-c * t**3)
+    g = 1.0 - e
+    g1 = 3.0 * c * t**2 * e
+    g2 = (6.0 * c * t - 9.0 * c**2 * t**4) * e
+    g3 = (6.0 * c - 54.0 * c**2 * t**3 + 27.0 * c**3 * t**6) * e
+    s, co = math.sin(w * t), math.cos(w * t)
+    s1, s2, s3 = w * co, -(w**2) * s, -(w**3) * co
+    return (
+        s * g,
+        s1 * g + s * g1,
+        s2 * g + 2.0 * s1 * g1 + s * g2,
+        s3 * g + 3.0 * s2 * g1 + 3.0 * s1 * g2 + s * g3,
+    )
+
+
+@compiled
+def paper_sine_shapes(times: np.ndarray, w: float, c: float) -> np.ndarray:  # pragma: no cover - compiled
+    """:func:`paper_sine_shape` at each time: ``(len(times), 4)``."""
+    out = np.empty((times.size, 4))
+    for k in range(times.size):
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = paper_sine_shape(times[k], w, c)
+    return out
+
 
 @compiled
 def paper_sine_rate(times: np.ndarray, w: float, c: float) -> np.ndarray:  # pragma: no cover - compiled
     """``d/dt [sin(w t) (1 - exp(-c t^3))]`` at each time (eq. 44 per unit amplitude) [1/s]."""
     out = np.empty(times.size)
     for k in range(times.size):
-        t = times[k]
-        e = math.exp(-c * t**3)
-        out[k] = w * math.cos(w * t) * (1.0 - e) + math.sin(w * t) * 3.0 * c * t * t * e
+        out[k] = paper_sine_shape(times[k], w, c)[1]
     return out
 
 
@@ -85,29 +113,16 @@ class PaperSine:
 
     def shape(self, t: float) -> tuple[float, float, float, float]:
         """The scalar ``sin(w t) g(t)`` and its first three derivatives (per unit amplitude)."""
-        w, c = self.frequency, self.ramp_rate
-        e = math.exp(-c * t**3)
-        g = 1.0 - e
-        g1 = 3.0 * c * t**2 * e
-        g2 = (6.0 * c * t - 9.0 * c**2 * t**4) * e
-        g3 = (6.0 * c - 54.0 * c**2 * t**3 + 27.0 * c**3 * t**6) * e
-        s, co = math.sin(w * t), math.cos(w * t)
-        s1, s2, s3 = w * co, -(w**2) * s, -(w**3) * co
-        return (
-            s * g,
-            s1 * g + s * g1,
-            s2 * g + 2.0 * s1 * g1 + s * g2,
-            s3 * g + 3.0 * s2 * g1 + 3.0 * s1 * g2 + s * g3,
-        )
+        return paper_sine_shape(float(t), self.frequency, self.ramp_rate)
 
     def velocity(self, t: float) -> np.ndarray:
         """``x1d_dot`` alone [rad/s] (the plant's disturbance needs only this)."""
-        rates: np.ndarray = self.velocities(np.array([t]))[0]
+        rates: np.ndarray = self.velocities(np.array([t], dtype=float))[0]
         return rates
 
     def velocities(self, times: np.ndarray) -> np.ndarray:
         """``x1d_dot`` [rad/s] at several times, ``(len(times), n)``."""
-        rate = paper_sine_rate(np.asarray(times, dtype=float), self.frequency, self.ramp_rate)
+        rate = paper_sine_rate(np.ascontiguousarray(times, dtype=float), self.frequency, self.ramp_rate)
         velocities: np.ndarray = self.amplitude * rate[:, None]
         return velocities
 
@@ -115,6 +130,26 @@ class PaperSine:
         f0, f1, f2, f3 = self.shape(t)
         a = self.amplitude
         return ReferenceSample(a * f0 + self.offset, a * f1, a * f2, a * f3)
+
+    def samples(self, times: np.ndarray) -> np.ndarray:
+        """:meth:`sample` at each time, stacked: ``(4, len(times), n)`` (position, velocity, acceleration,
+        jerk), equal to it bit for bit."""
+        f = paper_sine_shapes(np.ascontiguousarray(times, dtype=float), self.frequency, self.ramp_rate)
+        a = self.amplitude
+        out = np.empty((4, f.shape[0], self.n_joints))
+        out[0] = a * f[:, 0:1] + self.offset
+        for i in range(1, 4):
+            out[i] = a * f[:, i:i + 1]
+        return out
+
+
+def stacked_samples(trajectory: Trajectory, times: np.ndarray) -> np.ndarray:
+    """``trajectory.sample`` at each time, ``(4, len(times), n)`` (position, velocity, acceleration, jerk)."""
+    out = np.empty((4, len(times), trajectory.n_joints))
+    for k, t in enumerate(np.asarray(times, dtype=float).tolist()):
+        s = trajectory.sample(t)
+        out[0, k], out[1, k], out[2, k], out[3, k] = s.position, s.velocity, s.acceleration, s.jerk
+    return out
 
 
 class MinimumJerk:
@@ -142,6 +177,10 @@ class MinimumJerk:
         """``x1d_dot`` alone [rad/s]."""
         return self.sample(t).velocity
 
+    def samples(self, times: np.ndarray) -> np.ndarray:
+        """:meth:`sample` at each time, ``(4, len(times), n)``."""
+        return stacked_samples(self, times)
+
     def velocities(self, times: np.ndarray) -> np.ndarray:
         """``x1d_dot`` [rad/s] at several times, ``(len(times), n)``."""
         return np.array([self.sample(float(t)).velocity for t in np.asarray(times, dtype=float)])
@@ -161,6 +200,10 @@ class Hold:
     def velocity(self, t: float) -> np.ndarray:
         """``x1d_dot`` alone [rad/s]."""
         return self._zero.copy()
+
+    def samples(self, times: np.ndarray) -> np.ndarray:
+        """:meth:`sample` at each time, ``(4, len(times), n)``."""
+        return stacked_samples(self, times)
 
     def velocities(self, times: np.ndarray) -> np.ndarray:
         """``x1d_dot`` [rad/s] at several times, ``(len(times), n)``."""

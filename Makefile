@@ -21,14 +21,14 @@ $(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),src/$(p)/setup.py
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation $(foreach p,$(PKGS),-e src/$(p))
-	@# compile the numba kernels now (cached next to their sources): the first run does not pay for it
-	@echo "compiling the numba kernels (both hydro-sim engines; once per checkout, about a minute)"
-	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine compiled --quiet --out $(VENV)/warmup >/dev/null
-	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine reference --quiet --out $(VENV)/warmup >/dev/null
 	@touch $(STAMP)
 
+# Redone when a kernel source changes (numba's cache is named after their digest, hydro_model.jit).
 $(AOT_STAMP): $(STAMP) $(KERNEL_SRC)
-	@# hydro-sim then runs without importing numba (hydro_model.jit); without a C compiler it keeps the JIT
+	@# compile the numba kernels now (cached under hydro_model/__pycache__): the first run does not pay for it
+	@echo "compiling the numba kernels (both hydro-sim engines; once per checkout, about a minute)"
+	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine reference --quiet --out $(VENV)/warmup >/dev/null
+	@# hydro-sim's compiled engine then runs without importing numba; without a C compiler it keeps the JIT
 	@echo "building the compiled engine's kernels ahead of time (about a minute)"
 	$(BIN)/python -m hydro_analysis.aot
 	@touch $(AOT_STAMP)

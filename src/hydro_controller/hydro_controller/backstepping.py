@@ -36,7 +36,7 @@ import pinocchio as pin
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
 from hydro_common.signals import Measurement, ValveState
-from hydro_controller.base import SampleClock, held_joints
+from hydro_controller.base import RejectedUpdateError, SampleClock, finite, held_joints, sane
 from hydro_controller.law import (
     GAIN_ROWS,
     SIGNAL_NAMES,
@@ -52,6 +52,12 @@ from hydro_model.rigid_body import RigidBodyModel
 from hydro_model.trajectories import ReferenceSample
 
 GAIN_NAMES = GAIN_ROWS
+#: Rows of the signals that carry the law's state after an update: the estimates hat Delta_t1,
+#: hat Delta_t2, the weights' norms, the integrals alpha2s2 and u_s2, the filtered y_ddot.
+_STATE_NAMES = ("delta_t1_hat", "delta_t2_hat", "w1_norm", "w2_norm", "alpha2s2", "u_s2", "y_ddot_hat")
+_FIRST = SIGNAL_NAMES.index(_STATE_NAMES[0])
+_STATE_ROWS = slice(_FIRST, _FIRST + len(_STATE_NAMES))
+assert SIGNAL_NAMES[_FIRST:_FIRST + len(_STATE_NAMES)] == _STATE_NAMES, "the state rows must be contiguous"
 
 
 class BacksteppingController:
@@ -124,6 +130,8 @@ class BacksteppingController:
                                     self.w1.rate_bound)
         self._net2 = network_arrays(self.net2.centres, self.net2.ranges, self.w2.W, self.w2.gamma, self.w2.bound,
                                     self.w2.rate_bound)
+        # copies of the state advanced in place, taken before each update (put back if it is rejected)
+        self._kept = (self.integrals.copy(), self.w1.W.copy(), self.w2.W.copy(), self._signals.copy())
         self.clock.reset()
 
     @property
@@ -174,11 +182,17 @@ class BacksteppingController:
         """Valve command for the sample at ``t`` [s] (eqs. 29-33); then the integrals and weights
         advance by the time since the previous sample, except on joints ``valves`` reports held."""
         rb, hyd, g = self.rb, self.hyd, self.gains
+        kept = self._kept  # the state as it is, should this update be rejected
+        np.copyto(kept[0], self.integrals)
+        np.copyto(kept[1], self.w1.W)
+        np.copyto(kept[2], self.w2.W)
+        np.copyto(kept[3], self._signals)
+        replaced = (self.delta_t1_hat, self._v_prev, self._a_filtered, self.clock.previous, self.clock.gap)
         dt = self.clock.step(t)
         self._scalars[3] = dt  # the integrals and weights advance by the real time since the last sample
         held = held_joints(valves, self.n)
         if held.any():
-            kept = (self.integrals[:, held].copy(), self.w1.W[held].copy(), self.w2.W[held].copy())
+            frozen = (self.integrals[:, held].copy(), self.w1.W[held].copy(), self.w2.W[held].copy())
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
         xs, S, dS = hyd.linkage.kinematics(q)
         y_ddot = self._acceleration(q, v, S, p1, p2, dt, state.acceleration)
@@ -190,6 +204,21 @@ class BacksteppingController:
             (dtau_dq, dtau_dv, M), g, self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn,
             self.use_rise, self.integrals, self._signals)
         if held.any():  # the plant holds these valves at null: nothing integrates, nothing winds up
-            self.integrals[:, held], self.w1.W[held], self.w2.W[held] = kept
+            self.integrals[:, held], self.w1.W[held], self.w2.W[held] = frozen
+        if not (sane(self._signals[_STATE_ROWS]) and finite(u)):
+            bad = {name: self._signals[i].tolist() for i, name in enumerate(SIGNAL_NAMES)
+                   if not sane(self._signals[i])}
+            self._put_back(replaced)
+            raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: "
+                                 + (f"non-finite or absurd {bad}" if bad else f"non-finite command {u.tolist()}"))
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command
+
+    def _put_back(self, replaced: tuple[Any, ...]) -> None:
+        """The state as it was before the update (the copies of ``_kept``, the replaced references)."""
+        kept = self._kept
+        np.copyto(self.integrals, kept[0])
+        np.copyto(self.w1.W, kept[1])
+        np.copyto(self.w2.W, kept[2])
+        np.copyto(self._signals, kept[3])
+        self.delta_t1_hat, self._v_prev, self._a_filtered, self.clock.previous, self.clock.gap = replaced

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from hydro_common.errors import HydroError
 from hydro_common.signals import Measurement, ValveState
 from hydro_model.trajectories import ReferenceSample
 
@@ -34,6 +36,30 @@ class Controller(Protocol):
     def reset(self) -> None: ...
 
     def set_gains(self, values: dict[str, Any]) -> None: ...
+
+
+#: Largest magnitude an entry of a law's state may take, in its SI unit (integrals [N, N*m, N/s],
+#: network weights and estimates, filtered acceleration [rad/s^2]). No state of a hydraulic arm's law
+#: comes near it (forces ~1e6 N, pressures ~1e8 Pa, accelerations ~1e3 rad/s^2); beyond it, or
+#: non-finite, an update is rejected (the check: the magnitudes of the state rows sum to at most this).
+ABSURD = 1e12
+
+
+class RejectedUpdateError(HydroError):
+    """An update whose new state (integrals, weights, filters) or command is non-finite or absurd
+    (beyond :data:`ABSURD`): the law put its state back as it was before the update, and no command
+    comes of it. The node counts it (``rejected_updates``) and publishes nothing for that sample."""
+
+
+def sane(values: np.ndarray) -> bool:
+    """True if every entry is finite and the magnitudes sum to at most :data:`ABSURD` (a NaN or an
+    inf makes the sum one; a list sum costs a small array less than numpy's reductions)."""
+    return bool(sum(map(abs, values.ravel().tolist())) <= ABSURD)
+
+
+def finite(values: np.ndarray) -> bool:
+    """True if every entry is finite."""
+    return all(map(math.isfinite, values.ravel().tolist()))
 
 
 class SampleClock:

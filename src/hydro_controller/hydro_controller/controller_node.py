@@ -47,6 +47,7 @@ from trajectory_msgs.msg import JointTrajectory
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_common.signals import Measurement, ValveState
+from hydro_controller.base import RejectedUpdateError
 from hydro_controller.factory import make_controller
 from hydro_controller.input_bounds import LIMIT_SPECS, InputBounds
 from hydro_controller.params import controller_specs
@@ -188,6 +189,7 @@ class ControllerNode(ManagedHydroNode):
         self.updates = 0
         self.unpaired = 0
         self.bad_commands = 0
+        self.rejected_updates = 0  # updates whose new state was non-finite or absurd (the state kept)
         self.compute = Histogram(resolution_us=1.0)
         self.latency = Histogram()  # wall mode: sample stamp -> command published [us]
         self.input_age = Histogram()  # wall mode: sample stamp -> its set complete here [us]
@@ -377,6 +379,11 @@ class ControllerNode(ManagedHydroNode):
         t0 = time.perf_counter()
         try:
             u = self.controller.update(t, Measurement(q, v, tau, p1, p2), ref, valves)
+        except RejectedUpdateError as exc:  # its state is as before the update; no command comes of it
+            self.rejected_updates += 1
+            self.get_logger().warning(f"{exc} (rejected so far: {self.rejected_updates})", throttle_duration_sec=2.0)
+            self._forget(stamp)
+            return
         except Exception as exc:
             self.fail(f"{self.controller.name}.update failed at t = {t:.4f} s: {type(exc).__name__}: {exc}")
             return
@@ -448,6 +455,7 @@ class ControllerNode(ManagedHydroNode):
             "controller_type": self.controller.name, "lifecycle_state": self.lifecycle_state,
             "updates": self.updates,
             "unpaired_samples": self.unpaired, "non_finite_commands": self.bad_commands,
+            "rejected_updates": self.rejected_updates,
             "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
             **self.compute.summary("compute"),
             # every thread of the process (in-process: the other nodes' as well), per update after the first
@@ -479,8 +487,9 @@ class ControllerNode(ManagedHydroNode):
             level, message = OK, f"{self.lifecycle_state}: not commanding"
         elif self.updates == 0:
             level, message = OK, "waiting for a complete state and reference"
-        elif dropped or self.bad_commands:
-            level, message = WARN, f"{dropped} messages dropped, {self.bad_commands} non-finite commands"
+        elif dropped or self.bad_commands or self.rejected_updates:
+            level, message = WARN, (f"{dropped} messages dropped, {self.bad_commands} non-finite commands, "
+                                    f"{self.rejected_updates} updates rejected (state kept)")
         else:
             level, message = OK, "running"
         self.diag_pub.publish(diagnostics(self, level, message, self.stats()))

@@ -15,7 +15,7 @@ import numpy as np
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
 from hydro_common.signals import Measurement, ValveState
-from hydro_controller.base import SampleClock, held_joints
+from hydro_controller.base import RejectedUpdateError, SampleClock, finite, held_joints, sane
 from hydro_controller.params import PID_SPECS
 from hydro_model.trajectories import ReferenceSample
 
@@ -59,11 +59,17 @@ class PidController:
         previous sample, except on joints ``valves`` reports held at null."""
         e = reference.position - state.position
         e_dot = reference.velocity - state.velocity
+        before = (self.integral, self.clock.previous, self.clock.gap)  # put back if the update is rejected
         dt = self.clock.step(t)
-        self.integral = self.integral + np.where(held_joints(valves, self.n), 0.0, dt) * e
+        integral = self.integral + np.where(held_joints(valves, self.n), 0.0, dt) * e
         limit = np.where(self.ki > 0.0, self.integral_limit / np.where(self.ki > 0.0, self.ki, 1.0), 0.0)
-        self.integral = np.clip(self.integral, -limit, limit)
-        u = self.kp * e + self.ki * self.integral + self.kd * e_dot + self.kv * reference.velocity
+        integral = np.clip(integral, -limit, limit)
+        u = self.kp * e + self.ki * integral + self.kd * e_dot + self.kv * reference.velocity
+        if not (sane(integral) and finite(u)):
+            self.integral, self.clock.previous, self.clock.gap = before
+            raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: integral {integral.tolist()}, "
+                                 f"command {u.tolist()}")
+        self.integral = integral
         self.signals = {"z1": -e, "integral": self.integral.copy()}
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command

@@ -15,6 +15,8 @@ OUT ?= out/demo
 .PHONY: setup test demo lint bench clean
 
 setup: $(STAMP) $(AOT_STAMP)
+	@# byte-code of the sources written even where PYTHONDONTWRITEBYTECODE is set (imports then read it)
+	@$(BIN)/python -m compileall -q src
 
 $(STAMP): requirements.txt constraints.txt $(foreach p,$(PKGS),src/$(p)/setup.py src/$(p)/package.xml)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)

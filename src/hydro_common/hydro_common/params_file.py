@@ -18,7 +18,9 @@ from hydro_common.errors import ConfigError
 WILDCARD = "/**"
 
 
-class _Loader(yaml.SafeLoader):
+# libyaml's parser where PyYAML has it: 10x the pure-Python one (a params file took 50 ms, a sixth
+# of a compiled hydro-sim run's start); the same safe constructor and resolver either way
+class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
     """SafeLoader that also reads ``5.0e6`` (no exponent sign) as a float, as rcl does."""
 
 

@@ -102,7 +102,10 @@ def compiled(fn: F) -> F:
 def _njit(fn: Callable[..., Any]) -> Any:
     import numba
     numba.config.__dict__["CACHE_DIR"] = str(_cache_dir())  # read when a dispatcher sets up its cache
-    return numba.njit(cache=True)(fn)
+    # error_model "numpy": a division by zero gives inf or nan (which the engines' finiteness checks
+    # catch) instead of raising, so numba drops a zero test before every division (the plant's
+    # stage rates: 0.30 -> 0.12 us)
+    return numba.njit(cache=True, error_model="numpy")(fn)
 
 
 def kernel_sources() -> list[str]:

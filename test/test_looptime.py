@@ -132,3 +132,15 @@ def test_histogram_percentiles_in_one_pass_equal_the_cumulative_sum() -> None:
             assert h.percentile(q) == expected, (n, q)
         assert h.percentiles((50.0, 99.0)) == [h.percentile(50.0), h.percentile(99.0)]
     assert np.isnan(Histogram().percentiles((50.0, 99.0))).all()
+
+
+def test_overload_monitor_reset_clears_the_trip_and_the_window() -> None:
+    from hydro_ros.looptime import OverloadMonitor
+
+    m = OverloadMonitor(window=4, max_late_share=0.25, resume_late_share=0.0, auto_resume=False)
+    for _ in range(4):
+        m.record(True)
+    assert m.tripped and m.trips == 1
+    m.reset()
+    assert not m.tripped and m.late_in_window == 0 and m.trips == 1 and m.late_share == 0.0
+    assert [m.record(False) for _ in range(4)] == [None] * 4 and not m.tripped

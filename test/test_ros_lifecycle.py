@@ -92,7 +92,9 @@ def stack() -> Iterator[tuple[Client, PlantNode, ControllerNode, TrajectoryNode]
         client = Client(ctx, executor)
         plant = PlantNode(context=ctx, parameter_overrides=[
             Parameter("autostart", value=False), Parameter("mode", value="realtime"),
-            Parameter("start.joint_states_subscribers", value=3)])  # controller, trajectory, tester
+            Parameter("start.joint_states_subscribers", value=3),  # controller, trajectory, tester
+            # lifecycle, not load: a loaded machine must not trip the overload hold here (test_ros_nodes does)
+            Parameter("overload.max_late_share", value=1.0)])
         controller = ControllerNode(context=ctx, parameter_overrides=[Parameter("autostart", value=False)])
         trajectory = TrajectoryNode(context=ctx, parameter_overrides=[Parameter("start.reference_subscribers",
                                                                                 value=2)])

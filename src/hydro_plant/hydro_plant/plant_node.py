@@ -302,6 +302,7 @@ class PlantNode(ManagedHydroNode):
                 f"{self.start_counts[1]}, valve_command publishers {self.start_counts[2]})")
             self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
             return
+        self.overload.reset()  # an activation is the operator's reset of an overload trip
         if self.mode == "lockstep" and self.state == "running" and self._awaiting and self.inactive_commands:
             self.inactive_commands = 0
             self._awaiting = False

@@ -296,6 +296,12 @@ class OverloadMonitor:
         self._since_trip = 0
         self.worst_share = 0.0
 
+    def reset(self) -> None:
+        """Clear the trip and forget the window (the counts of trips and the worst share stay)."""
+        self._flags = bytearray(self.window)
+        self._i = self._filled = self.late_in_window = 0
+        self.tripped = False
+
     @property
     def late_share(self) -> float:
         """Late periods over the periods of the window seen so far (0 before any)."""

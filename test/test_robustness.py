@@ -12,7 +12,7 @@ import copy
 import numpy as np
 import pytest
 
-from hydro_analysis.robustness import SENSORS, chatter, state_filter
+from hydro_analysis.robustness import SENSORS, chatter, rows, sensor_compensation, state_filter
 from hydro_analysis.sim import simulate, valve_state
 from hydro_common.params_file import node_params
 from hydro_common.signals import Measurement, ValveState
@@ -136,6 +136,17 @@ def test_valve_lag_with_nominal_30_percent_off(paper_sections, ideal, tau):
     assert np.all(pid < 0.02), pid  # no controller diverges
 
 
+# -- everything together ------------------------------------------------------------------------
+
+def test_delay_valves_and_sensors_together_compensated(paper_sections, ideal):
+    # hydro-robustness's "all together" row: 1 ms delay, 5 ms valves, the issue's sensors, and every
+    # compensation; the state filter is what keeps joints 2 and 3 (without it 4.2 / 18.7 mrad)
+    plant, ctrl = rows(3)["all together"]
+    c1, c2 = rms(paper_sections, C1, plant, ctrl), rms(paper_sections, C2, plant, ctrl)
+    assert np.all(c1 <= 4.0 * ideal[C1]), (c1, ideal[C1])  # measured 0.046 / 0.063 / 0.17 mrad
+    assert np.all(c1 <= 0.5 * c2), (c1, c2)
+
+
 # -- time ----------------------------------------------------------------------------------------
 
 def test_sample_clock_counts_skipped_samples_and_caps_a_stall():
@@ -190,10 +201,12 @@ def test_integrals_stop_while_the_valves_are_held(paper_sections):
 
 @pytest.fixture(scope="module")
 def noisy(paper_sections) -> dict[str, object]:
-    """The issue's sensors: C1 and C2 with the state filter designed for them, and C1 without it."""
+    """The issue's sensors: C1 and C2 compensated for them (the state filter and k2 halved on joints 1
+    and 2), C1 with the filter and the paper's gains, and C1, C2 on the readings as they are."""
     plant = {k: [v] * 3 for k, v in SENSORS.items()}
-    runs = {kind: simulate(paper_sections, kind, DURATION, overrides={"plant": plant, "controller": state_filter(3)})
-            for kind in (C1, C2)}
+    runs = {kind: simulate(paper_sections, kind, DURATION,
+                           overrides={"plant": plant, "controller": sensor_compensation(3)}) for kind in (C1, C2)}
+    runs["filter"] = simulate(paper_sections, C1, DURATION, overrides={"plant": plant, "controller": state_filter(3)})
     runs["raw"] = simulate(paper_sections, C1, DURATION, overrides={"plant": plant})
     runs["raw C2"] = simulate(paper_sections, C2, DURATION, overrides={"plant": plant})
     return runs
@@ -205,15 +218,18 @@ def _rms(run) -> np.ndarray:
 
 def test_sensor_noise_c1_at_most_half_of_c2(noisy, ideal):
     c1, c2 = _rms(noisy[C1]), _rms(noisy[C2])
-    assert np.all(c1 <= 0.5 * c2), (c1, c2)  # measured 0.21 / 0.05 / 0.04 with the filter
-    assert np.all(c1 <= 2.0 * ideal[C1]), (c1, ideal[C1])  # measured 0.024 / 0.034 / 0.17 mrad (1.06 / 1.42 / 0.75x)
+    assert np.all(c1 <= 0.5 * c2), (c1, c2)  # measured 0.20 / 0.05 / 0.04
+    # the lower k2 costs some tracking: measured 0.046 / 0.064 / 0.17 mrad, 2.0 / 2.7 / 0.74x the ideal
+    assert np.all(c1 <= 4.0 * ideal[C1]), (c1, ideal[C1])
+    f1 = _rms(noisy["filter"])  # the filter alone, paper gains: measured 0.024 / 0.034 / 0.17 mrad
+    assert np.all(f1 <= 2.0 * ideal[C1]), (f1, ideal[C1])
     raw1, raw2 = _rms(noisy["raw"]), _rms(noisy["raw C2"])
     assert np.all(raw1 <= 0.5 * raw2), (raw1, raw2)  # without the filter too: measured 0.21 / 0.07 / 0.10
 
 
 def test_state_filter_cuts_the_valve_chatter(noisy):
     raw = chatter(noisy["raw"].t, noisy["raw"].series["command"])
-    filtered = chatter(noisy[C1].t, noisy[C1].series["command"])
+    filtered = chatter(noisy["filter"].t, noisy["filter"].series["command"])
     assert np.all(raw > 0.05), raw  # the failure the filter addresses: measured 0.34 / 0.34 / 0.087
     # measured 0.028 / 0.027 / 0.0074, a twelfth of the raw readings' chatter
     assert np.all(filtered < 0.06) and np.all(filtered < 0.25 * raw), (filtered, raw)
@@ -241,8 +257,8 @@ def test_state_filter_estimate_beats_the_readings(paper_sections):
     assert np.all(est < 0.8 * read), (est, read)  # measured 0.34 / 0.39 / 0.72 of the sensor's 1e-3 rad/s
 
 
-@pytest.mark.xfail(strict=True, reason="open: with the state filter 0.028 / 0.027 / 0.0074 (docs/robustness.md); "
-                   "a closed-loop mode at 50-150 Hz amplifies the estimate's noise")
 def test_sensor_noise_does_not_chatter_the_valves(noisy):
-    run = noisy[C1]
-    assert np.all(chatter(run.t, run.series["command"]) < 0.02)
+    # the issue's criterion, C1 and C2 alike: measured 0.015 / 0.011 / 0.0055 (C2 the same to 2 digits)
+    for kind in (C1, C2):
+        run = noisy[kind]
+        assert np.all(chatter(run.t, run.series["command"]) < 0.02), kind

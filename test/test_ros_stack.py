@@ -197,8 +197,12 @@ def test_bag_records_every_message_of_a_lockstep_run(tmp_path: Path) -> None:
 def test_lockstep_equals_hydro_sim_with_delay_servo_valves_and_noisy_sensors(tmp_path: Path) -> None:
     """The plant's truth beyond the ideal loop, all on: a delay of 1.7 periods (queued, switching
     inside a substep), second-order servo valves, noisy and quantised sensors. Lockstep equals
-    hydro-sim to the last bit, measurement and truth; both score the truth."""
+    hydro-sim to the last bit, measurement and truth; both score the truth. The controller
+    compensates the delay and filters the readings (hydro_controller.compensation)."""
     config = yaml.safe_load(CONFIG.read_text())
+    ctrl = config["controller"]["ros__parameters"]
+    ctrl["timing"] = {"actuation_delay": 0.0017}
+    ctrl["state_filter"] = {"position_noise": [1e-5] * 3, "velocity_noise": [1e-3] * 3, "pressure_noise": [5e4] * 3}
     plant = config["plant"]["ros__parameters"]
     plant["actuation"] = {"delay": 0.0017}
     plant["valve"] = {"time_constant": [0.0, 0.0, 0.0], "natural_frequency": [600.0, 400.0, 400.0],

@@ -11,13 +11,14 @@ per joint [mrad] of the paper scenario. The rows:
   filter (docs/robustness.md);
 * ``sensors``: the issue's sensors (angle resolution 2 pi / 2^20 rad, noise 1e-5 rad, 1e-3 rad/s,
   0.05 MPa); compensated with the state filter (``controller: state_filter.*_noise`` set to the
-  sensors' noise: a Kalman filter on the nominal model, docs/robustness.md);
+  sensors' noise: a Kalman filter on the nominal model) and the bandwidth those sensors afford
+  (:data:`SENSOR_GAINS`; docs/robustness.md);
 * ``realtime``: ``hydro-stack --mode realtime`` (separate processes, default scheduler); compensated
   with ``timing.actuation_delay`` = ``--realtime-delay``, by default the median time from a sample
   to its command's arrival at the plant (the plant's ``command_arrival_p50_us``) measured in an
   uncompensated C1 realtime run first;
-* ``all together``: 1 ms delay, 5 ms valves and the sensors, with the delay and valve compensation
-  (the state filter on top of them diverges, docs/robustness.md).
+* ``all together``: 1 ms delay, 5 ms valves and the sensors, with every compensation (delay, valve,
+  sensors).
 
 ``--uncompensated`` adds each row with the controller's default (no compensation) for comparison.
 ``--rows`` picks rows by name; ``--figure PATH`` plots C1's tracking error in the compensated
@@ -54,6 +55,10 @@ LABELS = {"mrbfnn_rise": "C1", "feedback_linearization": "C2", "pid": "PID", "ri
 #: The issue's sensors, per joint.
 SENSORS = {"sensors.position_resolution": 2 * np.pi / 2**20, "sensors.position_noise": 1e-5,
            "sensors.velocity_noise": 1e-3, "sensors.pressure_noise": 5e4}
+#: The paper's C1 gains but ``k2`` halved on joints 1 and 2: with the state filter alone their valve
+#: command still carries 0.028 / 0.027 of full travel above 50 Hz, with this 0.015 / 0.011
+#: (docs/robustness.md). Per joint, for the paper's wrist.
+SENSOR_GAINS = {"gains.k2": [250.0, 400.0, 500.0]}
 #: Valve command content above this frequency counts as chatter [Hz].
 CHATTER_HZ = 50.0
 
@@ -69,10 +74,11 @@ def rows(n: int) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
         out[f"delay {1e3 * d:g} ms"] = ({"actuation.delay": d}, {"timing.actuation_delay": d})
     for tau in (0.002, 0.005, 0.010):
         out[f"valve {1e3 * tau:g} ms"] = ({"valve.time_constant": [tau] * n}, valve_compensation(1.3 * tau, n))
-    out["sensors"] = (_per_joint(SENSORS, n), state_filter(n))
+    out["sensors"] = (_per_joint(SENSORS, n), sensor_compensation(n))
     out["realtime"] = ({}, {})
     out["all together"] = ({"actuation.delay": 0.001, "valve.time_constant": [0.005] * n, **_per_joint(SENSORS, n)},
-                           {"timing.actuation_delay": 0.001, **valve_compensation(1.3 * 0.005, n)})
+                           {"timing.actuation_delay": 0.001, **valve_compensation(1.3 * 0.005, n),
+                            **sensor_compensation(n)})
     return out
 
 
@@ -81,6 +87,12 @@ def state_filter(n: int) -> dict[str, Any]:
     return {"state_filter.position_noise": [SENSORS["sensors.position_noise"]] * n,
             "state_filter.velocity_noise": [SENSORS["sensors.velocity_noise"]] * n,
             "state_filter.pressure_noise": [SENSORS["sensors.pressure_noise"]] * n}
+
+
+def sensor_compensation(n: int) -> dict[str, Any]:
+    """Controller settings for the sensors of :data:`SENSORS`: the state filter, and on the paper's
+    three joints :data:`SENSOR_GAINS`."""
+    return {**state_filter(n), **(SENSOR_GAINS if n == 3 else {})}
 
 
 def valve_compensation(nominal_tau: float, n: int) -> dict[str, Any]:

@@ -5,7 +5,9 @@ One law, eqs. (29)-(33), with two switches: ``use_nn`` (the network estimates ``
 ``u_s2`` of eq. 33). C1 has both; C2 has neither (docs/model.md §6); the ablations one each.
 
 ``y_ddot`` (the input of network 1 and part of ``alpha2_dot``, docs/model.md §7-8) is not
-measured. Two estimates, chosen by ``acceleration.source``:
+measured. When the state comes from a filter that supplies its model's acceleration
+(``Measurement.acceleration``, ``hydro_controller.compensation``'s state filter) that is used,
+through the same low-pass; otherwise one of two estimates, chosen by ``acceleration.source``:
 
 - ``differentiated`` (default): the backward difference of the measured velocity through a
   first-order low-pass (``acceleration.filter_time_constant``). In simulation it is within 1 % of

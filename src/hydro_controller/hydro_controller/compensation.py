@@ -9,7 +9,9 @@ uncertainties -- from the measured state at ``t_k`` to ``t_k + D``, applying the
 in flight at the instants they act. :class:`CompensatedController` then asks the wrapped law for
 its command at ``t_k + D`` from that predicted state and the reference extrapolated to
 ``t_k + D``, and turns the desired spool position into a valve command through the nominal spool
-lag (docs/robustness.md explains the choice and its numbers).
+lag (docs/robustness.md explains the choice and its numbers). With noisy sensors
+(``state_filter.*_noise``) the predictor starts from a Kalman estimate instead of the readings: its
+own one-period prediction corrected by the innovation, with a gain designed for the readings' noise.
 """
 
 from __future__ import annotations

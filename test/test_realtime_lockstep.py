@@ -1,0 +1,65 @@
+"""Issue 11, realtime against lockstep: the paper scenario with the three nodes as separate
+processes and the default scheduler (``hydro-stack --mode realtime``). C1's RMS error after start-up
+on joints 2 and 3 is within 3x of a lockstep run whose ``actuation.delay`` is the realtime run's
+measured median latency (the plant's ``command_arrival_p50_us``: from a sample to its command
+acting at the plant). The lockstep run is ``hydro-sim`` with that delay, which equals
+``hydro-stack --mode lockstep`` to the last bit (test_ros_stack.py).
+
+It runs when ``HYDRO_REALTIME_CRITERIA=1``: realtime tracking measures the host as much as the laws,
+and on the shared 2-core machine this was written on every 10 s realtime run (load average 6-9,
+the test session at nice 19) had the plant trip to its safe hold for overload within the first
+second (docs/realtime.md); a run whose plant reports such a hold is skipped, naming it, since its
+error is the reference moving away from held valves, not tracking.
+
+Both runs compensate a nominal 1 ms delay (``timing.actuation_delay``; the median arrival measured
+on this 2-core machine is 1.1-1.2 ms). Joint 1 is left out, as the issue asks: its motor has the
+least damping, and on a loaded host realtime loses it first (docs/robustness.md).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from hydro_analysis.metrics import STARTUP_END_S
+from hydro_analysis.robustness import median_arrival
+from hydro_analysis.sim import simulate
+from ros_helpers import CONFIG, PYTHON, ros_domain, ros_env, run
+
+HYDRO_STACK = Path(sys.executable).parent / "hydro-stack"
+#: 3 s after the start-up ramp (over by 7 s), with the velocity reversal at 3 pi s
+DURATION = STARTUP_END_S + 3.0
+NOMINAL_DELAY = 0.001
+
+
+@pytest.mark.skipif(os.environ.get("HYDRO_REALTIME_CRITERIA") != "1",
+                    reason="the realtime criterion: set HYDRO_REALTIME_CRITERIA=1 on a host that holds the loop")
+def test_realtime_tracks_within_3x_of_lockstep_at_its_median_latency(tmp_path: Path) -> None:
+    config = yaml.safe_load(CONFIG.read_text())
+    config["controller"]["ros__parameters"]["timing"] = {"actuation_delay": NOMINAL_DELAY}
+    path = tmp_path / "loop.yaml"
+    path.write_text(yaml.safe_dump(config))
+    out = tmp_path / "realtime"
+    cmd = [str(HYDRO_STACK)] if HYDRO_STACK.exists() else [PYTHON, "-m", "hydro_bringup.stack"]
+    proc = run([*cmd, "--config", str(path), "--controller", "mrbfnn_rise", "--mode", "realtime", "--duration",
+                str(DURATION), "--out", str(out), "--quiet"], ros_env(ros_domain()), 240.0)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    info = json.loads((out / "run.json").read_text())
+    plant = info["diagnostics"]["plant"]
+    assert plant["mode"] == "realtime" and plant["state"] == "finished", plant
+    if plant.get("safe_holds"):
+        pytest.skip(f"the plant held its valves ({plant['safe_holds']}; on time {plant['on_time_share']}): "
+                    "the host did not hold the loop")
+    latency = median_arrival(info)
+    assert 0.0 < latency < 0.01, latency  # a command per sample, answered within a few periods
+    realtime = np.array([j["rms_after_startup"] for j in json.loads((out / "metrics.json").read_text())["joints"]])
+    lockstep = simulate(path, "mrbfnn_rise", DURATION, overrides={"plant": {"actuation.delay": latency}})
+    reference = np.array([j["rms_after_startup"] for j in lockstep.metrics()["joints"]])
+    assert np.all(np.isfinite(realtime)), realtime
+    assert np.all(realtime[1:] <= 3.0 * reference[1:]), (realtime, reference, latency, plant["on_time_share"])

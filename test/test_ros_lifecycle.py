@@ -44,8 +44,9 @@ class Client:
         self.states: dict[int, np.ndarray] = {}
         self.velocities: dict[int, np.ndarray] = {}
         self.refs: dict[int, np.ndarray] = {}
+        self.valves: dict[int, tuple[np.ndarray, bool]] = {}  # valve_states: (applied command, locked)
         self.status: dict[str, dict[str, str]] = {}
-        js, ref = JointStateCodec(NAMES), ReferenceCodec(NAMES)
+        js, ref, vs = JointStateCodec(NAMES), ReferenceCodec(NAMES), JointStateCodec(NAMES, "valve_states")
 
         def on_state(data: bytes) -> None:
             stamp, q, v, _ = js.decode(data)
@@ -55,13 +56,23 @@ class Client:
             stamp, x, *_ = ref.decode(data)
             self.refs[stamp] = x
 
+        def on_valves(data: bytes) -> None:
+            stamp, _, u, locked = vs.decode(data)
+            self.valves[stamp] = (u, bool(locked.any()))
+
         def on_diag(msg: DiagnosticArray) -> None:
             for status in msg.status:
                 self.status[status.hardware_id] = {kv.key: kv.value for kv in status.values}
 
         self.node.create_subscription(JointState, "joint_states", on_state, qos(5000), raw=True)
         self.node.create_subscription(JointTrajectory, "reference", on_ref, qos(5000, transient_local=True), raw=True)
+        self.node.create_subscription(JointState, "valve_states", on_valves, qos(5000), raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+
+    def first_released(self, after: int) -> tuple[int, np.ndarray]:
+        """The first sample after ``after`` with the locks open, and the command applied over its period."""
+        stamp = min(s for s, (_, locked) in self.valves.items() if s > after and not locked)
+        return stamp, self.valves[stamp][0]
 
     def _call(self, client: Any, request: Any) -> Any:
         spin_until(self.executor, client.service_is_ready, 10.0, f"service {client.srv_name}")
@@ -146,14 +157,18 @@ def test_lifecycle_services_drive_plant_and_controller(stack: tuple[Client, Plan
     assert client.status["plant"]["safety_state"] == "safe_hold"
     assert client.status["plant"]["lifecycle_state"] == "inactive"
 
-    # activate again: commands are applied again, the safe hold ends, the loop closes
+    # activate again: commands are applied again, the safe hold ends, the loop closes, bumpless: the
+    # controller sent the null the plant held meanwhile (its law not run), so the first command the
+    # plant applies is that null; then the controller rejoins the trajectory from the pose held
     resumed = max(client.states)
+    assert controller.hold_commands > 0  # while the plant held, the controller sent its null
     assert client.transition("plant", T.TRANSITION_ACTIVATE)
     spin_until(client.executor, lambda: plant.commands >= commands + 1000, 60.0, "1000 commands after activate")
     # (on a loaded machine a late command may put it back into the hold for a moment: wait for running)
     spin_until(client.executor, lambda: plant.safety == "running", 10.0, "the plant running")
-    # the loop closes again (a bumpless resume from the pose held meanwhile is not asserted here:
-    # the reference moved on during the hold, and the blend back onto it is not built yet)
+    _, applied = client.first_released(resumed)
+    assert not applied.any(), f"the first command after activate is {applied}, not the null held"
+    assert controller.rejoins.get("hold", 0) >= 1, controller.rejoins
     assert np.isfinite(client.errors(resumed)).all()
 
     # deactivate the controller: no commands, so the plant's timeout puts it in the safe hold
@@ -162,9 +177,14 @@ def test_lifecycle_services_drive_plant_and_controller(stack: tuple[Client, Plan
     updates = controller.updates
     client.wait(0.2)
     assert controller.updates == updates and not plant.u.any()
+    held = max(client.states)
     assert client.transition("controller", T.TRANSITION_ACTIVATE)
     spin_until(client.executor, lambda: plant.safety == "running" and controller.updates > updates + 500, 30.0,
                "the loop after the controller's activate")
+    # bumpless here too: its first command is the null the plant holds, then it rejoins the trajectory
+    _, applied = client.first_released(held)
+    assert not applied.any(), f"the first command after the controller's activate is {applied}"
+    assert sum(controller.rejoins.values()) >= 2, controller.rejoins
 
     # deactivate and clean up: the entities are gone; shutdown finalizes and ends the node's run
     for name in ("plant", "controller"):

@@ -183,7 +183,7 @@ class BacksteppingController:
                valves: ValveState | None = None) -> np.ndarray:
         """Valve command for the sample at ``t`` [s] (eqs. 29-33); then the integrals and weights
         advance by the time since the previous sample, except on joints ``valves`` reports held."""
-        rb, hyd, g = self.rb, self.hyd, self.gains
+        hyd = self.hyd
         kept = self._kept  # the state as it is, should this update be rejected
         np.copyto(kept[0], self.integrals)
         np.copyto(kept[1], self.w1.W)
@@ -198,13 +198,7 @@ class BacksteppingController:
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
         xs, S, dS = hyd.linkage.kinematics(q)
         y_ddot = self._acceleration(q, v, S, p1, p2, dt, state.acceleration)
-        z1, z1_dot, z2, a_ref = errors(q, v, reference.position, reference.velocity, reference.acceleration, g[0],
-                                       g[1])
-        dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)
-        u, self.delta_t1_hat = control(
-            (q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, reference.acceleration, reference.jerk, rb.data.tau),
-            (dtau_dq, dtau_dv, M), g, self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn,
-            self.use_rise, self.integrals, self._signals)
+        u = self._law(state, reference, xs, S, dS, y_ddot)
         if held.any():  # the plant holds these valves at null: nothing integrates, nothing winds up
             self.integrals[:, held], self.w1.W[held], self.w2.W[held] = frozen
         if not (sane(self._signals[_STATE_ROWS]) and finite(u)):
@@ -224,3 +218,66 @@ class BacksteppingController:
         np.copyto(self.w2.W, kept[2])
         np.copyto(self._signals, kept[3])
         self.delta_t1_hat, self._v_prev, self._a_filtered, self.clock.previous, self.clock.gap = replaced
+
+    def _law(self, state: Measurement, reference: ReferenceSample, xs: np.ndarray, S: np.ndarray, dS: np.ndarray,
+             y_ddot: np.ndarray) -> np.ndarray:
+        """Eqs. (29)-(33) (``control``): the unsaturated command; the integrals and weights advance by
+        ``self._scalars[3]`` seconds."""
+        rb, g = self.rb, self.gains
+        q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
+        z1, z1_dot, z2, a_ref = errors(q, v, reference.position, reference.velocity, reference.acceleration, g[0],
+                                       g[1])
+        dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)
+        u, self.delta_t1_hat = control(
+            (q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, reference.acceleration, reference.jerk, rb.data.tau),
+            (dtau_dq, dtau_dv, M), g, self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn,
+            self.use_rise, self.integrals, self._signals)
+        return u
+
+    def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
+                       valves: ValveState | None, command: np.ndarray) -> None:
+        """Set the RISE integrals so that the next ``update`` (at ``t``, on ``state`` and ``reference``)
+        commands ``command`` (the valve command the plant applies now) instead of a jump.
+
+        The network weights are kept (what they learned is a function of the state, still valid
+        after a pause; a fresh law has them at zero). The differentiator restarts. ``alpha2s2`` (eq.
+        30) is set so that ``z3 = 0``: the force the actuator produces now is the one the torque loop
+        asks for, the difference being what the nominal model misses; ``u_s2`` (eq. 33) then takes up
+        the rest of the command. Without the RISE integrals (C2, ``nn_only``) there is nothing to set:
+        the join of the reference (:mod:`hydro_controller.recovery`) alone makes the start smooth.
+        """
+        self.clock.reset()
+        self._v_prev = None
+        self._a_filtered = np.zeros(self.n)
+        if not self.use_rise:
+            return
+        hyd = self.hyd
+        q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
+        xs, S, dS = hyd.linkage.kinematics(q)
+        x3 = hyd.A1 * p1 - hyd.A2 * p2
+        alpha2 = self._signals[SIGNAL_NAMES.index("alpha2")]
+        self._scalars[3] = 0.0  # a probe: nothing integrates
+        self.integrals[:] = 0.0
+        for _ in range(2):  # twice: with acceleration.source model the estimate depends on alpha2s2
+            self.integrals[1] = 0.0
+            self._law(state, reference, xs, S, dS, self._first_acceleration(q, v, S, p1, p2, state))
+            self.integrals[0] += S * (x3 - alpha2)  # eq. (30): alpha2 = x3, i.e. z3 = 0
+        u = self._law(state, reference, xs, S, dS, self._first_acceleration(q, v, S, p1, p2, state))
+        # eq. (33): u = total / f1, f1 by the sign of total (that of u); u_s2 shifts total to command f1
+        f1_now = hyd.force_dynamics_terms(u, q, v, p1, p2)[0]
+        wanted = np.clip(np.asarray(command, dtype=float), -1.0, 1.0)
+        f1_wanted = hyd.force_dynamics_terms(np.where(wanted == 0.0, 1.0, wanted), q, v, p1, p2)[0]
+        self.integrals[1] = wanted * f1_wanted - u * f1_now
+        self.clock.reset()
+
+    def _first_acceleration(self, q: np.ndarray, v: np.ndarray, S: np.ndarray, p1: np.ndarray, p2: np.ndarray,
+                            state: Measurement) -> np.ndarray:
+        """The ``y_ddot`` the first update after :meth:`start_bumpless` computes (the filters restarted):
+        a state filter's acceleration through one step of the low-pass, the model's, or the restarted
+        differentiator's 0."""
+        if state.acceleration is not None:
+            filtered: np.ndarray = self._alpha * np.asarray(state.acceleration, dtype=float)
+            return filtered
+        if self.acceleration_source == "model":
+            return self._acceleration(q, v, S, p1, p2, self.dt)
+        return np.zeros(self.n)

@@ -317,6 +317,17 @@ class CompensatedController:
         """The wrapped law's run-time gains."""
         self.inner.set_gains(values)
 
+    def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
+                       valves: ValveState | None, command: np.ndarray) -> None:
+        """Forget the commands in flight and start the wrapped law bumpless at ``t + D`` on the measured
+        state (the prediction from a fresh predictor is close to it; the command is matched to
+        within what the prediction and the spool-lag inversion add)."""
+        self.predictor.reset()
+        start = getattr(self.inner, "start_bumpless", None)
+        if start is not None:
+            start(t + self.predictor.delay, state, extrapolate_reference(reference, self.predictor.delay), valves,
+                  command)
+
     def update(self, t: float, state: Measurement, reference: ReferenceSample,
                valves: ValveState | None = None) -> np.ndarray:
         """Valve command for the sample at ``t`` [s], computed for the instant ``t + D`` it acts.

@@ -25,6 +25,16 @@ reason. Every other parameter is read-only.
 With ``valve_states.use`` the plant's ``valve_states`` (spool position, applied command, locked)
 is a third part of the sample: a set is complete with it, and the core controller gets it (the
 valve compensation reads the spool, the integrals stop on held joints).
+
+Recovery (docs/safety.md, "Recovery"): the node follows the plant's run on
+``plant/time_reference`` (its sample grid's origin; a new message is a restarted plant, whose new
+grid it takes, with the messages of that run that came before it). The first sample answered by a
+fresh law in the middle of a run (a restarted controller), the first after a wall-time re-activate,
+after a new plant run, or after a gap longer than ``recovery.gap`` (a restarted trajectory) starts a
+*rejoin*: the law's integrals are set so that its first command equals the one the plant applies
+(``BumplessStart``: the ``valve_states`` command in lockstep or with ``valve_states.use``; the null
+of the plant's safe hold otherwise), and the reference is a minimum-jerk join from the measured
+state back onto the trajectory (:class:`~hydro_controller.recovery.MinJerkJoin`).
 """
 
 from __future__ import annotations
@@ -40,7 +50,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
@@ -51,6 +61,7 @@ from hydro_controller.base import RejectedUpdateError
 from hydro_controller.factory import make_controller
 from hydro_controller.input_bounds import LIMIT_SPECS, InputBounds
 from hydro_controller.params import controller_specs
+from hydro_controller.recovery import RECOVERY_SPECS, BumplessStart, MinJerkJoin
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
@@ -62,9 +73,11 @@ from hydro_ros.msgs import (
     DIAGNOSTICS,
     JOINT_STATES,
     REFERENCE,
+    TIME_REFERENCE,
     VALVE_COMMAND,
     VALVE_STATES,
     SampleGrid,
+    read_run_reference,
 )
 from hydro_ros.node import (
     COMMAND_QOS,
@@ -76,6 +89,7 @@ from hydro_ros.node import (
     REFERENCE_DEPTH,
     REFERENCE_QOS,
     SIGNALS_QOS,
+    TIME_REFERENCE_QOS,
     WARN,
     DropCounter,
     Histogram,
@@ -92,6 +106,10 @@ NODE_NAME = "controller"
 RUNTIME_PREFIXES = ("gains.", "pid.")
 #: Unanswered state samples kept while their partner message or reference is missing.
 MAX_PENDING = 50
+#: Messages kept that belong to no run known yet (off the grid, or older than the last answered
+#: sample): a restarted plant's first samples and their reference points can come before its
+#: ``plant/time_reference``; they are taken once it has come.
+MAX_HELD_BACK = 2 * REFERENCE_DEPTH
 
 CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("publish_signals", bool, "publish the update's internal signals on controller/signals",
@@ -107,6 +125,7 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("max_stamp_lead", float, "a message stamped further ahead of this node's clock is dropped (it would "
               "silence the controller until its time); 0: no limit", "s", low=0.0, default=1.0),
     *LIMIT_SPECS,
+    *RECOVERY_SPECS,
     *MANAGED_NODE_SPECS,
     *LOOP_NODE_SPECS,
 )
@@ -140,6 +159,8 @@ class ControllerNode(ManagedHydroNode):
                                               values["hydraulics.supply_pressure"], own)
         self._diagnostics_period = own["diagnostics_period"]
         self._start_counts = (own["start.command_subscribers"], own["start.signals_subscribers"])
+        self._gap_ns = int(own["recovery.gap"] * 1e9)
+        self._join_params = (own["recovery.join_time"], own["recovery.max_velocity"], own["recovery.max_acceleration"])
         self.use_valves = bool(values["valve_states.use"])
         # the loop's topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
@@ -162,6 +183,8 @@ class ControllerNode(ManagedHydroNode):
         self.js_sub: Any = None
         self.ap_sub: Any = None
         self.vs_sub: Any = None
+        self.applied_sub: Any = None
+        self.run_sub: Any = None
         self.ref_sub: Any = None
         self.cmd_pub: Any = None
         self.sig_pub: Any = None
@@ -199,6 +222,20 @@ class ControllerNode(ManagedHydroNode):
         # a completed sample's callback: decode and pairing ("take"), update, command publish, signals [us]
         self.profile = PeriodProfile("answer", ("take", "update", "publish", "signals"))
         self.started = False
+        # recovery (see the module docstring)
+        self.run: tuple[int, int] | None = None  # (origin_ns, started_ns) of the plant's run
+        self.runs = 0  # plant runs followed (1 + the restarts seen)
+        self._resume: str | None = "start"  # why the next answer starts a rejoin (None: it does not)
+        self.join: MinJerkJoin | None = None
+        self.rejoins: dict[str, int] = {}
+        self._held_back: list[tuple[Callable[[bytes], None], bytes]] = []
+        # sim time: messages ahead of a clock that has not started (0: a node started mid-run) are held
+        # back until it has (the first /clock), then taken again
+        self._clock_awaited = False
+        self._replay_due = False
+        self._applied_raw: bytes | None = None  # the newest valve_states (without valve_states.use)
+        self._locked_since: int | None = None  # stamp of the first valve_states locked, in a row
+        self.hold_commands = 0  # null commands sent while the plant held (the law not run)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -210,13 +247,17 @@ class ControllerNode(ManagedHydroNode):
                                                raw=True)
         self.vs_sub = (self.create_subscription(JointState, VALVE_STATES, self._on_valve_states, qos(depth), raw=True)
                        if self.use_valves else None)
+        # the plant's safe hold and the command it applies (a bumpless start needs it), from valve_states
+        self.applied_sub = (None if self.use_valves else
+                            self.create_subscription(JointState, VALVE_STATES, self._on_applied, qos(1), raw=True))
+        self.run_sub = self.create_subscription(TimeReference, TIME_REFERENCE, self._on_run, TIME_REFERENCE_QOS)
         self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, REFERENCE_QOS,
                                                 raw=True)
         self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND, COMMAND_QOS)
         self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS, SIGNALS_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self._entities = [e for e in (self.js_sub, self.ap_sub, self.vs_sub, self.ref_sub, self.cmd_pub, self.sig_pub,
-                                      self.diag_pub) if e is not None]
+        self._entities = [e for e in (self.js_sub, self.ap_sub, self.vs_sub, self.applied_sub, self.run_sub,
+                                      self.ref_sub, self.cmd_pub, self.sig_pub, self.diag_pub) if e is not None]
         self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
                                                 clock=steady_clock()))
 
@@ -224,14 +265,17 @@ class ControllerNode(ManagedHydroNode):
         """Answer samples once the command's subscribers (``start.*``) have matched.
 
         With wall time the buffers are emptied first (what came in while inactive is stale) and the
-        law starts afresh from the next measured state; with sim time the pending samples are
-        answered, so a lockstep loop goes on where it stopped.
+        next sample answered starts a rejoin (bumpless, the reference joined from the measured
+        state: the plant held meanwhile while the trajectory went on); with sim time the pending
+        samples are answered, so a lockstep loop goes on where it stopped (nothing moved meanwhile).
         """
         if not self.sim_time:
             for pending in (self._states, self._pressures, self._valves):
                 pending.clear()
-            self.grid = None
-            self.controller.reset()
+            if self.run is None:
+                self.grid = None  # no plant run known: the grid starts again at the next set answered
+            if self.updates:
+                self._resume = "activate"
         self._start_timer = self.create_timer(0.005, self._try_start, clock=steady_clock())
 
     def deactivate(self) -> None:
@@ -250,7 +294,7 @@ class ControllerNode(ManagedHydroNode):
             else:
                 self.destroy_publisher(entity)
         self._entities = []
-        self.js_sub = self.ap_sub = self.vs_sub = self.ref_sub = None
+        self.js_sub = self.ap_sub = self.vs_sub = self.applied_sub = self.run_sub = self.ref_sub = None
         self.cmd_pub = self.sig_pub = self.diag_pub = None
         self.controller.reset()
         self._reset_run()
@@ -281,21 +325,89 @@ class ControllerNode(ManagedHydroNode):
     def _check_stamp(self, stamp: int) -> None:
         if self.grid is not None:
             self.grid.index(stamp)  # raises MessageError off the grid
-        if self._max_lead_ns and stamp - self.get_clock().now().nanoseconds > self._max_lead_ns:
+        now = self.get_clock().now().nanoseconds
+        if now and self._clock_awaited:
+            self._clock_awaited, self._replay_due = False, True
+        if self._max_lead_ns and stamp - now > self._max_lead_ns:
             raise MessageError("future", f"stamp {stamp * 1e-9:.3f} s is more than {self._max_lead_ns * 1e-9:g} s "
                                f"ahead of this node's clock")
 
     def _on_joint_states(self, msg: bytes) -> None:
-        self._accept_sample(JOINT_STATES, self._js_codec, self._states, msg, lambda q, v, tau: (q, v, tau))
+        self._accept_sample(JOINT_STATES, self._js_codec, self._states, msg, lambda q, v, tau: (q, v, tau),
+                            self._on_joint_states)
 
     def _on_pressures(self, msg: bytes) -> None:
-        self._accept_sample(ACTUATOR_PRESSURES, self._ap_codec, self._pressures, msg, lambda p1, p2, _x3: (p1, p2))
+        self._accept_sample(ACTUATOR_PRESSURES, self._ap_codec, self._pressures, msg, lambda p1, p2, _x3: (p1, p2),
+                            self._on_pressures)
 
     def _on_valve_states(self, msg: bytes) -> None:
-        self._accept_sample(VALVE_STATES, self._vs_codec, self._valves, msg, lambda xv, u, lock: (xv, u, lock))
+        self._accept_sample(VALVE_STATES, self._vs_codec, self._valves, msg, lambda xv, u, lock: (xv, u, lock),
+                            self._on_valve_states)
+
+    def _on_applied(self, msg: bytes) -> None:
+        """The newest ``valve_states`` (kept for a rejoin's command) and whether the plant holds."""
+        self._applied_raw = msg
+        try:
+            stamp, _, _, locked = self._vs_codec.decode(msg)
+        except MessageError:
+            return  # (the sample's own topics are the checked ones; this one only informs a rejoin)
+        self._track_hold(stamp, bool(locked.any()))
+
+    def _track_hold(self, stamp: int, locked: bool) -> None:
+        if not locked:
+            self._locked_since = None
+        elif self._locked_since is None or stamp < self._locked_since:
+            self._locked_since = stamp
+
+    def _on_run(self, msg: TimeReference) -> None:
+        """The plant's run (``plant/time_reference``): the first one seen is taken as the current run; a
+        different one is a restarted plant, followed onto its new grid."""
+        run = read_run_reference(msg)
+        if run == self.run:
+            return
+        first = self.run is None
+        self.run = run
+        self.runs += 1
+        self.grid = SampleGrid(self._rate, run[0])
+        if first:  # the run this node started in
+            self._take_held_back()
+            return
+        self.get_logger().warning(f"the plant started a new run (sample 0 at {run[0] * 1e-9:.6f} s): following "
+                                  "it onto its grid, rejoining the trajectory")
+        for pending in (self._states, self._pressures, self._valves, self._refs):
+            pending.clear()
+        self.last_stamp = None
+        self._locked_since = None
+        self._resume = "plant_restart"
+        self._take_held_back()
+
+    def _hold_back(self, callback: Callable[[bytes], None], msg: bytes) -> None:
+        self._held_back.append((callback, msg))
+        if len(self._held_back) > MAX_HELD_BACK:
+            del self._held_back[0]
+
+    def _hold_back_if(self, reason: str, callback: Callable[[bytes], None], msg: bytes) -> None:
+        """Keep a message refused for its stamp that may belong to a run not known yet: off the grid (a
+        restarted plant's, before its time reference), or ahead of a sim clock that has not started."""
+        if reason == "stamp":
+            self._hold_back(callback, msg)
+        elif reason == "future" and self.sim_time and not self.get_clock().now().nanoseconds:
+            self._hold_back(callback, msg)
+            self._clock_awaited = True
+
+    def _replay_if_due(self) -> None:
+        if self._replay_due:
+            self._replay_due = False
+            self._take_held_back()
+
+    def _take_held_back(self) -> None:
+        held, self._held_back = self._held_back, []
+        for callback, msg in held:
+            callback(msg)
 
     def _accept_sample(self, topic: str, codec: JointStateCodec, store: dict, msg: bytes,
-                       keep: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple]) -> None:
+                       keep: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple],
+                       callback: Callable[[bytes], None]) -> None:
         """Decode one half of a sample (state or pressures), drop it with a reason if malformed
         or stale, else store it by stamp and answer the sample if it is now complete."""
         self.profile.begin()
@@ -308,16 +420,21 @@ class ControllerNode(ManagedHydroNode):
             else:
                 self.bounds.check_pressures(a, b)
         except MessageError as exc:
+            self._hold_back_if(exc.reason, callback, msg)
             self.drops[topic].drop(exc.reason, exc.message)
+            self._replay_if_due()
             return
         if not self.sim_time:
             self.arrival[topic].add((received - stamp) * 1e-3)
         if self._stale(stamp):
+            if self.last_stamp is not None and stamp < self.last_stamp:
+                self._hold_back(callback, msg)  # older: perhaps a restarted lockstep plant's (its grid starts at 0)
             self.drops[topic].drop("stale", f"stamp {stamp} ns is not after the last answered one")
             return
         store[stamp] = keep(a, b, c)
         self._trim(store, stamp)
         self._try(stamp)
+        self._replay_if_due()
 
     def _on_reference(self, msg: bytes) -> None:
         self.profile.begin()
@@ -326,15 +443,20 @@ class ControllerNode(ManagedHydroNode):
             self._check_stamp(stamp)
             self.bounds.check_reference(x, xd, xdd, xddd)
         except MessageError as exc:
+            self._hold_back_if(exc.reason, self._on_reference, msg)
             self.drops[REFERENCE].drop(exc.reason, exc.message)
+            self._replay_if_due()
             return
         if self._stale(stamp):
+            if self.sim_time and self.last_stamp is not None and stamp < self.last_stamp - self._gap_ns:
+                self._hold_back(self._on_reference, msg)  # perhaps for a restarted lockstep plant's run
             return  # a point for a sample already answered (e.g. transient-local history): not needed
         self._refs[stamp] = ReferenceSample(x, xd, xdd, xddd)
         if len(self._refs) > 2 * REFERENCE_DEPTH:
             self._refs.pop(next(iter(self._refs)))
             self.drops[REFERENCE].drop("overflow", f"more than {2 * REFERENCE_DEPTH} points ahead buffered")
         self._try(stamp)
+        self._replay_if_due()
 
     def _trim(self, pending: dict[int, Any], newest: int) -> None:
         """Bound the unanswered samples; with wall time keep only the newest (never answer stale data)."""
@@ -376,9 +498,24 @@ class ControllerNode(ManagedHydroNode):
             t = (stamp - self.grid.origin_ns) * 1e-9
         if not self.sim_time:
             self.input_age.add((time.time_ns() - stamp) * 1e-3)
+        state = Measurement(q, v, tau, p1, p2)
+        if valves is not None:
+            self._track_hold(stamp, bool(valves.locked.any()))
+        if self._locked_since is not None and stamp - self._locked_since >= self._gap_ns:
+            self._hold(stamp)
+            return
+        if self.last_stamp is not None and stamp - self.last_stamp > self._gap_ns:
+            self._resume = "gap"
+        if self._resume is not None:
+            self._rejoin(t, state, ref, valves)
+        if self.join is not None:
+            if self.join.done(t):
+                self.join = None
+            else:
+                ref = self.join.apply(t, ref)
         t0 = time.perf_counter()
         try:
-            u = self.controller.update(t, Measurement(q, v, tau, p1, p2), ref, valves)
+            u = self.controller.update(t, state, ref, valves)
         except RejectedUpdateError as exc:  # its state is as before the update; no command comes of it
             self.rejected_updates += 1
             self.get_logger().warning(f"{exc} (rejected so far: {self.rejected_updates})", throttle_duration_sec=2.0)
@@ -408,6 +545,41 @@ class ControllerNode(ManagedHydroNode):
         self.profile.lap("signals")
         self.profile.end()
         IdleCollector.collect_if_due()  # the command is out: nothing is due before the next sample
+
+    def _hold(self, stamp: int) -> None:
+        """The plant has held (valves null, locked) for ``recovery.gap`` or more: send the null it holds,
+        without running the law (nothing winds up against locked valves), and rejoin once it runs
+        again. The plant takes the null as the end of a command timeout, or (re-activated) as its
+        first command: either way its valves do not step."""
+        self._forget(stamp)
+        self.cmd_pub.publish(self._cmd_codec.encode(np.zeros(self.n)))
+        self.hold_commands += 1
+        if self._resume is None:
+            self._resume = "hold"
+
+    def _rejoin(self, t: float, state: Measurement, ref: ReferenceSample, valves: ValveState | None) -> None:
+        """Start the law bumpless and join the reference from the measured state (module docstring);
+        not at the start of a run (a fresh law there starts as ``hydro-sim``'s does)."""
+        reason, self._resume = self._resume, None
+        if reason == "start" and t * 1e9 < self._gap_ns:
+            return
+        self.join = MinJerkJoin(t, state.position, state.velocity, ref, *self._join_params)
+        if isinstance(self.controller, BumplessStart):
+            self.controller.start_bumpless(t, state, self.join.apply(t, ref), valves, self._applied_command(valves))
+        self.rejoins[reason or "start"] = self.rejoins.get(reason or "start", 0) + 1
+        self.get_logger().info(f"rejoining the trajectory at t = {t:.3f} s ({reason}): minimum-jerk join over "
+                               f"{self.join.duration:.2f} s from {np.round(state.position, 4).tolist()} rad")
+
+    def _applied_command(self, valves: ValveState | None) -> np.ndarray:
+        """The command the plant applies now (``valve_states``), or the null of its safe hold."""
+        if valves is not None:
+            return np.asarray(valves.applied, dtype=float)
+        if self._applied_raw is not None:
+            try:
+                return self._vs_codec.decode(self._applied_raw)[2]
+            except MessageError:
+                pass
+        return np.zeros(self.n)
 
     def _publish_signals(self, compute: float) -> None:
         signals = self.controller.signals
@@ -457,6 +629,8 @@ class ControllerNode(ManagedHydroNode):
             "unpaired_samples": self.unpaired, "non_finite_commands": self.bad_commands,
             "rejected_updates": self.rejected_updates,
             "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
+            "plant_runs": self.runs, "rejoins": self.rejoins, "joining": self.join is not None,
+            "hold_commands": self.hold_commands,
             **self.compute.summary("compute"),
             # every thread of the process (in-process: the other nodes' as well), per update after the first
             "cpu_per_update_us": ((time.process_time_ns() - self._cpu_start) * 1e-3 / (self.updates - 1)

@@ -73,3 +73,16 @@ class PidController:
         self.signals = {"z1": -e, "integral": self.integral.copy()}
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command
+
+    def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
+                       valves: ValveState | None, command: np.ndarray) -> None:
+        """Set the integral so that the next ``update`` (at ``t``, on ``state`` and ``reference``)
+        commands ``command`` (within the anti-windup clamp; a joint without ``ki`` keeps 0)."""
+        self.clock.reset()
+        e = reference.position - state.position
+        e_dot = reference.velocity - state.velocity
+        rest = np.asarray(command, dtype=float) - self.kp * e - self.kd * e_dot - self.kv * reference.velocity
+        has_ki = self.ki > 0.0
+        wanted = np.where(has_ki, rest / np.where(has_ki, self.ki, 1.0), 0.0) - self.dt * e  # update adds dt e
+        limit = np.where(has_ki, self.integral_limit / np.where(has_ki, self.ki, 1.0), 0.0)
+        self.integral = np.clip(wanted, -limit, limit)

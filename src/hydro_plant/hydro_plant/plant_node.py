@@ -36,7 +36,14 @@ transitions through the standard services.
 Safety layer (docs/safety.md): ``safe_hold`` = valves null (commands in flight dropped) and the
 load-holding valves locked, entered on a command timeout or deactivate, left with the first
 command accepted; ``/diagnostics`` carries ``safety_state`` (``running`` or ``safe_hold``) and
-``safety_reason``, ``valve_states`` the locks in ``effort``. ``duration`` > 0 stops the run after that many
+``safety_reason``, ``valve_states`` the locks in ``effort``.
+
+Its run goes out once on ``plant/time_reference`` (transient-local, so a node started later gets
+it): the stamp of sample 0 and the system time the run started; a restarted trajectory continues
+on that time, a controller follows a restarted plant onto its new grid (docs/safety.md,
+"Recovery"). In lockstep a sample waiting longer than ``RESEND_AFTER`` for its command is sent
+again (with its ``/clock``) when a node joins the graph meanwhile: a restarted controller or
+trajectory never saw it. ``duration`` > 0 stops the run after that many
 simulated seconds (the node keeps running, idle, until it is stopped). No mathematics here beyond
 ``x3 = A1 p1 - A2 p2`` for the ``actuator_pressures`` effort field.
 """
@@ -53,7 +60,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
 
 from hydro_common.errors import ConfigError, MessageError
@@ -67,10 +74,12 @@ from hydro_ros.msgs import (
     CLOCK,
     DIAGNOSTICS,
     JOINT_STATES,
+    TIME_REFERENCE,
     TRUE_JOINT_STATES,
     VALVE_COMMAND,
     VALVE_STATES,
     SampleGrid,
+    run_reference,
 )
 from hydro_ros.node import (
     CLOCK_QOS,
@@ -81,6 +90,7 @@ from hydro_ros.node import (
     MANAGED_NODE_SPECS,
     OK,
     STATE_QOS,
+    TIME_REFERENCE_QOS,
     VALVE_STATES_QOS,
     WARN,
     DropCounter,
@@ -147,6 +157,10 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
 )
 
 _US = 1e-3  # ns -> us
+#: Lockstep: a sample awaiting its command this long [ns] is sent again when the graph changes.
+RESEND_AFTER = 250_000_000
+#: ... for this long [ns] after the graph changed.
+RESEND_FOR = 3_000_000_000
 
 
 class PlantNode(ManagedHydroNode):
@@ -208,6 +222,7 @@ class PlantNode(ManagedHydroNode):
         self.cmd_sub: Any = None
         self.valve_pub: Any = None
         self.truth_pub: Any = None
+        self.run_pub: Any = None
         self._reset_run()
         self.get_logger().info(
             f"{self.mode} plant, {self.n} joints at {self._rate} Hz"
@@ -268,6 +283,9 @@ class PlantNode(ManagedHydroNode):
         self.late_applied = 0
         self.last_received_ns = 0  # system clock
         self.max_in_flight = 0
+        self.resent = 0  # lockstep: samples sent again to a node that joined while they waited
+        self._watched: tuple[int, tuple[int, ...]] | None = None  # (sample, graph counts) the watchdog saw
+        self._resend_until = 0  # steady clock [ns]
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -277,6 +295,7 @@ class PlantNode(ManagedHydroNode):
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.valve_pub = self.create_publisher(JointState, VALVE_STATES, VALVE_STATES_QOS)
+        self.run_pub = self.create_publisher(TimeReference, TIME_REFERENCE, TIME_REFERENCE_QOS)
         self.truth_pub = (None if self.plant.sensors.ideal
                           else self.create_publisher(JointState, TRUE_JOINT_STATES, STATE_QOS))
         # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
@@ -285,7 +304,7 @@ class PlantNode(ManagedHydroNode):
         self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
         self.owner = CommandOwner(self, self.cmd_sub, self._command_owner)
         self._entities = [e for e in (self.js_pub, self.ap_pub, self.clock_pub, self.diag_pub, self.valve_pub,
-                                      self.truth_pub, self.cmd_sub) if e is not None]
+                                      self.truth_pub, self.run_pub, self.cmd_sub) if e is not None]
         self._entities.append(self.create_timer(0.1, self._watchdog, clock=self._steady))
         self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
                                                 clock=self._steady))
@@ -331,7 +350,7 @@ class PlantNode(ManagedHydroNode):
                 self.destroy_publisher(entity)
         self._entities = []
         self.js_pub = self.ap_pub = self.clock_pub = self.diag_pub = self.cmd_sub = None
-        self.valve_pub = self.truth_pub = self.owner = None
+        self.valve_pub = self.truth_pub = self.run_pub = self.owner = None
         self.plant.reset()
         self._reset_run()
 
@@ -379,11 +398,14 @@ class PlantNode(ManagedHydroNode):
         self._stop_start_timer()
         self.state = "running"
         self.get_logger().info("subscribers matched: running")
+        started = self._system.now().nanoseconds
         if self.mode == "lockstep":
+            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
             self._publish_sample(self.grid.stamp_ns(0))
             self._await()
         else:
-            self.grid = self.grid.with_origin(self._system.now().nanoseconds)
+            self.grid = self.grid.with_origin(started)
+            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
             self._epoch_steady = self._steady.now().nanoseconds
             self._cpu_start = process_time_ns()  # the process's CPU time per period, in stats()
             self._tick_timer = self.create_timer(self.grid.dt, self._tick, clock=self._steady)
@@ -551,12 +573,36 @@ class PlantNode(ManagedHydroNode):
         if self.mode != "lockstep" or not self._awaiting:
             return
         waited = self._steady.now().nanoseconds - self._await_since
+        self._resend_if_joined(waited)
         if waited > self.warn_after_ns and not self._stalled:
             self._stalled = True
             self.stalls += 1
             self.get_logger().warning(f"lockstep: no valve command for sample {self.k} "
                                       f"(t = {self.grid.time(self.k):.4f} s) after {waited * 1e-9:.1f} s; waiting")
             self.publish_diagnostics()
+
+    def _resend_if_joined(self, waited: int) -> None:
+        """Send the waiting sample (and its ``/clock``) again while it waits longer than
+        :data:`RESEND_AFTER` and a node joined since it waits: a restarted controller or trajectory
+        never got it (volatile topics). Again every watchdog tick for :data:`RESEND_FOR` after the
+        change: a subscription the plant has matched may not have matched the plant yet."""
+        graph = (self.js_pub.get_subscription_count(), self.ap_pub.get_subscription_count(),
+                 self.cmd_sub.get_publisher_count(), self.clock_pub.get_subscription_count())
+        now = self._steady.now().nanoseconds
+        if self._watched is None or self._watched[0] != self.k:
+            self._watched = (self.k, graph)
+            self._resend_until = 0
+            return
+        if graph != self._watched[1]:
+            self._watched = (self.k, graph)
+            self._resend_until = now + RESEND_FOR
+        if waited < RESEND_AFTER or now > self._resend_until or min(graph[0], graph[1], graph[2]) == 0:
+            return  # not stalled, no node joined lately, or nobody to answer yet
+        self.resent += 1
+        self.get_logger().info(f"lockstep: sample {self.k} sent again (a node joined while it waited "
+                               f"{waited * 1e-9:.2f} s for its command)", throttle_duration_sec=1.0)
+        self._publish_sample(self.grid.stamp_ns(self.k))
+        self.published -= 1  # the same sample: counted once
 
     # -- realtime ----------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -638,6 +684,7 @@ class PlantNode(ManagedHydroNode):
         }
         if self.mode == "lockstep":
             values["stalls"] = self.stalls
+            values["resent_samples"] = self.resent
         else:
             periods = self.on_time + self.late
             values.update({

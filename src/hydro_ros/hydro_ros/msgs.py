@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -33,6 +33,7 @@ from hydro_ros.topics import (  # noqa: F401
     DIAGNOSTICS,
     JOINT_STATES,
     REFERENCE,
+    TIME_REFERENCE,
     TRUE_JOINT_STATES,
     VALVE_COMMAND,
     VALVE_STATES,
@@ -104,6 +105,23 @@ class SampleGrid:
 
     def with_origin(self, origin_ns: int) -> SampleGrid:
         return SampleGrid(self.rate_hz, origin_ns)
+
+
+# -- plant/time_reference ------------------------------------------------------------------------
+def run_reference(origin_ns: int, started_ns: int, source: str = "plant") -> TimeReference:
+    """The plant's run on ``plant/time_reference``: ``header.stamp`` = the stamp of its sample 0 (the
+    origin of its :class:`SampleGrid`, sim time 0 in lockstep), ``time_ref`` = the system time the run
+    started (it tells two runs apart when, in lockstep, both start at stamp 0)."""
+    msg = TimeReference()
+    msg.header.stamp = ns_to_stamp(origin_ns)
+    msg.time_ref = ns_to_stamp(started_ns)
+    msg.source = source
+    return msg
+
+
+def read_run_reference(msg: TimeReference) -> tuple[int, int]:
+    """``(origin_ns, started_ns)`` of a ``plant/time_reference`` message (see :func:`run_reference`)."""
+    return stamp_to_ns(msg.header.stamp), stamp_to_ns(msg.time_ref)
 
 
 # -- joint_states / actuator_pressures ---------------------------------------------------------

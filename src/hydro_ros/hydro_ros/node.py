@@ -63,6 +63,7 @@ SIGNALS_QOS = qos(100)
 VALVE_STATES_QOS = qos(100)  # the contract: reliable, volatile, keep-last 100
 CLOCK_QOS = qos(1)
 DIAGNOSTICS_QOS = qos(10)
+TIME_REFERENCE_QOS = qos(1, transient_local=True)  # the run's origin, for a node started late
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN

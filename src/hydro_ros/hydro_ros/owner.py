@@ -8,6 +8,13 @@ commands are taken only while the owner is the one publisher matched. While anot
 matched every command is dropped (counted as ``foreign_publisher``) and the node reports ERROR
 naming the intruder; the plant's command timeout then puts the valves to null and locks them.
 A stray publisher can stop the arm, never drive it. DDS security (SROS2) is what keeps one out.
+
+A restarted owner: a controller killed without a goodbye (SIGKILL, a crash) stays matched until the
+middleware's lease of its participant ends (about 15-20 s measured with FastDDS here), so its
+successor is a second publisher. When every publisher listed carries the owner's name and the owner
+had been silent for :data:`SUCCESSOR_SILENCE` when the second came, the newcomer is taken as the
+owner restarted, and its commands are admitted (an owner that is still commanding when a namesake
+comes is not silent: both are refused, as for any stranger).
 """
 
 from __future__ import annotations
@@ -24,6 +31,8 @@ UNKNOWN = "_NODE_NAME_UNKNOWN_"
 LOOK_PERIOD = 0.2
 #: Seconds between looks while the matched count disagrees with the last look (a publisher came or left).
 RELOOK_PERIOD = 0.01
+#: Seconds without an admitted command after which a namesake of the owner is its successor.
+SUCCESSOR_SILENCE = 0.1
 
 
 class CommandOwner:
@@ -45,6 +54,11 @@ class CommandOwner:
         self._names: set[str] = set()
         self.intruders: list[str] = []
         self.refused = 0
+        self._admitted = clock()  # when a command was last admitted
+        #: publishers listed last, by endpoint (a restarted owner is listed twice until its old lease ends)
+        self._listed: list[str] = []
+        self.successor = False  # a restarted owner is on the topic beside its old, silent self
+        self.successions = 0
 
     def look(self) -> None:
         """Read the topic's publishers from the graph (the status calls it too, so it is fresh without commands).
@@ -54,17 +68,31 @@ class CommandOwner:
         exact. So the count decides whether a second publisher is there; the names only say who.
         """
         self._looked = self._clock()
-        names = {_qualified(f"{i.node_namespace.rstrip('/')}/{i.node_name}")
-                 for i in self._node.get_publishers_info_by_topic(self._topic)}
-        self._names = {n for n in names if UNKNOWN not in n}
+        self._listed = [_qualified(f"{i.node_namespace.rstrip('/')}/{i.node_name}")
+                        for i in self._node.get_publishers_info_by_topic(self._topic)]
+        self._names = {n for n in self._listed if UNKNOWN not in n}
         if not self.owner and len(self._names) == 1 and self._sub.get_publisher_count() == 1:
             self.owner = next(iter(self._names))  # the first publisher matched
             self._node.get_logger().info(f"{self._topic}: commands from {self.owner} (its owner)")
-        others = self._strangers(self._sub.get_publisher_count())
+        count = self._sub.get_publisher_count()
+        self._succession(count)
+        others = [] if self.successor else self._strangers(count)
         if others != self.intruders and others:
             self._node.get_logger().error(f"{self._topic}: publisher(s) {', '.join(others)} besides the owner "
                                           f"{self.owner or '(none yet)'}; every command is refused while they are")
         self.intruders = others
+
+    def _succession(self, count: int) -> None:
+        """Whether the publishers beside the owner are its restarted self (the class docstring)."""
+        namesakes = (bool(self.owner) and count > 1 and len(self._listed) == count
+                     and all(name == self.owner for name in self._listed))
+        if not namesakes:
+            self.successor = False
+        elif not self.successor and self._clock() - self._admitted > SUCCESSOR_SILENCE:
+            self.successor = True
+            self.successions += 1
+            self._node.get_logger().info(f"{self._topic}: {self.owner} restarted (its old publisher is silent and "
+                                         "stays listed until its lease ends): commands from the new one")
 
     def _strangers(self, count: int) -> list[str]:
         """Who, besides the owner, publishes: with one publisher matched, someone only if the owner is not
@@ -77,11 +105,14 @@ class CommandOwner:
     def admit(self) -> str | None:
         """None if a command just received may be applied, else why not (for the drop counter)."""
         count = self._sub.get_publisher_count()
-        since = self._clock() - self._looked
-        stale_view = bool(self.intruders) != (count > 1) or (count == 1 and not self._names)
+        now = self._clock()
+        since = now - self._looked
+        shared = count > 1 and not self.successor
+        stale_view = bool(self.intruders) != shared or (count == 1 and not self._names)
         if since > LOOK_PERIOD or (stale_view and since > RELOOK_PERIOD):
             self.look()
-        if count == 1 and not self.intruders:
+        if (count == 1 or self.successor) and not self.intruders:
+            self._admitted = now
             return None
         self.refused += 1
         if self.intruders:

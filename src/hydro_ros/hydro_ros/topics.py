@@ -17,6 +17,9 @@ VALVE_STATES = "valve_states"
 TRUE_JOINT_STATES = "plant/true_joint_states"
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
+#: The plant's run: ``sensor_msgs/TimeReference``, transient-local, one message per run (docs/interfaces.md).
+#: Not recorded (not in the table below): a bag's first sample stamp carries the same origin.
+TIME_REFERENCE = "plant/time_reference"
 
 #: Topic (as the nodes name it: relative unless absolute) -> ROS 2 message type.
 CONTRACT_TOPICS: dict[str, str] = {

@@ -11,18 +11,24 @@ points already published.
 - With ``use_sim_time`` (lockstep) the grid starts at 0: point ``k`` is stamped ``k * dt`` and
   sampled at ``t = k * dt`` (the float ``hydro-sim`` uses), ahead of the ``/clock`` the plant
   publishes. The first points go out once ``start.reference_subscribers`` have matched.
-- With wall time (realtime) the grid starts at the stamp of the first ``joint_states`` sample
-  received (the plant publishes its first sample once this node's subscription has matched), and
-  ``t = 0`` there.
+- With wall time (realtime) the grid is the plant's: it starts at the stamp of the plant's sample
+  0, which the plant publishes on ``plant/time_reference`` (transient-local), and ``t = 0`` there.
+  Without that topic (another plant), the stamp of the first ``joint_states`` sample received.
+
+Time is the plant's clock, not this node's start: a restarted trajectory continues where the run
+is (its first point is the sample the plant is at), and a restarted plant (a new
+``plant/time_reference``, or in lockstep a clock that went back) is followed onto its new grid,
+its time starting at 0 again (docs/safety.md, "Recovery").
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import ConfigError, MessageError
@@ -30,12 +36,13 @@ from hydro_common.params import ParamSpec, parse_params
 from hydro_model.common import LOOP_SPECS
 from hydro_model.trajectories import REFERENCE_SPECS, trajectory_from_params
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
-from hydro_ros.msgs import DIAGNOSTICS, JOINT_STATES, REFERENCE, SampleGrid
+from hydro_ros.msgs import DIAGNOSTICS, JOINT_STATES, REFERENCE, TIME_REFERENCE, SampleGrid, read_run_reference
 from hydro_ros.node import (
     DIAGNOSTICS_QOS,
     OK,
     REFERENCE_DEPTH,
     REFERENCE_QOS,
+    TIME_REFERENCE_QOS,
     DropCounter,
     HydroNode,
     diagnostics,
@@ -49,6 +56,10 @@ from hydro_ros.params import declare_and_read
 NODE_NAME = "trajectory"
 #: Wall time: a first joint_states stamp farther than this from the node's clock is not taken as the origin.
 MAX_CLOCK_GAP_S = 60.0
+#: Wall time: seconds after the first ``joint_states`` sample during which the plant's
+#: ``plant/time_reference`` is awaited before a sample's stamp is taken as the origin instead (a
+#: plant that does not publish its run; while its publisher is matched, the message is awaited).
+RUN_WAIT_S = 1.0
 
 TRAJECTORY_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("horizon", float, "how far ahead of the clock reference points are published", "s",
@@ -94,9 +105,15 @@ class TrajectoryNode(HydroNode):
         self.drops = DropCounter(self.get_logger().warning, JOINT_STATES)
         self._codec = ReferenceCodec(self.names)  # points go out as CDR bytes (hydro_ros.cdr)
         self._js_codec = JointStateCodec(self.names)
+        self._first_seen: float | None = None  # wall time: when the first joint_states sample came
         self.next_k = 0
+        self.started = False  # the first point is out
         self.origin_known = self.sim_time
+        self.run: tuple[int, int] | None = None  # the plant's run (plant/time_reference)
+        self.runs = 0
+        self.jumps = 0  # times the clock was not where the points were (a restart of this node or of the plant)
         self._js_sub = None
+        self._run_sub = self.create_subscription(TimeReference, TIME_REFERENCE, self._on_run, TIME_REFERENCE_QOS)
         if not self.sim_time:
             # deep: the first sample must still be there when this node first spins
             self._js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_first_sample,
@@ -107,8 +124,33 @@ class TrajectoryNode(HydroNode):
         self.get_logger().info(f"{self.trajectory.__class__.__name__} reference, {p['horizon']} s ahead, "
                                + ("sim time from 0" if self.sim_time else "wall time from the first joint_states"))
 
+    def _on_run(self, msg: TimeReference) -> None:
+        """The plant's run: in realtime its grid is this node's (lockstep: sim time already is)."""
+        run = read_run_reference(msg)
+        if run == self.run:
+            return
+        self.run = run
+        self.runs += 1
+        self.get_logger().info(f"the plant's run: sample 0 at {run[0] * 1e-9:.6f} s"
+                               + (" (a new run: following it)" if self.runs > 1 else ""))
+        if not self.sim_time:
+            self.grid = self.grid.with_origin(run[0])
+            self.origin_known = True
+            if self._js_sub is not None:
+                self.destroy_subscription(self._js_sub)
+                self._js_sub = None
+            self.top_up()
+
     def _on_first_sample(self, msg: bytes) -> None:
         if self.origin_known:
+            return
+        # a plant that publishes its run: wait for it (transient-local, it comes once matched)
+        if self._run_sub.get_publisher_count() > 0:
+            return
+        now = time.monotonic()
+        if self._first_seen is None:
+            self._first_seen = now
+        if now - self._first_seen < RUN_WAIT_S:
             return
         try:
             stamp, _, _, _ = self._js_codec.decode(msg)
@@ -131,9 +173,18 @@ class TrajectoryNode(HydroNode):
         """Publish every point whose stamp is at most ``horizon`` ahead of the node's clock."""
         if not self.origin_known:
             return
-        if self.next_k == 0 and self.ref_pub.get_subscription_count() < self.start_subscribers:
+        if not self.started and self.ref_pub.get_subscription_count() < self.start_subscribers:
             return
-        end = max(self.get_clock().now().nanoseconds, self.grid.origin_ns) + self.horizon_ns
+        self.started = True
+        now = self.get_clock().now().nanoseconds
+        current = max(0, (now - self.grid.origin_ns) // self.grid.dt_ns)  # the sample the plant is at
+        if not current <= self.next_k <= current + self.horizon_ns // self.grid.dt_ns + 1:
+            # started mid-run (the points before are past), or the plant's clock went back (a new run)
+            self.get_logger().info(f"points from sample {current} (t = {self.grid.time(current):.3f} s) on, where "
+                                   f"the plant's clock is (the next point was {self.next_k})")
+            self.next_k = current
+            self.jumps += 1
+        end = max(now, self.grid.origin_ns) + self.horizon_ns
         for _ in range(self.max_points):  # bounded: a clock jump must not turn into a publishing loop
             if self.grid.stamp_ns(self.next_k) > end:
                 break
@@ -149,13 +200,14 @@ class TrajectoryNode(HydroNode):
     def publish_diagnostics(self) -> None:
         if not self.origin_known:
             message = "waiting for the first joint_states sample"
-        elif self.next_k == 0:
+        elif not self.started:
             message = "waiting for reference subscribers"
         else:
             message = "publishing"
         values = {"points": self.next_k, "last_time": self.grid.time(max(self.next_k - 1, 0)),
                   "horizon": self.horizon_ns * 1e-9, "sim_time": self.sim_time,
-                  "dropped_joint_states": self.drops.total}
+                  "dropped_joint_states": self.drops.total, "plant_runs": self.runs, "clock_jumps": self.jumps,
+                  "origin_ns": self.grid.origin_ns}
         self.diag_pub.publish(diagnostics(self, OK, message, values))
 
 

@@ -1,14 +1,18 @@
 """Campaign benchmarks (printed, not asserted): the compiled engine and campaign throughput.
 
-Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--runs 8] [--run-duration 20]``.
+Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--repeats 3] [--runs 8] [--run-duration 20]``.
 
-1. The paper scenario in-process, **process start included**: ``hydro-sim`` as a new process, C1,
-   ``--duration`` simulated seconds, with ``--engine compiled`` against ``--engine reference`` (the
-   Python loop with pinocchio: today's code before the compiled engine), measured in the same run;
-   real-time factors and their ratio (target: >= 50x real time on one core), from the wall time
-   and from the CPU time the process used (what one core of an idle machine would take: on a
-   shared machine the wall time also holds the waits for a core). A first compiled run fills
-   numba's cache (compile time printed) and is not counted.
+1. The paper scenario in-process, **process start and writing its files included**: ``hydro-sim`` as
+   a new process, C1, ``--duration`` simulated seconds, ``--engine compiled``, against the same
+   command of the code this work started from (``--baseline``, default 429b4f8: "today's code" of
+   issue 10's speed target, extracted with ``git archive`` into ``.venv/bench-baseline-COMMIT``,
+   kept for later runs, and run with this venv's Python), the two alternating in the same run;
+   then the reference engine (the Python loop with pinocchio). Real-time factors per core from the
+   CPU time each process used (user + system: what one core takes; on a shared machine the wall
+   time also holds the waits for a core), the best and the median of ``--repeats``; target: >= 50x
+   real time on one core. A first run of each fills numba's cache (not counted). The byte-code of
+   both trees is written first (``compileall``, as ``make setup`` does), so neither compiles its
+   sources at each start.
 2. The same run inside one process after a warm-up (the loop alone), both engines.
 3. Campaign throughput: ``hydro-campaign`` on a local cluster of ``--workers`` processes, C1 and C2
    over ``--runs`` runs of ``--run-duration`` s: simulated seconds per wall second (process start,
@@ -22,30 +26,35 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-CONFIG = Path(__file__).resolve().parents[1] / "config" / "wrist_3dof.yaml"
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config" / "wrist_3dof.yaml"
 BIN = Path(sys.executable).parent
+#: The commit issue 10's speed target is measured against ("today's code" when the work began).
+BASELINE = "429b4f8"
 
 
 def _load() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "n/a"
 
 
-def _run_timed(args: list[str]) -> tuple[float, float]:
-    """Wall time and CPU time (user + system, the process and its children) [s] of one command."""
+def _run_timed(args: list[str], env: dict[str, str] | None = None) -> tuple[float, float, str]:
+    """Wall time and CPU time (user + system, the process and its children) [s] of one command, and
+    its standard output."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall = time.perf_counter()
-    proc = subprocess.run(args, capture_output=True, text=True)
+    proc = subprocess.run(args, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - wall
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(args)} failed:\n{proc.stderr}")
-    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), proc.stdout
 
 
 def _run(args: list[str]) -> float:
@@ -53,26 +62,65 @@ def _run(args: list[str]) -> float:
     return _run_timed(args)[0]
 
 
-def bench_hydro_sim(duration: float, tmp: Path, repeats: int) -> dict[str, float]:
-    """Real-time factor of each engine, the best of ``repeats`` runs."""
-    sim = [str(BIN / "hydro-sim"), "--config", str(CONFIG), "--controller", "mrbfnn_rise", "--quiet"]
-    first = _run([*sim, "--duration", "0.01", "--engine", "compiled", "--out", str(tmp / "warm")])
-    print(f"== hydro-sim, paper scenario, C1, {duration:g} s at 1 kHz, new process each (target: >= 50x real time)")
-    print(f"   first compiled run of 0.01 s (loads or fills numba's cache): {first:.2f} s")
-    start_only = min(_run([*sim, "--duration", "0.001", "--engine", "compiled", "--out", str(tmp / "s")])
-                     for _ in range(repeats))
-    factors = {}
-    for engine in ("reference", "compiled"):
-        times = [_run_timed([*sim, "--duration", str(duration), "--engine", engine, "--out", str(tmp / engine)])
-                 for _ in range(repeats)]
-        wall = min(t[0] for t in times)
-        cpu = min(t[1] for t in times)
-        factors[engine] = duration / wall
-        print(f"   --engine {engine:9s}: {wall:6.2f} s wall -> {duration / wall:6.1f}x real time; "
-              f"{cpu:6.2f} s of CPU -> {duration / cpu:6.1f}x real time per core")
-    print(f"   process start and set-up alone (a 1 ms run): {start_only:.2f} s")
-    print(f"   compiled / reference: {factors['compiled'] / factors['reference']:.1f}x faster  (load {_load()})")
-    return factors
+class Tree:
+    """A checkout whose ``hydro-sim`` the benchmark runs: this one, or ``commit``'s sources in ``tmp``."""
+
+    def __init__(self, tmp: Path, commit: str | None = None) -> None:
+        self.name = "this tree" if commit is None else commit
+        if commit is None:
+            self.root, self.env = REPO, dict(os.environ)
+            self.command = [str(BIN / "hydro-sim")]
+        else:
+            # kept in the venv between runs: the baseline's numba cache (its first compile) with it
+            self.root = BIN.parent / f"bench-baseline-{commit}"
+            if not (self.root / "src").exists():
+                self.root.mkdir(parents=True, exist_ok=True)
+                archive = subprocess.run(["git", "-C", str(REPO), "archive", commit, "src", "config"],
+                                         capture_output=True, check=True).stdout
+                subprocess.run(["tar", "-x", "-C", str(self.root)], input=archive, check=True)
+            paths = sorted(str(p) for p in (self.root / "src").iterdir() if p.is_dir())
+            self.env = dict(os.environ, PYTHONPATH=os.pathsep.join(paths))
+            self.command = [sys.executable, "-c", "import sys; from hydro_analysis.sim import main; sys.exit(main())"]
+        subprocess.run([sys.executable, "-m", "compileall", "-q", str(self.root / "src")], check=True)
+
+    def sim(self, duration: float, engine: str, out: Path) -> tuple[float, float, str]:
+        """Wall and CPU time [s] and the output of one ``hydro-sim`` run of the paper scenario, C1."""
+        return _run_timed([*self.command, "--config", str(self.root / "config" / "wrist_3dof.yaml"), "--controller",
+                           "mrbfnn_rise", "--quiet", "--duration", str(duration), "--engine", engine, "--out",
+                           str(out)], self.env)
+
+
+def _factors(duration: float, cpus: list[float]) -> str:
+    best, median = min(cpus), statistics.median(cpus)
+    return (f"CPU best {best:5.2f} s -> {duration / best:5.1f}x real time per core, median {median:5.2f} s -> "
+            f"{duration / median:5.1f}x")
+
+
+def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> dict[str, float]:
+    """Real-time factors per core (best of ``repeats``) of this tree's engines and ``baseline``'s compiled one."""
+    print(f"== hydro-sim, paper scenario, C1, {duration:g} s at 1 kHz, new process each, process start and writing "
+          f"its files included (target: >= 50x real time per core)  (load {_load()})")
+    new, old = Tree(tmp), Tree(tmp, baseline)
+    for tree in (new, old):
+        wall, _, out = tree.sim(0.01, "compiled", tmp / "warm")
+        kernels = next((line.split("kernels: ", 1)[1] for line in out.splitlines() if "kernels: " in line),
+                       "numba JIT")
+        print(f"   {tree.name}: first compiled run of 0.01 s {wall:.1f} s wall (kernels: {kernels})")
+    cpu: dict[str, list[float]] = {"new": [], "old": [], "new_start": [], "old_start": [], "reference": []}
+    for _ in range(repeats):
+        for key, tree in (("new", new), ("old", old)):
+            cpu[key].append(tree.sim(duration, "compiled", tmp / key)[1])
+            cpu[f"{key}_start"].append(tree.sim(0.001, "compiled", tmp / "s")[1])
+    for _ in range(max(1, repeats // 2)):
+        cpu["reference"].append(new.sim(duration, "reference", tmp / "reference")[1])
+    print(f"   {'compiled, this tree':30s}: {_factors(duration, cpu['new'])}")
+    print(f"   {'compiled, ' + baseline + ' (start)':30s}: {_factors(duration, cpu['old'])}")
+    print(f"   {'reference, this tree':30s}: {_factors(duration, cpu['reference'])}")
+    print(f"   process start and set-up alone (a 1 ms run), CPU best: this tree {min(cpu['new_start']):.2f} s, "
+          f"{baseline} {min(cpu['old_start']):.2f} s")
+    print(f"   compiled, this tree / {baseline}: {min(cpu['old']) / min(cpu['new']):.1f}x faster (best CPU); "
+          f"{duration / min(cpu['new']):.1f}x real time per core against the 50x target  (load {_load()})")
+    return {"compiled": duration / min(cpu["new"]), "reference": duration / min(cpu["reference"])}
 
 
 def bench_in_process(duration: float) -> None:
@@ -107,21 +155,22 @@ def bench_campaign(runs: int, run_duration: float, workers: int, tmp: Path, seri
           f"workers, everything included")
     print(f"   {simulated:g} simulated s in {wall:.1f} s wall: {rate:.1f} simulated s per wall s")
     for engine, factor in serial.items():
-        print(f"   against serial hydro-sim --engine {engine}: {rate / factor:.1f}x")
+        print(f"   against serial hydro-sim --engine {engine} (one core, from its CPU time): {rate / factor:.1f}x")
     print(f"   (load {_load()}, {os.cpu_count()} cores)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=40.0, help="hydro-sim run [s] (default 40)")
-    parser.add_argument("--repeats", type=int, default=2, help="best of this many hydro-sim runs (default 2)")
+    parser.add_argument("--repeats", type=int, default=3, help="hydro-sim runs of each tree (default 3)")
+    parser.add_argument("--baseline", default=BASELINE, help=f"commit to compare with (default {BASELINE})")
     parser.add_argument("--runs", type=int, default=8, help="campaign runs (default 8)")
     parser.add_argument("--run-duration", type=float, default=20.0, help="campaign run [s] (default 20)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        serial = bench_hydro_sim(args.duration, tmp, args.repeats)
+        serial = bench_hydro_sim(args.duration, tmp, args.repeats, args.baseline)
         bench_in_process(args.duration)
         bench_campaign(args.runs, args.run_duration, args.workers, tmp, serial)
 

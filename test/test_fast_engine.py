@@ -185,3 +185,33 @@ def test_the_ahead_of_time_build_runs_without_numba_and_equals_the_jit_bit_for_b
         assert set(a.files) == set(b.files)
         for name in a.files:
             assert np.array_equal(a[name], b[name]), name
+
+
+@pytest.mark.parametrize("joints,payload", [(3, 0.0), (3, 12.5), (7, 3.0)])
+def test_the_urdf_reader_gives_pinocchios_model(tmp_path, joints, payload) -> None:
+    """hydro_model.urdf (no pinocchio) against pinocchio's model of the same file: placements, axes,
+    inertias with the fixed flange merged and the payload added, limits, gravity."""
+    if joints == 3:
+        urdf, names = default_urdf_path(), ["joint1", "joint2", "joint3"]
+    else:
+        urdf, names = tmp_path / "chain.urdf", [f"joint{i}" for i in range(1, joints + 1)]
+        urdf.write_text(serial_chain_urdf(joints))
+    rb = RigidBodyModel(urdf, names, payload, "tool_flange")
+    chain = SerialChain(rb)
+    assert rb._model is None  # nothing so far needed pinocchio
+    model = rb.model
+    for i in range(1, model.njoints):
+        j = i - 1
+        placement, inertia = model.jointPlacements[i], model.inertias[i]
+        R = np.array(placement.rotation)
+        np.testing.assert_allclose(chain.rotation[j], R, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(chain.translation[j], placement.translation, rtol=0, atol=1e-12)
+        axis = np.array(model.joints[i].extract().axis if "Unaligned" in model.joints[i].shortname()
+                        else np.eye(3)["XYZ".index(model.joints[i].shortname()[-1])])
+        np.testing.assert_allclose(chain.axis[j], axis / np.linalg.norm(axis), rtol=0, atol=1e-12)
+        assert chain.mass[j] == pytest.approx(inertia.mass, rel=1e-12)
+        np.testing.assert_allclose(chain.com[j], inertia.lever, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(chain.inertia[j], inertia.inertia, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(rb.lower_limit, model.lowerPositionLimit)
+    np.testing.assert_array_equal(rb.upper_limit, model.upperPositionLimit)
+    np.testing.assert_allclose(chain.gravity, model.gravity.linear, rtol=0, atol=0)

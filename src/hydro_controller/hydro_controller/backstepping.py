@@ -33,7 +33,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
@@ -50,7 +49,7 @@ from hydro_controller.law import (
 from hydro_controller.params import GAIN_SPECS
 from hydro_controller.rbfnn import AdaptiveWeights, GaussianLayer, grid_centres
 from hydro_model.hydraulics import HydraulicModel
-from hydro_model.rigid_body import RigidBodyModel
+from hydro_model.rigid_body import RigidBodyModel, pin
 from hydro_model.trajectories import ReferenceSample
 
 GAIN_NAMES = GAIN_ROWS

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import Controller
@@ -35,7 +34,7 @@ from hydro_model.kernels import (
     rk4_combine,
     stage_rates,
 )
-from hydro_model.rigid_body import RigidBodyModel
+from hydro_model.rigid_body import RigidBodyModel, pin
 from hydro_model.trajectories import ReferenceSample
 
 #: Largest RK4 step of the prediction [s] (the plant's default: two substeps at 1 kHz).

@@ -1,9 +1,10 @@
 """Compiled rigid-body dynamics of a serial chain of revolute joints, for the fast simulation path.
 
 :class:`~hydro_model.rigid_body.RigidBodyModel` (pinocchio, from the URDF) stays the reference:
-:class:`SerialChain` takes the joint placements, axes and body inertias (payload included) from
-its pinocchio model once, and the kernels below evaluate eq. (1) from them without leaving machine
-code, so a whole control period can run compiled. The tests check every kernel against pinocchio
+:class:`SerialChain` takes the joint placements, axes and body inertias (payload included) of the
+URDF as :mod:`hydro_model.urdf` reads it (the tests check it against pinocchio's model), and the
+kernels below evaluate eq. (1) from them without leaving machine code, so a whole control period
+can run compiled. The tests check every kernel against pinocchio
 to 1e-12.
 
 One kernel does the work: :func:`rnea_tangents` is the recursive Newton-Euler algorithm
@@ -23,21 +24,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pinocchio as pin
 
 from hydro_model.jit import compiled
-from hydro_model.rigid_body import RigidBodyModel
+from hydro_model.rigid_body import RigidBodyModel, pin
+from hydro_model.urdf import GRAVITY
 
 
 class UnsupportedModelError(ValueError):
     """The model is not a serial chain of revolute joints the compiled kernels handle."""
 
 
-_AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
-
-
 class SerialChain:
-    """The kinematic and inertial parameters of a :class:`RigidBodyModel`, packed for the kernels.
+    """The kinematic and inertial parameters of a :class:`RigidBodyModel`, packed for the kernels
+    (from :attr:`RigidBodyModel.chain`, the URDF as :mod:`hydro_model.urdf` reads it: no pinocchio).
 
     Arrays (``n`` joints): ``rotation`` ``(n, 3, 3)`` and ``translation`` ``(n, 3)`` [m] of each joint
     placement in its parent's frame, ``axis`` ``(n, 3)``, ``mass`` ``(n,)`` [kg], ``com`` ``(n, 3)``
@@ -47,36 +46,18 @@ class SerialChain:
     """
 
     def __init__(self, rigid_body: RigidBodyModel) -> None:
-        model = rigid_body.model
-        n = model.nv
+        chain = rigid_body.chain
+        if chain is None:
+            raise UnsupportedModelError(f"{rigid_body.urdf_path} is not a serial chain of revolute joints")
+        n = len(chain.joint_names)
         self.n = n
-        self.rotation = np.zeros((n, 3, 3))
-        self.translation = np.zeros((n, 3))
-        self.axis = np.zeros((n, 3))
-        self.mass = np.zeros(n)
-        self.com = np.zeros((n, 3))
-        self.inertia = np.zeros((n, 3, 3))
-        for i in range(1, model.njoints):
-            joint = model.joints[i]
-            name = joint.shortname()
-            if model.parents[i] != i - 1 or joint.nq != 1 or joint.nv != 1:
-                raise UnsupportedModelError(f"joint {model.names[i]} is not part of a serial revolute chain")
-            if name in _AXES:
-                axis = np.array(_AXES[name])
-            elif name == "JointModelRevoluteUnaligned":
-                axis = np.array(joint.extract().axis, dtype=float)
-            else:
-                raise UnsupportedModelError(f"joint {model.names[i]} is a {name}, not a revolute joint")
-            placement = model.jointPlacements[i]
-            inertia = model.inertias[i]
-            j = i - 1
-            self.rotation[j] = placement.rotation
-            self.translation[j] = placement.translation
-            self.axis[j] = axis / np.linalg.norm(axis)
-            self.mass[j] = inertia.mass
-            self.com[j] = inertia.lever
-            self.inertia[j] = inertia.inertia
-        self.gravity = np.array(model.gravity.linear, dtype=float)
+        self.rotation = np.ascontiguousarray(chain.rotation, dtype=float)
+        self.translation = np.ascontiguousarray(chain.translation, dtype=float)
+        self.axis = np.ascontiguousarray(chain.axis, dtype=float)
+        self.mass = np.array([b.mass for b in chain.bodies], dtype=float)
+        self.com = np.array([b.com for b in chain.bodies], dtype=float).reshape(n, 3)
+        self.inertia = np.array([b.inertia for b in chain.bodies], dtype=float).reshape(n, 3, 3)
+        self.gravity = np.array(GRAVITY, dtype=float)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The arguments every kernel takes after the state, in order."""
@@ -371,6 +352,20 @@ def forward_dynamics_into(q: np.ndarray, v: np.ndarray, tau: np.ndarray, rotatio
         for k in range(i + 1, n):
             s -= L[k, i] * out[k]
         out[i] = s / L[i, i]
+
+
+def gravity_torque(chain: SerialChain, q: np.ndarray) -> np.ndarray:
+    """``G(q)`` [N*m] by the kernels (what pinocchio's ``computeGeneralizedGravity`` gives)."""
+    zero = np.zeros(chain.n)
+    none = np.zeros((0, chain.n))
+    tau, _ = rnea_tangents(np.ascontiguousarray(q, dtype=float), zero, zero, none, none, none, *chain.arrays())
+    return tau
+
+
+def mass_matrix(chain: SerialChain, q: np.ndarray) -> np.ndarray:
+    """``M(q)`` [kg*m^2], full, by the kernels (what pinocchio's CRBA gives)."""
+    zero = np.zeros(chain.n)
+    return rnea_derivatives(np.ascontiguousarray(q, dtype=float), zero, zero, *chain.arrays())[3]
 
 
 def check_against_pinocchio(rigid_body: RigidBodyModel, chain: SerialChain, q: np.ndarray, v: np.ndarray,

@@ -3,16 +3,41 @@
 Everything is computed by pinocchio from the URDF shipped in ``hydro_model/urdf``, the one source
 of kinematics and inertia. A payload (a point mass at a named frame) can be added on top, so the
 plant's true load and the controller's nominal one come from the same file.
+
+pinocchio is imported, and its model built, when a method first needs it: a serial revolute chain
+is read by :mod:`hydro_model.urdf` (checked against pinocchio's model in the tests), which is all
+the compiled engine needs, so a compiled ``hydro-sim`` run never loads pinocchio.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from hydro_common.errors import ConfigError
+from hydro_model.urdf import UnsupportedURDFError, URDFChain, read_chain
+
+
+def lazy_pinocchio() -> Any:
+    """The ``pinocchio`` module, loaded at its first attribute access (importing it costs 0.1 s)."""
+    if "pinocchio" in sys.modules:
+        return sys.modules["pinocchio"]
+    spec = importlib.util.find_spec("pinocchio")
+    if spec is None or spec.loader is None:
+        raise ImportError("pinocchio is not installed")
+    loader = importlib.util.LazyLoader(spec.loader)
+    spec.loader = loader
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["pinocchio"] = module
+    loader.exec_module(module)
+    return module
+
+
+pin = lazy_pinocchio()
 
 URDF_DIR = Path(__file__).resolve().parent / "urdf"
 DEFAULT_URDF = "wrist_3dof.urdf"
@@ -40,28 +65,69 @@ class RigidBodyModel:
 
     def __init__(self, urdf_path: str | Path, joint_names: list[str], payload_mass: float = 0.0,
                  payload_frame: str = "tool_flange") -> None:
+        self.urdf_path = str(urdf_path)
+        self.payload_mass = float(payload_mass)
+        self.payload_frame = payload_frame
+        self._model: Any = None
+        self._data: Any = None
+        #: the chain as :mod:`hydro_model.urdf` reads it, payload included (``None``: not a serial
+        #: revolute chain it handles, pinocchio read the file)
+        self.chain: URDFChain | None = None
         try:
-            model = pin.buildModelFromUrdf(str(urdf_path))
-        except (RuntimeError, ValueError) as exc:
-            raise ConfigError("robot_description_file", f"cannot load URDF {urdf_path}: {exc}") from exc
-        urdf_joints = [str(name) for name in model.names[1:]]
+            chain = read_chain(urdf_path)
+        except UnsupportedURDFError:
+            chain = None
+        except Exception:
+            chain = None
+        if chain is None:
+            model = self.model
+            urdf_joints = [str(name) for name in model.names[1:]]
+            lower, upper = model.lowerPositionLimit, model.upperPositionLimit
+        else:
+            urdf_joints, lower, upper = chain.joint_names, chain.lower, chain.upper
         if urdf_joints != list(joint_names):
             raise ConfigError("joint_names", f"must equal the URDF's movable joints in order, {urdf_joints}; "
                               f"got {list(joint_names)}")
-        if model.nq != model.nv or model.nv != len(joint_names):
-            raise ConfigError("robot_description_file", "only serial arms of revolute joints are supported")
-        if payload_mass > 0.0:
-            if not model.existFrame(payload_frame):
+        if chain is not None and payload_mass > 0.0:
+            if payload_frame not in chain.frames:
                 raise ConfigError("payload.frame", f"no frame {payload_frame!r} in the URDF")
-            frame = model.frames[model.getFrameId(payload_frame)]
-            point = pin.Inertia(payload_mass, np.zeros(3), np.zeros((3, 3)))
-            model.inertias[frame.parentJoint] += frame.placement.act(point)
-        self.model = model
-        self.data = model.createData()
-        self.n = model.nv
+            chain = chain.with_payload(payload_mass, payload_frame)
+        self.chain = chain
+        self.n = len(urdf_joints)
         self.joint_names = list(joint_names)
-        self.lower_limit = np.array(model.lowerPositionLimit, dtype=float)
-        self.upper_limit = np.array(model.upperPositionLimit, dtype=float)
+        self.lower_limit = np.array(lower, dtype=float)
+        self.upper_limit = np.array(upper, dtype=float)
+
+    def _build(self) -> None:
+        """pinocchio's model of the URDF, payload included (the reference of every method)."""
+        try:
+            model = pin.buildModelFromUrdf(self.urdf_path)
+        except (RuntimeError, ValueError) as exc:
+            raise ConfigError("robot_description_file", f"cannot load URDF {self.urdf_path}: {exc}") from exc
+        if model.nq != model.nv:
+            raise ConfigError("robot_description_file", "only serial arms of revolute joints are supported")
+        if self.payload_mass > 0.0:
+            if not model.existFrame(self.payload_frame):
+                raise ConfigError("payload.frame", f"no frame {self.payload_frame!r} in the URDF")
+            frame = model.frames[model.getFrameId(self.payload_frame)]
+            point = pin.Inertia(self.payload_mass, np.zeros(3), np.zeros((3, 3)))
+            model.inertias[frame.parentJoint] += frame.placement.act(point)
+        self._model = model
+        self._data = model.createData()
+
+    @property
+    def model(self) -> Any:
+        """pinocchio's ``Model`` (built at the first use)."""
+        if self._model is None:
+            self._build()
+        return self._model
+
+    @property
+    def data(self) -> Any:
+        """pinocchio's ``Data`` of :attr:`model`."""
+        if self._data is None:
+            self._build()
+        return self._data
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """``M(q)`` [kg*m^2], symmetric (pinocchio fills only the upper triangle)."""

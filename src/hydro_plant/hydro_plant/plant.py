@@ -21,11 +21,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import PER_JOINT, ParamSpec, parse_params
 from hydro_common.signals import Measurement
+from hydro_model.chain import chain_of, gravity_torque, mass_matrix
 from hydro_model.common import COMMON_SPECS, joint_count
 from hydro_model.disturbances import DISTURBANCE_SPECS, Disturbance
 from hydro_model.hydraulics import MODEL_SPECS, HydraulicModel
@@ -38,7 +38,7 @@ from hydro_model.kernels import (
     rk4_combine,
     stage_rates,
 )
-from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
+from hydro_model.rigid_body import RigidBodyModel, pin, resolve_urdf
 from hydro_model.trajectories import REFERENCE_SPECS
 from hydro_plant.actuation import SNAP, CommandSchedule
 from hydro_plant.sensors import SENSOR_SPECS, Sensors
@@ -174,7 +174,7 @@ class HydraulicManipulatorPlant:
         self._locked_leakage = p["load_holding.internal_leakage_share"] * self.hydraulics.Ct
         self._brake_torque = p["load_holding.brake_torque"]
         # the brake's spring-damper acts on the joint's effective inertia 1 / (M^-1)_ii at the start pose
-        inertia = 1.0 / np.diag(np.linalg.inv(self.rigid_body.mass_matrix(p["initial.position"])))
+        inertia = 1.0 / np.diag(np.linalg.inv(self._mass_matrix(p["initial.position"])))
         braked = self._brake_torque > 0.0
         self._brake_k = np.where(braked, inertia * BRAKE_OMEGA**2, 0.0)
         self._brake_b = np.where(braked, 2.0 * inertia * BRAKE_OMEGA, 0.0)
@@ -244,6 +244,17 @@ class HydraulicManipulatorPlant:
                                   f"{h:g} s: set integration.substeps >= {need}")
         return model
 
+    def _gravity(self, q: np.ndarray) -> np.ndarray:
+        """``G(q)`` for the initial equilibrium: by the compiled chain where the URDF is one (tested
+        against pinocchio to 1e-12; a compiled run then never loads pinocchio), else pinocchio."""
+        chain = chain_of(self.rigid_body)
+        return self.rigid_body.gravity(q) if chain is None else gravity_torque(chain, q)
+
+    def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """``M(q)`` for the brakes' inertia, as :meth:`_gravity` computes it."""
+        chain = chain_of(self.rigid_body)
+        return self.rigid_body.mass_matrix(q) if chain is None else mass_matrix(chain, q)
+
     # -- state -----------------------------------------------------------------------------
     def reset(self) -> None:
         """Rest at ``initial.position``, pressures in static equilibrium with the true load."""
@@ -252,7 +263,7 @@ class HydraulicManipulatorPlant:
             raise ConfigError("initial.position", "outside the URDF joint limits")
         v = np.zeros(self.n)
         h = self.hydraulics
-        torque = self.rigid_body.gravity(y) - self.disturbance.torque(0.0)
+        torque = self._gravity(y) - self.disturbance.torque(0.0)
         _, S = h.linkage.displacement_and_lever(y)
         p2 = self._initial_p2.copy()
         p1 = (torque / S + h.A2 * p2) / h.A1

@@ -39,6 +39,7 @@ state back onto the trajectory (:class:`~hydro_controller.recovery.MinJerkJoin`)
 
 from __future__ import annotations
 
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -64,7 +65,7 @@ from hydro_controller.params import controller_specs
 from hydro_controller.recovery import RECOVERY_SPECS, BumplessStart, MinJerkJoin
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
-from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
+from hydro_ros.cdr import CDR_LE, CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
 from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
@@ -103,6 +104,7 @@ from hydro_ros.node import (
 from hydro_ros.params import declare_and_read, parameters_to_dict, set_result
 
 NODE_NAME = "controller"
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
 RUNTIME_PREFIXES = ("gains.", "pid.")
 #: Unanswered state samples kept while their partner message or reference is missing.
 MAX_PENDING = 50
@@ -166,6 +168,10 @@ class ControllerNode(ManagedHydroNode):
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
         self._vs_codec = JointStateCodec(self.names, VALVE_STATES)
+        zero = np.zeros(self.n)
+        self._vs_size = len(self._vs_codec.encode(0, zero, zero, zero))  # the canonical valve_states
+        self._vs_tail = 8 * self.n
+        self._vs_unlocked = bytes(self._vs_tail)  # effort all 0.0: no valve locked
         self._ref_codec = ReferenceCodec(self.names)
         self._cmd_codec = CommandCodec(self.n)
         self._sig_codec: SignalsCodec | None = None
@@ -345,8 +351,15 @@ class ControllerNode(ManagedHydroNode):
                             self._on_valve_states)
 
     def _on_applied(self, msg: bytes) -> None:
-        """The newest ``valve_states`` (kept for a rejoin's command) and whether the plant holds."""
+        """The newest ``valve_states`` (kept for a rejoin's command) and whether the plant holds.
+
+        Once per sample, so read in place where the message has the canonical layout (the stamp at
+        bytes 4-12, the ``effort`` doubles last: 0.0 unless locked); decoded otherwise."""
         self._applied_raw = msg
+        if len(msg) == self._vs_size and msg[:4] == CDR_LE:
+            sec, nanosec = _STAMP.unpack_from(msg, 4)
+            self._track_hold(sec * 1_000_000_000 + nanosec, msg[-self._vs_tail:] != self._vs_unlocked)
+            return
         try:
             stamp, _, _, locked = self._vs_codec.decode(msg)
         except MessageError:

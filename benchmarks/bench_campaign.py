@@ -13,7 +13,8 @@ Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--repeats 
    real time on one core. A first run of each fills numba's cache (not counted). The byte-code of
    both trees is written first (``compileall``, as ``make setup`` does), so neither compiles its
    sources at each start.
-2. The same run inside one process after a warm-up (the loop alone), both engines.
+2. The same run inside one process after a warm-up (the loop alone), both engines; then each
+   kernel of a compiled period alone (``--kernels-only`` runs just that): where a period goes.
 3. Campaign throughput: ``hydro-campaign`` on a local cluster of ``--workers`` processes, C1 and C2
    over ``--runs`` runs of ``--run-duration`` s: simulated seconds per wall second (process start,
    cluster start and report included), against serial ``hydro-sim`` (both engines) from part 1.
@@ -139,6 +140,110 @@ def bench_in_process(duration: float) -> None:
     print(f"   (load {_load()})")
 
 
+def bench_kernels(periods: int = 20000) -> None:
+    """Where a compiled period goes: each kernel of the loop timed alone, in a compiled loop of
+    ``periods`` calls at one state of the paper scenario (CPU time per call)."""
+    import numpy as np
+    from numba import njit
+
+    from hydro_common.params_file import node_params, read_params_file
+    from hydro_controller.factory import make_controller
+    from hydro_controller.fast import CompiledBackstepping, update
+    from hydro_controller.law import control, errors
+    from hydro_model.chain import dynamics_workspace, forward_dynamics_into, rnea_derivatives, rnea_tangents_into
+    from hydro_model.kernels import actuator_kinematics, stage_rates_into
+    from hydro_plant.fast import CompiledPlant, advance_period, period_workspace
+    from hydro_plant.plant import HydraulicManipulatorPlant
+
+    sections = read_params_file(CONFIG)
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    law = CompiledBackstepping(make_controller(node_params(sections, "controller"), "mrbfnn_rise"))
+    cp = CompiledPlant(plant)
+    n, chain = plant.n, cp.chain.arrays()
+    x = plant.x.copy()
+    x[:n], x[n:2 * n] = [0.1, 0.05, -0.1], [0.01, 0.02, 0.03]
+    ref = np.full((4, n), 0.01)
+    d = np.zeros((2 * plant.substeps + 1, n))
+    u = np.array([0.1, -0.1, 0.2])
+    pargs = (*cp.args, chain)
+
+    @njit
+    def law_update(N, x, ref, cargs):  # type: ignore[no-untyped-def]
+        s = 0.0
+        for _ in range(N):
+            s += update(x[:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy(), ref[0], ref[1], ref[2], ref[3],
+                        *cargs)[0]
+        return s
+
+    @njit
+    def law_control(N, x, ref, cargs):  # type: ignore[no-untyped-def]
+        linkage, gains, hyd, scalars, net1, net2, use_nn, use_rise, integrals, signals = cargs[:10]
+        q, v, p1, p2 = x[:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy()
+        xs, S, dS = actuator_kinematics(linkage[0], q, linkage[1], linkage[2], linkage[3], linkage[4])
+        z1, z1_dot, z2, a_ref = errors(q, v, ref[0], ref[1], ref[2], gains[0], gains[1])
+        tau, dq, dv, M = rnea_derivatives(q, v, a_ref, *cargs[14])
+        s = 0.0
+        for _ in range(N):
+            s += control((q, v, p1, p2, xs, S, dS, np.zeros(3), z1, z1_dot, z2, ref[2], ref[3], tau), (dq, dv, M),
+                         gains, hyd, scalars, net1, net2, use_nn, use_rise, integrals, signals)[0][0]
+        return s
+
+    @njit
+    def derivatives(N, x, chain):  # type: ignore[no-untyped-def]
+        s, a = 0.0, np.ones(3)
+        for _ in range(N):
+            s += rnea_derivatives(x[:3], x[3:6], a, *chain)[0][0]
+        return s
+
+    @njit
+    def plant_period(N, x, u, no_lag, h, substeps, d, pargs):  # type: ignore[no-untyped-def]
+        ws = period_workspace(3)
+        s = 0.0
+        for _ in range(N):
+            s += advance_period(x.copy(), u, no_lag, h, substeps, d, d, *pargs[:6], pargs[6], ws)[0]
+        return s
+
+    @njit
+    def dynamics(N, x, chain):  # type: ignore[no-untyped-def]
+        ws, out, tau = dynamics_workspace(3), np.empty(3), np.ones(3)
+        for _ in range(N):
+            forward_dynamics_into(x[:3], x[3:6], tau, *chain, ws, out)
+        return out[0]
+
+    @njit
+    def bias(N, x, chain):  # type: ignore[no-untyped-def]
+        ws = dynamics_workspace(3)
+        work, Rs, Rq, _, _, zero_a, out, _ = ws
+        none = np.zeros((0, 3))
+        for _ in range(N):
+            rnea_tangents_into(x[:3], x[3:6], zero_a, none, none, none, *chain, work[:, :1], Rs, Rq, out, none)
+        return out[0]
+
+    @njit
+    def hydraulics(N, x, u, table, cyl, ps, pr, beta, vs, d):  # type: ignore[no-untyped-def]
+        xx, dx = np.empty(x.size), np.empty(x.size)
+        for _ in range(N):
+            stage_rates_into(x, x, 0.0, u, table, cyl, ps, pr, beta, vs, d[0], d[0], xx, dx)
+        return dx[0]
+
+    cases = [("law: the whole C1 update", law_update, (x, ref, law.args)),
+             ("law: law.control alone", law_control, (x, ref, law.args)),
+             ("law: RNEA with 9 tangents (dtau/dq, dtau/dv, M)", derivatives, (x, chain)),
+             ("plant: one period (2 RK4 substeps, 8 stages)", plant_period,
+              (x, u, cp.no_lag, cp.step, plant.substeps, d, pargs)),
+             ("plant: one forward dynamics (each stage)", dynamics, (x, chain)),
+             ("plant: its RNEA pass for C v + G", bias, (x, chain)),
+             ("plant: the hydraulics of one stage", hydraulics, (x, u, *cp.args, d))]
+    print(f"== each kernel of a compiled period alone, CPU time per call, {periods} calls in a compiled loop")
+    for name, fn, args in cases:
+        fn(10, *args)  # compile
+        cpu = time.process_time()
+        fn(periods, *args)
+        cpu = time.process_time() - cpu
+        print(f"   {name:50s} {1e6 * cpu / periods:6.2f} us")
+    print(f"   (load {_load()})")
+
+
 def bench_campaign(runs: int, run_duration: float, workers: int, tmp: Path, serial: dict[str, float]) -> None:
     draws = max(1, runs // 2)
     spec = tmp / "spec.yaml"
@@ -167,11 +272,16 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=8, help="campaign runs (default 8)")
     parser.add_argument("--run-duration", type=float, default=20.0, help="campaign run [s] (default 20)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--kernels-only", action="store_true", help="only the per-kernel part (part 2's breakdown)")
     args = parser.parse_args()
+    if args.kernels_only:
+        bench_kernels()
+        return
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         serial = bench_hydro_sim(args.duration, tmp, args.repeats, args.baseline)
         bench_in_process(args.duration)
+        bench_kernels()
         bench_campaign(args.runs, args.run_duration, args.workers, tmp, serial)
 
 

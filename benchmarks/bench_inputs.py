@@ -7,11 +7,14 @@ A... rounds so the load falls on both alike, and the B/A ratio of the rounds' me
   kept), B = the hydro profiles (``DYNAMIC``: a buffer per received sample, freed once taken;
   hydro_ros.middleware).
 
+- ``keep_all``: A = the lockstep nodes' writers keep-last as in realtime (``lockstep_keep_all:=false``),
+  B = keep-all, lockstep's backpressure (hydro_ros.node.keep_all; the monitor reads keep-all either way).
+
 And ``guard``: what the law's state guard (hydro_controller.base.RejectedUpdateError: copies of the
 state before each update, one check of the state and the command after it) costs an update of C1,
 both timed in the same run (median of 3000 updates near rest, us), and their ratio.
 
-Usage: ``python benchmarks/bench_inputs.py [--rounds 4] [--duration 5] [--ab profiles] [--ab guard]``.
+Usage: ``python benchmarks/bench_inputs.py [--rounds 4] [--duration 5] [--ab profiles] [--ab keep_all] [--ab guard]``.
 ``ROS_DOMAIN_ID`` is taken from the environment (default 42).
 """
 
@@ -125,15 +128,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=4, help="rounds of each A/B (A and B once each)")
     parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds of each lockstep run")
-    parser.add_argument("--ab", choices=("profiles", "guard"), action="append", default=None)
+    parser.add_argument("--ab", choices=("profiles", "keep_all", "guard"), action="append", default=None)
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_DOMAIN_ID", "42")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = Path(tempfile.mkdtemp(prefix="bench-inputs-"))
     print(f"# input defences: lockstep cost ({os.cpu_count()} CPUs, {load()})")
-    for name in args.ab or ["profiles", "guard"]:
+    for name in args.ab or ["profiles", "keep_all", "guard"]:
         if name == "guard":
             guard_cost()
+        if name == "keep_all":
+            params = {node: {"lockstep_keep_all": False} for node in ("plant", "controller", "trajectory")}
+            ab(name, "A = keep-last writers (lockstep_keep_all:=false), B = keep-all writers (backpressure)",
+               lambda o, params=params: lockstep(args.duration, o, {}, params=params),
+               lambda o: lockstep(args.duration, o, {}), args.rounds, out)
         if name == "profiles":
             rmw = str(rmw_default_profiles(out))
             ab(name, "A = rmw_fastrtps reader memory, B = hydro profiles (DYNAMIC readers)",

@@ -1,13 +1,18 @@
-"""No silent loss (issue 8, item 5): a bag with gaps is warned about, a recorder that lost messages fails the run."""
+"""No silent loss (issue 8, item 5): a loaded lockstep bag holds every message, a bag with gaps is warned
+about, a recorder that lost messages fails the run."""
 
 from __future__ import annotations
 
 import io
+import json
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import yaml
 
 from bag_helpers import contract_messages
 from conftest import PAPER_CONFIG
@@ -16,6 +21,7 @@ from hydro_analysis.sim import simulate
 from hydro_bag.recorder import BagRecorder, default_typestore
 from hydro_bringup import stack
 from hydro_common.errors import StackError
+from ros_helpers import PYTHON, ros_domain, ros_env, run
 
 
 def test_sample_gaps() -> None:
@@ -52,3 +58,29 @@ def test_a_recorder_that_stops_short_fails_the_run_naming_the_loss(tmp_path: Pat
         run._wait_for_recorder(lambda _t: None, monitor, [], [])  # type: ignore[arg-type]
     monitor.recorded["/actuator_pressures"] = 1000
     run._wait_for_recorder(lambda _t: None, monitor, [], [])  # type: ignore[arg-type]  # all there: returns
+
+
+def test_a_lockstep_bag_under_two_cpu_hogs_holds_every_sample(tmp_path: Path) -> None:
+    """Lockstep's backpressure (reliable keep-all writers, hydro_ros.node.keep_all): a 5 s run with two
+    CPU-bound processes running loses nothing, in the bag nor in hydro-stack's monitor (before it, on
+    main: the recorder got 4,737 of 5,000 samples, or the monitor 2,555 and the run stalled)."""
+    hydro_stack = Path(sys.executable).parent / "hydro-stack"
+    cmd = [str(hydro_stack)] if hydro_stack.exists() else [PYTHON, "-m", "hydro_bringup.stack"]
+    hogs = [subprocess.Popen([PYTHON, "-c", "while True: pass"], start_new_session=True) for _ in range(2)]
+    try:
+        proc = run([*cmd, "--config", str(PAPER_CONFIG), "--mode", "lockstep", "--duration", "5", "--quiet",
+                    "--out", str(tmp_path / "out"), "--bag", str(tmp_path / "bag")], ros_env(ros_domain()), 900.0)
+    finally:
+        for hog in hogs:
+            hog.kill()
+        for hog in hogs:
+            hog.wait()
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    for topic in ("/joint_states", "/actuator_pressures", "/valve_states", "/valve_command", "/controller/signals",
+                  "/clock"):
+        assert counts[topic] == 5000, counts
+    assert counts["/reference"] >= 5000, counts
+    run_info = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert run_info["samples_received"] == 5000 and run_info["references_received"] == 5000, run_info

@@ -65,7 +65,8 @@ from hydro_ros.msgs import (
     TRUE_JOINT_STATES,
     SampleGrid,
 )
-from hydro_ros.node import DIAGNOSTICS_QOS, qos
+from hydro_ros.node import DIAGNOSTICS_QOS, keep_all, qos
+from hydro_ros.source import PublisherCheck, attach
 from hydro_ros.topics import CONTRACT_TOPICS
 
 MODES = ("lockstep", "realtime")
@@ -299,19 +300,72 @@ class Monitor(Node):
         self._js_codec = JointStateCodec(self.names)
         self._ref_codec = ReferenceCodec(self.names)
         self.js_sub = self.ref_sub = self.truth_sub = None
+        #: per topic, the publisher checks (hydro_ros.source): samples only from the plant, points only from
+        #: the trajectory; what others sent is counted in ``foreign`` and never stored
+        self.checks: dict[str, PublisherCheck] = {}
+        self._held: list[tuple[PublisherCheck, dict[bytes, list[bytes]], Callable[[bytes], None]]] = []
+        self.sources_checked = True
         if measure:
-            self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_state, qos(5000), raw=True)
-            self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference,
-                                                    qos(5000, transient_local=True), raw=True)
+            # lockstep: keep-all, as the plant's writers, so a monitor that falls behind loses nothing
+            state_qos = keep_all(qos(5000)) if lockstep else qos(5000)
+            self.js_sub = self._sourced(JointState, JOINT_STATES, self._on_state, state_qos, "plant")
+            self.ref_sub = self._sourced(JointTrajectory, REFERENCE, self._on_reference,
+                                         keep_all(qos(5000, transient_local=True)) if lockstep
+                                         else qos(5000, transient_local=True), "trajectory")
             if expect_truth:
-                self.truth_sub = self.create_subscription(JointState, TRUE_JOINT_STATES, self._on_truth, qos(5000),
-                                                          raw=True)
+                self.truth_sub = self._sourced(JointState, TRUE_JOINT_STATES, self._on_truth, state_qos, "plant")
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
         #: messages written per topic, from the recorder's latest ``/recorder/status`` (empty: none seen)
         self.recorded: dict[str, int] = {}
         self.create_subscription(String, RECORDER_STATUS, self._on_recorder_status,
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    def _sourced(self, msg_type: Any, topic: str, handle: Callable[[bytes], None], profile: QoSProfile,
+                 sender: str) -> Any:
+        """A raw subscription whose messages are handled only if ``sender`` (a node name) published them."""
+        check = PublisherCheck(self, topic, (sender,))
+        held: dict[bytes, list[bytes]] = {}
+        self.checks[topic] = check
+        self._held.append((check, held, handle))
+
+        def on_message(msg: bytes, source: Any) -> None:
+            if not isinstance(source, bytes):  # rclpy's MessageInfo (rcl not reachable): no GID to check
+                handle(msg)
+                return
+            verdict = check.admit(source)
+            if verdict is None:  # the graph does not name the sender yet: held until it does
+                held.setdefault(source, []).append(msg)
+                return
+            if held:
+                self.release_held()
+            if verdict:
+                handle(msg)
+            else:
+                check.refused(source)
+
+        callback: Any = on_message  # two parameters: rclpy would pass its MessageInfo, the executor the GID
+        sub = self.create_subscription(msg_type, topic, callback, profile, raw=True)
+        self.sources_checked = attach(sub) and self.sources_checked
+        return sub
+
+    def release_held(self) -> None:
+        """Handle or refuse the messages held while their sender was not named yet, as far as it is now."""
+        for check, held, handle in self._held:
+            for gid in list(held):
+                verdict = check.admit(gid)
+                if verdict is None:
+                    continue
+                for msg in held.pop(gid):
+                    if verdict:
+                        handle(msg)
+                    else:
+                        check.refused(gid)
+
+    @property
+    def foreign(self) -> dict[str, dict[str, int]]:
+        """Messages refused per topic and sender (a node other than the topic's publisher)."""
+        return {topic: dict(check.strangers) for topic, check in self.checks.items() if check.strangers}
 
     def _on_recorder_status(self, msg: String) -> None:
         try:
@@ -417,6 +471,7 @@ class Monitor(Node):
     def progress(self) -> int:
         """Samples so far: received here, or (not measuring) as the plant's status counts them."""
         if self.measure:
+            self.release_held()
             return int(self.have_state.sum())
         try:
             return int(self.diagnostics.get("plant", {}).get("samples", "0"))
@@ -836,6 +891,7 @@ class StackRun:
             "steps": self.steps, "samples_received": int(monitor.have_state.sum()),
             "references_received": int(monitor.have_reference.sum()), "samples_valid": int(valid.sum()),
             "duplicate_samples": monitor.duplicates, "malformed_messages": monitor.malformed,
+            "foreign_messages": monitor.foreign, "sources_checked": monitor.sources_checked,
             "wall_time_s": wall, "steps_per_wall_second": (arrivals.size - 1) / span if span > 0 else float("nan"),
             "exit_codes": exit_codes, "in_process": self.opts.in_process, "error": error,
             "domain_id": os.environ.get("ROS_DOMAIN_ID", "0"),
@@ -905,6 +961,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.out / 'metrics.json'}, timeseries.npz and run.json")
     else:
         print(f"wrote {args.out / 'run.json'} (the hydro-stack running the plant measures the run)")
+    for topic, senders in (result.run.get("foreign_messages") or {}).items():
+        print(f"hydro-stack: warning: ignored {sum(senders.values())} {topic} messages not from its publisher "
+              f"node: {senders}", file=sys.stderr)
     if not result.ok:
         failed = {name: code for name, code in result.exit_codes.items() if code != 0}
         print(f"hydro-stack: run failed: {result.run.get('error') or ''} {failed or ''}".rstrip(), file=sys.stderr)

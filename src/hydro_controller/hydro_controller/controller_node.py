@@ -84,6 +84,7 @@ from hydro_ros.node import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
     ERROR,
+    LOCKSTEP_SPECS,
     LOOP_NODE_SPECS,
     MANAGED_NODE_SPECS,
     OK,
@@ -97,6 +98,7 @@ from hydro_ros.node import (
     ManagedHydroNode,
     diagnostics,
     freeze_heap,
+    keep_all,
     qos,
     run_node,
     steady_clock,
@@ -130,6 +132,7 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
     *RECOVERY_SPECS,
     *MANAGED_NODE_SPECS,
     *LOOP_NODE_SPECS,
+    *LOCKSTEP_SPECS,
 )
 
 
@@ -154,6 +157,7 @@ class ControllerNode(ManagedHydroNode):
                            self.n, NODE_NAME)
         self.publish_signals: bool = own["publish_signals"]
         self.sim_time: bool = self.get_parameter("use_sim_time").value
+        self.keep_all = self.sim_time and bool(own["lockstep_keep_all"])  # lockstep: see hydro_ros.node.keep_all
         self._rate = values["control_rate_hz"]
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
@@ -247,20 +251,23 @@ class ControllerNode(ManagedHydroNode):
     def configure(self) -> None:
         """Create the subscriptions, the publishers and the diagnostics timer."""
         depth = 10 if self.sim_time else 1  # realtime: only the newest sample matters
-        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, qos(depth),
+        # lockstep keep-all: nothing a stray publisher floods in can push one of the loop's samples out
+        state_qos = keep_all(qos(depth)) if self.keep_all else qos(depth)
+        ref_qos = keep_all(REFERENCE_QOS) if self.keep_all else REFERENCE_QOS
+        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, state_qos, raw=True)
+        self.ap_sub = self.create_subscription(JointState, ACTUATOR_PRESSURES, self._on_pressures, state_qos,
                                                raw=True)
-        self.ap_sub = self.create_subscription(JointState, ACTUATOR_PRESSURES, self._on_pressures, qos(depth),
-                                               raw=True)
-        self.vs_sub = (self.create_subscription(JointState, VALVE_STATES, self._on_valve_states, qos(depth), raw=True)
+        self.vs_sub = (self.create_subscription(JointState, VALVE_STATES, self._on_valve_states, state_qos, raw=True)
                        if self.use_valves else None)
         # the plant's safe hold and the command it applies (a bumpless start needs it), from valve_states
         self.applied_sub = (None if self.use_valves else
                             self.create_subscription(JointState, VALVE_STATES, self._on_applied, qos(1), raw=True))
         self.run_sub = self.create_subscription(TimeReference, TIME_REFERENCE, self._on_run, TIME_REFERENCE_QOS)
-        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, REFERENCE_QOS,
-                                                raw=True)
-        self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND, COMMAND_QOS)
-        self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS, SIGNALS_QOS)
+        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, ref_qos, raw=True)
+        self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND,
+                                             keep_all(COMMAND_QOS) if self.keep_all else COMMAND_QOS)
+        self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS,
+                                             keep_all(SIGNALS_QOS) if self.keep_all else SIGNALS_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._entities = [e for e in (self.js_sub, self.ap_sub, self.vs_sub, self.applied_sub, self.run_sub,
                                       self.ref_sub, self.cmd_pub, self.sig_pub, self.diag_pub) if e is not None]

@@ -86,6 +86,7 @@ from hydro_ros.node import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
     ERROR,
+    LOCKSTEP_SPECS,
     LOOP_NODE_SPECS,
     MANAGED_NODE_SPECS,
     OK,
@@ -96,8 +97,10 @@ from hydro_ros.node import (
     DropCounter,
     Histogram,
     ManagedHydroNode,
+    RCLError,
     diagnostics,
     freeze_heap,
+    keep_all,
     run_node,
     steady_clock,
 )
@@ -154,6 +157,7 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "(hydro_ros.looptime.IdleCollector)", default=False),
     *MANAGED_NODE_SPECS,
     *LOOP_NODE_SPECS,
+    *LOCKSTEP_SPECS,
 )
 
 _US = 1e-3  # ns -> us
@@ -175,6 +179,7 @@ class PlantNode(ManagedHydroNode):
         own = parse_params(PLANT_NODE_SPECS, {k: v for k, v in values.items() if k not in core_names},
                            self.plant.n, NODE_NAME)
         self.mode: str = own["mode"]
+        self.keep_all = self.mode == "lockstep" and bool(own["lockstep_keep_all"])
         self.names = list(self.plant.joint_names)
         self.n = self.plant.n
         self._rate = values["control_rate_hz"]
@@ -290,14 +295,17 @@ class PlantNode(ManagedHydroNode):
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
         """Create the publishers, the command subscription and the timers; the plant is ``idle``."""
-        self.js_pub = self.create_publisher(JointState, JOINT_STATES, STATE_QOS)
-        self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, STATE_QOS)
-        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, CLOCK_QOS) if self.mode == "lockstep" else None
+        # lockstep: keep-all, so a slow recorder or monitor loses nothing and the loop waits for it
+        state_qos, valve_qos, clock_qos = ((keep_all(STATE_QOS), keep_all(VALVE_STATES_QOS), keep_all(CLOCK_QOS))
+                                           if self.keep_all else (STATE_QOS, VALVE_STATES_QOS, CLOCK_QOS))
+        self.js_pub = self.create_publisher(JointState, JOINT_STATES, state_qos)
+        self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, state_qos)
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, clock_qos) if self.mode == "lockstep" else None
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.valve_pub = self.create_publisher(JointState, VALVE_STATES, VALVE_STATES_QOS)
+        self.valve_pub = self.create_publisher(JointState, VALVE_STATES, valve_qos)
         self.run_pub = self.create_publisher(TimeReference, TIME_REFERENCE, TIME_REFERENCE_QOS)
         self.truth_pub = (None if self.plant.sensors.ideal
-                          else self.create_publisher(JointState, TRUE_JOINT_STATES, STATE_QOS))
+                          else self.create_publisher(JointState, TRUE_JOINT_STATES, state_qos))
         # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         # two parameters: rclpy passes the message info too (the reception time, for realtime)
         on_command: Any = self._on_command
@@ -415,12 +423,17 @@ class PlantNode(ManagedHydroNode):
     def _publish_sample(self, stamp_ns: int) -> None:
         self.published += 1
         m = measure(self.plant)
-        self.js_pub.publish(self._js_codec.encode(stamp_ns, m.position, m.velocity, m.effort))
-        x3 = self._A1 * m.pressure_1 - self._A2 * m.pressure_2
-        self.ap_pub.publish(self._ap_codec.encode(stamp_ns, m.pressure_1, m.pressure_2, x3))
-        self._publish_plant_states(stamp_ns)
-        if self.clock_pub is not None:
-            self.clock_pub.publish(encode_clock(stamp_ns))
+        try:
+            self.js_pub.publish(self._js_codec.encode(stamp_ns, m.position, m.velocity, m.effort))
+            x3 = self._A1 * m.pressure_1 - self._A2 * m.pressure_2
+            self.ap_pub.publish(self._ap_codec.encode(stamp_ns, m.pressure_1, m.pressure_2, x3))
+            self._publish_plant_states(stamp_ns)
+            if self.clock_pub is not None:
+                self.clock_pub.publish(encode_clock(stamp_ns))
+        except RCLError as exc:  # keep-all: a reader took nothing for the writers' whole max_blocking_time
+            self.state = "failed"
+            self.fail(f"sample {self.k} could not be published ({str(exc).split(',')[0]}): a reliable subscriber "
+                      f"has not taken the last samples (lockstep_keep_all waits for it up to max_blocking_time)")
 
     # -- valve states and the truth ----------------------------------------------------------
     def _publish_plant_states(self, stamp_ns: int) -> None:

@@ -279,6 +279,14 @@ class LeanExecutor:
 
     @staticmethod
     def _take_subscription(sub: Subscription) -> None:
+        sourced = getattr(sub, "sourced_take", None)  # hydro_ros.source.attach: (bytes, publisher GID)
+        if sourced is not None:
+            for _ in range(DRAIN_LIMIT):
+                taken = sourced()
+                if taken is None:
+                    return
+                _finish(sub.callback(*taken))
+            return
         for _ in range(DRAIN_LIMIT):
             msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
             if msg_info is None:

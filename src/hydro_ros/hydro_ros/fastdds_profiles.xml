@@ -4,7 +4,9 @@
      and free it once taken (DYNAMIC) instead of growing a pool of buffers to the largest sample
      ever received and keeping it (PREALLOCATED_WITH_REALLOC): a flood of big messages then leaves
      nothing behind. Loaded only with RMW_FASTRTPS_USE_QOS_FROM_XML=1, which also leaves the
-     publication mode and data sharing to this file: they are set here as rmw_fastrtps sets them. -->
+     publication mode and data sharing to this file: they are set here as rmw_fastrtps sets them.
+     Writers wait up to 10 s (not Fast DDS's 100 ms) for room in a full keep-all history: lockstep's
+     backpressure (hydro_ros.node.keep_all) waits that long for a recorder or monitor that fell behind. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <data_reader profile_name="hydro reader" is_default_profile="true">
@@ -20,6 +22,11 @@
         <publishMode>
           <kind>SYNCHRONOUS</kind>
         </publishMode>
+        <reliability>
+          <max_blocking_time>
+            <sec>10</sec>
+          </max_blocking_time>
+        </reliability>
         <data_sharing>
           <kind>OFF</kind>
         </data_sharing>

@@ -56,6 +56,20 @@ def qos(depth: int, transient_local: bool = False, reliable: bool = True) -> QoS
         durability=DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE)
 
 
+def keep_all(profile: QoSProfile) -> QoSProfile:
+    """``profile`` with history keep-all (lockstep's backpressure, :data:`LOCKSTEP_SPECS`).
+
+    A reliable keep-all writer keeps every sample until each matched reliable reader has
+    acknowledged it, where a keep-last writer drops the oldest unacknowledged ones to make room: a
+    recorder or monitor that falls behind then loses nothing. When its history is full (Fast DDS's
+    default resource limit, 5000 samples) ``publish`` waits for room, up to the writers'
+    ``max_blocking_time`` of ``fastdds_profiles.xml``, so the lockstep loop waits for the slowest
+    reader instead of running past it.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=profile.depth, reliability=profile.reliability,
+                      durability=profile.durability)
+
+
 STATE_QOS = qos(STATE_DEPTH)
 REFERENCE_QOS = qos(REFERENCE_DEPTH, transient_local=True)
 COMMAND_QOS = qos(10)
@@ -174,6 +188,14 @@ LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timer_slack_ns", int, "the loop thread's kernel timer slack (Linux prctl; the default 50 us "
               "lets the period's timed wait end that late); 0 keeps the system's", "ns", low=0,
               high=50_000_000, default=1),
+)
+
+#: The parameter of the lockstep nodes' backpressure (the plant's samples and /clock, the controller's commands
+#: and signals).
+LOCKSTEP_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("lockstep_keep_all", bool, "lockstep: publish the loop's volatile topics reliable keep-all, so "
+              "a recorder or monitor that falls behind loses nothing and the loop waits for it (hydro_ros.node."
+              "keep_all); false: keep-last as in realtime", default=True),
 )
 
 SUCCESS = TransitionCallbackReturn.SUCCESS

@@ -39,14 +39,17 @@ from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.msgs import DIAGNOSTICS, JOINT_STATES, REFERENCE, TIME_REFERENCE, SampleGrid, read_run_reference
 from hydro_ros.node import (
     DIAGNOSTICS_QOS,
+    LOCKSTEP_SPECS,
     OK,
     REFERENCE_DEPTH,
     REFERENCE_QOS,
     TIME_REFERENCE_QOS,
     DropCounter,
     HydroNode,
+    RCLError,
     diagnostics,
     freeze_heap,
+    keep_all,
     qos,
     run_node,
     steady_clock,
@@ -70,6 +73,7 @@ TRAJECTORY_NODE_SPECS: tuple[ParamSpec, ...] = (
               "point", low=0, default=1),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
+    *LOCKSTEP_SPECS,
 )
 
 
@@ -100,7 +104,10 @@ class TrajectoryNode(HydroNode):
         self.sim_time: bool = self.get_parameter("use_sim_time").value
 
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
-        self.ref_pub = self.create_publisher(JointTrajectory, REFERENCE, REFERENCE_QOS)
+        # lockstep: keep-all (the oldest point acknowledged by every reader makes room), see hydro_ros.node.keep_all
+        keep = self.sim_time and bool(p["lockstep_keep_all"])
+        self.ref_pub = self.create_publisher(JointTrajectory, REFERENCE,
+                                             keep_all(REFERENCE_QOS) if keep else REFERENCE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.drops = DropCounter(self.get_logger().warning, JOINT_STATES)
         self._codec = ReferenceCodec(self.names)  # points go out as CDR bytes (hydro_ros.cdr)
@@ -194,8 +201,12 @@ class TrajectoryNode(HydroNode):
     def publish_point(self, k: int) -> None:
         """Publish the reference for sample ``k``."""
         s = self.trajectory.sample(self.grid.time(k))
-        self.ref_pub.publish(self._codec.encode(self.grid.stamp_ns(k), s.position, s.velocity, s.acceleration,
-                                                s.jerk))
+        try:
+            self.ref_pub.publish(self._codec.encode(self.grid.stamp_ns(k), s.position, s.velocity, s.acceleration,
+                                                    s.jerk))
+        except RCLError as exc:  # keep-all: a reader took nothing for the writers' whole max_blocking_time
+            self.fail(f"reference point {k} could not be published ({str(exc).split(',')[0]}): a reliable "
+                      f"subscriber has not taken the last points (lockstep_keep_all waits up to max_blocking_time)")
 
     def publish_diagnostics(self) -> None:
         if not self.origin_known:

@@ -1,0 +1,172 @@
+"""Who sent a message: the publisher GID of each message a subscription takes, and a check against the graph.
+
+rclpy's ``MessageInfo`` carries no publisher GID in Jazzy, though rcl's ``rmw_message_info_t`` has it.
+:class:`SourcedTake` takes a raw subscription's messages through rcl itself
+(``rcl_take_serialized_message``, with ctypes, on the subscription's own handle), so each comes with
+the GID of the writer that sent it; :class:`~hydro_ros.executor.LeanExecutor` uses it for a
+subscription that has one attached (:func:`attach`). :class:`PublisherCheck` tells whether a GID is a
+publisher of the topic in a given node, from the graph (``get_publishers_info_by_topic``, whose
+``endpoint_gid`` is the same 16 bytes). A publisher the graph does not name yet is neither admitted
+nor refused: the caller holds its messages until it is named. DDS security (SROS2) is what would
+keep a stray node of the same name out; this check keeps out every other node.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.subscription import Subscription
+
+#: rmw's GID size (``RMW_GID_STORAGE_SIZE`` of Jazzy)
+GID_SIZE = 16
+#: What the graph names an endpoint whose node it has not discovered yet.
+UNKNOWN = "_NODE_NAME_UNKNOWN_"
+#: Seconds between two looks at the graph for a GID it did not know.
+LOOK_PERIOD = 0.05
+_RET_OK = 0
+_RET_TAKE_FAILED = 401  # RCL_RET_SUBSCRIPTION_TAKE_FAILED: nothing to take
+
+
+class _Gid(ctypes.Structure):
+    _fields_ = [("implementation_identifier", ctypes.c_char_p), ("data", ctypes.c_uint8 * GID_SIZE)]
+
+
+class _MessageInfo(ctypes.Structure):  # rmw_message_info_t
+    _fields_ = [("source_timestamp", ctypes.c_int64), ("received_timestamp", ctypes.c_int64),
+                ("publication_sequence_number", ctypes.c_uint64), ("reception_sequence_number", ctypes.c_uint64),
+                ("publisher_gid", _Gid), ("from_intra_process", ctypes.c_bool)]
+
+
+class _Allocator(ctypes.Structure):  # rcutils_allocator_t
+    _fields_ = [("allocate", ctypes.c_void_p), ("deallocate", ctypes.c_void_p), ("reallocate", ctypes.c_void_p),
+                ("zero_allocate", ctypes.c_void_p), ("state", ctypes.c_void_p)]
+
+
+class _Bytes(ctypes.Structure):  # rcutils_uint8_array_t (rcl_serialized_message_t)
+    _fields_ = [("buffer", ctypes.POINTER(ctypes.c_uint8)), ("buffer_length", ctypes.c_size_t),
+                ("buffer_capacity", ctypes.c_size_t), ("allocator", _Allocator)]
+
+
+class SourceUnavailableError(OSError):
+    """rcl or rcutils could not be reached through ctypes (not the libraries rclpy runs on)."""
+
+
+_libs: tuple[Any, Any] | None = None
+
+
+def _libraries() -> tuple[Any, Any]:
+    """librcl and librcutils as rclpy loaded them (found by name among the loaded libraries)."""
+    global _libs
+    if _libs is None:
+        try:
+            rcl, rcutils = ctypes.CDLL("librcl.so"), ctypes.CDLL("librcutils.so")
+        except OSError as exc:
+            raise SourceUnavailableError(f"rcl is not reachable through ctypes: {exc}") from exc
+        rcutils.rcutils_get_default_allocator.restype = _Allocator
+        rcutils.rcutils_uint8_array_init.argtypes = [ctypes.POINTER(_Bytes), ctypes.c_size_t,
+                                                     ctypes.POINTER(_Allocator)]
+        rcutils.rcutils_uint8_array_fini.argtypes = [ctypes.POINTER(_Bytes)]
+        rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Bytes),
+                                                    ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
+        _libs = (rcl, rcutils)
+    return _libs
+
+
+class SourcedTake:
+    """Takes one message of a raw subscription with its publisher's GID: ``(cdr_bytes, gid)`` or None."""
+
+    def __init__(self, subscription: Subscription) -> None:
+        self._rcl, rcutils = _libraries()
+        self._sub = subscription
+        self._buffer = _Bytes()
+        allocator = rcutils.rcutils_get_default_allocator()
+        if rcutils.rcutils_uint8_array_init(ctypes.byref(self._buffer), 0, ctypes.byref(allocator)) != _RET_OK:
+            raise SourceUnavailableError("rcutils_uint8_array_init failed")
+        self._fini = rcutils.rcutils_uint8_array_fini
+        self._info = _MessageInfo()
+
+    def __call__(self) -> tuple[bytes, bytes] | None:
+        buf, info = self._buffer, self._info
+        with self._sub.handle:  # the handle stays valid for the call (as rclpy's own take holds it)
+            ret = self._rcl.rcl_take_serialized_message(self._sub.handle.pointer, ctypes.byref(buf),
+                                                        ctypes.byref(info), None)
+        if ret != _RET_OK:
+            if ret == _RET_TAKE_FAILED:
+                return None
+            raise SourceUnavailableError(f"rcl_take_serialized_message returned {ret}")
+        return ctypes.string_at(buf.buffer, buf.buffer_length), bytes(info.publisher_gid.data)
+
+    def __del__(self) -> None:
+        fini = getattr(self, "_fini", None)
+        if fini is not None:
+            fini(ctypes.byref(self._buffer))
+
+
+def attach(subscription: Subscription) -> bool:
+    """Have :class:`~hydro_ros.executor.LeanExecutor` take ``subscription``'s messages with their publisher's
+    GID: its callback then gets ``(cdr_bytes, gid)``. False (nothing changed) where rcl is not reachable."""
+    try:
+        subscription.sourced_take = SourcedTake(subscription)  # type: ignore[attr-defined]
+    except SourceUnavailableError:
+        return False
+    return True
+
+
+class PublisherCheck:
+    """Is a GID a publisher of ``topic`` in one of ``nodes`` (``/plant``, or ``plant`` in any namespace)?
+
+    :meth:`admit` answers True or False from the graph, looked at again (at most every
+    :data:`LOOK_PERIOD`) for a GID it has not seen; None while the graph has the GID but not yet its
+    node's name (or not the GID at all, for at most ``grace`` seconds after it was first seen).
+    """
+
+    def __init__(self, node: Node, topic: str, nodes: Iterable[str], grace: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._node = node
+        self.topic = topic
+        self.nodes = {n.strip("/") for n in nodes}
+        self._grace = grace
+        self._clock = clock
+        self._verdict: dict[bytes, bool] = {}
+        self._named: dict[bytes, str] = {}
+        self._first_seen: dict[bytes, float] = {}
+        self._looked = -1.0
+        self.strangers: dict[str, int] = {}  # refused messages by the sender's node name
+
+    def _look(self) -> None:
+        self._looked = self._clock()
+        for info in self._node.get_publishers_info_by_topic(self.topic):
+            gid = bytes(info.endpoint_gid)[:GID_SIZE]
+            if info.node_name and UNKNOWN not in info.node_name:
+                self._named[gid] = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+    def admit(self, gid: bytes) -> bool | None:
+        verdict = self._verdict.get(gid)
+        if verdict is not None:
+            return verdict
+        now = self._clock()
+        self._first_seen.setdefault(gid, now)
+        if gid not in self._named and now - self._looked >= LOOK_PERIOD:
+            self._look()
+        name = self._named.get(gid)
+        if name is None:
+            if now - self._first_seen[gid] < self._grace:
+                return None
+            name = "(a publisher the graph does not name)"
+            verdict = False
+        else:
+            verdict = name.rsplit("/", 1)[-1] in self.nodes or name.strip("/") in self.nodes
+        self._verdict[gid] = verdict
+        if not verdict:
+            self._node.get_logger().warning(f"{self.topic}: messages from {name} are ignored (only "
+                                            f"{', '.join(sorted(self.nodes))} is read)")
+        return verdict
+
+    def refused(self, gid: bytes) -> None:
+        """Count one refused message of ``gid``."""
+        name = self._named.get(gid, "(unnamed)")
+        self.strangers[name] = self.strangers.get(name, 0) + 1

@@ -3,9 +3,9 @@
 A stray node publishes ``joint_states`` samples of 1e308 on the plant's sample grid throughout a
 lockstep run, 500 per second (as fast as it can, faster than the nodes take messages, it fills
 their queues and stalls lockstep: docs/safety.md). The monitor takes each message with its
-publisher's GID (hydro_ros.source) and stores only the plant's: the run's metrics stay finite (a monitor that took them had an RMS of
-inf), and run.json counts the stray's messages as foreign, under its node's name (the proof that
-they reached the monitor).
+publisher's GID (hydro_ros.source) and stores only the plant's: the run's metrics stay finite (a
+monitor that took them had an RMS of inf), and run.json counts the stray's messages as foreign,
+under its node's name (the proof that they reached the monitor).
 """
 
 from __future__ import annotations

@@ -15,7 +15,14 @@ from hydro_analysis import fastsim
 from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
 from hydro_model import jit
-from hydro_model.chain import SerialChain, check_against_pinocchio, forward_dynamics, rnea_derivatives
+from hydro_model.chain import (
+    SerialChain,
+    check_against_pinocchio,
+    forward_dynamics,
+    gravity_torque,
+    mass_matrix,
+    rnea_derivatives,
+)
 from hydro_model.examples import serial_chain_urdf
 from hydro_model.rigid_body import RigidBodyModel, default_urdf_path
 
@@ -215,3 +222,8 @@ def test_the_urdf_reader_gives_pinocchios_model(tmp_path, joints, payload) -> No
     np.testing.assert_array_equal(rb.lower_limit, model.lowerPositionLimit)
     np.testing.assert_array_equal(rb.upper_limit, model.upperPositionLimit)
     np.testing.assert_allclose(chain.gravity, model.gravity.linear, rtol=0, atol=0)
+    # what the plant's start takes from the kernels instead of pinocchio: G(q) and M(q)
+    q = np.linspace(-0.5, 0.6, joints)
+    ref_M, ref_G = rb.mass_matrix(q), rb.gravity(q)
+    np.testing.assert_allclose(mass_matrix(chain, q), ref_M, rtol=0, atol=1e-12 * np.max(np.abs(ref_M)))
+    np.testing.assert_allclose(gravity_torque(chain, q), ref_G, rtol=0, atol=1e-12 * np.max(np.abs(ref_G)))

@@ -99,8 +99,9 @@ def test_ros2_run_starts_every_node_from_the_install(install: Path, tmp_path: Pa
             wanted = {"/joint_states", "/actuator_pressures", "/valve_command", "/reference", "/controller/signals"}
             # a node joins the graph before it compiles its kernels (numba, cold in a fresh install) and only
             # then creates its topics: on a loaded 2-core machine that took over 30 s
-            spin_until(executor, lambda: wanted <= {t for t, _ in watcher.get_topic_names_and_types()}, 180.0,
-                       "the nodes' topics")
+            # and a subscriber alone makes a topic appear: wait for the publishers (the plant's after its compile)
+            spin_until(executor, lambda: wanted <= {t for t, _ in watcher.get_topic_names_and_types()}
+                       and all(watcher.count_publishers(t) > 0 for t in wanted), 180.0, "the nodes' topics")
             topics = dict(watcher.get_topic_names_and_types())
             assert topics["/joint_states"] == ["sensor_msgs/msg/JointState"]
             assert topics["/valve_command"] == ["std_msgs/msg/Float64MultiArray"]

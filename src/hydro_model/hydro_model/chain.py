@@ -363,9 +363,14 @@ def gravity_torque(chain: SerialChain, q: np.ndarray) -> np.ndarray:
 
 
 def mass_matrix(chain: SerialChain, q: np.ndarray) -> np.ndarray:
-    """``M(q)`` [kg*m^2], full, by the kernels (what pinocchio's CRBA gives)."""
-    zero = np.zeros(chain.n)
-    return rnea_derivatives(np.ascontiguousarray(q, dtype=float), zero, zero, *chain.arrays())[3]
+    """``M(q)`` [kg*m^2], full, by the kernels (what pinocchio's CRBA gives): the tangents along the
+    unit accelerations are its columns (the same kernel as :func:`gravity_torque`, one compilation)."""
+    n = chain.n
+    zero, zeros = np.zeros(n), np.zeros((n, n))
+    _, columns = rnea_tangents(np.ascontiguousarray(q, dtype=float), zero, zero, zeros, zeros, np.eye(n),
+                               *chain.arrays())
+    M: np.ndarray = columns.T.copy()
+    return M
 
 
 def check_against_pinocchio(rigid_body: RigidBodyModel, chain: SerialChain, q: np.ndarray, v: np.ndarray,

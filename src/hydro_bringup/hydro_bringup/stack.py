@@ -694,7 +694,6 @@ class StackRun:
 
     def _run(self) -> StackResult:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        bound_received_memory()  # this process's readers and the nodes' (they inherit the environment)
         context = Context()
         args = ["--ros-args", "--params-file", str(self.opts.config)] if self.opts.in_process else []
         rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -950,6 +949,10 @@ def main(argv: list[str] | None = None) -> int:
                         progress=not args.quiet, nodes=nodes)
     for signum in (signal.SIGTERM, signal.SIGHUP):  # stop as after a Ctrl-C: the nodes, then the recorder
         signal.signal(signum, _interrupt)
+    # the monitor's readers keep nothing of a taken message (the nodes and the recorder see to theirs);
+    # here, before this process's first participant: Fast DDS reads its profiles once per process, and
+    # RMW_FASTRTPS_USE_QOS_FROM_XML without them loaded would give its library defaults
+    bound_received_memory()
     try:
         result = run_stack(opts)
     except HydroError as exc:

@@ -14,7 +14,7 @@ measured with ``/proc/PID/status`` VmRSS, docs/safety.md "Message size"):
   in its own mapping, returned to the system when freed: +0.5 MB each.
 
 The nodes also drop an oversized message before decoding it (the codecs' size bound, hydro_ros.cdr).
-:func:`bound_received_memory` is called before ``rclpy.init`` by every hydro process that subscribes.
+:func:`bound_received_memory` is called at the start of every hydro executable that subscribes.
 """
 
 from __future__ import annotations
@@ -58,6 +58,12 @@ def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD) -> bool:
 
 
 def bound_received_memory() -> None:
-    """Before ``rclpy.init``: the hydro reader profiles and the fixed mmap threshold (see the module docstring)."""
+    """The hydro reader profiles and the fixed mmap threshold (see the module docstring).
+
+    Call it at a process's start, before its first ``rclpy.init``: Fast DDS reads its profiles file
+    once per process, and ``RMW_FASTRTPS_USE_QOS_FROM_XML`` set after that would leave the entities
+    with Fast DDS's library defaults (readers ``PREALLOCATED``, which refuse any sample larger than
+    their first estimate). So the executables call it (``run_node``, the recorder, ``hydro-stack``'s
+    ``main``), never a library function that tests call in-process."""
     use_hydro_profiles()
     fix_mmap_threshold()

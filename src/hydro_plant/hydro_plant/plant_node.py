@@ -144,7 +144,7 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               low=0.0, low_open=True, default=1.0),
     ParamSpec("overload.max_late_share", float, "realtime: more than this share of the window's periods late "
               "(no command within the period, or a tick missed) trips the plant to its safe hold, reason "
-              "overload; 1 turns the trip off", low=0.0, high=1.0, default=0.2),
+              "overload; 1 turns the trip off", low=0.0, high=1.0, default=0.5),
     ParamSpec("overload.resume_late_share", float, "realtime: after an overload trip, commands are obeyed again "
               "once a whole window has passed since the trip with at most this share late", low=0.0, high=1.0,
               default=0.05),

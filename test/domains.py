@@ -1,7 +1,7 @@
 """ROS_DOMAIN_IDs for tests: each concurrent pytest process gets a private block of domains.
 
-A process claims one of four blocks of 25 domains (1-100) with an exclusive lock on a file in the
-temporary folder, held until it exits, so two test runs on one machine (two worktrees, CI and a
+A process claims one of four blocks of 55 domains (1-220; Fast DDS's ports allow at most 232) with
+an exclusive lock on a file in the temporary folder, held until it exits, so two test runs on one machine (two worktrees, CI and a
 developer) never share a domain; each test then takes the next domain of its block.
 
 A domain that this process itself joined (:func:`taint`: a context of the test process) is not
@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import IO
 
 BLOCKS = 4
-PER_BLOCK = 25
+PER_BLOCK = 55  # more than the suite's in-process tests: a domain joined here is never reused
 
 _held: IO[str] | None = None
 _block: int | None = None

@@ -1,8 +1,8 @@
 """ROS_DOMAIN_IDs for tests: each concurrent pytest process gets a private block of domains.
 
 A process claims one of four blocks of 55 domains (1-220; Fast DDS's ports allow at most 232) with
-an exclusive lock on a file in the temporary folder, held until it exits, so two test runs on one machine (two worktrees, CI and a
-developer) never share a domain; each test then takes the next domain of its block.
+an exclusive lock on a file in the temporary folder, held until it exits, so two test runs on one
+machine (two worktrees, CI and a developer) never share a domain; each test then takes the next domain of its block.
 
 A domain that this process itself joined (:func:`taint`: a context of the test process) is not
 handed out again while an untouched one is left: rclpy keeps a context's DDS participant alive as

@@ -43,7 +43,6 @@ from ros_helpers import CONFIG, PYTHON, NodeProcess, ros_context, ros_domain, ro
 NAMES = ["joint1", "joint2", "joint3"]
 #: the issue's bounds
 RESUME_WITHIN_S = 1.0
-LOOSE_RESUME_S = 3 * RESUME_WITHIN_S  # what the suite asserts in realtime (see the test)
 ERROR_MARGIN_RAD = 10e-3
 MODULES = {"plant": "hydro_plant.plant_node", "controller": "hydro_controller.controller_node",
            "trajectory": "hydro_trajectory.trajectory_node"}
@@ -140,7 +139,8 @@ class Watch:
 class Trial:
     """What one kill/restart measured."""
 
-    pre_error: float  # max |q - r| over the second before the fault [rad] (stamp time)
+    pre_error: float  # max |q - r| over the 2 s before the fault [rad] (stamp time): realtime's error varies
+    #                   from one second to the next with the periods the loop missed
     resume_s: float  # restarted node's publisher in the graph -> first command applied [s]: stamp time in
     #                  realtime, the wall time that sample came in lockstep
     joined_error: float  # max |z1| (to the joined reference) over the first second of answers after it [rad]
@@ -168,7 +168,7 @@ def trial(tmp_path: Path, mode: str, victim: str, run_before: float = 3.0, domai
                 procs[victim].proc.send_signal(signal.SIGKILL)
                 procs[victim].proc.wait()
                 fault = w.newest()
-                pre = w.errors(fault - second, fault + 1)
+                pre = w.errors(fault - 2 * second, fault + 1)
                 if victim == "plant":  # a new run: its stamps start again (at 0 in lockstep)
                     w.executor.spin_until(lambda: False, timeout_sec=0.2)
                     for table in (w.q, w.ref, w.applied, w.arrived):
@@ -214,26 +214,24 @@ def test_lockstep_restart_resumes_bumpless(tmp_path: Path, victim: str) -> None:
     assert r.after_error <= r.pre_error + ERROR_MARGIN_RAD, r
 
 
-@pytest.mark.xfail(strict=False, reason="realtime recovery is not reliable yet on a 2-core machine (issue 8 item 2 "
-                   "open): fresh-clone CI runs saw a plant restart resume in 1.8 s and a restarted controller "
-                   "that never rejoined, 1.6-2.1 rad off afterwards")
+@pytest.mark.xfail(strict=False, reason="the realtime loop on this 2-core machine chatters its valves at full travel "
+                   "(issue 11/12): a law restarted into it sometimes loses joint 1 (a growing 1 Hz oscillation)")
 @pytest.mark.parametrize("victim", ["controller", "trajectory", "plant"])
 def test_realtime_restart_resumes_within_a_second(tmp_path: Path, victim: str) -> None:
     """Realtime: the plant applies commands again within 1 s (stamp time) of the restarted node
-    being in the graph, the reference goes on at the plant's time, and the controller rejoined.
-    (How well realtime tracks depends on the machine's load: the errors are asserted in lockstep,
-    and the realtime figures are in docs/safety.md with the load they were measured at.)"""
+    being in the graph, the reference goes on at the plant's time, the controller rejoined, and the
+    error to the joined reference, then to the trajectory, stays within 10 mrad of the error before
+    the fault (which is the realtime loop's own, larger than lockstep's)."""
     r = trial(tmp_path, "realtime", victim)
     load = os.getloadavg()[0]
     print(r, f"load average {load:.1f}")
     assert r.reference_off < 1e-9, r
-    # the issue's 1 s is a timing target (measured, with the load, in docs/safety.md); the suite asserts
-    # a loose bound that a loaded machine holds: a fresh-clone CI run resumed after a plant restart in
-    # 1.8 s at load 2.6 (the restarted plant's own start-up is inside the measured time). Above 2 cores
-    # of load the node processes, and the middleware's discovery threads through which the plant names
-    # a restarted controller, get that much less CPU, and the bound stretches with the load
-    assert r.resume_s <= LOOSE_RESUME_S * max(1.0, load / 2.0), (r, load)
+    # above 2 cores of load the node processes, and the middleware threads that deliver the plant's run
+    # to a restarted node, get that much less CPU: the timing bound stretches with the load
+    assert r.resume_s <= RESUME_WITHIN_S * max(1.0, load / 2.0), (r, load)
     assert r.rejoins not in ("", "?"), r
+    assert r.joined_error <= r.pre_error + ERROR_MARGIN_RAD, r
+    assert r.after_error <= r.pre_error + ERROR_MARGIN_RAD, r
 
 
 if __name__ == "__main__":

@@ -16,8 +16,10 @@ process. ``autostart`` (default true) configures and activates the node once bui
 starts it; ``hydro-stack`` sets it false and drives the transitions through the standard services.
 
 Time: with ``use_sim_time`` (lockstep) the core sees ``t_k = k * dt`` with ``k`` recovered exactly
-from the stamp (``k * dt_ns``); with wall time (realtime) ``k`` counts periods from the first set
-answered; only the newest sample is answered (an older one waiting for its partner is dropped).
+from the stamp (``k * dt_ns``); with wall time (realtime) ``k`` counts periods from the plant's
+sample 0 (``plant/time_reference``: nothing is answered before it came while its publisher is
+matched), or from the first set answered for a plant that does not publish its run; only the newest
+sample is answered (an older one waiting for its partner is dropped).
 ``gains.*`` (backstepping laws) and ``pid.*`` can be changed at run time with
 ``set_parameters``: the controller's ``set_gains`` validates them, and a refused change returns its
 reason. Every other parameter is read-only.
@@ -388,8 +390,13 @@ class ControllerNode(ManagedHydroNode):
         first = self.run is None
         self.run = run
         self.runs += 1
+        counted_from = self.grid.origin_ns if self.grid is not None else None
         self.grid = SampleGrid(self._rate, run[0])
         if first:  # the run this node started in
+            if not self.sim_time and self.updates and counted_from != run[0]:
+                # answers went out on a grid counted from the first set answered (the run came late): the
+                # law's time jumps to the run's, so it starts again bumpless, not with one huge step
+                self._resume = "plant_run"
             self._take_held_back()
             return
         self.get_logger().warning(f"the plant started a new run (sample 0 at {run[0] * 1e-9:.6f} s): following "
@@ -499,6 +506,8 @@ class ControllerNode(ManagedHydroNode):
         commands, signals = self._start_counts
         if self.cmd_pub.get_subscription_count() < commands or self.sig_pub.get_subscription_count() < signals:
             return
+        if not self.sim_time and self.run is None and self.run_sub.get_publisher_count() > 0:
+            return  # the plant publishes its run (transient-local, it comes once matched): its grid gives t
         self.started = True
         self._stop_start_timer()
         for stamp in sorted(self._states):

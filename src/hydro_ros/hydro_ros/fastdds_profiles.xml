@@ -6,7 +6,10 @@
      nothing behind. Loaded only with RMW_FASTRTPS_USE_QOS_FROM_XML=1, which also leaves the
      publication mode and data sharing to this file: they are set here as rmw_fastrtps sets them.
      Writers wait up to 10 s (not Fast DDS's 100 ms) for room in a full keep-all history: lockstep's
-     backpressure (hydro_ros.node.keep_all) waits that long for a recorder or monitor that fell behind. -->
+     backpressure (hydro_ros.node.keep_all) waits that long for a recorder or monitor that fell behind.
+     Reliable writers send their periodic heartbeat every 100 ms, not Fast DDS's 3 s: a late-joining
+     reader whose first acknack came before the writer had matched it (a restarted node) gets a
+     transient-local sample, such as plant/time_reference, then, not up to 3 s later. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <data_reader profile_name="hydro reader" is_default_profile="true">
@@ -31,6 +34,12 @@
           <kind>OFF</kind>
         </data_sharing>
       </qos>
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>100000000</nanosec>
+        </heartbeatPeriod>
+      </times>
       <historyMemoryPolicy>PREALLOCATED_WITH_REALLOC</historyMemoryPolicy>
     </data_writer>
   </profiles>

@@ -65,6 +65,8 @@ plant:
       enabled: true
       internal_leakage_share: [0.1, 0.002, 0.002]   # of the leakage, inside the actuator: motor, piston seals
       brake_torque: [2500.0, 0.0, 0.0]        # N m: joint 1's spring-applied holding brake
+      rod_clamp_force: [0.0, 32000.0, 32000.0]  # N: rod clamps on the cylinders (joints 2, 3)
+      engage_time: [0.1, 0.1, 0.1]            # s: brake and clamps at full capacity 0.1 s after the lock
     integration:
       substeps: 2
     initial:

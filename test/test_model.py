@@ -97,7 +97,7 @@ def test_energy_is_conserved_with_closed_valves(plant_values, kinds):
     if kinds == ["motor"] * 3:
         v.update({"actuator.kind": kinds, "actuator.area_1": [1e-4, 1e-4, 5e-5],
                   "actuator.area_2": [1e-4, 1e-4, 5e-5], "actuator.volume_1": [1.5e-3] * 3,
-                  "actuator.volume_2": [1.5e-3] * 3})
+                  "actuator.volume_2": [1.5e-3] * 3, "load_holding.rod_clamp_force": [0.0] * 3})  # no rods
     drifts = {}
     for substeps in (2, 4):
         v["integration.substeps"] = substeps

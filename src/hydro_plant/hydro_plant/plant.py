@@ -75,6 +75,12 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
               default=0.0),
     ParamSpec("load_holding.brake_torque", float, "capacity of the spring-applied holding brake engaged with the "
               "load-holding valves (motors); 0: no brake", "N*m", length=PER_JOINT, low=0.0, default=0.0),
+    ParamSpec("load_holding.rod_clamp_force", float, "holding force of the spring-applied, hydraulically released "
+              "rod clamp on a cylinder's piston rod, engaged with the load-holding valves (cylinders only); 0: none",
+              "N", length=PER_JOINT, low=0.0, default=0.0),
+    ParamSpec("load_holding.engage_time", float, "time a holding brake or rod clamp takes from the lock to its full "
+              "capacity (its release pressure vents); the capacity rises linearly over it, 0: at once", "s",
+              length=PER_JOINT, low=0.0, high=1.0, default=0.0),
     ParamSpec("integration.substeps", int, "RK4 substeps per control period", low=1, high=1000, default=2),
     ParamSpec("initial.position", float, "initial joint angles", "rad", length=PER_JOINT, default=0.0),
     ParamSpec("initial.pressure_2", float, "initial chamber-2 pressure; p1 is set for static equilibrium",
@@ -109,6 +115,8 @@ class PlantCheckpoint:
     t: float
     table: np.ndarray
     locked: bool
+    locked_at: int
+    brake_full: np.ndarray
     schedule: Any
     sensors: Any
 
@@ -168,14 +176,24 @@ class HydraulicManipulatorPlant:
         self.reset()
 
     def _load_holding(self, p: dict[str, Any], section: str) -> None:
-        """The load-holding valves and holding brakes of the safety layer (:meth:`lock`)."""
+        """The load-holding valves, holding brakes and rod clamps of the safety layer (:meth:`lock`)."""
         self.load_holding: bool = p["load_holding.enabled"]
         self.locked = False
         self._locked_leakage = p["load_holding.internal_leakage_share"] * self.hydraulics.Ct
         self._brake_torque = p["load_holding.brake_torque"]
-        # the brake's spring-damper acts on the joint's effective inertia 1 / (M^-1)_ii at the start pose
+        self._clamp_force = p["load_holding.rod_clamp_force"]
+        for i in np.flatnonzero((self._clamp_force > 0.0) & ~self.hydraulics.linkage.is_cylinder).tolist():
+            raise ConfigError(f"{section}.load_holding.rod_clamp_force[{i}]",
+                              "a rod clamp needs a cylinder's piston rod; a motor takes load_holding.brake_torque")
+        self._engage_periods = p["load_holding.engage_time"] / self.control_period
+        #: the brakes' and clamps' capacity [N*m] at the joint, set at the lock (a clamp's force times
+        #: the lever S(y) of eq. (13) where it clamps), and the period the lock began
+        self._brake_full = np.zeros(self.n)
+        self._locked_at = 0
+        # the spring-damper of an engaged brake or clamp acts on the joint's effective inertia
+        # 1 / (M^-1)_ii at the start pose
         inertia = 1.0 / np.diag(np.linalg.inv(self._mass_matrix(p["initial.position"])))
-        braked = self._brake_torque > 0.0
+        braked = (self._brake_torque > 0.0) | (self._clamp_force > 0.0)
         self._brake_k = np.where(braked, inertia * BRAKE_OMEGA**2, 0.0)
         self._brake_b = np.where(braked, 2.0 * inertia * BRAKE_OMEGA, 0.0)
 
@@ -184,8 +202,9 @@ class HydraulicManipulatorPlant:
 
         Both ports of every actuator close: neither valve flow nor the flow disturbance of eq. (43)
         reaches the chambers, and of the leakage only the actuator's own internal part
-        (``load_holding.internal_leakage_share``) is left; motor joints with a brake have it engaged
-        where they are. docs/safety.md derives what then holds the arm.
+        (``load_holding.internal_leakage_share``) is left. Motor joints with a holding brake and
+        cylinders with a rod clamp have it engaged where they are, its capacity rising to the full
+        over ``load_holding.engage_time``. docs/safety.md derives what then holds the arm.
         """
         if not self.load_holding or self.locked:
             return
@@ -194,12 +213,15 @@ class HydraulicManipulatorPlant:
         t[r["Ct"]] = self._locked_leakage
         t[r["brake_k"]] = self._brake_k
         t[r["brake_b"]] = self._brake_b
-        t[r["brake_cap"]] = self._brake_torque
+        _, lever = self.hydraulics.linkage.displacement_and_lever(self.x[:n])
+        self._brake_full = self._brake_torque + self._clamp_force * np.abs(lever)
+        self._locked_at = self.steps
+        t[r["brake_cap"]] = self._brake_capacity()
         t[r["brake_anchor"]] = self.x[:n]
         self.locked = True
 
     def unlock(self) -> None:
-        """Open the load-holding valves and release the brakes."""
+        """Open the load-holding valves and release the brakes and clamps."""
         if not self.locked:
             return
         t, r = self._table, self._rows
@@ -208,14 +230,26 @@ class HydraulicManipulatorPlant:
             t[r[name]] = value
         self.locked = False
 
+    def _brake_capacity(self) -> np.ndarray:
+        """Each brake's and clamp's capacity [N*m] over the coming period: full once its engage time
+        has passed since the lock, before that a linear share of it (the spring's force grows as the
+        release pressure vents), taken at the period's middle and held over the period."""
+        elapsed = self.steps + 0.5 - self._locked_at  # periods since the lock, mid-way through the coming one
+        engage = self._engage_periods
+        share = np.where(engage > elapsed, elapsed / np.where(engage > 0.0, engage, 1.0), 1.0)
+        capacity: np.ndarray = self._brake_full * share
+        return capacity
+
     def _brake_slip(self) -> None:
-        """A brake whose spring would pass its capacity has slipped: its anchor follows the joint."""
+        """A brake whose spring would pass its capacity has slipped: its anchor follows the joint.
+        Then the capacity of the coming period."""
         t, r, n = self._table, self._rows, self.n
         k, anchor = t[r["brake_k"]], t[r["brake_anchor"]]
         braked = k > 0.0
         limit = np.where(braked, t[r["brake_cap"]] / np.where(braked, k, 1.0), 0.0)
         y = self.x[:n]
         anchor[braked] = (y - np.clip(y - anchor, -limit, limit))[braked]
+        t[r["brake_cap"]] = self._brake_capacity()
 
     def _valve_models(self, section: str) -> np.ndarray:
         """Per joint: proportional, first-order or second-order valve, checked against the RK4 step."""
@@ -285,13 +319,15 @@ class HydraulicManipulatorPlant:
         The realtime node integrates a period as soon as its command is in (the sample is then
         ready when the period ends) and goes back if anything else arrives before the period ends.
         """
-        return PlantCheckpoint(self.x.copy(), self.steps, self.t, self._table.copy(), self.locked,
+        return PlantCheckpoint(self.x.copy(), self.steps, self.t, self._table.copy(), self.locked, self._locked_at,
+                               self._brake_full.copy(),
                                self.schedule.snapshot(), self.sensors.snapshot())
 
     def restore(self, saved: PlantCheckpoint) -> None:
         """The plant exactly as at :meth:`checkpoint` (the same arithmetic follows from there)."""
         self.x = saved.x.copy()
         self.steps, self.t, self.locked = saved.steps, saved.t, saved.locked
+        self._locked_at, self._brake_full = saved.locked_at, saved.brake_full.copy()
         self._table[...] = saved.table  # in place: a compiled step reads this array
         self.schedule.restore(saved.schedule)
         self.sensors.restore(saved.sensors)
@@ -406,9 +442,9 @@ class HydraulicManipulatorPlant:
                     start, u = r, nxt
                     x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
         self.x = x
+        self.steps += 1
         if self.locked:
             self._brake_slip()
-        self.steps += 1
         self.t = self.steps * self.control_period  # no accumulated round-off in the clock
         self.sensors.draw()
 

@@ -122,7 +122,7 @@ def test_histogram_percentiles_in_one_pass_equal_the_cumulative_sum() -> None:
 
     rng = np.random.default_rng(11)
     for n, scale in ((1, 10.0), (7, 3.0), (5000, 200.0), (3000, 1e6)):  # the last overflows into the last bin
-        h = Histogram(resolution_us=1.0, bins=2000)
+        h = Histogram(resolution_us=1.0, bins=2050)  # not a whole number of blocks
         for v in rng.gamma(2.0, scale, n):
             h.add(float(v))
         cum = np.cumsum(h.counts)
@@ -130,6 +130,7 @@ def test_histogram_percentiles_in_one_pass_equal_the_cumulative_sum() -> None:
             rank = max(1, int(np.ceil(q / 100.0 * h.count)))
             expected = min((int(np.searchsorted(cum, rank)) + 1) * 1.0, h.max)
             assert h.percentile(q) == expected, (n, q)
+        assert h.percentiles((0.1, 50.0, 99.9, 100.0)) == [h.percentile(q) for q in (0.1, 50.0, 99.9, 100.0)]
         assert h.percentiles((50.0, 99.0)) == [h.percentile(50.0), h.percentile(99.0)]
     assert np.isnan(Histogram().percentiles((50.0, 99.0))).all()
 

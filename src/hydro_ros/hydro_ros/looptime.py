@@ -36,19 +36,25 @@ _perf_ns = time.perf_counter_ns
 _gc_count = gc.get_count
 
 
+#: bins per block of :class:`Histogram`'s second-level counts
+BLOCK = 100
+
+
 class Histogram:
     """Fixed-bin histogram of durations in microseconds: constant memory and cost per sample.
 
     Percentiles are exact to ``resolution_us`` (the bin width) for values below
     ``resolution_us * bins``; larger values land in the last bin (``max`` stays exact). The bins
     are a Python list: :meth:`add` is on the nodes' hot paths, and indexing a list costs a fifth
-    of a NumPy array's.
+    of a NumPy array's. A second list counts the samples per block of :data:`BLOCK` bins, so a
+    percentile walks the blocks and then one block's bins, not every bin up to its rank.
     """
 
     def __init__(self, resolution_us: float = 5.0, bins: int = 20000) -> None:
         self.resolution_us = resolution_us
         self._per_us = 1.0 / resolution_us
         self.counts = [0] * bins
+        self.blocks = [0] * -(-bins // BLOCK)
         self._last = bins - 1
         self.count = 0
         self.max = float("nan")
@@ -56,7 +62,10 @@ class Histogram:
 
     def add(self, value_us: float) -> None:
         i = int(value_us * self._per_us) if value_us > 0.0 else 0
-        self.counts[i if i < self._last else self._last] += 1
+        if i > self._last:
+            i = self._last
+        self.counts[i] += 1
+        self.blocks[i // BLOCK] += 1
         self.count += 1
         self._sum += value_us
         if not value_us <= self.max:  # also the first sample (max is NaN)
@@ -71,28 +80,38 @@ class Histogram:
         return self.percentiles((q,))[0]
 
     def percentiles(self, qs: tuple[float, ...]) -> list[float]:
-        """:meth:`percentile` of each of ``qs`` (ascending), in one pass over the bins.
+        """:meth:`percentile` of each of ``qs`` (ascending), in one pass over the blocks.
 
-        The pass stops at the last rank asked for, in plain Python: the nodes compute these on
-        their own thread for ``/diagnostics``, and turning the 20000-bin list into an array for
-        ``np.cumsum`` cost 0.5 ms per percentile on a quiet machine (a summary now 40 us), a stall of
-        20-40 ms of the loop per status under load (py-spy, docs/realtime.md).
+        In plain Python, walking the blocks and descending only into a block that holds a rank
+        asked for: the nodes compute these on their own loop thread for ``/diagnostics``. Turning
+        the 20000-bin list into an array for ``np.cumsum`` cost 0.5 ms per percentile, and a walk
+        over the bins up to a far rank as much; a node's status of about ten histograms stalled its
+        loop by 3 ms on a quiet machine, more than the plant's 3-period command timeout
+        (docs/realtime.md).
         """
         if self.count == 0:
             return [float("nan")] * len(qs)
         ranks = [max(1, math.ceil(q / 100.0 * self.count)) for q in qs]
         out: list[float] = []
+        counts = self.counts
         acc = 0
         j = 0
-        for i, c in enumerate(self.counts):
-            if not c:
+        for b, in_block in enumerate(self.blocks):
+            if not in_block:
                 continue
-            acc += c
-            while j < len(ranks) and acc >= ranks[j]:
-                out.append(min((i + 1) * self.resolution_us, self.max))
-                j += 1
-            if j == len(ranks):
-                break
+            if acc + in_block < ranks[j]:
+                acc += in_block
+                continue
+            for i in range(b * BLOCK, min((b + 1) * BLOCK, len(counts))):
+                c = counts[i]
+                if not c:
+                    continue
+                acc += c
+                while j < len(ranks) and acc >= ranks[j]:
+                    out.append(min((i + 1) * self.resolution_us, self.max))
+                    j += 1
+                if j == len(ranks):
+                    return out
         return out
 
     def share_below(self, limit_us: float) -> float:

@@ -185,6 +185,7 @@ def realtime_summary(info: dict[str, Any], metrics: dict[str, Any] | None = None
         "periods": periods, "on_time": on_time, "late": late, "missed_ticks": missed,
         "on_time_share": on_time / periods if periods else float("nan"),
         "timeouts": int(plant.get("timeouts", 0)),
+        "overload_trips": int(plant.get("overload_trips", 0)),
         "exit_codes": info["exit_codes"], "in_process": info.get("in_process", False),
     }
     for key in ("latency", "input_age", "compute", "arrival_joint_states", "arrival_actuator_pressures",
@@ -406,6 +407,15 @@ def main(argv: list[str] | None = None) -> int:
         rt = realtime_summary(info, metrics)
         results[name] = rt
         print_realtime(rt)
+
+    if "realtime" in results and "realtime_loaded" in results and "max_abs_mrad" in results["realtime"]:
+        quiet, hogged = results["realtime"], results["realtime_loaded"]
+        ratios = [b / a if a > 0 else float("nan") for a, b in zip(quiet["max_abs_mrad"], hogged["max_abs_mrad"],
+                                                                    strict=True)]
+        results["loaded_over_quiet_max_error"] = ratios
+        print("\n## loaded against quiet (issue 8, item 6: the max error within 3x of a quiet run's)")
+        print("  max |e| with two CPU-bound processes / without, per joint: " + ", ".join(f"{r:.2f}" for r in ratios)
+              + f"; overload trips loaded {hogged['overload_trips']}, quiet {quiet['overload_trips']}")
 
     for name in args.ab:
         results[f"ab_{name}"] = ab_runs(name, args.ab_rounds, args.ab_duration, out, args.ab_in_process)

@@ -306,14 +306,10 @@ class OverloadMonitor:
         self.max_late = max_late_share * window
         self.resume_late = resume_late_share * window
         self.auto_resume = auto_resume
-        self._flags = bytearray(window)
-        self._i = 0
-        self._filled = 0
-        self.late_in_window = 0
-        self.tripped = False
         self.trips = 0
         self._since_trip = 0
         self.worst_share = 0.0
+        self.reset()
 
     def reset(self) -> None:
         """Clear the trip and forget the window (the counts of trips and the worst share stay)."""

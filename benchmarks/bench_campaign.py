@@ -150,7 +150,22 @@ def bench_kernels(periods: int = 20000) -> None:
     from hydro_controller.factory import make_controller
     from hydro_controller.fast import CompiledBackstepping, update
     from hydro_controller.law import control, errors
-    from hydro_model.chain import dynamics_workspace, forward_dynamics_into, rnea_derivatives, rnea_tangents_into
+    from hydro_model.chain import (
+        ROW_A,
+        ROW_DA,
+        ROW_DQ,
+        ROW_DTAU,
+        ROW_DV,
+        ROW_Q,
+        ROW_TAU,
+        ROW_TORQUE,
+        ROW_V,
+        ROWS,
+        chain_workspace,
+        crba_into,
+        forward_dynamics_into,
+        rnea_into,
+    )
     from hydro_model.kernels import actuator_kinematics, stage_rates_into
     from hydro_plant.fast import CompiledPlant, advance_period, period_workspace
     from hydro_plant.plant import HydraulicManipulatorPlant
@@ -159,13 +174,16 @@ def bench_kernels(periods: int = 20000) -> None:
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
     law = CompiledBackstepping(make_controller(node_params(sections, "controller"), "mrbfnn_rise"))
     cp = CompiledPlant(plant)
-    n, chain = plant.n, cp.chain.arrays()
+    n, body = plant.n, cp.chain.body
     x = plant.x.copy()
     x[:n], x[n:2 * n] = [0.1, 0.05, -0.1], [0.01, 0.02, 0.03]
     ref = np.full((4, n), 0.01)
     d = np.zeros((2 * plant.substeps + 1, n))
     u = np.array([0.1, -0.1, 0.2])
-    pargs = (*cp.args, chain)
+    pargs = (*cp.args, cp.chain.arrays())
+    rows = np.zeros((ROWS, n))
+    rows[ROW_Q], rows[ROW_V], rows[ROW_A], rows[ROW_TORQUE] = x[:n], x[n:2 * n], 1.0, 1.0
+    rows[ROW_DQ], rows[ROW_DV], rows[ROW_DA] = 0.3, 0.2, 0.1
 
     @njit
     def law_update(N, x, ref, cargs):  # type: ignore[no-untyped-def]
@@ -176,24 +194,25 @@ def bench_kernels(periods: int = 20000) -> None:
         return s
 
     @njit
-    def law_control(N, x, ref, cargs):  # type: ignore[no-untyped-def]
+    def law_control(N, x, ref, rows, cargs):  # type: ignore[no-untyped-def]
         linkage, gains, hyd, scalars, net1, net2, use_nn, use_rise, integrals, signals = cargs[:10]
         q, v, p1, p2 = x[:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy()
         xs, S, dS = actuator_kinematics(linkage[0], q, linkage[1], linkage[2], linkage[3], linkage[4])
-        z1, z1_dot, z2, a_ref = errors(q, v, ref[0], ref[1], ref[2], gains[0], gains[1])
-        tau, dq, dv, M = rnea_derivatives(q, v, a_ref, *cargs[14])
+        y_ddot = np.zeros(3)
+        z1, z2, _, z2_dot, _ = errors(q, v, ref[0], ref[1], ref[2], ref[3], y_ddot, gains[0], gains[1])
+        tau, tau_dot = rows[ROW_TAU].copy(), rows[ROW_DTAU].copy()
         s = 0.0
         for _ in range(N):
-            s += control((q, v, p1, p2, xs, S, dS, np.zeros(3), z1, z1_dot, z2, ref[2], ref[3], tau), (dq, dv, M),
-                         gains, hyd, scalars, net1, net2, use_nn, use_rise, integrals, signals)[0][0]
+            s += control((q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau, tau_dot), gains, hyd, scalars,
+                         net1, net2, use_nn, use_rise, integrals, signals)[0][0]
         return s
 
     @njit
-    def derivatives(N, x, chain):  # type: ignore[no-untyped-def]
-        s, a = 0.0, np.ones(3)
+    def directional(N, rows, body):  # type: ignore[no-untyped-def]
+        work = chain_workspace(3)
         for _ in range(N):
-            s += rnea_derivatives(x[:3], x[3:6], a, *chain)[0][0]
-        return s
+            rnea_into(rows, body, work, True)
+        return rows[ROW_DTAU, 0]
 
     @njit
     def plant_period(N, x, u, no_lag, h, substeps, d, pargs):  # type: ignore[no-untyped-def]
@@ -204,20 +223,26 @@ def bench_kernels(periods: int = 20000) -> None:
         return s
 
     @njit
-    def dynamics(N, x, chain):  # type: ignore[no-untyped-def]
-        ws, out, tau = dynamics_workspace(3), np.empty(3), np.ones(3)
+    def dynamics(N, rows, body):  # type: ignore[no-untyped-def]
+        work = chain_workspace(3)
         for _ in range(N):
-            forward_dynamics_into(x[:3], x[3:6], tau, *chain, ws, out)
-        return out[0]
+            forward_dynamics_into(rows, body, work)
+        return rows[ROW_A, 0]
 
     @njit
-    def bias(N, x, chain):  # type: ignore[no-untyped-def]
-        ws = dynamics_workspace(3)
-        work, Rs, Rq, _, _, zero_a, out, _ = ws
-        none = np.zeros((0, 3))
+    def bias(N, rows, body):  # type: ignore[no-untyped-def]
+        work = chain_workspace(3)
         for _ in range(N):
-            rnea_tangents_into(x[:3], x[3:6], zero_a, none, none, none, *chain, work[:, :1], Rs, Rq, out, none)
-        return out[0]
+            rnea_into(rows, body, work, False)
+        return rows[ROW_TAU, 0]
+
+    @njit
+    def crba(N, rows, body):  # type: ignore[no-untyped-def]
+        work = chain_workspace(3)
+        rnea_into(rows, body, work, False)
+        for _ in range(N):
+            crba_into(body, work)
+        return work[0, -1]
 
     @njit
     def hydraulics(N, x, u, table, cyl, ps, pr, beta, vs, d):  # type: ignore[no-untyped-def]
@@ -227,12 +252,13 @@ def bench_kernels(periods: int = 20000) -> None:
         return dx[0]
 
     cases = [("law: the whole C1 update", law_update, (x, ref, law.args)),
-             ("law: law.control alone", law_control, (x, ref, law.args)),
-             ("law: RNEA with 9 tangents (dtau/dq, dtau/dv, M)", derivatives, (x, chain)),
+             ("law: law.control alone", law_control, (x, ref, rows.copy(), law.args)),
+             ("law: RNEA with one tangent (tau_ref, its rate)", directional, (rows.copy(), body)),
              ("plant: one period (2 RK4 substeps, 8 stages)", plant_period,
               (x, u, cp.no_lag, cp.step, plant.substeps, d, pargs)),
-             ("plant: one forward dynamics (each stage)", dynamics, (x, chain)),
-             ("plant: its RNEA pass for C v + G", bias, (x, chain)),
+             ("plant: one forward dynamics (each stage)", dynamics, (rows.copy(), body)),
+             ("plant: its RNEA pass for C v + G", bias, (rows.copy(), body)),
+             ("plant: its CRBA for M", crba, (rows.copy(), body)),
              ("plant: the hydraulics of one stage", hydraulics, (x, u, *cp.args, d))]
     print(f"== each kernel of a compiled period alone, CPU time per call, {periods} calls in a compiled loop")
     for name, fn, args in cases:

@@ -8,8 +8,9 @@ signature) is written to a temporary directory with ``git show`` and imported fr
 loop (3-joint wrist, C1) runs with the current controller; at every period the inputs its update
 hands to ``law.control`` are taken, and both kernels are called on them, each on its own copy of the
 integrals and weights (equal at the start, so they stay equal), alternately first, timed from the
-call site: the new one with the two tuples built as ``BacksteppingController.update`` builds them,
-the old one with its 46 arguments. What the rest of the update costs is the same for both and is
+call site: the new one with its tuple built as ``BacksteppingController.update`` builds it, together
+with ``law.tau_ref_rate`` (the product of the RNEA derivatives the old call did inside), the old one
+with its 46 arguments. What the rest of the update costs is the same for both and is
 left out (it has changed since, for issue 11). Printed: the median time of each call [us], their
 ratio, whether the two commands agree bit for bit over the run, and the median whole update [us]
 against the same with the old call's time in place of the new one's (target: within 10 %).
@@ -57,13 +58,19 @@ def run(updates: int, legacy: Any) -> tuple[float, float, float, bool]:
     controller: Any = make_controller(node_params(sections, "controller"), "mrbfnn_rise")
     trajectory = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
     captured: list[tuple[Any, ...]] = []
-    real = backstepping.control
+    rates: list[tuple[Any, ...]] = []
+    real, real_rate = backstepping.control, backstepping.tau_ref_rate
 
     def spy(*args: Any) -> Any:
         captured.append(args)
         return real(*args)
 
-    backstepping.control = spy  # the update looks the kernel up in its module
+    def spy_rate(*args: Any) -> Any:
+        rates.append(args)
+        return real_rate(*args)
+
+    backstepping.control = spy  # the update looks the kernels up in its module
+    backstepping.tau_ref_rate = spy_rate
     w1, w2 = controller.w1, controller.w2
     new_state = [controller.integrals.copy(), w1.W.copy(), w2.W.copy(), controller.signal_array.copy()]
     old_state = [a.copy() for a in new_state]
@@ -79,9 +86,12 @@ def run(updates: int, legacy: Any) -> tuple[float, float, float, bool]:
             t0 = time.perf_counter_ns()
             u = controller.update(t, meas, ref)
             t_update.append(time.perf_counter_ns() - t0)
-            vectors, matrices, g, hyd, scal, net1, net2, use_nn, use_rise, _, _ = captured.pop()
-            q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau = vectors
-            dq, dv, M = matrices
+            vectors, g, hyd, scal, net1, net2, use_nn, use_rise, _, _ = captured.pop()
+            q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau, _ = vectors
+            rate_args = rates.pop()
+            dq, dv, M = rate_args[:3]
+            x1d_ddot, x1d_jerk = ref.acceleration, ref.jerk
+            z1_dot = v - ref.velocity  # as law.errors
             A1, A2, V01, V02, kt, Ct = hyd
             ps, pr, beta, step, inv1, inv2 = (float(x) for x in scal)
             n1 = (net1[0], net1[1], new_state[1], net1[3])
@@ -91,8 +101,9 @@ def run(updates: int, legacy: Any) -> tuple[float, float, float, bool]:
                 if which == 0:
                     i_new, s_new = new_state[0], new_state[3]
                     t0 = time.perf_counter_ns()
-                    un, _ = law.control((q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau),
-                                        (dq, dv, M), g, hyd, scal, n1, n2, use_nn, use_rise, i_new, s_new)
+                    tau_dot = law.tau_ref_rate(*rate_args)
+                    un, _ = law.control((q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau, tau_dot), g,
+                                        hyd, scal, n1, n2, use_nn, use_rise, i_new, s_new)
                     t_new.append(time.perf_counter_ns() - t0)
                     outputs["new"] = un
                 else:
@@ -108,7 +119,7 @@ def run(updates: int, legacy: Any) -> tuple[float, float, float, bool]:
             same = same and bool(np.array_equal(outputs["new"], outputs["old"]))
             plant.step(u)
     finally:
-        backstepping.control = real
+        backstepping.control, backstepping.tau_ref_rate = real, real_rate
     skip = min(200, updates // 10)
     return (statistics.median(t_update[skip:]) / 1e3, statistics.median(t_new[skip:]) / 1e3,
             statistics.median(t_old[skip:]) / 1e3, same)

@@ -45,6 +45,7 @@ from hydro_controller.law import (
     errors,
     hydraulic_table,
     network_arrays,
+    tau_ref_rate,
 )
 from hydro_controller.params import GAIN_SPECS
 from hydro_controller.rbfnn import AdaptiveWeights, GaussianLayer, grid_centres
@@ -224,13 +225,13 @@ class BacksteppingController:
         ``self._scalars[3]`` seconds."""
         rb, g = self.rb, self.gains
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
-        z1, z1_dot, z2, a_ref = errors(q, v, reference.position, reference.velocity, reference.acceleration, g[0],
-                                       g[1])
+        z1, z2, a_ref, z2_dot, a_ref_dot = errors(q, v, reference.position, reference.velocity,
+                                                  reference.acceleration, reference.jerk, y_ddot, g[0], g[1])
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)
+        tau_ref_dot = tau_ref_rate(dtau_dq, dtau_dv, M, v, y_ddot, a_ref_dot)
         u, self.delta_t1_hat = control(
-            (q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, reference.acceleration, reference.jerk, rb.data.tau),
-            (dtau_dq, dtau_dv, M), g, self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn,
-            self.use_rise, self.integrals, self._signals)
+            (q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, rb.data.tau, tau_ref_dot), g, self._hydraulics,
+            self._scalars, self._net1, self._net2, self.use_nn, self.use_rise, self.integrals, self._signals)
         return u
 
     def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,

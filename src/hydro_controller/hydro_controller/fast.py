@@ -5,9 +5,11 @@ is the reference: it calls pinocchio's RNEA derivatives (and, for ``acceleration
 ABA) from Python, then the compiled law. :func:`update` does the same steps with the same kernels
 (:func:`~hydro_model.kernels.actuator_kinematics`, :func:`~hydro_controller.law.errors`,
 :func:`~hydro_controller.law.control`) and the compiled rigid body of :mod:`hydro_model.chain`,
-so a loop can call it without leaving machine code. :class:`CompiledBackstepping` packs one
-controller's parameters and shares its state arrays (weights, integrals, signals), so the
-controller object sees every update.
+so a loop can call it without leaving machine code. Of the RNEA derivatives ``alpha2_dot`` needs
+one combination, ``d tau_ref/dt`` along ``(y_dot, y_ddot, a_ref_dot)``: :func:`update` takes it as
+one tangent of the RNEA pass, not the nine of the full Jacobians and ``M``.
+:class:`CompiledBackstepping` packs one controller's parameters and shares its state arrays
+(weights, integrals, signals), so the controller object sees every update.
 """
 
 from __future__ import annotations
@@ -19,7 +21,22 @@ import numpy as np
 from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
 from hydro_controller.law import NetworkArrays, control, errors
-from hydro_model.chain import SerialChain, chain_of, forward_dynamics, rnea_derivatives
+from hydro_model.chain import (
+    ROW_A,
+    ROW_DA,
+    ROW_DQ,
+    ROW_DTAU,
+    ROW_DV,
+    ROW_Q,
+    ROW_TAU,
+    ROW_TORQUE,
+    ROW_V,
+    ROWS,
+    SerialChain,
+    chain_of,
+    forward_dynamics_into,
+    rnea_into,
+)
 from hydro_model.jit import compiled
 from hydro_model.kernels import actuator_kinematics
 
@@ -50,7 +67,8 @@ class CompiledBackstepping:
         self.args: tuple[Any, ...] = (
             (lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0), ctrl.gains, ctrl._hydraulics, ctrl._scalars, ctrl._net1,
             ctrl._net2, ctrl.use_nn, ctrl.use_rise, ctrl.integrals, ctrl.signal_array,
-            ctrl.acceleration_source == "model", ctrl._alpha, self.memory, self.flag, self.chain.arrays())
+            ctrl.acceleration_source == "model", ctrl._alpha, self.memory, self.flag, self.chain.body,
+            np.zeros((ROWS, ctrl.n)), self.chain.workspace())
         self.load()
 
     def load(self) -> None:
@@ -75,15 +93,24 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
            x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, linkage: tuple[Any, ...], gains: np.ndarray,
            hydraulics: np.ndarray, scalars: np.ndarray, net1: NetworkArrays, net2: NetworkArrays, use_nn: bool,
            use_rise: bool, integrals: np.ndarray, signals: np.ndarray, model_acceleration: bool, alpha: float,
-           memory: np.ndarray, flag: np.ndarray, chain: tuple[Any, ...]) -> np.ndarray:  # pragma: no cover
+           memory: np.ndarray, flag: np.ndarray, body: np.ndarray, rows: np.ndarray, work: np.ndarray
+           ) -> np.ndarray:  # pragma: no cover - compiled
     """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``;
-    ``linkage`` is ``(is_cylinder, l1, l2, y0, l0)``, ``chain`` :meth:`SerialChain.arrays`, the rest
+    ``linkage`` is ``(is_cylinder, l1, l2, y0, l0)``, ``body`` :attr:`SerialChain.body`, ``rows`` and
+    ``work`` the rigid body's vectors array and workspace (scratch), the rest
     :func:`~hydro_controller.law.control`'s tables and the acceleration estimate's memory."""
+    n = q.size
     xs, S, dS = actuator_kinematics(linkage[0], q, linkage[1], linkage[2], linkage[3], linkage[4])
     dt = scalars[3]
+    for i in range(n):
+        rows[ROW_Q, i] = q[i]
+        rows[ROW_V, i] = v[i]
     if model_acceleration:
         lumped = memory[2] - integrals[0] if use_rise else memory[2].copy()
-        y_ddot = forward_dynamics(q, v, S * (hydraulics[0] * p1 - hydraulics[1] * p2) + lumped, *chain)
+        for i in range(n):
+            rows[ROW_TORQUE, i] = S[i] * (hydraulics[0, i] * p1[i] - hydraulics[1, i] * p2[i]) + lumped[i]
+        forward_dynamics_into(rows, body, work)
+        y_ddot = rows[ROW_A].copy()
     else:
         # backward difference of the measured velocity through a first-order low-pass
         if flag[0] == 0.0:
@@ -93,11 +120,18 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
         memory[0] = v
         memory[1] = memory[1] + alpha * (raw - memory[1])
         y_ddot = memory[1].copy()
-    z1, z1_dot, z2, a_ref = errors(q, v, x1d, x1d_dot, x1d_ddot, gains[0], gains[1])
-    tau, dtau_dq, dtau_dv, M = rnea_derivatives(q, v, a_ref, *chain)
-    u, d1_hat = control((q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau),
-                        (dtau_dq, dtau_dv, M), gains, hydraulics, scalars, net1, net2, use_nn, use_rise, integrals,
-                        signals)
+    z1, z2, a_ref, z2_dot, a_ref_dot = errors(q, v, x1d, x1d_dot, x1d_ddot, x1d_jerk, y_ddot, gains[0], gains[1])
+    # tau_ref and its rate along (y_dot, y_ddot, a_ref_dot), one tangent pass
+    for i in range(n):
+        rows[ROW_A, i] = a_ref[i]
+        rows[ROW_DQ, i] = v[i]
+        rows[ROW_DV, i] = y_ddot[i]
+        rows[ROW_DA, i] = a_ref_dot[i]
+    rnea_into(rows, body, work, True)
+    tau = rows[ROW_TAU].copy()
+    tau_dot = rows[ROW_DTAU].copy()
+    u, d1_hat = control((q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau, tau_dot), gains, hydraulics,
+                        scalars, net1, net2, use_nn, use_rise, integrals, signals)
     memory[2] = d1_hat
     out = np.empty(u.size)
     for i in range(u.size):

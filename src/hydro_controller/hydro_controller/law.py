@@ -21,14 +21,10 @@ SIGNAL_NAMES = ("z1", "z2", "z3", "alpha2", "alpha2_dot", "delta_t1_hat", "delta
 
 #: The period's ``(n,)`` inputs of :func:`control`, in the order of its ``vectors`` tuple (SI units):
 #: joint angle y [rad] and rate [rad/s], chamber pressures [Pa], x_s (eq. 11) [m, rad for a motor],
-#: S(y) (eq. 13) [m, 1 for a motor], dS/dy [m/rad], the estimate of y_ddot [rad/s^2], z1 [rad], z1_dot,
-#: z2 (eq. 29) [rad/s], reference acceleration [rad/s^2] and jerk [rad/s^3], tau_ref = M a_ref + C y_dot
-#: + G (RNEA at the a_ref of :func:`errors`) [N*m].
-VECTOR_NAMES = ("q", "v", "p1", "p2", "xs", "S", "dS", "y_ddot", "z1", "z1_dot", "z2", "x1d_ddot", "x1d_jerk",
-                "tau_ref")
-#: The period's ``(n, n)`` inputs, in the order of the ``matrices`` tuple: RNEA derivatives
-#: d tau_ref/dq [N*m/rad], d tau_ref/d y_dot [N*m*s/rad], and M [kg*m^2] (upper triangle filled).
-MATRIX_NAMES = ("dtau_dq", "dtau_dv", "M")
+#: S(y) (eq. 13) [m, 1 for a motor], dS/dy [m/rad], the estimate of y_ddot [rad/s^2], z1 [rad],
+#: z2 (eq. 29) [rad/s] and z2_dot [rad/s^2] (:func:`errors`), tau_ref = M a_ref + C y_dot + G (RNEA at
+#: the a_ref of :func:`errors`) [N*m] and its rate d tau_ref/dt [N*m/s] (:func:`tau_ref_rate`).
+VECTOR_NAMES = ("q", "v", "p1", "p2", "xs", "S", "dS", "y_ddot", "z1", "z2", "z2_dot", "tau_ref", "tau_ref_dot")
 #: Rows of ``gains`` ``(8, n)``.
 GAIN_ROWS = ("k1", "k2", "k3", "kr1", "kr2", "ks", "beta1", "beta2")
 #: Rows of ``hydraulics`` ``(6, n)``, the nominal model: areas [m^2, m^3/rad], volumes at x_s = 0 [m^3],
@@ -43,8 +39,7 @@ SCALAR_NAMES = ("ps", "pr", "beta", "dt", "inv_2b2_1", "inv_2b2_2")
 NETWORK_NAMES = ("centres", "ranges", "W", "adaptation")
 
 Vectors = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-Matrices = tuple[np.ndarray, np.ndarray, np.ndarray]
+                np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 NetworkArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
@@ -61,13 +56,18 @@ def hydraulic_table(A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.nda
 
 
 @compiled
-def errors(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x1d_ddot: np.ndarray, k1: np.ndarray,
-           k2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Eq. (29): ``z1``, ``z1_dot``, ``z2``, and ``a_ref = x1d_ddot - k1 z1_dot - k2 z2`` [rad/s^2]."""
+def errors(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x1d_ddot: np.ndarray,
+           x1d_jerk: np.ndarray, y_ddot: np.ndarray, k1: np.ndarray, k2: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Eq. (29): ``z1``, ``z2 = z1_dot + k1 z1``, ``a_ref = x1d_ddot - k1 z1_dot - k2 z2`` [rad/s^2], and
+    the rates with the estimate ``y_ddot``: ``z2_dot = z1_ddot + k1 z1_dot`` and ``a_ref_dot = x1d_jerk
+    - k1 z1_ddot - k2 z2_dot`` [rad/s^3], ``z1_ddot = y_ddot - x1d_ddot`` (docs/model.md, ``alpha2_dot``)."""
     z1 = q - x1d
     z1_dot = v - x1d_dot
     z2 = z1_dot + k1 * z1
-    return z1, z1_dot, z2, x1d_ddot - k1 * z1_dot - k2 * z2
+    z1_ddot = y_ddot - x1d_ddot
+    z2_dot = z1_ddot + k1 * z1_dot
+    return z1, z2, x1d_ddot - k1 * z1_dot - k2 * z2, z2_dot, x1d_jerk - k1 * z1_ddot - k2 * z2_dot
 
 
 @compiled
@@ -75,6 +75,23 @@ def _sym(M: np.ndarray, i: int, j: int) -> float:  # pragma: no cover - compiled
     # pinocchio fills only the upper triangle of M
     m: float = M[i, j] if i <= j else M[j, i]
     return m
+
+
+@compiled
+def tau_ref_rate(dtau_dq: np.ndarray, dtau_dv: np.ndarray, M: np.ndarray, v: np.ndarray, y_ddot: np.ndarray,
+                 a_ref_dot: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``d tau_ref/dt = dtau/dq y_dot + dtau/dv y_ddot + M a_ref_dot`` [N*m/s] from the RNEA
+    derivatives at ``a_ref`` (pinocchio's, ``M`` upper triangle filled): the reference path. The
+    compiled path takes the same directional derivative in one tangent pass
+    (:func:`hydro_model.chain.rnea_into`)."""
+    n = v.size
+    out = np.empty(n)
+    for i in range(n):
+        rate = 0.0
+        for j in range(n):
+            rate += dtau_dq[i, j] * v[j] + dtau_dv[i, j] * y_ddot[j] + _sym(M, i, j) * a_ref_dot[j]
+        out[i] = rate
+    return out
 
 
 @compiled
@@ -93,12 +110,12 @@ def _sign(x: float) -> float:  # pragma: no cover - compiled
 
 
 @compiled
-def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics: np.ndarray, scalars: np.ndarray,
+def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars: np.ndarray,
             net1: NetworkArrays, net2: NetworkArrays, use_nn: bool, use_rise: bool, integrals: np.ndarray,
             signals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """Eqs. (21)-(24), (30), (33): the valve command ``u`` (unsaturated) for one period, and ``hat Delta_t1``.
 
-    Inputs are packed (named in :data:`VECTOR_NAMES`, :data:`MATRIX_NAMES`, :data:`GAIN_ROWS`,
+    Inputs are packed (named in :data:`VECTOR_NAMES`, :data:`GAIN_ROWS`,
     :data:`HYDRAULIC_ROWS`, :data:`SCALAR_NAMES`, :data:`NETWORK_NAMES`): a few tuples and tables cost
     numba's dispatcher less than one argument per array. ``use_nn`` switches the networks of eqs.
     (21)-(24), ``use_rise`` the integrals of eqs. (30), (33). ``integrals`` rows: ``alpha2s2`` (eq. 30)
@@ -106,8 +123,7 @@ def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics:
     (explicit Euler), after ``u`` is computed from the current values. ``signals`` is filled with the
     rows of :data:`SIGNAL_NAMES`.
     """
-    q, v, p1, p2, xs, S, dS, y_ddot, z1, z1_dot, z2, x1d_ddot, x1d_jerk, tau_ref = vectors
-    dtau_dq, dtau_dv, M = matrices
+    q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau_ref, tau_ref_dot = vectors
     A1, A2, V01, V02, kt, Ct = (hydraulics[0], hydraulics[1], hydraulics[2], hydraulics[3], hydraulics[4],
                                 hydraulics[5])
     ps, pr, beta, dt, inv_2b2_1, inv_2b2_2 = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
@@ -116,11 +132,8 @@ def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics:
     centres2, ranges2, W2, adaptation2 = net2
     gamma2, bound2, rate_bound2 = adaptation2[0], adaptation2[1], adaptation2[2]
     n = q.size
-    k1, k2, k3, kr1, kr2, ks, beta1, beta2 = (gains[0], gains[1], gains[2], gains[3], gains[4], gains[5],
-                                              gains[6], gains[7])
+    k2, k3, kr1, kr2, ks, beta1, beta2 = gains[1], gains[2], gains[3], gains[4], gains[5], gains[6], gains[7]
     krs = kr1 + ks
-    z1_ddot = y_ddot - x1d_ddot
-    z2_dot = z1_ddot + k1 * z1_dot
 
     # networks, eqs. (21)-(22), and the rate of network 1's estimate (jerk in chi_dot unknown: 0)
     d1_hat = np.zeros(n)
@@ -148,7 +161,6 @@ def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics:
     # eq. (30): alpha2 = S^-1 [tau_ref - hat Delta_t1 - (kr1 + ks) z2 + alpha2s2], and its rate
     alpha2s2 = integrals[0]
     u_s2 = integrals[1]
-    a_ref_dot = x1d_jerk - k1 * z1_ddot - k2 * z2_dot
     alpha2 = np.empty(n)
     alpha2_dot = np.empty(n)
     alpha2s2_dot = np.zeros(n)
@@ -157,10 +169,7 @@ def control(vectors: Vectors, matrices: Matrices, gains: np.ndarray, hydraulics:
         alpha2[i] = a / S[i]
         if use_rise:
             alpha2s2_dot[i] = -(krs[i] * k2[i] * z2[i] + beta1[i] * _sign(z2[i]))
-        tau_ref_dot = 0.0
-        for j in range(n):
-            tau_ref_dot += dtau_dq[i, j] * v[j] + dtau_dv[i, j] * y_ddot[j] + _sym(M, i, j) * a_ref_dot[j]
-        a_dot = tau_ref_dot - d1_hat_dot[i] - krs[i] * z2_dot[i] + alpha2s2_dot[i]
+        a_dot = tau_ref_dot[i] - d1_hat_dot[i] - krs[i] * z2_dot[i] + alpha2s2_dot[i]
         alpha2_dot[i] = (a_dot - alpha2[i] * dS[i] * v[i]) / S[i]
 
     # eq. (29) z3, eq. (33) u = f1^-1 (u_a + u_s1 + u_s2); the sign of the sum picks R1, R2

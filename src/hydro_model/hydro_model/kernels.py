@@ -216,9 +216,19 @@ def rk4_combine(x0: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, 
                 ps: float) -> np.ndarray:  # pragma: no cover - compiled
     """Classical RK4 update, then chamber pressures clipped to ``[pr, ps]`` (relief, cavitation)
     and the spool to its travel (:func:`spool_stop`)."""
-    x: np.ndarray = x0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    x = np.empty(x0.size)
+    rk4_combine_into(x0, k1, k2, k3, k4, h, pr, ps, x)
+    return x
+
+
+@compiled
+def rk4_combine_into(x0: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray, h: float,
+                     pr: float, ps: float, x: np.ndarray) -> None:  # pragma: no cover - compiled
+    """:func:`rk4_combine` into ``x``, which may be ``x0`` itself."""
+    w = h / 6.0
+    for i in range(x0.size):
+        x[i] = x0[i] + w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     n = x.size // 6
     for i in range(2 * n, 4 * n):
         x[i] = min(max(x[i], pr), ps)
     spool_stop(x, n)
-    return x

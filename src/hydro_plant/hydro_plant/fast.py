@@ -16,9 +16,19 @@ from typing import Any
 
 import numpy as np
 
-from hydro_model.chain import SerialChain, chain_of, dynamics_workspace, forward_dynamics_into
+from hydro_model.chain import (
+    ROW_A,
+    ROW_Q,
+    ROW_TORQUE,
+    ROW_V,
+    ROWS,
+    SerialChain,
+    chain_of,
+    chain_workspace,
+    forward_dynamics_into,
+)
 from hydro_model.jit import compiled
-from hydro_model.kernels import rk4_combine, stage_rates_into
+from hydro_model.kernels import rk4_combine_into, stage_rates_into
 from hydro_plant.plant import HydraulicManipulatorPlant
 
 
@@ -59,31 +69,16 @@ class CompiledPlant:
 
 @compiled
 def period_workspace(n: int) -> tuple[Any, ...]:  # pragma: no cover - compiled
-    """Scratch arrays of :func:`advance_period` for ``n`` joints (make once per run)."""
-    return (np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(n),
-            np.empty(n), dynamics_workspace(n))
-
-
-@compiled
-def _stage(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray,
-           ps: float, pr: float, beta: float, v_smooth: float, dt1: np.ndarray, dt2: np.ndarray,
-           chain: tuple[Any, ...], ws: tuple[Any, ...], dx: np.ndarray) -> None:  # pragma: no cover - compiled
-    """``dx/dt`` at ``x0 + c k`` into ``dx``: :func:`stage_rates_into` with the rigid-body solve compiled."""
-    n = u.size
-    x, torque, accel = ws[0], ws[5], ws[6]
-    stage_rates_into(x0, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, dt1, dt2, x, dx)
-    for i in range(n):
-        torque[i] = dx[n + i]
-    forward_dynamics_into(x[:n], x[n:2 * n], torque, chain[0], chain[1], chain[2], chain[3], chain[4], chain[5],
-                          chain[6], ws[7], accel)
-    for i in range(n):
-        dx[n + i] = accel[i]
+    """Scratch arrays of :func:`advance_period` for ``n`` joints (make once per run): the stage
+    state, the four RK4 slopes, the rigid body's vectors array and its workspace."""
+    return (np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.empty(6 * n), np.zeros((ROWS, n)),
+            chain_workspace(n))
 
 
 @compiled
 def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray,
                    d2: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray, ps: float, pr: float, beta: float,
-                   v_smooth: float, chain: tuple[Any, ...], ws: tuple[Any, ...]
+                   v_smooth: float, chain: tuple[np.ndarray], ws: tuple[Any, ...]
                    ) -> np.ndarray:  # pragma: no cover - compiled
     """One control period with the saturated command ``u`` held: ``substeps`` RK4 steps of ``h`` [s].
 
@@ -91,20 +86,38 @@ def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, s
     ``j = 0 .. 2 substeps`` (rows); ``no_lag`` is 1.0 for a proportional valve (its spool follows
     ``u`` at once); ``chain`` is :meth:`~hydro_model.chain.SerialChain.arrays`, ``ws``
     :func:`period_workspace`. Returns the new state (``x``'s spool entries of proportional valves
-    are set).
+    are set). Each stage is :func:`stage_rates_into` with the rigid-body solve compiled
+    (:func:`~hydro_model.chain.forward_dynamics_into`), written out here rather than called: every
+    array a compiled call takes costs it reference counting, eight times a period.
     """
     n = u.size
     for i in range(n):
         if no_lag[i] > 0.0:
             x[4 * n + i] = u[i]
-    k1, k2, k3, k4 = ws[1], ws[2], ws[3], ws[4]
-    for s in range(substeps):
-        j = 2 * s
-        _stage(x, x, 0.0, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j], d2[j], chain, ws, k1)
-        _stage(x, k1, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1], chain, ws, k2)
-        _stage(x, k2, 0.5 * h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 1], d2[j + 1], chain, ws, k3)
-        _stage(x, k3, h, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[j + 2], d2[j + 2], chain, ws, k4)
-        x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
+    xs, k1, k2, k3, k4, rows, work = ws
+    body = chain[0]
+    x = x.copy()
+    for step in range(substeps):
+        j = 2 * step
+        for stage in range(4):
+            # slope k_stage at x + c k_(stage - 1), at the stage's time
+            if stage == 0:
+                c, k, row, out = 0.0, x, j, k1
+            elif stage == 1:
+                c, k, row, out = 0.5 * h, k1, j + 1, k2
+            elif stage == 2:
+                c, k, row, out = 0.5 * h, k2, j + 1, k3
+            else:
+                c, k, row, out = h, k3, j + 2, k4
+            stage_rates_into(x, k, c, u, table, is_cylinder, ps, pr, beta, v_smooth, d1[row], d2[row], xs, out)
+            for i in range(n):
+                rows[ROW_Q, i] = xs[i]
+                rows[ROW_V, i] = xs[n + i]
+                rows[ROW_TORQUE, i] = out[n + i]
+            forward_dynamics_into(rows, body, work)
+            for i in range(n):
+                out[n + i] = rows[ROW_A, i]
+        rk4_combine_into(x, k1, k2, k3, k4, h, pr, ps, x)
     return x
 
 

@@ -26,9 +26,9 @@ from hydro_controller.fast import CompiledBackstepping, update
 from hydro_controller.fast import unsupported as law_unsupported
 from hydro_controller.params import controller_specs
 from hydro_model.jit import compiled
-from hydro_model.kernels import actuator_kinematics
+from hydro_model.kernels import joint_kinematics
 from hydro_model.trajectories import Trajectory
-from hydro_plant.fast import CompiledPlant, advance_period, period_workspace
+from hydro_plant.fast import CompiledPlant, advance_period_into, period_workspace
 from hydro_plant.fast import unsupported as plant_unsupported
 from hydro_plant.plant import HydraulicManipulatorPlant, plant_specs
 
@@ -76,48 +76,55 @@ def unsupported(plant: HydraulicManipulatorPlant, controller: Controller, plant_
 
 @compiled
 def _loop(steps: int, delay: int, x: np.ndarray, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray,
-          d2: np.ndarray,
-          ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray, signals: np.ndarray,
+          d2: np.ndarray, ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray, signals: np.ndarray,
           pargs: tuple[Any, ...], cargs: tuple[Any, ...]) -> tuple[np.ndarray, int]:  # pragma: no cover - compiled
     """``steps`` control periods, the command of period ``k`` acting over period ``k + delay``; returns
-    the final state and the first period whose state is not finite (``-1`` if none), where it stops."""
+    the final state and the first period whose state is not finite (``-1`` if none), where it stops.
+    ``series`` is ``(len(SERIES), steps, n)``, ``signal_table`` ``(signals, steps, n)``: each series
+    one contiguous block, as the files take it. Nothing is allocated per period but what the law's
+    update allocates."""
     n = no_lag.size
-    null = np.zeros(n)
     ws = period_workspace(n)
-    table = pargs[0]
-    A1 = table[4]
-    A2 = table[5]
+    table, is_cylinder = pargs[0], pargs[1]
+    y, v, p1, p2, acting = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(n)
+    rows = signals.shape[0]
+    x = x.copy()
     for k in range(steps):
-        y = x[:n].copy()
-        v = x[n:2 * n].copy()
-        p1 = x[2 * n:3 * n].copy()
-        p2 = x[3 * n:4 * n].copy()
+        for i in range(n):
+            y[i] = x[i]
+            v[i] = x[n + i]
+            p1[i] = x[2 * n + i]
+            p2[i] = x[3 * n + i]
         u = update(y, v, p1, p2, ref[0, k], ref[1, k], ref[2, k], ref[3, k], *cargs)
-        _, S, _ = actuator_kinematics(pargs[1], y, table[0], table[1], table[2], table[3])
-        series[k, 0] = y
-        series[k, 1] = v
-        series[k, 2] = S * (A1 * p1 - A2 * p2)  # eq. (14), as the plant's actuator_torque
-        series[k, 3] = p1
-        series[k, 4] = p2
-        series[k, 5] = x[4 * n:5 * n]
-        series[k, 6] = ref[0, k]
-        series[k, 7] = ref[1, k]
-        series[k, 8] = ref[2, k]
-        series[k, 9] = u
-        signal_table[k] = signals
+        for i in range(n):
+            _, S, _ = joint_kinematics(is_cylinder[i], y[i], table[0, i], table[1, i], table[2, i], table[3, i])
+            series[0, k, i] = y[i]
+            series[1, k, i] = v[i]
+            series[2, k, i] = S * (table[4, i] * p1[i] - table[5, i] * p2[i])  # eq. (14), the plant's actuator_torque
+            series[3, k, i] = p1[i]
+            series[4, k, i] = p2[i]
+            series[5, k, i] = x[4 * n + i]
+            series[6, k, i] = ref[0, k, i]
+            series[7, k, i] = ref[1, k, i]
+            series[8, k, i] = ref[2, k, i]
+            series[9, k, i] = u[i]
+            for r in range(rows):
+                signal_table[r, k, i] = signals[r, i]
         for i in range(x.size):
             if not np.isfinite(x[i]):
                 return x, k
-        acting = series[k - delay, 9] if k >= delay else null
-        x = advance_period(x, acting, no_lag, h, substeps, d1[k], d2[k], table, pargs[1], pargs[2], pargs[3],
-                           pargs[4], pargs[5], pargs[6], ws)
+        if k >= delay:
+            for i in range(n):
+                acting[i] = series[9, k - delay, i]
+        advance_period_into(x, acting, no_lag, h, substeps, d1[k], d2[k], table, is_cylinder, pargs[2], pargs[3],
+                            pargs[4], pargs[5], pargs[6], ws)
     return x, -1
 
 
 def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, trajectory: Trajectory, steps: int
                  ) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
     """Run ``steps`` periods from the plant's and controller's current state; returns the series
-    (:data:`SERIES`, each ``(steps, n)``), the signal table ``(steps, signals, n)`` and the first
+    (:data:`SERIES`, each ``(steps, n)``), the signal table ``(signals, steps, n)`` and the first
     non-finite period (``-1`` if none). The plant and the controller end in the run's final state."""
     if not isinstance(controller, BacksteppingController):
         raise ValueError(f"the compiled engine does not support the {controller.name} controller")
@@ -131,9 +138,9 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     d1, d2 = plant.disturbance.over(stage_times.ravel())
     d1 = np.ascontiguousarray(d1.reshape(steps, -1, n))
     d2 = np.ascontiguousarray(d2.reshape(steps, -1, n))
-    series = np.zeros((steps, len(SERIES), n))
+    series = np.zeros((len(SERIES), steps, n))
     signals = law.args[9]
-    signal_table = np.zeros((steps, *signals.shape))
+    signal_table = np.zeros((signals.shape[0], steps, n))
     pargs = (*cp.args, cp.chain.arrays())
     if plant.steps != 0 or plant.schedule.in_flight:
         raise ValueError("the compiled engine runs a plant from its reset state")
@@ -147,4 +154,4 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     clock = getattr(controller, "clock", None)
     if clock is not None and done > 0:
         clock.previous = (done - 1) * dt  # the last sample the compiled run answered
-    return {name: series[:, i, :] for i, name in enumerate(SERIES)}, signal_table, failed
+    return {name: series[i] for i, name in enumerate(SERIES)}, signal_table, failed

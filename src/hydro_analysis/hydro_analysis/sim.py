@@ -173,7 +173,7 @@ def _simulate_compiled(plant: HydraulicManipulatorPlant, controller: Controller,
     series = dict(values)
     names = list(controller.signals)
     for i, name in enumerate(names):
-        series[f"signal.{name}"] = signal_table[:, i, :]
+        series[f"signal.{name}"] = signal_table[i]
     if progress:
         wall = time.perf_counter() - wall0
         print(f"  {controller.name}: 100 %  t = {steps * dt:6.2f} s in {wall:.2f} s ({steps * dt / wall:5.1f}x real "

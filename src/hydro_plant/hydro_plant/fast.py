@@ -86,7 +86,8 @@ def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, s
     ``j = 0 .. 2 substeps`` (rows); ``no_lag`` is 1.0 for a proportional valve (its spool follows
     ``u`` at once); ``chain`` is :meth:`~hydro_model.chain.SerialChain.arrays`, ``ws``
     :func:`period_workspace`. Returns the new state (``x``'s spool entries of proportional valves
-    are set). Each stage is :func:`stage_rates_into` with the rigid-body solve compiled
+    are set; :func:`advance_period_into` advances ``x`` itself). Each stage is
+    :func:`stage_rates_into` with the rigid-body solve compiled
     (:func:`~hydro_model.chain.forward_dynamics_into`), written out here rather than called: every
     array a compiled call takes costs it reference counting, eight times a period.
     """
@@ -94,9 +95,23 @@ def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, s
     for i in range(n):
         if no_lag[i] > 0.0:
             x[4 * n + i] = u[i]
+    x = x.copy()
+    advance_period_into(x, u, no_lag, h, substeps, d1, d2, table, is_cylinder, ps, pr, beta, v_smooth, chain, ws)
+    return x
+
+
+@compiled
+def advance_period_into(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray,
+                        d2: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray, ps: float, pr: float, beta: float,
+                        v_smooth: float, chain: tuple[np.ndarray], ws: tuple[Any, ...]
+                        ) -> None:  # pragma: no cover - compiled
+    """:func:`advance_period` in place on ``x``."""
+    n = u.size
+    for i in range(n):
+        if no_lag[i] > 0.0:
+            x[4 * n + i] = u[i]
     xs, k1, k2, k3, k4, rows, work = ws
     body = chain[0]
-    x = x.copy()
     for step in range(substeps):
         j = 2 * step
         for stage in range(4):
@@ -118,7 +133,6 @@ def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, s
             for i in range(n):
                 out[n + i] = rows[ROW_A, i]
         rk4_combine_into(x, k1, k2, k3, k4, h, pr, ps, x)
-    return x
 
 
 def compiled_rk4(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarray] | None:

@@ -33,7 +33,7 @@ from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
 from hydro_plant.plant_node import PlantNode
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec, encode_clock
-from hydro_ros.executor import LeanExecutor
+from hydro_ros.executor import LeanExecutor, make_passive
 from hydro_ros.msgs import (
     SampleGrid,
     command_msg,
@@ -276,6 +276,35 @@ def ros() -> Iterator[tuple[Any, LeanExecutor, Any]]:
             executor.shutdown()
             for node in [*executor.get_nodes(), tester]:
                 node.destroy_node()
+
+
+def test_a_passive_subscription_is_taken_at_every_wake_but_never_wakes(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """make_passive: the messages of a passive subscription are taken (all of them, in order) when
+    anything else wakes the executor; the subscription itself is never waited on."""
+    _, executor, tester = ros
+    got: list[float] = []
+    woke: list[float] = []
+    passive = make_passive(tester.create_subscription(Float64MultiArray, "passive", lambda m: got.append(m.data[0]),
+                                                      qos(100)))
+    tester.create_subscription(Float64MultiArray, "active", lambda m: woke.append(m.data[0]), qos(10))
+    assert passive.hydro_passive
+    pub = tester.create_publisher(Float64MultiArray, "passive", qos(100))
+    poke = tester.create_publisher(Float64MultiArray, "active", qos(10))
+    spin_until(executor, lambda: pub.get_subscription_count() == 1 and poke.get_subscription_count() == 1, 30.0,
+               "the subscriptions matched")
+    for i in range(20):
+        pub.publish(Float64MultiArray(data=[float(i)]))
+    # the path works: once the active topic wakes the executor, every passive message is taken, in order
+    # (published before the poke, so in this process's DDS history by then)
+    poke.publish(Float64MultiArray(data=[1.0]))
+    spin_until(executor, lambda: bool(woke), 30.0, "the active subscription's message")
+    executor.spin_once(0.0)  # (the passive drain runs at the start of each wake's handling)
+    assert got == [float(i) for i in range(20)], got
+    # never waited on (the wait set holds the others), yet taken by a wake that is not its own: a
+    # timed-out wait (the executor's look at services and clients ends every wait within 50 ms)
+    assert passive in executor._passive and passive not in executor._subs  # private, the point tested
+    pub.publish(Float64MultiArray(data=[99.0]))
+    spin_until(executor, lambda: got[-1] == 99.0, 30.0, "the passive message taken by a timed-out wait")
 
 
 def _sample(k: int = 0) -> tuple[Any, Any, Any]:

@@ -68,6 +68,7 @@ from hydro_controller.recovery import RECOVERY_SPECS, BumplessStart, MinJerkJoin
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CDR_LE, CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
+from hydro_ros.executor import make_passive
 from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
@@ -130,6 +131,9 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "(hydro_ros.looptime.IdleCollector)", default=False),
     ParamSpec("max_stamp_lead", float, "a message stamped further ahead of this node's clock is dropped (it would "
               "silence the controller until its time); 0: no limit", "s", low=0.0, default=1.0),
+    ParamSpec("passive_hold_tracking", bool, "wall time, without valve_states.use: take valve_states (the plant's "
+              "hold, for the recovery) whenever a sample wakes the node instead of waking for it, one wake per "
+              "period fewer (hydro_ros.executor.make_passive)", default=True),
     *LIMIT_SPECS,
     *RECOVERY_SPECS,
     *MANAGED_NODE_SPECS,
@@ -162,6 +166,7 @@ class ControllerNode(ManagedHydroNode):
         self.keep_all = self.sim_time and bool(own["lockstep_keep_all"])  # lockstep: see hydro_ros.node.keep_all
         self._rate = values["control_rate_hz"]
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
+        self._passive_hold_tracking: bool = own["passive_hold_tracking"]
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
         self.bounds = InputBounds.from_limits(urdf.lowerPositionLimit, urdf.upperPositionLimit, urdf.velocityLimit,
                                               values["hydraulics.supply_pressure"], own)
@@ -264,6 +269,8 @@ class ControllerNode(ManagedHydroNode):
         # the plant's safe hold and the command it applies (a bumpless start needs it), from valve_states
         self.applied_sub = (None if self.use_valves else
                             self.create_subscription(JointState, VALVE_STATES, self._on_applied, qos(1), raw=True))
+        if self.applied_sub is not None and not self.sim_time and self._passive_hold_tracking:
+            make_passive(self.applied_sub)  # realtime: taken when a sample wakes the node, a wake per period saved
         self.run_sub = self.create_subscription(TimeReference, TIME_REFERENCE, self._on_run, TIME_REFERENCE_QOS)
         self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, ref_qos, raw=True)
         self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND,

@@ -6,7 +6,8 @@ each callback costs a second wake: on this 2-core machine that is 200-300 us per
 plant step or a controller update. :class:`LeanExecutor` keeps the entity lists and the entered
 handles between wakes (rebuilt when a node adds or removes an entity), takes every ready entity of
 a wake in one pass, drains ready subscriptions and calls the callbacks directly. Services, clients
-and waitables (parameter requests, QoS events) are waited on at most every ``SLOW_PERIOD``.
+and waitables (parameter requests, QoS events) are waited on at most every ``SLOW_PERIOD``. A
+subscription marked with :func:`make_passive` is never waited on: it is drained at every wake.
 
 It serves subscriptions, timers, services (the parameter services), clients, guard conditions and
 waitables (QoS event handlers). Callbacks run one at a time, so callback groups need no checking;
@@ -58,9 +59,24 @@ from rclpy.utilities import get_default_context
 
 #: Messages taken from one ready subscription per wake before the others get their turn.
 DRAIN_LIMIT = 64
+#: Messages taken from one passive subscription per wake (its whole history, in practice).
+PASSIVE_DRAIN_LIMIT = 10_000
 #: Services, clients and waitables (the parameter services, QoS event handlers) are waited on at
 #: most this often [s]: every entity in a wait set costs on each wake, and these are rarely ready.
 SLOW_PERIOD = 0.05
+
+
+def make_passive(subscription: Subscription) -> Subscription:
+    """Take ``subscription``'s messages at every wake of the executor, but never wake for them.
+
+    For a topic that only informs another one's handling, such as the controller's ``valve_states``
+    hold tracking in realtime (a message per period, wanted only when a sample is answered). A
+    wake costs 90-100 us of CPU on this machine (docs/realtime.md); a take that finds nothing, a
+    few. Passive subscriptions are drained before the ready ones, so what they inform is current.
+    Their history must hold what comes between two wakes.
+    """
+    subscription.hydro_passive = True  # type: ignore[attr-defined]
+    return subscription
 
 
 def _finish(result: Any) -> Any:
@@ -87,6 +103,7 @@ class LeanExecutor:
         self._stack = ExitStack()
         self._wait_set: Any = None
         self._subs: list[Subscription] = []
+        self._passive: list[Subscription] = []  # make_passive: taken at every wake, never waited on
         self._timers: list[Any] = []
         self._services: list[Any] = []
         self._clients: list[Any] = []
@@ -163,7 +180,9 @@ class LeanExecutor:
                 except InvalidHandle:
                     continue
                 target.append(entity)
-        self._subs, self._timers, self._services, self._clients, self._guards = entered
+        subs_entered, self._timers, self._services, self._clients, self._guards = entered
+        self._passive = [sub for sub in subs_entered if getattr(sub, "hydro_passive", False)]
+        self._subs = [sub for sub in subs_entered if not getattr(sub, "hydro_passive", False)]
         self._waitables = []
         events = 0
         extra_subs = extra_gcs = extra_timers = extra_clients = extra_services = 0
@@ -239,6 +258,8 @@ class LeanExecutor:
         clients_ready = ws.get_ready_entities("client") if slow else None
         ready_waitables = [w for w in self._waitables if w.is_ready(ws)] if slow else []
 
+        for sub in self._passive:
+            self._take_subscription(sub, PASSIVE_DRAIN_LIMIT)
         if subs_ready:
             ready = set(subs_ready)
             for sub in self._subs:
@@ -278,16 +299,16 @@ class LeanExecutor:
             _finish(waitable.execute(waitable.take_data()))
 
     @staticmethod
-    def _take_subscription(sub: Subscription) -> None:
+    def _take_subscription(sub: Subscription, limit: int = DRAIN_LIMIT) -> None:
         sourced = getattr(sub, "sourced_take", None)  # hydro_ros.source.attach: (bytes, publisher GID)
         if sourced is not None:
-            for _ in range(DRAIN_LIMIT):
+            for _ in range(limit):
                 taken = sourced()
                 if taken is None:
                     return
                 _finish(sub.callback(*taken))
             return
-        for _ in range(DRAIN_LIMIT):
+        for _ in range(limit):
             msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
             if msg_info is None:
                 return

@@ -7,6 +7,7 @@ processes started here are those of the bad-parameter test (a node must exit wit
 from __future__ import annotations
 
 import subprocess
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -469,6 +470,37 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
     if not plant.late_applied:
         assert np.array_equal(valves[after], u), (received, after)
     assert np.array_equal(valves[max(valves)], u)
+
+
+def test_realtime_sample_grid_starts_at_the_tick_timers_phase(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """Sample k is stamped (system clock) at the instant its tick is due (steady clock): the grid's
+    origin and the tick epoch are one instant, whatever happens around the start. A slow publish of
+    the run's time reference (30 ms here) once came between the two clock reads, and every sample then
+    went out that much after its stamp: a delay of the plant's own making in every period (0.6 ms
+    measured in-process, on top of the command's own)."""
+    ctx, executor, _ = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="realtime", **{"start.joint_states_subscribers": 0, "start.actuator_pressures_subscribers": 0,
+                            "start.command_publishers": 0}))
+    executor.add_node(plant)
+    publish = plant.run_pub.publish
+
+    def slow_publish(msg: Any) -> None:
+        time.sleep(0.03)
+        publish(msg)
+
+    plant.run_pub.publish = slow_publish
+    spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
+    # the two clocks' offset, from the tightest of a few back-to-back reads
+    offsets = []
+    for _ in range(20):
+        s0 = time.monotonic_ns()
+        system = time.time_ns()
+        s1 = time.monotonic_ns()
+        offsets.append((s1 - s0, system - (s0 + s1) // 2))
+    offset = min(offsets)[1]
+    gap_ns = plant.grid.origin_ns - (plant._epoch_steady + offset)
+    assert abs(gap_ns) < 10_000_000, f"the sample grid starts {gap_ns * 1e-6:.2f} ms off the tick epoch"
 
 
 def test_realtime_plant_trips_to_its_safe_hold_when_the_loop_cannot_keep_up(ros: tuple[Any, LeanExecutor, Any]

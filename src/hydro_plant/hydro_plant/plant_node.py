@@ -412,12 +412,27 @@ class PlantNode(ManagedHydroNode):
             self._publish_sample(self.grid.stamp_ns(0))
             self._await()
         else:
-            self.grid = self.grid.with_origin(started)
-            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
-            self._epoch_steady = self._steady.now().nanoseconds
-            self._cpu_start = process_time_ns()  # the process's CPU time per period, in stats()
             self._tick_timer = self.create_timer(self.grid.dt, self._tick, clock=self._steady)
+            self._epoch_steady, origin = self._tick_epoch(self._tick_timer)
+            self.grid = self.grid.with_origin(origin)
+            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
+            self._cpu_start = process_time_ns()  # the process's CPU time per period, in stats()
             self._tick()
+
+    def _tick_epoch(self, timer: Timer) -> tuple[int, int]:
+        """The tick timer's phase [ns, steady clock] and the same instant on the system clock, the
+        origin of the sample grid: sample ``k`` is stamped at the instant its tick is due.
+
+        Both come from one pair of clock reads, nothing between them: the stamps and the arrival times
+        measured against them are system time, the ticks steady time, and any offset between the two
+        epochs would be a delay of the plant's own making in every period (a publish between the reads
+        once put the grid 0.6 ms before the ticks: every sample went out 0.6 ms after its stamp and every
+        command acted that much later than the controller's nominal delay)."""
+        steady, system = self._steady.now().nanoseconds, self._system.now().nanoseconds
+        until = timer.time_until_next_call()
+        # the timer fires at its creation + k periods (rcl: drift-free); it was created before the reads
+        epoch = steady + (until if until is not None else 0) - self.grid.dt_ns
+        return epoch, system - (steady - epoch)
 
     # -- samples -----------------------------------------------------------------------------
     def _publish_sample(self, stamp_ns: int) -> None:

@@ -12,12 +12,15 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
+import weakref
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 import rclpy
 from rclpy.context import Context
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -28,6 +31,37 @@ from hydro_ros.executor import LeanExecutor
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "wrist_3dof.yaml"
 PYTHON = sys.executable
+
+#: every rclpy node a test process makes (weakly): :func:`ros_context` destroys the ones of its context a
+#: test left alive. Such a node would otherwise live on (the nodes freeze the heap, ``gc.freeze``) with
+#: its DDS readers matched, and a reliable keep-all writer of a later test on that domain would wait for
+#: a reader that never takes.
+_NODES: weakref.WeakSet[Node] = weakref.WeakSet()
+_node_init = Node.__init__
+
+
+def _tracked_init(self: Node, *args: object, **kwargs: object) -> None:
+    _node_init(self, *args, **kwargs)  # type: ignore[arg-type]
+    _NODES.add(self)
+
+
+Node.__init__ = _tracked_init  # type: ignore[method-assign]
+
+
+def _destroy_left_nodes(context: Context) -> list[str]:
+    """Destroy the live nodes of ``context``; their names."""
+    left = []
+    for node in list(_NODES):
+        if node.context is not context:
+            continue
+        try:
+            with node.handle:
+                pass
+        except InvalidHandle:
+            continue  # destroyed already
+        left.append(node.get_name())
+        node.destroy_node()
+    return left
 
 def ros_env(domain: int, **extra: str) -> dict[str, str]:
     """The environment of node processes of a test: its domain, localhost discovery, unbuffered."""
@@ -49,6 +83,9 @@ def ros_context(domain: int, args: Sequence[str] = ()) -> Iterator[Context]:
     try:
         yield context
     finally:
+        left = _destroy_left_nodes(context)
+        if left:
+            warnings.warn(f"nodes left alive by the test, destroyed: {', '.join(sorted(left))}", stacklevel=1)
         rclpy.try_shutdown(context=context)
 
 

@@ -16,8 +16,11 @@ Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--repeats 
 2. The same run inside one process after a warm-up (the loop alone), both engines; then each
    kernel of a compiled period alone (``--kernels-only`` runs just that): where a period goes.
 3. Campaign throughput: ``hydro-campaign`` on a local cluster of ``--workers`` processes, C1 and C2
-   over ``--runs`` runs of ``--run-duration`` s: simulated seconds per wall second (process start,
-   cluster start and report included), against serial ``hydro-sim`` (both engines) from part 1.
+   over ``--runs`` runs of ``--run-duration`` s (process start, cluster start and report included),
+   like with like against serial ``hydro-sim`` from part 1 (new process each, its files included):
+   simulated seconds per wall second against serial hydro-sim's per wall second (what the cluster
+   gains in elapsed time), and per CPU second (the campaign's workers included) against serial
+   hydro-sim's per CPU second (what running on the cluster costs per run).
 
 The machine's load average is printed: timings on a shared machine vary with it.
 """
@@ -58,11 +61,6 @@ def _run_timed(args: list[str], env: dict[str, str] | None = None) -> tuple[floa
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), proc.stdout
 
 
-def _run(args: list[str]) -> float:
-    """Wall time [s] of one command, which must succeed."""
-    return _run_timed(args)[0]
-
-
 class Tree:
     """A checkout whose ``hydro-sim`` the benchmark runs: this one, or ``commit``'s sources in ``tmp``."""
 
@@ -97,8 +95,9 @@ def _factors(duration: float, cpus: list[float]) -> str:
             f"{duration / median:5.1f}x")
 
 
-def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> dict[str, float]:
-    """Real-time factors per core (best of ``repeats``) of this tree's engines and ``baseline``'s compiled one."""
+def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> dict[str, tuple[float, float]]:
+    """Real-time factors per core (best of ``repeats``) of this tree's engines and ``baseline``'s compiled one;
+    returns this tree's simulated seconds per wall second and per CPU second (best of each), by engine."""
     print(f"== hydro-sim, paper scenario, C1, {duration:g} s at 1 kHz, new process each, process start and writing "
           f"its files included (target: >= 50x real time per core)  (load {_load()})")
     new, old = Tree(tmp), Tree(tmp, baseline)
@@ -108,12 +107,18 @@ def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> 
                        "numba JIT")
         print(f"   {tree.name}: first compiled run of 0.01 s {wall:.1f} s wall (kernels: {kernels})")
     cpu: dict[str, list[float]] = {"new": [], "old": [], "new_start": [], "old_start": [], "reference": []}
+    wall: dict[str, list[float]] = {"new": [], "reference": []}
     for _ in range(repeats):
         for key, tree in (("new", new), ("old", old)):
-            cpu[key].append(tree.sim(duration, "compiled", tmp / key)[1])
+            w, c, _ = tree.sim(duration, "compiled", tmp / key)
+            cpu[key].append(c)
+            if key == "new":
+                wall[key].append(w)
             cpu[f"{key}_start"].append(tree.sim(0.001, "compiled", tmp / "s")[1])
     for _ in range(max(1, repeats // 2)):
-        cpu["reference"].append(new.sim(duration, "reference", tmp / "reference")[1])
+        w, c, _ = new.sim(duration, "reference", tmp / "reference")
+        cpu["reference"].append(c)
+        wall["reference"].append(w)
     print(f"   {'compiled, this tree':30s}: {_factors(duration, cpu['new'])}")
     print(f"   {'compiled, ' + baseline + ' (start)':30s}: {_factors(duration, cpu['old'])}")
     print(f"   {'reference, this tree':30s}: {_factors(duration, cpu['reference'])}")
@@ -121,7 +126,8 @@ def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> 
           f"{baseline} {min(cpu['old_start']):.2f} s")
     print(f"   compiled, this tree / {baseline}: {min(cpu['old']) / min(cpu['new']):.1f}x faster (best CPU); "
           f"{duration / min(cpu['new']):.1f}x real time per core against the 50x target  (load {_load()})")
-    return {"compiled": duration / min(cpu["new"]), "reference": duration / min(cpu["reference"])}
+    return {"compiled": (duration / min(wall["new"]), duration / min(cpu["new"])),
+            "reference": (duration / min(wall["reference"]), duration / min(cpu["reference"]))}
 
 
 def bench_in_process(duration: float) -> None:
@@ -270,7 +276,8 @@ def bench_kernels(periods: int = 20000) -> None:
     print(f"   (load {_load()})")
 
 
-def bench_campaign(runs: int, run_duration: float, workers: int, tmp: Path, serial: dict[str, float]) -> None:
+def bench_campaign(runs: int, run_duration: float, workers: int, tmp: Path,
+                   serial: dict[str, tuple[float, float]]) -> None:
     draws = max(1, runs // 2)
     spec = tmp / "spec.yaml"
     spec.write_text(f"controllers: [mrbfnn_rise, feedback_linearization]\nduration: {run_duration}\n"
@@ -278,15 +285,18 @@ def bench_campaign(runs: int, run_duration: float, workers: int, tmp: Path, seri
                     "  plant.payload.mass: {uniform: [5.0, 20.0]}\n"
                     "  plant.hydraulics.bulk_modulus: {normal: [600.0e+6, 30.0e+6]}\n")
     out = tmp / "campaign"
-    wall = _run([str(BIN / "hydro-campaign"), "--config", str(CONFIG), "--spec", str(spec), "--out", str(out),
-                 "--workers", str(workers), "--quiet"])
+    wall, cpu, _ = _run_timed([str(BIN / "hydro-campaign"), "--config", str(CONFIG), "--spec", str(spec), "--out",
+                               str(out), "--workers", str(workers), "--quiet"])
     simulated = 2 * draws * run_duration
-    rate = simulated / wall
+    rate_wall, rate_cpu = simulated / wall, simulated / cpu
     print(f"== hydro-campaign, {2 * draws} runs of {run_duration:g} s (C1 and C2), local cluster of {workers} "
           f"workers, everything included")
-    print(f"   {simulated:g} simulated s in {wall:.1f} s wall: {rate:.1f} simulated s per wall s")
-    for engine, factor in serial.items():
-        print(f"   against serial hydro-sim --engine {engine} (one core, from its CPU time): {rate / factor:.1f}x")
+    print(f"   {simulated:g} simulated s in {wall:.1f} s wall, {cpu:.1f} s CPU (workers included): "
+          f"{rate_wall:.1f} simulated s per wall s, {rate_cpu:.1f} per CPU s")
+    for engine, (serial_wall, serial_cpu) in serial.items():
+        print(f"   against serial hydro-sim --engine {engine} ({serial_wall:.1f} simulated s per wall s, "
+              f"{serial_cpu:.1f} per CPU s): {rate_wall / serial_wall:.2f}x per wall s, "
+              f"{rate_cpu / serial_cpu:.2f}x per CPU s")
     print(f"   (load {_load()}, {os.cpu_count()} cores)")
 
 

@@ -137,12 +137,12 @@ def _start(args: list[str], log: Path) -> subprocess.Popen:
                             start_new_session=True, env=env, cwd=log.parent)
 
 
-def _wait_for(predicate, timeout: float, what: str) -> None:
+def _wait_for(predicate, timeout: float, what: str, poll: float = 0.1) -> None:
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.1)
+        time.sleep(poll)
 
 
 def test_scheduler_and_two_worker_processes_give_the_same_table_when_one_worker_is_killed(serial, tmp_path):
@@ -165,8 +165,9 @@ def test_scheduler_and_two_worker_processes_give_the_same_table_when_one_worker_
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(client)
         runs = out / "runs"
-        _wait_for(lambda: (runs.exists() and len(list(runs.glob("*.json"))) >= 3) or client.poll() is not None,
-                  240, "three finished runs")
+        # the compiled engine runs one of these in tens of milliseconds: kill soon after the first two
+        _wait_for(lambda: (runs.exists() and len(list(runs.glob("*.json"))) >= 2) or client.poll() is not None,
+                  240, "two finished runs", poll=0.01)
         done_at_kill = len(list(runs.glob("*.json")))
         assert done_at_kill < 20, "the campaign finished before the worker could be killed"
         os.killpg(procs[1].pid, signal.SIGKILL)

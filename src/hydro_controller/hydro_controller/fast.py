@@ -20,7 +20,7 @@ import numpy as np
 
 from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
-from hydro_controller.law import NetworkArrays, control, errors
+from hydro_controller.law import NetworkArrays, control, errors_into
 from hydro_model.chain import (
     ROW_A,
     ROW_DA,
@@ -38,7 +38,7 @@ from hydro_model.chain import (
     rnea_into,
 )
 from hydro_model.jit import compiled
-from hydro_model.kernels import actuator_kinematics
+from hydro_model.kernels import joint_kinematics
 
 
 def unsupported(controller: Controller) -> str | None:
@@ -68,7 +68,7 @@ class CompiledBackstepping:
             (lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0), ctrl.gains, ctrl._hydraulics, ctrl._scalars, ctrl._net1,
             ctrl._net2, ctrl.use_nn, ctrl.use_rise, ctrl.integrals, ctrl.signal_array,
             ctrl.acceleration_source == "model", ctrl._alpha, self.memory, self.flag, self.chain.body,
-            np.zeros((ROWS, ctrl.n)), self.chain.workspace())
+            np.zeros((ROWS, ctrl.n)), self.chain.workspace(), np.zeros((8, ctrl.n)))
         self.load()
 
     def load(self) -> None:
@@ -93,47 +93,51 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
            x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, linkage: tuple[Any, ...], gains: np.ndarray,
            hydraulics: np.ndarray, scalars: np.ndarray, net1: NetworkArrays, net2: NetworkArrays, use_nn: bool,
            use_rise: bool, integrals: np.ndarray, signals: np.ndarray, model_acceleration: bool, alpha: float,
-           memory: np.ndarray, flag: np.ndarray, body: np.ndarray, rows: np.ndarray, work: np.ndarray
-           ) -> np.ndarray:  # pragma: no cover - compiled
+           memory: np.ndarray, flag: np.ndarray, body: np.ndarray, rows: np.ndarray, work: np.ndarray,
+           vectors: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``;
     ``linkage`` is ``(is_cylinder, l1, l2, y0, l0)``, ``body`` :attr:`SerialChain.body`, ``rows`` and
-    ``work`` the rigid body's vectors array and workspace (scratch), the rest
+    ``work`` the rigid body's vectors array and workspace, ``vectors`` ``(8, n)`` the law's (scratch,
+    allocated once: the update allocates only what ``control`` returns), the rest
     :func:`~hydro_controller.law.control`'s tables and the acceleration estimate's memory."""
     n = q.size
-    xs, S, dS = actuator_kinematics(linkage[0], q, linkage[1], linkage[2], linkage[3], linkage[4])
-    dt = scalars[3]
+    # the period's vectors: x_s, S, dS/dy (eqs. 9-13), then law.errors' five rows
     for i in range(n):
         rows[ROW_Q, i] = q[i]
         rows[ROW_V, i] = v[i]
+        vectors[0, i], vectors[1, i], vectors[2, i] = joint_kinematics(linkage[0][i], q[i], linkage[1][i],
+                                                                       linkage[2][i], linkage[3][i], linkage[4][i])
+    xs, S, dS = vectors[0], vectors[1], vectors[2]
     if model_acceleration:
-        lumped = memory[2] - integrals[0] if use_rise else memory[2].copy()
         for i in range(n):
-            rows[ROW_TORQUE, i] = S[i] * (hydraulics[0, i] * p1[i] - hydraulics[1, i] * p2[i]) + lumped[i]
+            lumped = memory[2, i] - integrals[0, i] if use_rise else memory[2, i]
+            rows[ROW_TORQUE, i] = S[i] * (hydraulics[0, i] * p1[i] - hydraulics[1, i] * p2[i]) + lumped
         forward_dynamics_into(rows, body, work)
         y_ddot = rows[ROW_A].copy()
     else:
         # backward difference of the measured velocity through a first-order low-pass
+        dt = scalars[3]
         if flag[0] == 0.0:
-            memory[0] = v
+            for i in range(n):
+                memory[0, i] = v[i]
             flag[0] = 1.0
-        raw = (v - memory[0]) / dt
-        memory[0] = v
-        memory[1] = memory[1] + alpha * (raw - memory[1])
-        y_ddot = memory[1].copy()
-    z1, z2, a_ref, z2_dot, a_ref_dot = errors(q, v, x1d, x1d_dot, x1d_ddot, x1d_jerk, y_ddot, gains[0], gains[1])
+        for i in range(n):
+            raw = (v[i] - memory[0, i]) / dt
+            memory[0, i] = v[i]
+            memory[1, i] = memory[1, i] + alpha * (raw - memory[1, i])
+        y_ddot = memory[1]
+    errors_into(q, v, x1d, x1d_dot, x1d_ddot, x1d_jerk, y_ddot, gains[0], gains[1], vectors[3:])
     # tau_ref and its rate along (y_dot, y_ddot, a_ref_dot), one tangent pass
     for i in range(n):
-        rows[ROW_A, i] = a_ref[i]
+        rows[ROW_A, i] = vectors[5, i]
         rows[ROW_DQ, i] = v[i]
         rows[ROW_DV, i] = y_ddot[i]
-        rows[ROW_DA, i] = a_ref_dot[i]
+        rows[ROW_DA, i] = vectors[7, i]
     rnea_into(rows, body, work, True)
-    tau = rows[ROW_TAU].copy()
-    tau_dot = rows[ROW_DTAU].copy()
-    u, d1_hat = control((q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau, tau_dot), gains, hydraulics,
-                        scalars, net1, net2, use_nn, use_rise, integrals, signals)
-    memory[2] = d1_hat
-    out = np.empty(u.size)
-    for i in range(u.size):
-        out[i] = min(max(u[i], -1.0), 1.0)
-    return out
+    u, d1_hat = control((q, v, p1, p2, xs, S, dS, y_ddot, vectors[3], vectors[4], vectors[6], rows[ROW_TAU],
+                         rows[ROW_DTAU]), gains, hydraulics, scalars, net1, net2, use_nn, use_rise, integrals,
+                        signals)
+    for i in range(n):
+        memory[2, i] = d1_hat[i]
+        u[i] = min(max(u[i], -1.0), 1.0)
+    return u

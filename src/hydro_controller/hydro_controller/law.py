@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 
-from hydro_controller.rbfnn import adaptive_rate, gaussian_activations, integrate_weights
+from hydro_controller.rbfnn import advanced_weight, gaussian_node, projected_rate
 from hydro_model.jit import compiled
-from hydro_model.kernels import force_dynamics_terms
+from hydro_model.kernels import joint_force_terms
 
 #: Rows of the ``signals`` array ``control`` fills, in order.
 SIGNAL_NAMES = ("z1", "z2", "z3", "alpha2", "alpha2_dot", "delta_t1_hat", "delta_t2_hat", "w1_norm", "w2_norm",
@@ -62,12 +62,27 @@ def errors(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x
     """Eq. (29): ``z1``, ``z2 = z1_dot + k1 z1``, ``a_ref = x1d_ddot - k1 z1_dot - k2 z2`` [rad/s^2], and
     the rates with the estimate ``y_ddot``: ``z2_dot = z1_ddot + k1 z1_dot`` and ``a_ref_dot = x1d_jerk
     - k1 z1_ddot - k2 z2_dot`` [rad/s^3], ``z1_ddot = y_ddot - x1d_ddot`` (docs/model.md, ``alpha2_dot``)."""
-    z1 = q - x1d
-    z1_dot = v - x1d_dot
-    z2 = z1_dot + k1 * z1
-    z1_ddot = y_ddot - x1d_ddot
-    z2_dot = z1_ddot + k1 * z1_dot
-    return z1, z2, x1d_ddot - k1 * z1_dot - k2 * z2, z2_dot, x1d_jerk - k1 * z1_ddot - k2 * z2_dot
+    out = np.empty((5, q.size))
+    errors_into(q, v, x1d, x1d_dot, x1d_ddot, x1d_jerk, y_ddot, k1, k2, out)
+    return out[0], out[1], out[2], out[3], out[4]
+
+
+@compiled
+def errors_into(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x1d_ddot: np.ndarray,
+                x1d_jerk: np.ndarray, y_ddot: np.ndarray, k1: np.ndarray, k2: np.ndarray, out: np.ndarray
+                ) -> None:  # pragma: no cover - compiled
+    """:func:`errors` into the rows of ``out`` ``(5, n)``: ``z1``, ``z2``, ``a_ref``, ``z2_dot``, ``a_ref_dot``."""
+    for i in range(q.size):
+        z1 = q[i] - x1d[i]
+        z1_dot = v[i] - x1d_dot[i]
+        z2 = z1_dot + k1[i] * z1
+        z1_ddot = y_ddot[i] - x1d_ddot[i]
+        z2_dot = z1_ddot + k1[i] * z1_dot
+        out[0, i] = z1
+        out[1, i] = z2
+        out[2, i] = x1d_ddot[i] - k1[i] * z1_dot - k2[i] * z2
+        out[3, i] = z2_dot
+        out[4, i] = x1d_jerk[i] - k1[i] * z1_ddot - k2[i] * z2_dot
 
 
 @compiled
@@ -124,86 +139,120 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
     rows of :data:`SIGNAL_NAMES`.
     """
     q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau_ref, tau_ref_dot = vectors
-    A1, A2, V01, V02, kt, Ct = (hydraulics[0], hydraulics[1], hydraulics[2], hydraulics[3], hydraulics[4],
-                                hydraulics[5])
     ps, pr, beta, dt, inv_2b2_1, inv_2b2_2 = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
     centres1, ranges1, W1, adaptation1 = net1
-    gamma1, bound1, rate_bound1 = adaptation1[0], adaptation1[1], adaptation1[2]
     centres2, ranges2, W2, adaptation2 = net2
-    gamma2, bound2, rate_bound2 = adaptation2[0], adaptation2[1], adaptation2[2]
     n = q.size
-    k2, k3, kr1, kr2, ks, beta1, beta2 = gains[1], gains[2], gains[3], gains[4], gains[5], gains[6], gains[7]
-    krs = kr1 + ks
-
-    # networks, eqs. (21)-(22), and the rate of network 1's estimate (jerk in chi_dot unknown: 0)
-    d1_hat = np.zeros(n)
-    d1_hat_dot = np.zeros(n)
-    d2_hat = np.zeros(n)
-    if use_nn:
-        chi = np.empty((n, 4))
-        chi_dot = np.zeros((n, 4))
-        for i in range(n):
-            chi[i, 0] = 1.0
-            chi[i, 1] = q[i]
-            chi[i, 2] = v[i]
-            chi[i, 3] = y_ddot[i]
-            chi_dot[i, 1] = v[i]
-            chi_dot[i, 2] = y_ddot[i]
-        h1, h1_dot = gaussian_activations(chi, chi_dot, centres1, ranges1, inv_2b2_1)
-        qcol = q.reshape((n, 1))
-        h2, _ = gaussian_activations(qcol, np.zeros((n, 1)), centres2, ranges2, inv_2b2_2)
-        W1_dot = adaptive_rate(W1, h1 * z2.reshape((n, 1)), gamma1, bound1, rate_bound1)  # eq. (24), tau_1
-        for i in range(n):
-            d1_hat[i] = _dot(W1[i], h1[i])
-            d1_hat_dot[i] = _dot(W1[i], h1_dot[i]) + _dot(W1_dot[i], h1[i])
-            d2_hat[i] = _dot(W2[i], h2[i])
-
-    # eq. (30): alpha2 = S^-1 [tau_ref - hat Delta_t1 - (kr1 + ks) z2 + alpha2s2], and its rate
-    alpha2s2 = integrals[0]
-    u_s2 = integrals[1]
-    alpha2 = np.empty(n)
-    alpha2_dot = np.empty(n)
-    alpha2s2_dot = np.zeros(n)
+    H1, H2 = centres1.shape[0], centres2.shape[0]
+    out = np.empty((2, n))  # rows: u, hat Delta_t1 (the two results)
+    # one joint's network 1 activations, their rates and its weights' rates; network 2's
+    scratch = np.empty(3 * H1 + 2 * H2)
+    h1, h1_dot, r1, h2, r2 = 0, H1, 2 * H1, 3 * H1, 3 * H1 + H2
+    # each joint's law reads only its own entries, so one pass per joint does everything
     for i in range(n):
-        a = tau_ref[i] - d1_hat[i] - krs[i] * z2[i] + alpha2s2[i]
-        alpha2[i] = a / S[i]
+        krs = gains[3, i] + gains[5, i]  # kr1 + ks
+        z2i = z2[i]
+        # networks, eqs. (21)-(22), and the rate of network 1's estimate (jerk in chi_dot unknown: 0)
+        d1_hat = 0.0
+        d1_hat_dot = 0.0
+        d2_hat = 0.0
+        if use_nn:
+            chi = (1.0, q[i], v[i], y_ddot[i])
+            chi_dot = (0.0, v[i], y_ddot[i], 0.0)
+            norm2 = 0.0
+            for j in range(H1):
+                sq = 0.0
+                sd = 0.0
+                for k in range(4):
+                    diff = chi[k] / ranges1[i, k] - centres1[j, k]
+                    sq += diff * diff
+                    sd += diff * chi_dot[k] / ranges1[i, k]
+                h, h_dot = gaussian_node(sq, sd, inv_2b2_1)
+                scratch[h1 + j] = h
+                scratch[h1_dot + j] = h_dot
+                # eq. (24), tau_1 = h1 z2, through eq. (23)
+                rate = projected_rate(W1[i, j], adaptation1[0, i] * (h * z2i), adaptation1[1, i])
+                scratch[r1 + j] = rate
+                norm2 += rate * rate
+            _saturate(scratch, r1, H1, norm2, adaptation1[2, i])
+            for j in range(H1):
+                d1_hat += W1[i, j] * scratch[h1 + j]
+            a = 0.0
+            for j in range(H1):
+                a += W1[i, j] * scratch[h1_dot + j]
+            b = 0.0
+            for j in range(H1):
+                b += scratch[r1 + j] * scratch[h1 + j]
+            d1_hat_dot = a + b
+            for j in range(H2):
+                diff = q[i] / ranges2[i, 0] - centres2[j, 0]
+                h, _ = gaussian_node(diff * diff, 0.0, inv_2b2_2)
+                scratch[h2 + j] = h
+                d2_hat += W2[i, j] * h
+
+        # eq. (30): alpha2 = S^-1 [tau_ref - hat Delta_t1 - (kr1 + ks) z2 + alpha2s2], and its rate
+        alpha2s2 = integrals[0, i]
+        u_s2 = integrals[1, i]
+        alpha2 = (tau_ref[i] - d1_hat - krs * z2i + alpha2s2) / S[i]
+        alpha2s2_dot = -(krs * gains[1, i] * z2i + gains[6, i] * _sign(z2i)) if use_rise else 0.0
+        a_dot = tau_ref_dot[i] - d1_hat_dot - krs * z2_dot[i] + alpha2s2_dot
+        alpha2_dot = (a_dot - alpha2 * dS[i] * v[i]) / S[i]
+
+        # eq. (29) z3, eq. (33) u = f1^-1 (u_a + u_s1 + u_s2); the sign of the sum picks R1, R2
+        A1, A2, V01, V02, kt, Ct = (hydraulics[0, i], hydraulics[1, i], hydraulics[2, i], hydraulics[3, i],
+                                    hydraulics[4, i], hydraulics[5, i])
+        z3 = A1 * p1[i] - A2 * p2[i] - alpha2
+        _, f2, f3 = joint_force_terms(1.0, xs[i], S[i], v[i], p1[i], p2[i], A1, A2, V01, V02, kt, ps, pr, beta, Ct)
+        total = f2 + f3 + alpha2_dot - d2_hat - (gains[4, i] + gains[2, i]) * z3 + u_s2
+        f1, _, _ = joint_force_terms(total, xs[i], S[i], v[i], p1[i], p2[i], A1, A2, V01, V02, kt, ps, pr, beta, Ct)
+        u = total / max(f1, 1e-12)
+        out[0, i] = u
+        out[1, i] = d1_hat
+
+        # integrals and weights advance by one period
         if use_rise:
-            alpha2s2_dot[i] = -(krs[i] * k2[i] * z2[i] + beta1[i] * _sign(z2[i]))
-        a_dot = tau_ref_dot[i] - d1_hat_dot[i] - krs[i] * z2_dot[i] + alpha2s2_dot[i]
-        alpha2_dot[i] = (a_dot - alpha2[i] * dS[i] * v[i]) / S[i]
+            integrals[0, i] = alpha2s2 + dt * alpha2s2_dot
+            integrals[1, i] = u_s2 - dt * (gains[4, i] * gains[2, i] * z3 + gains[7, i] * _sign(z3))
+        if use_nn:
+            for j in range(H1):
+                W1[i, j] = advanced_weight(W1[i, j], scratch[r1 + j], dt, adaptation1[1, i])
+            norm2 = 0.0
+            for j in range(H2):
+                # eq. (24), tau_2 = h2 z3
+                rate = projected_rate(W2[i, j], adaptation2[0, i] * (scratch[h2 + j] * z3), adaptation2[1, i])
+                scratch[r2 + j] = rate
+                norm2 += rate * rate
+            _saturate(scratch, r2, H2, norm2, adaptation2[2, i])
+            for j in range(H2):
+                W2[i, j] = advanced_weight(W2[i, j], scratch[r2 + j], dt, adaptation2[1, i])
 
-    # eq. (29) z3, eq. (33) u = f1^-1 (u_a + u_s1 + u_s2); the sign of the sum picks R1, R2
-    x3 = A1 * p1 - A2 * p2
-    z3 = x3 - alpha2
-    _, f2, f3 = force_dynamics_terms(np.ones(n), xs, S, v, p1, p2, A1, A2, V01, V02, kt, ps, pr, beta, Ct)
-    total = f2 + f3 + alpha2_dot - d2_hat - (kr2 + k3) * z3 + u_s2
-    f1, _, _ = force_dynamics_terms(total, xs, S, v, p1, p2, A1, A2, V01, V02, kt, ps, pr, beta, Ct)
-    u = np.empty(n)
-    for i in range(n):
-        u[i] = total[i] / max(f1[i], 1e-12)
-
-    # integrals and weights advance by one period
-    if use_rise:
-        for i in range(n):
-            alpha2s2[i] += dt * alpha2s2_dot[i]
-            u_s2[i] -= dt * (kr2[i] * k3[i] * z3[i] + beta2[i] * _sign(z3[i]))
-    if use_nn:
-        integrate_weights(W1, W1_dot, dt, bound1)
-        W2_dot = adaptive_rate(W2, h2 * z3.reshape((n, 1)), gamma2, bound2, rate_bound2)  # eq. (24), tau_2
-        integrate_weights(W2, W2_dot, dt, bound2)
-
-    for i in range(n):
+        w1 = 0.0
+        for j in range(H1):
+            w1 += W1[i, j] * W1[i, j]
+        w2 = 0.0
+        for j in range(H2):
+            w2 += W2[i, j] * W2[i, j]
         signals[0, i] = z1[i]
-        signals[1, i] = z2[i]
-        signals[2, i] = z3[i]
-        signals[3, i] = alpha2[i]
-        signals[4, i] = alpha2_dot[i]
-        signals[5, i] = d1_hat[i]
-        signals[6, i] = d2_hat[i]
-        signals[7, i] = math.sqrt(_dot(W1[i], W1[i]))
-        signals[8, i] = math.sqrt(_dot(W2[i], W2[i]))
-        signals[9, i] = alpha2s2[i]
-        signals[10, i] = u_s2[i]
+        signals[1, i] = z2i
+        signals[2, i] = z3
+        signals[3, i] = alpha2
+        signals[4, i] = alpha2_dot
+        signals[5, i] = d1_hat
+        signals[6, i] = d2_hat
+        signals[7, i] = math.sqrt(w1)
+        signals[8, i] = math.sqrt(w2)
+        signals[9, i] = integrals[0, i]
+        signals[10, i] = integrals[1, i]
         signals[11, i] = y_ddot[i]
-        signals[12, i] = u[i]
-    return u, d1_hat
+        signals[12, i] = u
+    return out[0], out[1]
+
+
+@compiled
+def _saturate(rates: np.ndarray, start: int, count: int, norm2: float, bound: float) -> None:  # pragma: no cover
+    """``sat_M`` of eq. (23) in place: ``rates[start:start + count]`` scaled down to norm ``bound``."""
+    norm = math.sqrt(norm2)
+    if norm > bound:
+        scale = bound / norm
+        for j in range(count):
+            rates[start + j] *= scale

@@ -38,11 +38,17 @@ def gaussian_activations(x: np.ndarray, x_dot: np.ndarray, centres: np.ndarray, 
                 diff = x[i, k] / ranges[i, k] - centres[j, k]
                 s += diff * diff
                 sd += diff * x_dot[i, k] / ranges[i, k]
-            hij = math.exp(-inv_2b2 * s)
-            h[i, j] = hij
-            # d/dt exp(-|diff|^2 / (2 b^2)) = -h (diff . x_dot / r) / b^2
-            h_dot[i, j] = -hij * 2.0 * inv_2b2 * sd
+            h[i, j], h_dot[i, j] = gaussian_node(s, sd, inv_2b2)
     return h, h_dot
+
+
+@compiled
+def gaussian_node(s: float, sd: float, inv_2b2: float) -> tuple[float, float]:  # pragma: no cover - compiled
+    """One node of eqs. (18)/(19) from ``s = ||x/r - c||^2`` and ``sd = (x/r - c) . (x_dot / r)``: ``h``
+    and its rate."""
+    h = math.exp(-inv_2b2 * s)
+    # d/dt exp(-|diff|^2 / (2 b^2)) = -h (diff . x_dot / r) / b^2
+    return h, -h * 2.0 * inv_2b2 * sd
 
 
 @compiled
@@ -58,9 +64,7 @@ def adaptive_rate(W: np.ndarray, tau: np.ndarray, gamma: np.ndarray, bound: np.n
     for i in range(n):
         norm2 = 0.0
         for j in range(H):
-            rij = gamma[i] * tau[i, j]
-            if (W[i, j] >= bound[i] and rij > 0.0) or (W[i, j] <= -bound[i] and rij < 0.0):
-                rij = 0.0
+            rij = projected_rate(W[i, j], gamma[i] * tau[i, j], bound[i])
             r[i, j] = rij
             norm2 += rij * rij
         norm = math.sqrt(norm2)
@@ -72,13 +76,27 @@ def adaptive_rate(W: np.ndarray, tau: np.ndarray, gamma: np.ndarray, bound: np.n
 
 
 @compiled
+def projected_rate(w: float, rate: float, bound: float) -> float:  # pragma: no cover - compiled
+    """``Proj`` of eq. (23) for one weight ``w``: its ``rate`` zeroed where it would push a weight on its
+    bound ``+-bound`` further out."""
+    if (w >= bound and rate > 0.0) or (w <= -bound and rate < 0.0):
+        return 0.0
+    return rate
+
+
+@compiled
+def advanced_weight(w: float, w_dot: float, dt: float, bound: float) -> float:  # pragma: no cover - compiled
+    """One weight after ``dt`` [s] (explicit Euler), clipped to the projection box ``+-bound``."""
+    return min(max(w + dt * w_dot, -bound), bound)
+
+
+@compiled
 def integrate_weights(W: np.ndarray, W_dot: np.ndarray, dt: float, bound: np.ndarray) -> None:  # pragma: no cover
     """``W += dt W_dot`` in place (explicit Euler), clipped to the projection box."""
     n, H = W.shape
     for i in range(n):
         for j in range(H):
-            w = W[i, j] + dt * W_dot[i, j]
-            W[i, j] = min(max(w, -bound[i]), bound[i])
+            W[i, j] = advanced_weight(W[i, j], W_dot[i, j], dt, bound[i])
 
 
 def grid_centres(levels: list[int], dims_offset: int = 0) -> np.ndarray:

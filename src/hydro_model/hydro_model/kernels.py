@@ -94,20 +94,28 @@ def force_dynamics_terms(u_sign: np.ndarray, xs: np.ndarray, S: np.ndarray, y_do
                          p2: np.ndarray, A1: np.ndarray, A2: np.ndarray, V01: np.ndarray, V02: np.ndarray,
                          kt: np.ndarray, ps: float, pr: float, beta: float, Ct: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """``f1``, ``f2``, ``f3`` of eq. (15) (docs/model.md §4) per joint."""
+    """``f1``, ``f2``, ``f3`` of eq. (15) (docs/model.md §4) per joint (:func:`joint_force_terms`)."""
     n = p1.size
     f1 = np.empty(n)
     f2 = np.empty(n)
     f3 = np.empty(n)
     for i in range(n):
-        r1, r2 = flow_factor_pair(u_sign[i], p1[i], p2[i], ps, pr)
-        V1, V2 = chamber_volumes(xs[i], A1[i], A2[i], V01[i], V02[i])
-        a1v1 = A1[i] / V1
-        a2v2 = A2[i] / V2
-        f1[i] = beta * kt[i] * (a1v1 * r1 + a2v2 * r2)
-        f2[i] = beta * (A1[i] * a1v1 + A2[i] * a2v2) * S[i] * y_dot[i]
-        f3[i] = beta * Ct[i] * (a1v1 + a2v2) * (p1[i] - p2[i])
+        f1[i], f2[i], f3[i] = joint_force_terms(u_sign[i], xs[i], S[i], y_dot[i], p1[i], p2[i], A1[i], A2[i], V01[i],
+                                                V02[i], kt[i], ps, pr, beta, Ct[i])
     return f1, f2, f3
+
+
+@compiled
+def joint_force_terms(u_sign: float, xs: float, S: float, y_dot: float, p1: float, p2: float, A1: float, A2: float,
+                      V01: float, V02: float, kt: float, ps: float, pr: float, beta: float, Ct: float
+                      ) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """:func:`force_dynamics_terms` for one joint."""
+    r1, r2 = flow_factor_pair(u_sign, p1, p2, ps, pr)
+    V1, V2 = chamber_volumes(xs, A1, A2, V01, V02)
+    a1v1 = A1 / V1
+    a2v2 = A2 / V2
+    return (beta * kt * (a1v1 * r1 + a2v2 * r2), beta * (A1 * a1v1 + A2 * a2v2) * S * y_dot,
+            beta * Ct * (a1v1 + a2v2) * (p1 - p2))
 
 
 #: Rows of the plant's packed per-joint parameter table (see :func:`stage_rates`).

@@ -117,6 +117,48 @@ def test_uncompensated_delay_is_what_the_compensation_removes(paper_sections, id
     assert np.all(c1[1:] > 20.0 * ideal[C1][1:]), (c1, ideal[C1])
 
 
+def varying_delay_rms(sections, nominal: float | None) -> np.ndarray:
+    """C1's RMS error after start-up [rad] with a delay that changes as a loaded realtime loop's does:
+    episodes (about 0.1 s each) of 0.7 ms and of 1.9 ms, +-0.15 ms of jitter on each command. The law
+    is told the nominal ``nominal`` [s], or (None) each command's own delay, as the realtime
+    controller node measures it (``timing.delay_source`` measured: the age of the sample when its
+    command goes out)."""
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    traj = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
+    values = dict(node_params(sections, "controller"))
+    values.update({"timing.actuation_delay": 0.0, "timing.delay_source": "measured"} if nominal is None
+                  else {"timing.actuation_delay": nominal})
+    law = make_controller(values, C1)
+    dt, steps = plant.control_period, round(DURATION / plant.control_period)
+    rng = np.random.default_rng(3)
+    level: list[float] = []
+    high = False
+    while len(level) < steps:
+        level += [1.9e-3 if high else 0.7e-3] * max(1, int(rng.exponential(100)))
+        high = not high
+    errors, last = [], -1.0
+    for k in range(steps):
+        t = k * dt
+        delay = max(level[k] + rng.uniform(-0.15e-3, 0.15e-3), last - t + 1e-6)  # in the order sent
+        last = t + delay
+        if nominal is None:
+            law.set_sample_age(delay)
+        plant.command(law.update(t, measure(plant), traj.sample(t)), after=delay)
+        plant.advance()
+        if t >= 7.0:
+            errors.append(measure(plant).position - traj.sample(t + dt).position)
+    return np.sqrt(np.mean(np.square(errors), axis=0))
+
+
+def test_a_varying_delay_is_compensated_with_each_commands_own_delay(paper_sections, ideal):
+    # a realtime run's delay varied from 0.6 to 2.8 ms: with a nominal delay C1 fell into the
+    # full-travel chatter of an uncompensated delay (3.1 / 12.9 mrad on joints 2 and 3 in-process),
+    # with the measured one it tracked as in lockstep (0.047 / 0.17)
+    measured, nominal = varying_delay_rms(paper_sections, None), varying_delay_rms(paper_sections, 1.0e-3)
+    assert np.all(measured <= 2.0 * ideal[C1]), (measured, ideal[C1])  # measured 1.00x
+    assert np.all(nominal[1:] > 5.0 * measured[1:]), (nominal, measured)  # measured 90x / 30x
+
+
 # -- valves --------------------------------------------------------------------------------------
 
 VALVE_CONTROLLER = {"valve_states.use": True, "acceleration.filter_time_constant": 0.001}

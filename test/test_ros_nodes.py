@@ -382,6 +382,33 @@ def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tupl
     assert len(commands) == 1 and controller.updates == 1
 
 
+def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """``timing.delay_source`` measured: the command of a sample already 5 ms old when it came is
+    computed for at least 5 ms after the sample (its age when it goes out, plus the nominal part)."""
+    ctx, executor, tester = ros
+    controller = ControllerNode(context=ctx, parameter_overrides=params(
+        **{"timing.delay_source": "measured", "timing.actuation_delay": 0.0001}))
+    executor.add_node(controller)
+    js_pub = tester.create_publisher(JointState, "joint_states", STATE_QOS)
+    ap_pub = tester.create_publisher(JointState, "actuator_pressures", STATE_QOS)
+    ref_pub = tester.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+    tester.create_subscription(Float64MultiArray, "valve_command", lambda m: None, COMMAND_QOS)
+    spin_until(executor, lambda: controller.started and js_pub.get_subscription_count()
+               and ap_pub.get_subscription_count() and ref_pub.get_subscription_count(), 10.0, "matching")
+    js, ap, ref = _sample(0)
+    stamp = time.time_ns() - 5_000_000
+    for msg in (js, ap):
+        msg.header.stamp = ns_to_stamp(stamp)
+    ref.header.stamp = ns_to_stamp(stamp)
+    for pub, msg in ((js_pub, js), (ap_pub, ap), (ref_pub, ref)):
+        pub.publish(msg)
+    spin_until(executor, lambda: controller.updates == 1, 10.0, "the command")
+    predictor = controller.controller.predictor
+    assert 0.0051 <= predictor.delay <= 0.0101, predictor.delay  # capped at timing.max_step (0.01 s)
+    t_act, _ = predictor.commands[-1]
+    assert t_act == pytest.approx(predictor.delay)  # the first sample is t = 0 of the controller's grid
+
+
 def test_plant_drops_bad_commands_and_steps_on_a_good_one(ros: tuple[Any, LeanExecutor, Any]) -> None:
     ctx, executor, tester = ros
     plant = PlantNode(context=ctx, parameter_overrides=params(

@@ -297,6 +297,10 @@ class CompensatedController:
         target = 1.0 if compensation_tau <= 0.0 else 1.0 - math.exp(-dt / compensation_tau)
         self._spool_gain = np.where(tau > 0.0, target / (1.0 - decay), 1.0)
         self.spool_hat = np.zeros(n)
+        #: ``timing.actuation_delay`` [s]: the whole delay (nominal source), or what follows the
+        #: command's departure (measured source, :meth:`set_sample_age`)
+        self.nominal_delay = predictor.delay
+        self._next_age: float | None = None
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
@@ -308,9 +312,11 @@ class CompensatedController:
         return getattr(self.inner, name)
 
     def reset(self) -> None:
-        """Reset the wrapped law and forget the commands in flight."""
+        """Reset the wrapped law and forget the commands in flight (and any measured delay)."""
         self.inner.reset()
         self.predictor.reset()
+        self.predictor.delay = self.nominal_delay
+        self._next_age = None
 
     def set_gains(self, values: dict[str, Any]) -> None:
         """The wrapped law's run-time gains."""
@@ -327,6 +333,18 @@ class CompensatedController:
             start(t + self.predictor.delay, state, extrapolate_reference(reference, self.predictor.delay), valves,
                   command)
 
+    def set_sample_age(self, age: float) -> None:
+        """The next update's sample will be ``age`` [s] old when its command goes out (measured by the
+        caller on the stamps' clock): that command acts ``age + timing.actuation_delay`` after its
+        sample, instead of the nominal delay. For the next update only.
+
+        In realtime the delay varies from period to period (the executor's wake-up, the load, a sample
+        of a missed tick never sent): one measured in-process ran from 0.6 to 2.8 ms, and no single
+        nominal value kept C1 out of the full-travel chatter of an uncompensated delay, while the
+        same timing with each command's own delay tracked as in the ideal loop (docs/robustness.md).
+        """
+        self._next_age = float(age)
+
     def update(self, t: float, state: Measurement, reference: ReferenceSample,
                valves: ValveState | None = None) -> np.ndarray:
         """Valve command for the sample at ``t`` [s], computed for the instant ``t + D`` it acts.
@@ -336,6 +354,10 @@ class CompensatedController:
         """
         pred = self.predictor
         n = pred.n
+        if self._next_age is not None:
+            # commands act in the order they go out: never before the one sent last
+            pred.delay = max(self._next_age + self.nominal_delay, pred.commands[-1][0] - t)
+            self._next_age = None
         if valves is not None:
             held = valves.held()
             if held.any():

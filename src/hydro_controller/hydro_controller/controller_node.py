@@ -175,6 +175,12 @@ class ControllerNode(ManagedHydroNode):
         self._gap_ns = int(own["recovery.gap"] * 1e9)
         self._join_params = (own["recovery.join_time"], own["recovery.max_velocity"], own["recovery.max_acceleration"])
         self.use_valves = bool(values["valve_states.use"])
+        # timing.delay_source measured (wall time): each command's delay is its sample's age when it goes out
+        set_age = getattr(self.controller, "set_sample_age", None)
+        self._set_age: Callable[[float], None] | None = (
+            set_age if values["timing.delay_source"] == "measured" and not self.sim_time else None)
+        self._answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
+        self._max_age = float(values["timing.max_step"])  # an age beyond it is a clock off, not a delay
         # the loop's topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
@@ -549,6 +555,8 @@ class ControllerNode(ManagedHydroNode):
                 self.join = None
             else:
                 ref = self.join.apply(t, ref)
+        if self._set_age is not None:
+            self._set_age(min(max((time.time_ns() - stamp) * 1e-9 + self._answer_s, 0.0), self._max_age))
         t0 = time.perf_counter()
         try:
             u = self.controller.update(t, state, ref, valves)
@@ -571,6 +579,7 @@ class ControllerNode(ManagedHydroNode):
         self.cmd_pub.publish(self._cmd_codec.encode(u))
         if not self.sim_time:
             self.latency.add((time.time_ns() - stamp) * 1e-3)
+            self._answer_s += 0.1 * (time.perf_counter() - t0 - self._answer_s)
         self.profile.lap("publish")
         self.updates += 1
         if self._cpu_start is None:

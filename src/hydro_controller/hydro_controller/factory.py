@@ -45,7 +45,7 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
     filtered = bool(np.any(noise > 0.0))
     kalman = KalmanDesign(np.maximum(noise, 1e-12), np.vstack([p[f"state_filter.{r}_model_error"] for r in rows]),
                           np.vstack([p["state_filter.torque_drift"], p["state_filter.force_rate_drift"]]))
-    compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0)) or filtered
+    compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0)) or filtered or p["timing.delay_source"] == "measured"
     if kind == "pid" and not compensate:
         pid = PidController(p, n, dt)
         pid.uses_valve_states = p["valve_states.use"]

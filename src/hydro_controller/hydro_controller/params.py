@@ -74,6 +74,10 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timing.actuation_delay", float, "nominal delay from a sample to the instant its command acts; "
               "the command is computed for that instant (hydro_controller.compensation)", "s", low=0.0,
               high=1.0, default=0.0),
+    ParamSpec("timing.delay_source", str, "nominal: every command acts timing.actuation_delay after its sample; "
+              "measured (wall time; lockstep keeps nominal): each command's own delay, the age of its sample when "
+              "the command goes out (on the stamps' clock, at most timing.max_step) plus timing.actuation_delay (the "
+              "transport and the plant's own delay)", choices=("nominal", "measured"), default="nominal"),
     ParamSpec("valve_states.use", bool, "read the plant's valve_states: the measured spool position feeds the "
               "valve compensation, and a joint's integrals stop while the plant holds its valve at null",
               default=False),

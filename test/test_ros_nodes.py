@@ -274,8 +274,9 @@ def ros() -> Iterator[tuple[Any, LeanExecutor, Any]]:
         try:
             yield ctx, executor, tester
         finally:
+            nodes = {*executor.get_nodes(), tester}  # before shutdown, which removes them from the executor
             executor.shutdown()
-            for node in [*executor.get_nodes(), tester]:
+            for node in nodes:
                 node.destroy_node()
 
 

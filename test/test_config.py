@@ -10,7 +10,7 @@ import pytest
 
 from conftest import PAPER_CONFIG
 from hydro_common.errors import ConfigError
-from hydro_common.params_file import read_params_file
+from hydro_common.params_file import apply_overrides, parse_override, read_params_file
 from hydro_controller.factory import make_controller
 from hydro_plant.plant import HydraulicManipulatorPlant
 
@@ -91,3 +91,29 @@ def test_hydro_sim_cli_bad_config(tmp_path):
     assert proc.returncode == 2
     assert "plant.hydraulics.bulk_modulus: must be > 0.0" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_parse_override_reads_values_as_a_params_file_and_names_bad_ones():
+    assert parse_override("controller.nn1.gamma=[25.0, 25.0, 25.0]") == ("controller", "nn1.gamma", [25.0] * 3)
+    assert parse_override("/**.control_period=1e-3") == ("/**", "control_period", 1e-3)
+    for bad, message in (("controller.nn1.gamma", "expected NODE.NAME=VALUE"), ("gamma=1.0", "expected NODE"),
+                         ("controller.a=[1, 2.0]", "mixes integers and decimals"),
+                         ("controller.a=[1, 2", "not valid YAML"), ("controller.a={b: 1}", "not a mapping")):
+        with pytest.raises(ConfigError, match=message):
+            parse_override(bad)
+    sections = read_params_file(PAPER_CONFIG)
+    changed = apply_overrides(sections, ["controller.nn1.width=3.0", "plant.payload.mass=3.0"])
+    assert changed["controller"]["nn1.width"] == 3.0 and changed["plant"]["payload.mass"] == 3.0
+    assert sections == read_params_file(PAPER_CONFIG)  # the file's sections are left as they were
+
+
+def test_hydro_compare_set_replaces_a_parameter(tmp_path):
+    # the README's paper-Gamma_1 line: --set gives the run the file's sections with that value replaced
+    args = ["--config", str(PAPER_CONFIG), "--controllers", "mrbfnn_rise", "--duration", "0.5"]
+    proc = subprocess.run([sys.executable, "-m", "hydro_analysis.compare", *args, "--out", str(tmp_path / "a"),
+                           "--set", "controller.nn1.width=1.0", "--set", "controller.nn1.gamma=[25.0,25.0,25.0]"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    bad = subprocess.run([sys.executable, "-m", "hydro_analysis.compare", *args, "--out", str(tmp_path / "b"),
+                          "--set", "controller.nn1.width=-1.0"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "nn1.width" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr

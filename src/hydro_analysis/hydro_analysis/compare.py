@@ -1,7 +1,9 @@
 """``hydro-compare``: several controllers on one scenario, in-process, and the Markdown table.
 
 The README's comparison table comes from
-``hydro-compare --config config/wrist_3dof.yaml --duration 40 --out out/compare``.
+``hydro-compare --config config/wrist_3dof.yaml --duration 40 --out out/compare``; ``--set
+controller.nn1.gamma=[25.0,25.0,25.0] --set controller.nn1.width=1.0`` gives C1 with the paper's
+``Gamma_1``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from pathlib import Path
 from hydro_analysis.metrics import format_table
 from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
+from hydro_common.params_file import apply_overrides, read_params_file
 from hydro_controller.params import CONTROLLER_TYPES
 
 DEFAULT_CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
@@ -26,12 +29,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controllers", nargs="+", choices=CONTROLLER_TYPES, default=list(DEFAULT_CONTROLLERS))
     parser.add_argument("--duration", type=float, default=40.0, help="simulated seconds per run (default 40)")
     parser.add_argument("--out", required=True, type=Path, help="folder: one sub-folder per run, table.md, all.json")
+    parser.add_argument("--set", action="append", default=[], metavar="NODE.NAME=VALUE",
+                        help="replace one parameter of the params file, e.g. controller.nn1.width=1.0 (repeatable)")
     args = parser.parse_args(argv)
     runs = []
     try:
+        sections = apply_overrides(read_params_file(args.config), args.set)
         for kind in args.controllers:
             wall = time.perf_counter()
-            result = simulate(args.config, kind, args.duration, progress=True, engine="auto")
+            result = simulate(sections, kind, args.duration, progress=True, engine="auto")
             wall = time.perf_counter() - wall
             result.save(args.out / kind)
             metrics = result.metrics()

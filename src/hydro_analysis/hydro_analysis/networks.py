@@ -16,10 +16,12 @@ state between two samples their mean (the command is constant over the period).
     python -m hydro_analysis.networks --config config/wrist_3dof.yaml --duration 20 \\
         --figure docs/figures/networks.png --sweep
 
-draws the estimates against those truths (C1, paper gains) and, with ``--sweep``, runs C1 on the
-compiled engine over a grid of ``Gamma_1``, ``Gamma_2``, network 1's width and centre span and
-network 2's width, printing each cell's RMS error after start-up per joint against ``rise_only``
-(the same law without the networks).
+draws the estimates against those truths (C1, the params file's gains; ``--set
+controller.nn1.gamma=[25.0,25.0,25.0] --set controller.nn1.width=1.0`` for the paper's) and, with
+``--sweep``, runs C1 on the compiled engine over a grid of ``Gamma_1``, ``Gamma_2``, network 1's
+width and centre span and network 2's width (every cell sets all five, whatever the file's
+defaults), printing each cell's RMS error after start-up per joint against ``rise_only`` (the
+same law without the networks).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ import numpy as np
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.sim import RunResult, simulate
 from hydro_common.errors import HydroError
-from hydro_common.params_file import node_params, read_params_file
+from hydro_common.params_file import apply_overrides, node_params, read_params_file
 from hydro_model.common import joint_count
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.kernels import force_dynamics_terms
@@ -109,12 +111,13 @@ def figure(run: RunResult, truth: tuple[np.ndarray, np.ndarray], path: Path) -> 
     return path
 
 
-def _rms(config: str, kind: str, duration: float, controller: dict[str, Any]) -> np.ndarray:
+def _rms(config: str | dict[str, dict[str, Any]], kind: str, duration: float, controller: dict[str, Any]) -> np.ndarray:
     run = simulate(config, kind, duration, overrides={"controller": controller}, engine="compiled")
     return np.array([j["rms_after_startup"] for j in run.metrics()["joints"]])
 
 
-def sweep(config: str, duration: float, n: int) -> tuple[np.ndarray, list[tuple[dict[str, Any], np.ndarray]]]:
+def sweep(config: str | dict[str, dict[str, Any]], duration: float, n: int
+          ) -> tuple[np.ndarray, list[tuple[dict[str, Any], np.ndarray]]]:
     """``rise_only``'s RMS after start-up per joint [rad] and C1's for every cell of :data:`SWEEP`."""
     base = _rms(config, "rise_only", duration, {})
     cells = []
@@ -127,23 +130,12 @@ def sweep(config: str, duration: float, n: int) -> tuple[np.ndarray, list[tuple[
     return base, cells
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hydro_analysis.networks", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", required=True, help="ROS 2 params file (the paper scenario)")
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run (default 20)")
-    parser.add_argument("--figure", type=Path, default=None, help="PNG of the estimates against the truth")
-    parser.add_argument("--sweep", action="store_true", help="C1 over the grid of adaptation parameters")
-    args = parser.parse_args(argv)
-    if not args.duration > STARTUP_END_S:
-        parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
-    try:
-        sections = read_params_file(args.config)
-    except HydroError as exc:
-        print(f"hydro_analysis.networks: {exc}", file=sys.stderr)
-        return 2
+def _report(sections: dict[str, dict[str, Any]], duration: float, figure_path: Path | None, do_sweep: bool
+            ) -> None:
+    """Print (and with ``figure_path`` draw) the estimates against the truth; with ``do_sweep`` the sweep."""
     n = joint_count(node_params(sections, "controller"))
-    if args.figure is not None:
-        run = simulate(sections, "mrbfnn_rise", args.duration)
+    if figure_path is not None:
+        run = simulate(sections, "mrbfnn_rise", duration)
         truth = lumped_truth(sections, run)
         keep = run.t[:-1] >= STARTUP_END_S
         s = run.series
@@ -156,9 +148,9 @@ def main(argv: list[str] | None = None) -> int:
                   + "; network " + " / ".join(f"{x:.4g}" for x in np.sqrt(np.mean(net**2, 0)))
                   + "; truth minus the law's estimate "
                   + " / ".join(f"{x:.4g}" for x in np.sqrt(np.mean((true - whole) ** 2, 0))))
-        print(f"wrote {figure(run, truth, args.figure)}")
-    if args.sweep:
-        base, cells = sweep(args.config, args.duration, n)
+        print(f"wrote {figure(run, truth, figure_path)}")
+    if do_sweep:
+        base, cells = sweep(sections, duration, n)
         print("rise_only RMS after start-up [mrad]: " + " / ".join(f"{1e3 * x:.4g}" for x in base))
         print("| " + " | ".join(SWEEP) + " | C1 [mrad] | C1 / rise_only |")
         print("|---" * (len(SWEEP) + 2) + "|")
@@ -166,6 +158,29 @@ def main(argv: list[str] | None = None) -> int:
             keys = [ctrl[k][0] if k in PER_JOINT else ctrl[k] for k in SWEEP]
             print("| " + " | ".join(f"{x:g}" for x in keys) + " | " + " / ".join(f"{1e3 * x:.4g}" for x in rms)
                   + " | " + " / ".join(f"{x:.3f}" for x in rms / base) + " |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hydro_analysis.networks", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, help="ROS 2 params file (the paper scenario)")
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run (default 20)")
+    parser.add_argument("--figure", type=Path, default=None, help="PNG of the estimates against the truth")
+    parser.add_argument("--sweep", action="store_true", help="C1 over the grid of adaptation parameters")
+    parser.add_argument("--set", action="append", default=[], metavar="NODE.NAME=VALUE",
+                        help="replace one parameter of the params file, e.g. controller.nn1.width=1.0 (repeatable)")
+    args = parser.parse_args(argv)
+    if not args.duration > STARTUP_END_S:
+        parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
+    try:
+        sections = apply_overrides(read_params_file(args.config), args.set)
+    except HydroError as exc:
+        print(f"hydro_analysis.networks: {exc}", file=sys.stderr)
+        return 2
+    try:
+        _report(sections, args.duration, args.figure, args.sweep)
+    except HydroError as exc:  # a --set value the law refuses
+        print(f"hydro_analysis.networks: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -26,7 +26,9 @@ realtime run against ``hydro-sim`` with ``actuation.delay`` equal to that run's 
 command arrival (the plant's ``command_arrival_p50_us``), with the same controller.
 The README's table comes from ``hydro-robustness --config config/wrist_3dof.yaml --duration 20
 --out out/robustness``. The second table is the valve command's RMS content above 50 Hz
-(fraction of full spool travel, after start-up), with and without sensor noise.
+(fraction of full spool travel, after start-up), with and without sensor noise. ``--set
+NODE.NAME=VALUE`` replaces a parameter of the params file in every row (e.g. the networks'
+``controller.nn1.gamma``, docs/robustness.md).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ from hydro_analysis.campaign import params_file_text
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
-from hydro_common.params_file import read_params_file
+from hydro_common.params_file import apply_overrides, read_params_file
 
 CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
 LABELS = {"mrbfnn_rise": "C1", "feedback_linearization": "C2", "pid": "PID", "rise_only": "rise_only",
@@ -113,7 +115,7 @@ def chatter(t: np.ndarray, command: np.ndarray, cutoff_hz: float = CHATTER_HZ) -
     return high
 
 
-def _cell(job: tuple[str, str, str, dict[str, Any], dict[str, Any], float]) -> dict[str, Any]:
+def _cell(job: tuple[Config, str, str, dict[str, Any], dict[str, Any], float]) -> dict[str, Any]:
     config, row, kind, plant, controller, duration = job
     try:
         run = simulate(config, kind, duration, overrides={"plant": plant, "controller": controller})
@@ -124,9 +126,12 @@ def _cell(job: tuple[str, str, str, dict[str, Any], dict[str, Any], float]) -> d
             "chatter": chatter(run.t, run.series["command"]).tolist()}
 
 
-def _realtime_cell(config: str, kind: str, controller: dict[str, Any], duration: float, out: Path
+Config = str | dict[str, dict[str, Any]]  # a params file, or its sections
+
+
+def _realtime_cell(config: Config, kind: str, controller: dict[str, Any], duration: float, out: Path
                    ) -> dict[str, Any]:
-    sections = read_params_file(config)
+    sections = read_params_file(config) if isinstance(config, str) else {k: dict(v) for k, v in config.items()}
     sections.setdefault("controller", {}).update(controller)
     folder = out / "realtime" / (kind + ("-compensated" if controller else ""))
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
@@ -151,7 +156,7 @@ def median_arrival(run: dict[str, Any]) -> float:
     return float(run["diagnostics"]["plant"]["command_arrival_p50_us"]) * 1e-6
 
 
-def realtime_figure(config: str, out: Path, duration: float, controller: dict[str, Any], path: Path) -> Path:
+def realtime_figure(config: Config, out: Path, duration: float, controller: dict[str, Any], path: Path) -> Path:
     """C1's error per joint in the compensated realtime run under ``out`` against ``hydro-sim`` with
     the run's median latency as ``actuation.delay``; writes ``path`` and returns it."""
     import matplotlib
@@ -219,14 +224,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime-delay", type=float, default=None,
                         help="controller timing.actuation_delay for the realtime row [s] (default: the median "
                         "command arrival measured in an uncompensated C1 realtime run)")
+    parser.add_argument("--set", action="append", default=[], metavar="NODE.NAME=VALUE",
+                        help="replace one parameter of the params file, e.g. controller.nn1.width=1.0 (repeatable)")
     args = parser.parse_args(argv)
     if not args.duration > STARTUP_END_S:
         parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
     try:
-        sections = read_params_file(args.config)
+        sections = apply_overrides(read_params_file(args.config), args.set)
+        if args.set:  # a value the plant or the law refuses stops here, not as a table of failed cells
+            simulate(sections, None, 0.0)
     except HydroError as exc:
         print(f"hydro-robustness: {exc}", file=sys.stderr)
         return 2
+    config: Config = sections if args.set else args.config
     n = len(sections["/**"]["joint_names"])
     controllers = tuple(args.controllers)
     spec = rows(n)
@@ -246,14 +256,14 @@ def main(argv: list[str] | None = None) -> int:
             variants.append((f"{name}, uncompensated", {}))
         for label, ctrl in variants:
             names.append(label)
-            jobs += [(args.config, label, kind, plant, ctrl, args.duration) for kind in controllers]
+            jobs += [(config, label, kind, plant, ctrl, args.duration) for kind in controllers]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = list(pool.map(_cell, jobs))
     if not args.no_realtime and "realtime" in spec:
         at = names.index("all together") if "all together" in names else len(names)
         delay = args.realtime_delay
         if delay is None or args.uncompensated:
-            probe = _realtime_cell(args.config, "mrbfnn_rise", {}, args.duration, args.out)
+            probe = _realtime_cell(config, "mrbfnn_rise", {}, args.duration, args.out)
             if "arrival_p50_s" not in probe:
                 print(f"hydro-robustness: the realtime probe failed: {probe.get('error')}", file=sys.stderr)
                 return 2
@@ -263,20 +273,20 @@ def main(argv: list[str] | None = None) -> int:
                 probe["row"] = "realtime, uncompensated"
                 results.append(probe)
                 for kind in [k for k in controllers if k != "mrbfnn_rise"]:
-                    results.append({**_realtime_cell(args.config, kind, {}, args.duration, args.out),
+                    results.append({**_realtime_cell(config, kind, {}, args.duration, args.out),
                                     "row": "realtime, uncompensated"})
         realtime_controller["timing.actuation_delay"] = delay
         label = f"realtime (nominal delay {1e6 * delay:.0f} us)"
         names.insert(at, label)
         for kind in controllers:
-            cell = _realtime_cell(args.config, kind, realtime_controller, args.duration, args.out)
+            cell = _realtime_cell(config, kind, realtime_controller, args.duration, args.out)
             cell["row"] = label
             results.append(cell)
     text = table(results, names, controllers)
     by = {(r["row"], r["controller"]): r for r in results}
     chat = ["| valve command > 50 Hz, RMS | " + " | ".join(LABELS[c] for c in controllers) + " |",
             "|---" * (len(controllers) + 1) + "|"]
-    for name in [r for r in ("ideal", "sensors", "sensors, uncompensated") if r in names]:
+    for name in [r for r in ("ideal", "sensors", "sensors, uncompensated", "all together") if r in names]:
         cells = [" / ".join(f"{v:.3g}" for v in by[(name, c)].get("chatter", [])) for c in controllers]
         chat.append(f"| {name} | " + " | ".join(cells) + " |")
     text += "\n\n" + "\n".join(chat) + "\n\n(fraction of full spool travel, t >= 7 s, joint 1 / 2 / 3)"
@@ -286,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     if args.figure is not None:
         try:
-            print(f"wrote {realtime_figure(args.config, args.out, args.duration, realtime_controller, args.figure)}")
+            print(f"wrote {realtime_figure(config, args.out, args.duration, realtime_controller, args.figure)}")
         except (OSError, KeyError) as exc:
             print(f"hydro-robustness: no realtime run to plot under {args.out}: {exc}", file=sys.stderr)
             return 2

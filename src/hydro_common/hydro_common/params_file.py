@@ -115,3 +115,33 @@ def node_params(sections: dict[str, dict[str, Any]], node: str) -> dict[str, Any
     for name in (node, "/" + node):
         merged.update(sections.get(name, {}))
     return merged
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """``NODE.NAME=VALUE`` (a command line's ``--set``) as ``(node, dotted name, value)``.
+
+    ``VALUE`` is read as a params file would read it (``[25.0, 25.0, 25.0]`` is a list of floats);
+    raises :class:`ConfigError` naming the argument when it is not of that form or rcl would refuse
+    the value.
+    """
+    key, sep, raw = text.partition("=")
+    node, dot, name = key.strip().partition(".")
+    if not sep or not dot or not node or not name or not raw.strip():
+        raise ConfigError(f"--set {text}", "expected NODE.NAME=VALUE, e.g. controller.nn1.width=1.0")
+    try:
+        value = load_yaml(raw)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {text}", _yaml_error(exc)) from exc
+    if isinstance(value, dict):
+        raise ConfigError(f"--set {text}", "the value must be a single value or a list, not a mapping")
+    _check_value(f"--set {text}", value)
+    return node, name, value
+
+
+def apply_overrides(sections: dict[str, dict[str, Any]], overrides: list[str]) -> dict[str, dict[str, Any]]:
+    """``sections`` with each ``NODE.NAME=VALUE`` of ``overrides`` (:func:`parse_override`) set."""
+    out = {node: dict(values) for node, values in sections.items()}
+    for text in overrides:
+        node, name, value = parse_override(text)
+        out.setdefault(node, {})[name] = value
+    return out

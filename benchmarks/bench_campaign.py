@@ -6,7 +6,8 @@ Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--repeats 
    a new process, C1, ``--duration`` simulated seconds, ``--engine compiled``, against the same
    command of the code this work started from (``--baseline``, default 429b4f8: "today's code" of
    issue 10's speed target, extracted with ``git archive`` into ``.venv/bench-baseline-COMMIT``,
-   kept for later runs, and run with this venv's Python), the two alternating in the same run;
+   kept for later runs, and run with this venv's Python; a baseline that has the ahead-of-time build
+   gets it built there once, as its ``make setup`` would), the two alternating in the same run;
    then the reference engine (the Python loop with pinocchio). Real-time factors per core from the
    CPU time each process used (user + system: what one core takes; on a shared machine the wall
    time also holds the waits for a core), the best and the median of ``--repeats``; target: >= 50x
@@ -80,6 +81,13 @@ class Tree:
             paths = sorted(str(p) for p in (self.root / "src").iterdir() if p.is_dir())
             self.env = dict(os.environ, PYTHONPATH=os.pathsep.join(paths))
             self.command = [sys.executable, "-c", "import sys; from hydro_analysis.sim import main; sys.exit(main())"]
+            aot = self.root / "src" / "hydro_analysis" / "hydro_analysis" / "aot.py"
+            if aot.exists() and not (self.root / "src" / "hydro_model" / "hydro_model" / "__pycache__" /
+                                     "hydro_aot.json").exists():
+                # a tree with the ahead-of-time build gets it, as its make setup would build it (kept)
+                subprocess.run([sys.executable, "-m", "hydro_analysis.aot", "--config",
+                                str(self.root / "config" / "wrist_3dof.yaml")], env=self.env, check=True,
+                               capture_output=True)
         subprocess.run([sys.executable, "-m", "compileall", "-q", str(self.root / "src")], check=True)
 
     def sim(self, duration: float, engine: str, out: Path) -> tuple[float, float, str]:

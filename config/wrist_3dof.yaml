@@ -97,10 +97,16 @@ controller:
       ks: [10.0, 5.0, 10.0]
       beta1: [8.0, 2.0, 1.0]
       beta2: [1000.0, 100.0, 150.0]
-    nn1:                                      # H = 16, Gamma_1 = 25
+    nn1:                                      # H = 16; Gamma_1: not the paper's, see below
       nodes: 16
       grid: [4, 2, 2]
-      gamma: [25.0, 25.0, 25.0]
+      # Departs from the paper's Gamma_1 = 25 (and width 1) on joint 1: with the paper's rates the
+      # networks stay near zero and the RISE integrals do all the work (rise_only equals C1 to 1 %).
+      # A fast, wide network 1 on joint 1 beats rise_only there by 32-44 % and keeps every in-process
+      # robustness row, valve chatter included; faster (2500) or on the cylinder joints it loses rows
+      # (docs/robustness.md, "The networks", has the sweep). The paper's: gamma [25, 25, 25], width 1.
+      gamma: [1000.0, 25.0, 25.0]
+      width: 4.0
     nn2:                                      # L = 12, Gamma_2 = 20
       nodes: 12
       gamma: [20.0, 20.0, 20.0]

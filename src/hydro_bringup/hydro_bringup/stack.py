@@ -275,6 +275,7 @@ class Monitor(Node):
         #: False where the plant runs on another host: this monitor then only follows the plant's
         #: status, and the barriers count the one monitor that measures (the plant's host's)
         self.measure = measure
+        self.plant_seen = False  # not measuring: the plant node was in the graph (complete())
         self.names = list(names)
         self.rate_hz = rate_hz
         self.steps = steps
@@ -481,9 +482,16 @@ class Monitor(Node):
     def complete(self) -> bool:
         """Every sample of the run and its reference arrived (realtime: the last sample arrived).
 
-        Not measuring: the plant said it finished."""
+        Not measuring: the plant said it finished, or it left the graph after it had been in it (its
+        final status can be missed: /diagnostics is volatile, and over a network link a subscription
+        made here may match the remote plant's writer only after the run is over; the run is measured,
+        and a failure reported, by the stack on the plant's host)."""
         if not self.measure:
-            return self.plant_finished()
+            if self.plant_finished():
+                return True
+            plant_in_graph = any(name == "plant" for name, _ in self.get_node_names_and_namespaces())
+            self.plant_seen = self.plant_seen or plant_in_graph
+            return self.plant_seen and not plant_in_graph
         if self.lockstep:
             return bool(self.have_state.all() and self.have_reference.all()
                         and (not self.expect_truth or self.have_truth.all()))

@@ -377,10 +377,13 @@ def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tupl
     u = expected.update(0.0, Measurement(from_array(js.position), from_array(js.velocity), from_array(js.effort),
                                          from_array(ap.position), from_array(ap.velocity)), meas_ref)
     assert np.array_equal(commands[0], u)  # the values crossed ROS unchanged, both ways
-    js_pub.publish(js)  # the same sample again: stale, not answered twice
-    spin_until(executor, lambda: drops["joint_states"].counts.get("stale") == 1, 10.0, "the stale sample")
+    # the same sample again (a lockstep plant re-sends the one it waits for when a node joined): the same
+    # command again, not a second update of the law
+    js_pub.publish(js)
+    spin_until(executor, lambda: len(commands) == 2, 10.0, "the command sent again")
     executor.spin_until(lambda: False, timeout_sec=0.2)
-    assert len(commands) == 1 and controller.updates == 1
+    assert len(commands) == 2 and np.array_equal(commands[1], commands[0])
+    assert controller.updates == 1 and controller.repeated_commands == 1
 
 
 def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, LeanExecutor, Any]) -> None:

@@ -259,6 +259,8 @@ class ControllerNode(ManagedHydroNode):
         self._applied_raw: bytes | None = None  # the newest valve_states (without valve_states.use)
         self._locked_since: int | None = None  # stamp of the first valve_states locked, in a row
         self.hold_commands = 0  # null commands sent while the plant held (the law not run)
+        self._last_command: bytes | None = None  # the last valve_command sent (lockstep: sent again on a re-send)
+        self.repeated_commands = 0  # lockstep: commands sent again for a sample the plant sent again
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -467,6 +469,14 @@ class ControllerNode(ManagedHydroNode):
         if not self.sim_time:
             self.arrival[topic].add((received - stamp) * 1e-3)
         if self._stale(stamp):
+            if (self.sim_time and topic == JOINT_STATES and stamp == self.last_stamp
+                    and self._last_command is not None):
+                # lockstep: the plant sends the sample it waits for again when a node joined; the answer went
+                # out and was lost (e.g. refused while the plant's graph did not name a restarted controller
+                # yet): the same command again, not a second update of the law
+                self.cmd_pub.publish(self._last_command)
+                self.repeated_commands += 1
+                return
             if self.last_stamp is not None and stamp < self.last_stamp:
                 self._hold_back(callback, msg)  # older: perhaps a restarted lockstep plant's (its grid starts at 0)
             self.drops[topic].drop("stale", f"stamp {stamp} ns is not after the last answered one")
@@ -576,7 +586,9 @@ class ControllerNode(ManagedHydroNode):
             self.get_logger().warning(f"non-finite valve command at t = {t:.4f} s not published: {u.tolist()}",
                                       throttle_duration_sec=2.0)
             return
-        self.cmd_pub.publish(self._cmd_codec.encode(u))
+        command = self._cmd_codec.encode(u)
+        self.cmd_pub.publish(command)
+        self._last_command = command
         if not self.sim_time:
             self.latency.add((time.time_ns() - stamp) * 1e-3)
             self._answer_s += 0.1 * (time.perf_counter() - t0 - self._answer_s)
@@ -597,7 +609,8 @@ class ControllerNode(ManagedHydroNode):
         again. The plant takes the null as the end of a command timeout, or (re-activated) as its
         first command: either way its valves do not step."""
         self._forget(stamp)
-        self.cmd_pub.publish(self._cmd_codec.encode(np.zeros(self.n)))
+        self._last_command = self._cmd_codec.encode(np.zeros(self.n))
+        self.cmd_pub.publish(self._last_command)
         self.hold_commands += 1
         if self._resume is None:
             self._resume = "hold"
@@ -675,7 +688,7 @@ class ControllerNode(ManagedHydroNode):
             "rejected_updates": self.rejected_updates,
             "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
             "plant_runs": self.runs, "rejoins": self.rejoins, "joining": self.join is not None,
-            "hold_commands": self.hold_commands,
+            "hold_commands": self.hold_commands, "repeated_commands": self.repeated_commands,
             **self.compute.summary("compute"),
             # every thread of the process (in-process: the other nodes' as well), per update after the first
             "cpu_per_update_us": ((time.process_time_ns() - self._cpu_start) * 1e-3 / (self.updates - 1)

@@ -442,6 +442,35 @@ def test_plant_drops_bad_commands_and_steps_on_a_good_one(ros: tuple[Any, LeanEx
     assert np.array_equal(states[1].position, m.position) and np.array_equal(states[1].effort, m.effort)
 
 
+def test_lockstep_plant_sends_a_waiting_sample_again_and_drops_the_echo_of_its_answer(
+        ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """A sample with no command for a second goes out again; its answer, should it come twice (one
+    from before the resend, one for it), is applied once: the second copy would slip the pairing of
+    commands and samples by one period for the rest of the run."""
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="lockstep", **{"start.actuator_pressures_subscribers": 0}))
+    executor.add_node(plant)
+    states: list[JointState] = []
+    tester.create_subscription(JointState, "joint_states", states.append, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: len(states) == 1, 10.0, "sample 0")
+    spin_until(executor, lambda: len(states) == 2, 10.0, "sample 0 sent again")
+    assert [s.header.stamp.nanosec for s in states] == [0, 0] and plant.resent >= 1 and plant.k == 0
+    u0, u1 = np.array([0.2, -0.1, 0.05]), np.array([-0.3, 0.1, 0.0])
+    cmd_pub.publish(command_msg(u0))
+    spin_until(executor, lambda: plant.k == 1, 10.0, "sample 0's command applied")
+    cmd_pub.publish(command_msg(u0))  # the echo
+    spin_until(executor, lambda: plant.drops.counts.get("echo") == 1, 10.0, "the echo to be dropped")
+    assert plant.k == 1  # not applied to sample 1
+    cmd_pub.publish(command_msg(u1))
+    spin_until(executor, lambda: plant.k == 2, 10.0, "sample 1's command applied")
+    reference = HydraulicManipulatorPlant(node_params(read_params_file(CONFIG), "plant"))
+    reference.step(u0)
+    reference.step(u1)
+    assert np.array_equal(measure(plant.plant).position, measure(reference).position), "each command to its sample"
+
+
 def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecutor, Any]) -> None:
     ctx, executor, tester = ros
     plant = PlantNode(context=ctx, parameter_overrides=params(

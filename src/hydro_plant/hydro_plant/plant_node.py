@@ -41,9 +41,13 @@ command accepted; ``/diagnostics`` carries ``safety_state`` (``running`` or ``sa
 Its run goes out once on ``plant/time_reference`` (transient-local, so a node started later gets
 it): the stamp of sample 0 and the system time the run started; a restarted trajectory continues
 on that time, a controller follows a restarted plant onto its new grid (docs/safety.md,
-"Recovery"). In lockstep a sample waiting longer than ``RESEND_AFTER`` for its command is sent
-again (with its ``/clock``) when a node joins the graph meanwhile: a restarted controller or
-trajectory never saw it. ``duration`` > 0 stops the run after that many
+"Recovery"). In lockstep a sample waiting for its command is sent again (with its ``/clock``):
+after ``RESEND_AFTER`` when a node joined the graph lately (a restarted controller or trajectory
+never saw it), and every ``RESEND_EVERY`` whatever the graph did (a node that learned a new run
+only after it had dropped sample 0). Commands pair with samples by their order (``valve_command``
+carries no stamp), so a second answer to a sample sent again, byte for byte the first, is dropped
+as an ``echo`` instead of being applied to the next sample (which would delay every later command by
+one period). ``duration`` > 0 stops the run after that many
 simulated seconds (the node keeps running, idle, until it is stopped). No mathematics here beyond
 ``x3 = A1 p1 - A2 p2`` for the ``actuator_pressures`` effort field.
 """
@@ -161,10 +165,12 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
 )
 
 _US = 1e-3  # ns -> us
-#: Lockstep: a sample awaiting its command this long [ns] is sent again when the graph changes.
+#: Lockstep: a sample awaiting its command this long [ns] is sent again when an endpoint joined.
 RESEND_AFTER = 250_000_000
 #: ... for this long [ns] after the graph changed.
 RESEND_FOR = 3_000_000_000
+#: Lockstep: a sample awaiting its command this long [ns] is sent again, and again each as long.
+RESEND_EVERY = 1_000_000_000
 
 
 class PlantNode(ManagedHydroNode):
@@ -288,9 +294,15 @@ class PlantNode(ManagedHydroNode):
         self.late_applied = 0
         self.last_received_ns = 0  # system clock
         self.max_in_flight = 0
-        self.resent = 0  # lockstep: samples sent again to a node that joined while they waited
-        self._watched: tuple[int, tuple[int, ...]] | None = None  # (sample, graph counts) the watchdog saw
-        self._resend_until = 0  # steady clock [ns]
+        self.resent = 0  # lockstep: samples sent again (no command came for them)
+        self._watched: frozenset[bytes] | None = None  # the endpoints the watchdog saw last
+        self._joined_at: int | None = None  # steady clock [ns]: when an endpoint last joined
+        self._resent_at = 0  # steady clock [ns]: the last sample sent again
+        # lockstep: commands pair with samples by order (valve_command has no stamp), so an answer to a
+        # sample sent again can come twice (the first, from a link that matched late, after the resend)
+        self._resent_k = -1  # the sample sent again last
+        self._echoes = 0  # answers to it that may still come twice (one per resend)
+        self._applied_msg = b""  # the command applied to the last sample, as received
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -527,6 +539,10 @@ class PlantNode(ManagedHydroNode):
         if self.safety != "running" and not self.overload.tripped:
             self._release()
         if self.mode == "lockstep":
+            if self._echoes and self._resent_k == self.k - 1 and msg == self._applied_msg:
+                self._echoes -= 1  # the same answer to sample k - 1 again: applied to k it would slip the pairing
+                self.drops.drop("echo", f"the command for sample {self.k - 1} (sent again) came twice; not applied")
+                return
             if not self._awaiting:
                 self.unexpected += 1
                 self.drops.drop("unexpected", f"no sample awaits a command (state {self.state}); not applied")
@@ -537,6 +553,7 @@ class PlantNode(ManagedHydroNode):
                 self._stalled = False
                 self.get_logger().info("valve command arrived: lockstep continues")
             self.u = u
+            self._applied_msg = bytes(msg)
             if self._advance():
                 self._publish_sample(self.grid.stamp_ns(self.k))
                 self._await()
@@ -598,10 +615,13 @@ class PlantNode(ManagedHydroNode):
         return int(received) if received else self._system.now().nanoseconds
 
     def _watchdog(self) -> None:
-        if self.mode != "lockstep" or not self._awaiting:
+        if self.mode != "lockstep":
+            return
+        self._watch_graph()
+        if not self._awaiting:
             return
         waited = self._steady.now().nanoseconds - self._await_since
-        self._resend_if_joined(waited)
+        self._resend_if_missed(waited)
         if waited > self.warn_after_ns and not self._stalled:
             self._stalled = True
             self.stalls += 1
@@ -609,26 +629,44 @@ class PlantNode(ManagedHydroNode):
                                       f"(t = {self.grid.time(self.k):.4f} s) after {waited * 1e-9:.1f} s; waiting")
             self.publish_diagnostics()
 
-    def _resend_if_joined(self, waited: int) -> None:
-        """Send the waiting sample (and its ``/clock``) again while it waits longer than
-        :data:`RESEND_AFTER` and a node joined since it waits: a restarted controller or trajectory
-        never got it (volatile topics). Again every watchdog tick for :data:`RESEND_FOR` after the
-        change: a subscription the plant has matched may not have matched the plant yet."""
-        graph = (self.js_pub.get_subscription_count(), self.ap_pub.get_subscription_count(),
-                 self.cmd_sub.get_publisher_count(), self.clock_pub.get_subscription_count())
+    def _graph(self) -> frozenset[bytes]:
+        """The endpoints that take the sample or answer it: a set, not counts, so a node that joins as
+        a killed one's lease ends is still a change."""
+        ids: set[bytes] = set()
+        for topic, info in ((self.js_pub.topic_name, self.get_subscriptions_info_by_topic),
+                            (self.ap_pub.topic_name, self.get_subscriptions_info_by_topic),
+                            (self.clock_pub.topic_name, self.get_subscriptions_info_by_topic),
+                            (self.cmd_sub.topic_name, self.get_publishers_info_by_topic)):
+            ids.update(bytes(i.endpoint_gid) for i in info(topic))
+        return frozenset(ids)
+
+    def _watch_graph(self) -> None:
+        """Note when an endpoint joined (whether or not a sample waits: one that joined just before
+        the wait began may have missed the sample too)."""
+        graph = self._graph()
+        if self._watched is not None and graph - self._watched:
+            self._joined_at = self._steady.now().nanoseconds
+        self._watched = graph
+
+    def _resend_if_missed(self, waited: int) -> None:
+        """Send the waiting sample (and its ``/clock``) again: every watchdog tick once it waited
+        :data:`RESEND_AFTER` if an endpoint joined within the last :data:`RESEND_FOR` (a restarted
+        controller or trajectory never got it: volatile topics; a subscription the plant matched may
+        not have matched the plant yet), and every :data:`RESEND_EVERY` once it waited that long
+        whatever the graph did (a node that learned a new run only after its sample 0 dropped it)."""
         now = self._steady.now().nanoseconds
-        if self._watched is None or self._watched[0] != self.k:
-            self._watched = (self.k, graph)
-            self._resend_until = 0
+        joined = self._joined_at is not None and now - self._joined_at < RESEND_FOR
+        if not ((joined and waited >= RESEND_AFTER)
+                or (waited >= RESEND_EVERY and now - self._resent_at >= RESEND_EVERY)):
             return
-        if graph != self._watched[1]:
-            self._watched = (self.k, graph)
-            self._resend_until = now + RESEND_FOR
-        if waited < RESEND_AFTER or now > self._resend_until or min(graph[0], graph[1], graph[2]) == 0:
-            return  # not stalled, no node joined lately, or nobody to answer yet
+        self._resent_at = now
         self.resent += 1
-        self.get_logger().info(f"lockstep: sample {self.k} sent again (a node joined while it waited "
-                               f"{waited * 1e-9:.2f} s for its command)", throttle_duration_sec=1.0)
+        if self._resent_k != self.k:
+            self._resent_k, self._echoes = self.k, 0
+        self._echoes += 1
+        self.get_logger().info(f"lockstep: sample {self.k} sent again (no command for it after "
+                               f"{waited * 1e-9:.2f} s{', a node joined' if joined else ''})",
+                               throttle_duration_sec=1.0)
         self._publish_sample(self.grid.stamp_ns(self.k))
         self.published -= 1  # the same sample: counted once
 

@@ -3,8 +3,9 @@
 QoS of the topic contract (docs/ros_stack.md has the table):
 
 - ``joint_states``, ``actuator_pressures``: reliable, volatile, keep-last :data:`STATE_DEPTH`.
-- ``reference``: reliable, transient-local, keep-last :data:`REFERENCE_DEPTH` on both sides; the
-  trajectory node publishes points ahead of time, a late subscriber gets the history.
+- ``reference``: reliable, transient-local, keep-last :data:`REFERENCE_HISTORY` on the writer and
+  :data:`REFERENCE_DEPTH` on the readers; the trajectory node publishes points ahead of time, a
+  late subscriber gets the history.
 - ``valve_command``: reliable, volatile, keep-last 10.
 - ``controller/signals``, ``/diagnostics``: reliable, volatile, keep-last 100 / 10.
 - ``/clock``: reliable, volatile, keep-last 1 (rclpy's time source subscribes best effort).
@@ -12,8 +13,10 @@ QoS of the topic contract (docs/ros_stack.md has the table):
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import gc
+import os
 import signal
 import sys
 import time
@@ -44,8 +47,12 @@ from hydro_ros.params import describe_error
 RCLError = _rclpy.RCLError
 
 STATE_DEPTH = 100
-#: Keep-last depth of ``reference`` on both sides; the trajectory node keeps its horizon below half.
+#: Keep-last depth of ``reference`` readers; the trajectory node keeps its horizon below half.
 REFERENCE_DEPTH = 1000
+#: Keep-last depth of the trajectory's ``reference`` writer: the history a late reader gets. 5 s at
+#: 1 kHz: hydro-stack's monitor, in a realtime run that does not wait for it, once matched the
+#: trajectory 2.3 s after the plant started (discovery, quiet machine) and had lost the first 1.5 s.
+REFERENCE_HISTORY = 5000
 
 
 def qos(depth: int, transient_local: bool = False, reliable: bool = True) -> QoSProfile:
@@ -72,6 +79,7 @@ def keep_all(profile: QoSProfile) -> QoSProfile:
 
 STATE_QOS = qos(STATE_DEPTH)
 REFERENCE_QOS = qos(REFERENCE_DEPTH, transient_local=True)
+REFERENCE_WRITER_QOS = qos(REFERENCE_HISTORY, transient_local=True)
 COMMAND_QOS = qos(10)
 SIGNALS_QOS = qos(100)
 VALVE_STATES_QOS = qos(100)  # the contract: reliable, volatile, keep-last 100
@@ -381,6 +389,25 @@ def one_line(text: str) -> str:
 
 
 def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str) -> int:
+    """``main()`` of a node executable: :func:`serve_node`, then the end of the process.
+
+    With ``args`` None (the process's own command line: a console script, ``ros2 run``) the
+    process exits here, once everything was torn down in order, without the interpreter's
+    finalization and the middleware library's static destructors. A controller whose plant had
+    left (two hosts) once hung past its clean shutdown, beyond the point where SIGUSR1 prints the
+    stacks (it died of the signal, printing none), until the launcher killed it; Fast DDS's
+    destruction at exit is a known source of such hangs. With ``args`` given it returns the code.
+    """
+    code = serve_node(factory, args, name)
+    if args is not None:
+        return code
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str) -> int:
     """``main()`` of a node executable: init, build the node, spin until SIGINT/SIGTERM or failure.
 
     Exit codes: 0 after SIGINT/SIGTERM, 1 if the node failed at run time, 2 if it could not start
@@ -428,4 +455,6 @@ def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        # the participant now (its peers hear it leave), while SIGUSR1 still prints a hang's stacks
+        rclpy.get_default_context().destroy()
         stop.restore()

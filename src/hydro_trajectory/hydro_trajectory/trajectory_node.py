@@ -42,7 +42,7 @@ from hydro_ros.node import (
     LOCKSTEP_SPECS,
     OK,
     REFERENCE_DEPTH,
-    REFERENCE_QOS,
+    REFERENCE_WRITER_QOS,
     TIME_REFERENCE_QOS,
     DropCounter,
     HydroNode,
@@ -107,7 +107,7 @@ class TrajectoryNode(HydroNode):
         # lockstep: keep-all (the oldest point acknowledged by every reader makes room), see hydro_ros.node.keep_all
         keep = self.sim_time and bool(p["lockstep_keep_all"])
         self.ref_pub = self.create_publisher(JointTrajectory, REFERENCE,
-                                             keep_all(REFERENCE_QOS) if keep else REFERENCE_QOS)
+                                             keep_all(REFERENCE_WRITER_QOS) if keep else REFERENCE_WRITER_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.drops = DropCounter(self.get_logger().warning, JOINT_STATES)
         self._codec = ReferenceCodec(self.names)  # points go out as CDR bytes (hydro_ros.cdr)

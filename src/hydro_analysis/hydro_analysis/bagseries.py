@@ -65,7 +65,8 @@ class BagRun:
     measured_effort: np.ndarray | None = None
     unpaired: int = 0  # joint_states samples without a reference of the same stamp
     unused_references: int = 0  # reference points without a sample (e.g. published ahead of the run's end)
-    duplicates: int = 0
+    duplicates: int = 0  # joint_states samples of a stamp already seen, with other values
+    resent: int = 0  # ... with the same values (a lockstep plant sent a waiting sample again)
     truncation: str | None = None
     counts: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
@@ -97,6 +98,7 @@ class _Collected:
     states: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     duplicates: int = 0
+    resent: int = 0
     refs: dict[int, tuple[list[str], np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     pressures: list[tuple[int, list[str], np.ndarray, np.ndarray]] = field(default_factory=list)
     commands: list[tuple[int, np.ndarray]] = field(default_factory=list)
@@ -126,12 +128,17 @@ def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
             elif names != out.names:
                 raise CorruptBagError(label, f"joint_states: joint names change from {out.names} to {names}")
             stamp = _stamp_ns(msg)
-            if stamp in out.states:
-                out.duplicates += 1
-                continue
             n = len(names)
-            out.states[stamp] = (raw.timestamp, _as_row(msg.position, n), _as_row(msg.velocity, n),
-                                 _as_row(msg.effort, n))
+            row = (raw.timestamp, _as_row(msg.position, n), _as_row(msg.velocity, n), _as_row(msg.effort, n))
+            if stamp in out.states:
+                same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(out.states[stamp][1:], row[1:],
+                                                                                strict=True))
+                if same:
+                    out.resent += 1
+                else:
+                    out.duplicates += 1
+                continue
+            out.states[stamp] = row
         elif what == "plant/true_joint_states":
             names = list(msg.name)
             m = len(names) or len(msg.position)
@@ -218,7 +225,7 @@ def _load(bag: Bag) -> BagRun:
         controller, source = bag.name, "bag name"
     run = BagRun(label, bag.name, controller, source, joints, np.asarray(stamps, dtype=float) / 1e9,
                  unpaired=len(c.states) - len(stamps), unused_references=len(c.refs) - len(stamps),
-                 duplicates=c.duplicates,
+                 duplicates=c.duplicates, resent=c.resent,
                  truncation=bag.truncation, counts={topic: info.count for topic, info in bag.topics.items()},
                  **cols)
     _truth(c, run, stamps)

@@ -291,7 +291,8 @@ class Monitor(Node):
         self._early_truth: list[bytes] = []
         self.have_reference = np.zeros(steps, dtype=bool)
         self.arrival = np.full(steps, np.nan)  # perf_counter() at reception of each joint_states sample
-        self.duplicates = 0
+        self.duplicates = 0  # a second sample of a stamp, with other values
+        self.resent = 0  # a second sample of a stamp, the same (a lockstep plant sent it again)
         self.malformed = 0
         self.last_index = -1
         self._early_refs: list[bytes] = []
@@ -401,7 +402,11 @@ class Monitor(Node):
         if k is None:
             return
         if self.have_state[k]:
-            self.duplicates += 1
+            pos, vel, eff = self.series["position"][k], self.series["velocity"][k], self.series["effort"][k]
+            if np.array_equal(pos, q) and np.array_equal(vel, v) and np.array_equal(eff, tau):
+                self.resent += 1
+            else:
+                self.duplicates += 1
             return
         self.arrival[k] = time.perf_counter()
         self.series["position"][k], self.series["velocity"][k], self.series["effort"][k] = q, v, tau
@@ -897,7 +902,8 @@ class StackRun:
             "mode": self.opts.mode, "controller": self.controller_name, "duration_s": self.opts.duration,
             "steps": self.steps, "samples_received": int(monitor.have_state.sum()),
             "references_received": int(monitor.have_reference.sum()), "samples_valid": int(valid.sum()),
-            "duplicate_samples": monitor.duplicates, "malformed_messages": monitor.malformed,
+            "duplicate_samples": monitor.duplicates, "resent_samples": monitor.resent,
+            "malformed_messages": monitor.malformed,
             "foreign_messages": monitor.foreign, "sources_checked": monitor.sources_checked,
             "wall_time_s": wall, "steps_per_wall_second": (arrivals.size - 1) / span if span > 0 else float("nan"),
             "exit_codes": exit_codes, "in_process": self.opts.in_process, "error": error,

@@ -474,8 +474,8 @@ class ControllerNode(ManagedHydroNode):
                 # lockstep: the plant sends the sample it waits for again when a node joined; the answer went
                 # out and was lost (e.g. refused while the plant's graph did not name a restarted controller
                 # yet): the same command again, not a second update of the law
-                self.cmd_pub.publish(self._last_command)
-                self.repeated_commands += 1
+                if self.publish_or_fail(self.cmd_pub, self._last_command, f"the command for sample {stamp} (again)"):
+                    self.repeated_commands += 1
                 return
             if self.last_stamp is not None and stamp < self.last_stamp:
                 self._hold_back(callback, msg)  # older: perhaps a restarted lockstep plant's (its grid starts at 0)
@@ -587,7 +587,8 @@ class ControllerNode(ManagedHydroNode):
                                       throttle_duration_sec=2.0)
             return
         command = self._cmd_codec.encode(u)
-        self.cmd_pub.publish(command)
+        if not self.publish_or_fail(self.cmd_pub, command, f"the command for sample {stamp}"):
+            return
         self._last_command = command
         if not self.sim_time:
             self.latency.add((time.time_ns() - stamp) * 1e-3)
@@ -610,7 +611,8 @@ class ControllerNode(ManagedHydroNode):
         first command: either way its valves do not step."""
         self._forget(stamp)
         self._last_command = self._cmd_codec.encode(np.zeros(self.n))
-        self.cmd_pub.publish(self._last_command)
+        if not self.publish_or_fail(self.cmd_pub, self._last_command, f"the held null for sample {stamp}"):
+            return
         self.hold_commands += 1
         if self._resume is None:
             self._resume = "hold"
@@ -647,7 +649,7 @@ class ControllerNode(ManagedHydroNode):
         for i, values in enumerate(signals.values()):
             rows[i] = values
         rows[-1] = compute
-        self.sig_pub.publish(self._sig_codec.encode(rows))
+        self.publish_or_fail(self.sig_pub, self._sig_codec.encode(rows), "controller/signals")
 
     def _forget(self, stamp: int) -> None:
         """Mark ``stamp`` answered and drop everything buffered for it or earlier."""

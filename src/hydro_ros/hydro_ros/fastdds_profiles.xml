@@ -9,9 +9,29 @@
      backpressure (hydro_ros.node.keep_all) waits that long for a recorder or monitor that fell behind.
      Reliable writers send their periodic heartbeat every 100 ms, not Fast DDS's 3 s: a late-joining
      reader whose first acknack came before the writer had matched it (a restarted node) gets a
-     transient-local sample, such as plant/time_reference, then, not up to 3 s later. -->
+     transient-local sample, such as plant/time_reference, then, not up to 3 s later.
+     Participants announce themselves every 0.5 s and are dropped by their peers 5 s after their last
+     announcement (Fast DDS: every 3 s, 20 s): a killed node's readers otherwise stay matched for up
+     to 20 s, and a keep-all lockstep writer (5000 samples, 5 s of a 1 kHz loop) fills up for a reader
+     that will never acknowledge, then blocks and fails; a killed controller's successor is also
+     refused as a second publisher for that long (hydro_ros.owner). -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
+    <participant profile_name="hydro participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration>
+              <sec>5</sec>
+            </leaseDuration>
+            <leaseAnnouncement>
+              <sec>0</sec>
+              <nanosec>500000000</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
     <data_reader profile_name="hydro reader" is_default_profile="true">
       <qos>
         <data_sharing>

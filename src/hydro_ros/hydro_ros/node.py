@@ -181,6 +181,17 @@ class HydroNode(Node):
             if not self.done.done():
                 self.done.set_result(1)
 
+    def publish_or_fail(self, publisher: Any, msg: Any, what: str) -> bool:
+        """Publish ``msg``; if the middleware refuses (a keep-all writer whose reliable reader took
+        nothing for the writers' whole ``max_blocking_time``), fail the node naming ``what``."""
+        try:
+            publisher.publish(msg)
+        except RCLError as exc:
+            self.fail(f"{what} could not be published ({str(exc).split(',')[0]}): a reliable subscriber has not "
+                      "taken the last messages (lockstep_keep_all waits for it up to max_blocking_time)")
+            return False
+        return True
+
     def publish_diagnostics(self) -> None:
         """Publish the node's health; subclasses override."""
 

@@ -10,7 +10,7 @@ naming the intruder; the plant's command timeout then puts the valves to null an
 A stray publisher can stop the arm, never drive it. DDS security (SROS2) is what keeps one out.
 
 A restarted owner: a controller killed without a goodbye (SIGKILL, a crash) stays matched until the
-middleware's lease of its participant ends (about 15-20 s measured with FastDDS here), so its
+middleware's lease of its participant ends (5 s, hydro_ros/fastdds_profiles.xml; Fast DDS's default 20 s), so its
 successor is a second publisher. When every publisher listed carries the owner's name and the owner
 had been silent for :data:`SUCCESSOR_SILENCE` when the second came, the newcomer is taken as the
 owner restarted, and its commands are admitted (an owner that is still commanding when a namesake

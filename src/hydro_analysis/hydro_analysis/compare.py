@@ -17,7 +17,7 @@ from pathlib import Path
 from hydro_analysis.metrics import format_table
 from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
-from hydro_common.params_file import apply_overrides, read_params_file
+from hydro_common.params_file import add_override_argument, read_with_overrides
 from hydro_controller.params import CONTROLLER_TYPES
 
 DEFAULT_CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
@@ -29,12 +29,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controllers", nargs="+", choices=CONTROLLER_TYPES, default=list(DEFAULT_CONTROLLERS))
     parser.add_argument("--duration", type=float, default=40.0, help="simulated seconds per run (default 40)")
     parser.add_argument("--out", required=True, type=Path, help="folder: one sub-folder per run, table.md, all.json")
-    parser.add_argument("--set", action="append", default=[], metavar="NODE.NAME=VALUE",
-                        help="replace one parameter of the params file, e.g. controller.nn1.width=1.0 (repeatable)")
+    add_override_argument(parser)
     args = parser.parse_args(argv)
     runs = []
     try:
-        sections = apply_overrides(read_params_file(args.config), args.set)
+        sections = read_with_overrides(args.config, args.set)
         for kind in args.controllers:
             wall = time.perf_counter()
             result = simulate(sections, kind, args.duration, progress=True, engine="auto")

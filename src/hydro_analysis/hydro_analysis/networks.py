@@ -37,7 +37,7 @@ import numpy as np
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.sim import RunResult, simulate
 from hydro_common.errors import HydroError
-from hydro_common.params_file import apply_overrides, node_params, read_params_file
+from hydro_common.params_file import add_override_argument, node_params, read_with_overrides
 from hydro_model.common import joint_count
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.kernels import force_dynamics_terms
@@ -166,13 +166,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run (default 20)")
     parser.add_argument("--figure", type=Path, default=None, help="PNG of the estimates against the truth")
     parser.add_argument("--sweep", action="store_true", help="C1 over the grid of adaptation parameters")
-    parser.add_argument("--set", action="append", default=[], metavar="NODE.NAME=VALUE",
-                        help="replace one parameter of the params file, e.g. controller.nn1.width=1.0 (repeatable)")
+    add_override_argument(parser)
     args = parser.parse_args(argv)
     if not args.duration > STARTUP_END_S:
         parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
     try:
-        sections = apply_overrides(read_params_file(args.config), args.set)
+        sections = read_with_overrides(args.config, args.set)
     except HydroError as exc:
         print(f"hydro_analysis.networks: {exc}", file=sys.stderr)
         return 2

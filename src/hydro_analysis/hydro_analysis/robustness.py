@@ -49,7 +49,7 @@ from hydro_analysis.campaign import params_file_text
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
-from hydro_common.params_file import apply_overrides, read_params_file
+from hydro_common.params_file import add_override_argument, read_params_file, read_with_overrides
 
 CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
 LABELS = {"mrbfnn_rise": "C1", "feedback_linearization": "C2", "pid": "PID", "rise_only": "rise_only",
@@ -224,13 +224,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime-delay", type=float, default=None,
                         help="controller timing.actuation_delay for the realtime row [s] (default: the median "
                         "command arrival measured in an uncompensated C1 realtime run)")
-    parser.add_argument("--set", action="append", default=[], metavar="NODE.NAME=VALUE",
-                        help="replace one parameter of the params file, e.g. controller.nn1.width=1.0 (repeatable)")
+    add_override_argument(parser)
     args = parser.parse_args(argv)
     if not args.duration > STARTUP_END_S:
         parser.error(f"--duration must exceed the start-up, {STARTUP_END_S:g} s")
     try:
-        sections = apply_overrides(read_params_file(args.config), args.set)
+        sections = read_with_overrides(args.config, args.set)
         if args.set:  # a value the plant or the law refuses stops here, not as a table of failed cells
             simulate(sections, None, 0.0)
     except HydroError as exc:

@@ -7,6 +7,7 @@ wildcard section ``/**`` applies to every node, with the node's own section taki
 
 from __future__ import annotations
 
+import argparse
 import re
 from pathlib import Path
 from typing import Any
@@ -136,6 +137,18 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         raise ConfigError(f"--set {text}", "the value must be a single value or a list, not a mapping")
     _check_value(f"--set {text}", value)
     return node, name, value
+
+
+def add_override_argument(parser: argparse.ArgumentParser) -> None:
+    """The ``--set NODE.NAME=VALUE`` option (repeatable) of the tools that read a params file;
+    :func:`read_with_overrides` applies it."""
+    parser.add_argument("--set", action="append", default=[], metavar="NODE.NAME=VALUE",
+                        help="replace one parameter of the params file, e.g. controller.nn1.width=1.0 (repeatable)")
+
+
+def read_with_overrides(path: str | Path, overrides: list[str]) -> dict[str, dict[str, Any]]:
+    """The params file at ``path`` (:func:`read_params_file`) with ``overrides`` (``--set``) applied."""
+    return apply_overrides(read_params_file(path), overrides)
 
 
 def apply_overrides(sections: dict[str, dict[str, Any]], overrides: list[str]) -> dict[str, dict[str, Any]]:

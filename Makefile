@@ -30,6 +30,9 @@ $(AOT_STAMP): $(STAMP) $(KERNEL_SRC)
 	@# compile the numba kernels now (cached under hydro_model/__pycache__): the first run does not pay for it
 	@echo "compiling the numba kernels (both hydro-sim engines; once per checkout, about a minute)"
 	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine reference --quiet --out $(VENV)/warmup >/dev/null
+	@# and the delay prediction's (hydro_model.period from Python, as the controller node calls it)
+	$(BIN)/hydro-sim --config config/wrist_3dof.yaml --duration 0.01 --engine reference --quiet --out $(VENV)/warmup \
+	  --set controller.timing.actuation_delay=0.001 >/dev/null
 	@# hydro-sim's compiled engine then runs without importing numba; without a C compiler it keeps the JIT
 	@echo "building the compiled engine's kernels ahead of time (about a minute)"
 	$(BIN)/python -m hydro_analysis.aot

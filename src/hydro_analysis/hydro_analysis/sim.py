@@ -24,7 +24,7 @@ import numpy as np
 from hydro_analysis.fastsim import run_compiled, unsupported
 from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
 from hydro_common.errors import HydroError
-from hydro_common.params_file import node_params, read_params_file
+from hydro_common.params_file import add_override_argument, node_params, read_params_file, read_with_overrides
 from hydro_common.signals import ValveState
 from hydro_controller.base import Controller, PackedSignals
 from hydro_controller.factory import make_controller
@@ -192,11 +192,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--engine", choices=ENGINES, default="auto",
                         help="compiled: the whole loop in machine code; reference: Python with pinocchio; "
                         "auto (default): compiled where it supports the run")
+    add_override_argument(parser)
     args = parser.parse_args(argv)
     if not args.duration > 0.0:
         parser.error("--duration must be positive")
     try:
-        result = simulate(args.config, args.controller, args.duration, progress=not args.quiet, engine=args.engine)
+        config = read_with_overrides(args.config, args.set) if args.set else args.config
+        result = simulate(config, args.controller, args.duration, progress=not args.quiet, engine=args.engine)
     except HydroError as exc:
         print(f"hydro-sim: {exc}", file=sys.stderr)
         return 2

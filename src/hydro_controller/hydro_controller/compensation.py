@@ -25,6 +25,7 @@ import numpy as np
 
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import Controller
+from hydro_model.chain import SerialChain, chain_of
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.kernels import (
     SAFETY_RELEASED,
@@ -34,6 +35,7 @@ from hydro_model.kernels import (
     rk4_combine,
     stage_rates,
 )
+from hydro_model.period import advance_period_into, period_workspace
 from hydro_model.rigid_body import RigidBodyModel, pin
 from hydro_model.trajectories import ReferenceSample
 
@@ -93,6 +95,12 @@ class NominalPredictor:
                    "lag": np.where(self.lag, VALVE_FIRST_ORDER, VALVE_PROPORTIONAL), "omega": zero,
                    "zeta": np.ones(n), **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()}}
         self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
+        # a serial chain integrates in one compiled call per span (hydro_model.period: the plant's fast
+        # engine, here with the nominal table), 4-6x cheaper than the stages from Python; else pinocchio
+        self._compiled = ((SerialChain(rigid_body).arrays(), period_workspace(n)) if chain_of(rigid_body) is not None
+                          else None)
+        self._no_lag = np.zeros(n)  # the proportional spool is not stepped to u (the stage rates read u)
+        self._stage_rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -210,6 +218,17 @@ class NominalPredictor:
         steps = max(1, math.ceil(span / MAX_STEP_S - 1e-9))
         h = span / steps
         pr, ps = self.hyd.pr, self.hyd.ps
+        if self._compiled is not None:
+            chain, ws = self._compiled
+            rows = self._stage_rows.get(steps)
+            if rows is None:
+                rows = self._stage_rows[steps] = (np.empty((2 * steps + 1, self.n)), np.empty((2 * steps + 1, self.n)))
+            rows[0][:], rows[1][:] = d1, d2  # held over the span, at every stage time
+            hyd = self.hyd
+            x = np.array(x, dtype=float)  # a copy, advanced in place
+            advance_period_into(x, np.ascontiguousarray(u, dtype=float), self._no_lag, h, steps, rows[0], rows[1],
+                                self._table, hyd.linkage.is_cylinder, ps, pr, hyd.beta, 1.0, chain, ws)
+            return x
         for _ in range(steps):
             k1 = self._rates(x, x, 0.0, u, d1, d2)
             k2 = self._rates(x, k1, 0.5 * h, u, d1, d2)

@@ -40,8 +40,8 @@ AOT_ENV = "HYDRO_AOT"
 #: another file: its cache would keep the old callee inside. So the cache lives in a directory named
 #: after a digest of all these files (:func:`kernel_digest`), and so does the ahead-of-time build's
 #: validity: any change to any of them compiles everything afresh.
-KERNEL_MODULES = ("hydro_model.jit", "hydro_model.kernels", "hydro_model.chain", "hydro_model.trajectories",
-                  "hydro_controller.rbfnn", "hydro_controller.law", "hydro_controller.fast", "hydro_plant.fast",
+KERNEL_MODULES = ("hydro_model.jit", "hydro_model.kernels", "hydro_model.chain", "hydro_model.period",
+                  "hydro_model.trajectories", "hydro_controller.rbfnn", "hydro_controller.law", "hydro_controller.fast",
                   "hydro_analysis.fastsim")
 
 _kernels: list[Kernel] = []

@@ -69,6 +69,7 @@ class RigidBodyModel:
         self.payload_mass = float(payload_mass)
         self.payload_frame = payload_frame
         self._model: Any = None
+        self._below: tuple[np.ndarray, np.ndarray] | None = None  # mass_matrix: the indices under the diagonal
         self._data: Any = None
         #: the chain as :mod:`hydro_model.urdf` reads it, payload included (``None``: not a serial
         #: revolute chain it handles, pinocchio read the file)
@@ -131,9 +132,12 @@ class RigidBodyModel:
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """``M(q)`` [kg*m^2], symmetric (pinocchio fills only the upper triangle)."""
-        M: np.ndarray = pin.crba(self.model, self.data, q)
-        symmetric: np.ndarray = np.triu(M) + np.triu(M, 1).T
-        return symmetric
+        M: np.ndarray = np.array(pin.crba(self.model, self.data, q))
+        below = self._below
+        if below is None:
+            below = self._below = np.tril_indices(M.shape[0], -1)
+        M[below] = M.T[below]  # the same numbers as triu(M) + triu(M, 1).T, without numpy's 10 us per triu
+        return M
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``C(q, v)`` [N*m*s/rad], the factorisation with ``M_dot - 2C`` skew-symmetric."""

@@ -67,6 +67,7 @@ plant:
       brake_torque: [2500.0, 0.0, 0.0]        # N m: joint 1's spring-applied holding brake
       rod_clamp_force: [0.0, 32000.0, 32000.0]  # N: rod clamps on the cylinders (joints 2, 3)
       engage_time: [0.1, 0.1, 0.1]            # s: brake and clamps at full capacity 0.1 s after the lock
+    end_stops: true                           # the URDF's joint limits are mechanical stops (stroke ends)
     integration:
       substeps: 2
     initial:

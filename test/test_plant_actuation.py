@@ -174,3 +174,30 @@ def test_valve_parameter_errors(plant_values):
     with pytest.raises(ConfigError, match=r"plant\.valve\.damping\[0\].*> 0"):
         HydraulicManipulatorPlant({**plant_values, "valve.natural_frequency": [300.0] * 3,
                                    "valve.damping": [0.0, 0.7, 0.7]})
+
+
+def test_a_joint_driven_into_its_end_stop_stays_on_it_and_leaves_when_the_command_reverses(plant_values):
+    """Full valve travel drives every joint to a URDF limit (the mechanical stop): it stops dead there
+    (on the limit, no velocity into it), the oil column takes the load, and it leaves as soon as the
+    valves reverse; the compiled step (the realtime plant's) stops alike. Without end stops the same
+    commands carry the joints past the limits."""
+    from hydro_plant.fast import compiled_rk4
+
+    plant, fast = HydraulicManipulatorPlant(plant_values), HydraulicManipulatorPlant(plant_values)
+    rk4 = compiled_rk4(fast)
+    assert rk4 is not None
+    fast.rk4 = rk4
+    free = HydraulicManipulatorPlant({**plant_values, "end_stops": False})
+    n = plant.n
+    u = np.array([1.0, -1.0, 1.0])  # joint 2's cylinder lowers the arm to its lower limit
+    stop = np.where(u > 0.0, plant.rigid_body.upper_limit, plant.rigid_body.lower_limit)
+    for _ in range(2000):  # 2 s at full travel: each joint reaches its stop
+        for p in (plant, fast, free):
+            p.step(u)
+    y, v = plant.x[:n], plant.x[n:2 * n]
+    assert np.array_equal(y, stop) and np.all(v == 0.0), (y, v)
+    assert np.all(np.abs(free.x[:n] - stop) > 0.1) and np.all(np.sign(free.x[:n] - stop) == np.sign(u))
+    assert np.max(np.abs(fast.x - plant.x) / (np.abs(plant.x) + 1.0)) < 1e-9  # both engines stop alike
+    for _ in range(300):  # the pressure the stop held at relief turns first
+        plant.step(-u)
+    assert np.all(np.abs(plant.x[:n]) < np.abs(stop)) and np.all(np.sign(plant.x[n:2 * n]) == -np.sign(u))

@@ -41,7 +41,7 @@ SERIES = ("position", "velocity", "effort", "pressure_1", "pressure_2", "spool",
 #: acts only when the plant node's safety layer locks the valves, which a simulation never does.
 PLANT_KNOWN = ("joint_names", "control_rate_hz", "robot_description_file", "reference.", "actuator.", "valve.",
                "hydraulics.", "payload.", "friction.", "actuation.delay", "integration.", "initial.", "sensors.",
-               "disturbance.", "load_holding.")
+               "disturbance.", "load_holding.", "end_stops")
 CONTROLLER_KNOWN = ("joint_names", "control_rate_hz", "robot_description_file", "reference.", "actuator.",
                     "valve.flow_gain", "hydraulics.", "payload.", "gains.", "nn1.", "nn2.", "acceleration.",
                     "controller_type", "pid.")

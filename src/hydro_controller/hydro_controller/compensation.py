@@ -4,7 +4,7 @@ A command computed from the sample at ``t_k`` acts from ``t_k + D`` (``timing.ac
 the nominal delay), and a servo valve does not follow its command at once
 (``valve.time_constant``, the nominal first-order spool lag). :class:`NominalPredictor`
 integrates the controller's nominal model -- the same kernels the plant integrates, with the
-nominal parameters, no friction, and optionally the controller's current estimate of the lumped
+nominal parameters, the URDF's end stops, no friction, and optionally the controller's current estimate of the lumped
 uncertainties -- from the measured state at ``t_k`` to ``t_k + D``, applying the commands already
 in flight at the instants they act. :class:`CompensatedController` then asks the wrapped law for
 its command at ``t_k + D`` from that predicted state and the reference extrapolated to
@@ -32,6 +32,7 @@ from hydro_model.kernels import (
     TABLE_ROWS,
     VALVE_FIRST_ORDER,
     VALVE_PROPORTIONAL,
+    joint_stops,
     rk4_combine,
     stage_rates,
 )
@@ -93,7 +94,8 @@ class NominalPredictor:
         columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
                    "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": zero, "coulomb": zero, "inv_tau": inv_tau,
                    "lag": np.where(self.lag, VALVE_FIRST_ORDER, VALVE_PROPORTIONAL), "omega": zero,
-                   "zeta": np.ones(n), **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()}}
+                   "zeta": np.ones(n), **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()},
+                   "stop_lower": rigid_body.lower_limit, "stop_upper": rigid_body.upper_limit}
         self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
         # a serial chain integrates in one compiled call per span (hydro_model.period: the plant's fast
         # engine, here with the nominal table), 4-6x cheaper than the stages from Python; else pinocchio
@@ -235,6 +237,7 @@ class NominalPredictor:
             k3 = self._rates(x, k2, 0.5 * h, u, d1, d2)
             k4 = self._rates(x, k3, h, u, d1, d2)
             x = rk4_combine(x, k1, k2, k3, k4, h, pr, ps)
+            joint_stops(x, self._table)
         return x
 
     def _acting(self, t: float) -> np.ndarray:

@@ -120,7 +120,12 @@ def joint_force_terms(u_sign: float, xs: float, S: float, y_dot: float, p1: floa
 
 #: Rows of the plant's packed per-joint parameter table (see :func:`stage_rates`).
 TABLE_ROWS = ("l1", "l2", "y0", "l0", "A1", "A2", "V01", "V02", "kt", "Ct", "viscous", "coulomb", "inv_tau", "lag",
-              "omega", "zeta", "ports_open", "brake_k", "brake_b", "brake_cap", "brake_anchor")
+              "omega", "zeta", "ports_open", "brake_k", "brake_b", "brake_cap", "brake_anchor", "stop_lower",
+              "stop_upper")
+_STOP_LOWER = TABLE_ROWS.index("stop_lower")
+_STOP_UPPER = TABLE_ROWS.index("stop_upper")
+#: The end-stop rows of a joint without stops.
+NO_STOPS = {"stop_lower": -np.inf, "stop_upper": np.inf}
 #: The safety layer's rows with the load-holding valves open and the holding brakes released (the
 #: plant's :meth:`lock` changes them; docs/safety.md).
 SAFETY_RELEASED = {"ports_open": 1.0, "brake_k": 0.0, "brake_b": 0.0, "brake_cap": 0.0, "brake_anchor": 0.0}
@@ -217,6 +222,22 @@ def spool_stop(x: np.ndarray, n: int) -> None:  # pragma: no cover - compiled
         elif xv < -1.0:
             x[4 * n + i] = -1.0
             x[5 * n + i] = max(x[5 * n + i], 0.0)
+
+
+@compiled
+def joint_stops(x: np.ndarray, table: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The joints' mechanical end stops (a cylinder's stroke ends, a slewing motor's stops), in place
+    on the state ``x``: a joint past its stop (``table`` rows ``stop_lower``, ``stop_upper`` [rad]) is
+    put on it and loses the velocity into it (an inelastic impact, as :func:`spool_stop`); the locked
+    oil column then takes the load, its pressures rising toward the relief valve's."""
+    n = x.size // 6
+    for i in range(n):
+        if x[i] < table[_STOP_LOWER, i]:
+            x[i] = table[_STOP_LOWER, i]
+            x[n + i] = max(x[n + i], 0.0)
+        elif x[i] > table[_STOP_UPPER, i]:
+            x[i] = table[_STOP_UPPER, i]
+            x[n + i] = min(x[n + i], 0.0)
 
 
 @compiled

@@ -15,7 +15,7 @@ import numpy as np
 
 from hydro_model.chain import ROW_A, ROW_Q, ROW_TORQUE, ROW_V, ROWS, chain_workspace, forward_dynamics_into
 from hydro_model.jit import compiled
-from hydro_model.kernels import rk4_combine_into, stage_rates_into
+from hydro_model.kernels import joint_stops, rk4_combine_into, stage_rates_into
 
 
 @compiled
@@ -84,3 +84,4 @@ def advance_period_into(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: flo
             for i in range(n):
                 out[n + i] = rows[ROW_A, i]
         rk4_combine_into(x, k1, k2, k3, k4, h, pr, ps, x)
+        joint_stops(x, table)

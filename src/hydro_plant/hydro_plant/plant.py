@@ -30,11 +30,13 @@ from hydro_model.common import COMMON_SPECS, joint_count
 from hydro_model.disturbances import DISTURBANCE_SPECS, Disturbance
 from hydro_model.hydraulics import MODEL_SPECS, HydraulicModel
 from hydro_model.kernels import (
+    NO_STOPS,
     SAFETY_RELEASED,
     TABLE_ROWS,
     VALVE_FIRST_ORDER,
     VALVE_PROPORTIONAL,
     VALVE_SECOND_ORDER,
+    joint_stops,
     rk4_combine,
     stage_rates,
 )
@@ -81,6 +83,8 @@ PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("load_holding.engage_time", float, "time a holding brake or rod clamp takes from the lock to its full "
               "capacity (its release pressure vents); the capacity rises linearly over it, 0: at once", "s",
               length=PER_JOINT, low=0.0, high=1.0, default=0.0),
+    ParamSpec("end_stops", bool, "the URDF's joint position limits are the arm's mechanical end stops (the "
+              "cylinders' stroke ends): a joint reaching one stops dead there; false: no stops", default=True),
     ParamSpec("integration.substeps", int, "RK4 substeps per control period", low=1, high=1000, default=2),
     ParamSpec("initial.position", float, "initial joint angles", "rad", length=PER_JOINT, default=0.0),
     ParamSpec("initial.pressure_2", float, "initial chamber-2 pressure; p1 is set for static equilibrium",
@@ -164,7 +168,9 @@ class HydraulicManipulatorPlant:
         columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
                    "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": self.viscous, "coulomb": self.coulomb,
                    "inv_tau": self._inv_tau, "lag": self.valve_model, "omega": self.valve_omega,
-                   "zeta": self.valve_zeta, **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()}}
+                   "zeta": self.valve_zeta, **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()},
+                   **({"stop_lower": self.rigid_body.lower_limit, "stop_upper": self.rigid_body.upper_limit}
+                      if p["end_stops"] else {row: np.full(n, v) for row, v in NO_STOPS.items()})}
         self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
         self._rows = {name: TABLE_ROWS.index(name) for name in TABLE_ROWS}
         self._load_holding(p, section)
@@ -457,7 +463,9 @@ class HydraulicManipulatorPlant:
         k2 = stage(x, k1, 0.5 * h, u, b1, b2)
         k3 = stage(x, k2, 0.5 * h, u, b1, b2)
         k4 = stage(x, k3, h, u, c1, c2)
-        return rk4_combine(x, k1, k2, k3, k4, h, self.hydraulics.pr, self.hydraulics.ps)
+        x = rk4_combine(x, k1, k2, k3, k4, h, self.hydraulics.pr, self.hydraulics.ps)
+        joint_stops(x, self._table)
+        return x
 
     def total_energy(self) -> float:
         """Kinetic plus gravitational plus oil elastic energy [J]."""

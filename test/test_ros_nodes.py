@@ -471,6 +471,33 @@ def test_lockstep_plant_sends_a_waiting_sample_again_and_drops_the_echo_of_its_a
     assert np.array_equal(measure(plant.plant).position, measure(reference).position), "each command to its sample"
 
 
+def test_lockstep_plant_takes_identical_commands_after_one_mistaken_echo(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """Byte-identical answers to consecutive samples are ambiguous after a resend: the plant drops the
+    second as an echo once, and once that sample is sent again (nothing came for it) it is not
+    armed again, so a constant command costs one resend, not one per sample."""
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="lockstep", **{"start.actuator_pressures_subscribers": 0}))
+    executor.add_node(plant)
+    states: list[JointState] = []
+    tester.create_subscription(JointState, "joint_states", states.append, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: plant.resent >= 1, 10.0, "sample 0 sent again")
+    u = command_msg(np.array([0.1, 0.1, 0.1]))
+    cmd_pub.publish(u)
+    spin_until(executor, lambda: plant.k == 1, 10.0, "sample 0's command applied")
+    cmd_pub.publish(u)  # sample 1's own answer, the same bytes: taken for an echo
+    spin_until(executor, lambda: plant.drops.counts.get("echo") == 1, 10.0, "the mistaken echo")
+    spin_until(executor, lambda: plant.resent >= 2, 10.0, "sample 1 sent again")
+    cmd_pub.publish(u)
+    spin_until(executor, lambda: plant.k == 2, 10.0, "sample 1's command applied")
+    resent = plant.resent
+    for k in (3, 4, 5):
+        cmd_pub.publish(u)
+        spin_until(executor, lambda k=k: plant.k == k, 0.9, f"sample {k - 1}'s command applied at once")
+    assert plant.resent == resent and plant.drops.counts.get("echo") == 1
+
+
 def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecutor, Any]) -> None:
     ctx, executor, tester = ros
     plant = PlantNode(context=ctx, parameter_overrides=params(

@@ -403,7 +403,7 @@ class Monitor(Node):
             return
         if self.have_state[k]:
             pos, vel, eff = self.series["position"][k], self.series["velocity"][k], self.series["effort"][k]
-            if np.array_equal(pos, q) and np.array_equal(vel, v) and np.array_equal(eff, tau):
+            if all(np.array_equal(a, b, equal_nan=True) for a, b in ((pos, q), (vel, v), (eff, tau))):
                 self.resent += 1
             else:
                 self.duplicates += 1

@@ -504,7 +504,8 @@ class ControllerNode(ManagedHydroNode):
         self._refs[stamp] = ReferenceSample(x, xd, xdd, xddd)
         if len(self._refs) > 2 * REFERENCE_DEPTH:
             self._refs.pop(next(iter(self._refs)))
-            self.drops[REFERENCE].drop("overflow", f"more than {2 * REFERENCE_DEPTH} points ahead buffered")
+            if self.last_stamp is not None:  # before any answer: a late join's history, its oldest trimmed
+                self.drops[REFERENCE].drop("overflow", f"more than {2 * REFERENCE_DEPTH} points ahead buffered")
         self._try(stamp)
         self._replay_if_due()
 

@@ -303,6 +303,8 @@ class PlantNode(ManagedHydroNode):
         self._resent_k = -1  # the sample sent again last
         self._echoes = 0  # answers to it that may still come twice (one per resend)
         self._applied_msg = b""  # the command applied to the last sample, as received
+        self._inactive_msg = b""  # the last command refused while inactive
+        self._echo_dropped_at = -1  # the sample that awaited when an echo was last dropped
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -345,6 +347,7 @@ class PlantNode(ManagedHydroNode):
         if self.mode == "lockstep" and self.state == "running" and self._awaiting and self.inactive_commands:
             self.inactive_commands = 0
             self._awaiting = False
+            self._applied_msg = self._inactive_msg  # the answers to it, should more come, are its echoes
             if self._advance():
                 self._publish_sample(self.grid.stamp_ns(self.k))
                 self._await()
@@ -534,15 +537,18 @@ class PlantNode(ManagedHydroNode):
             return
         if not self.is_active:
             self.inactive_commands += 1
+            self._inactive_msg = bytes(msg)  # activate steps the waiting sample: its answers may come again
             self.drops.drop("inactive", f"the plant is {self.lifecycle_state}; not applied")
+            return
+        if (self.mode == "lockstep" and self._echoes and self._resent_k == self.k - 1
+                and msg == self._applied_msg):  # before the release: an echo does not end a safe hold
+            self._echoes -= 1  # the same answer to sample k - 1 again: applied to k it would slip the pairing
+            self._echo_dropped_at = self.k
+            self.drops.drop("echo", f"the command for sample {self.k - 1} (sent again) came twice; not applied")
             return
         if self.safety != "running" and not self.overload.tripped:
             self._release()
         if self.mode == "lockstep":
-            if self._echoes and self._resent_k == self.k - 1 and msg == self._applied_msg:
-                self._echoes -= 1  # the same answer to sample k - 1 again: applied to k it would slip the pairing
-                self.drops.drop("echo", f"the command for sample {self.k - 1} (sent again) came twice; not applied")
-                return
             if not self._awaiting:
                 self.unexpected += 1
                 self.drops.drop("unexpected", f"no sample awaits a command (state {self.state}); not applied")
@@ -644,8 +650,8 @@ class PlantNode(ManagedHydroNode):
         """Note when an endpoint joined (whether or not a sample waits: one that joined just before
         the wait began may have missed the sample too)."""
         graph = self._graph()
-        if self._watched is not None and graph - self._watched:
-            self._joined_at = self._steady.now().nanoseconds
+        if self._watched is not None and graph - self._watched and self.commands:
+            self._joined_at = self._steady.now().nanoseconds  # (not the matching at start-up)
         self._watched = graph
 
     def _resend_if_missed(self, waited: int) -> None:
@@ -663,7 +669,10 @@ class PlantNode(ManagedHydroNode):
         self.resent += 1
         if self._resent_k != self.k:
             self._resent_k, self._echoes = self.k, 0
-        self._echoes += 1
+        # a sample that waits after an echo was dropped for it: what was dropped was its own answer
+        # (byte for byte the last one); its copies then come once more, not twice, and nothing is armed
+        if self._echo_dropped_at != self.k:
+            self._echoes += 1
         self.get_logger().info(f"lockstep: sample {self.k} sent again (no command for it after "
                                f"{waited * 1e-9:.2f} s{', a node joined' if joined else ''})",
                                throttle_duration_sec=1.0)

@@ -10,7 +10,8 @@
      Reliable writers send their periodic heartbeat every 100 ms, not Fast DDS's 3 s: a late-joining
      reader whose first acknack came before the writer had matched it (a restarted node) gets a
      transient-local sample, such as plant/time_reference, then, not up to 3 s later.
-     Participants announce themselves every 0.5 s and are dropped by their peers 5 s after their last
+     The participant profile applies whenever this file is loaded (FASTRTPS_DEFAULT_PROFILES_FILE,
+     hydro_ros.middleware): participants announce themselves every 0.5 s and are dropped by their peers 5 s after their last
      announcement (Fast DDS: every 3 s, 20 s): a killed node's readers otherwise stay matched for up
      to 20 s, and a keep-all lockstep writer (5000 samples, 5 s of a 1 kHz loop) fills up for a reader
      that will never acknowledge, then blocks and fails; a killed controller's successor is also

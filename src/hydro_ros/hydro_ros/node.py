@@ -465,7 +465,5 @@ def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: s
             executor.shutdown()
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
-        # the participant now (its peers hear it leave), while SIGUSR1 still prints a hang's stacks
-        rclpy.get_default_context().destroy()
+        rclpy.try_shutdown()  # its peers hear it leave here: gone from their graph at once (measured)
         stop.restore()

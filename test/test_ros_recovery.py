@@ -202,6 +202,45 @@ def trial(tmp_path: Path, mode: str, victim: str, run_before: float = 3.0, domai
             p.stop()
 
 
+#: the participant lease of hydro_ros/fastdds_profiles.xml [s]; Fast DDS's default is 20 s
+LEASE_S = 5.0
+
+
+def test_a_killed_node_leaves_the_graph_within_its_lease(tmp_path: Path) -> None:
+    """A node killed without a goodbye (SIGKILL) leaves its peers' graph when its participant's lease
+    ends (5 s, not Fast DDS's 20 s): until then its readers hold keep-all writers and its publisher
+    stands beside a restarted owner. A node stopped by SIGINT leaves at once (its goodbye)."""
+    domain = ros_domain()
+    env = ros_env(domain)
+    gone: dict[str, float] = {}
+    with ros_context(domain) as ctx:
+        node = Node("lease_watch", context=ctx)
+        executor = LeanExecutor(ctx)
+        executor.add_node(node)
+        try:
+            for how, sig in (("killed", signal.SIGKILL), ("stopped", signal.SIGINT)):
+                proc = NodeProcess(node_cmd("trajectory", "lockstep"), env, tmp_path / f"{how}.log")
+                try:
+                    def listed() -> bool:
+                        return any(i.node_name == "trajectory" for i in node.get_publishers_info_by_topic("reference"))
+
+                    spin_until(executor, listed, 60.0, f"the {how} trajectory in the graph")
+                    proc.proc.send_signal(sig)
+                    proc.proc.wait(timeout=30)
+                    t0 = time.monotonic()
+                    spin_until(executor, lambda: not listed(), 4 * LEASE_S, f"the {how} trajectory to leave the graph")
+                    gone[how] = time.monotonic() - t0
+                finally:
+                    proc.stop()
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+    print(gone)
+    assert gone["stopped"] < 1.0, gone
+    # the lease, with the load's slack: the default 20 s lease would not pass
+    assert gone["killed"] < 2 * LEASE_S, gone
+
+
 @pytest.mark.parametrize("victim", ["controller", "trajectory", "plant"])
 def test_lockstep_restart_resumes_bumpless(tmp_path: Path, victim: str) -> None:
     """Lockstep: the behaviour without the machine's timing. The loop goes on from where it stopped

@@ -187,8 +187,9 @@ class HydroNode(Node):
         try:
             publisher.publish(msg)
         except RCLError as exc:
-            self.fail(f"{what} could not be published ({str(exc).split(',')[0]}): a reliable subscriber has not "
-                      "taken the last messages (lockstep_keep_all waits for it up to max_blocking_time)")
+            self.fail(f"{what} could not be published ({str(exc).split(',')[0]}): a reliable subscriber that has "
+                      "not taken the last messages holds a keep-all writer (lockstep_keep_all) beyond its "
+                      "max_blocking_time, or the middleware refused it")
             return False
         return True
 

@@ -413,14 +413,20 @@ def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, Le
     assert t_act == pytest.approx(predictor.delay)  # the first sample is t = 0 of the controller's grid
 
 
-def test_plant_drops_bad_commands_and_steps_on_a_good_one(ros: tuple[Any, LeanExecutor, Any]) -> None:
+def lockstep_plant(ros: tuple[Any, LeanExecutor, Any]) -> tuple[PlantNode, list[JointState], Any]:
+    """A lockstep plant fed by the test node: the plant, the samples it sends, a ``valve_command`` publisher."""
     ctx, executor, tester = ros
     plant = PlantNode(context=ctx, parameter_overrides=params(
         mode="lockstep", **{"start.actuator_pressures_subscribers": 0}))
     executor.add_node(plant)
     states: list[JointState] = []
     tester.create_subscription(JointState, "joint_states", states.append, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    return plant, states, tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+
+
+def test_plant_drops_bad_commands_and_steps_on_a_good_one(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    executor = ros[1]
+    plant, states, cmd_pub = lockstep_plant(ros)
     spin_until(executor, lambda: len(states) == 1, 10.0, "sample 0")
     wrong = command_msg(np.zeros(3))
     wrong.layout.dim[0].label = "valves"
@@ -447,13 +453,8 @@ def test_lockstep_plant_sends_a_waiting_sample_again_and_drops_the_echo_of_its_a
     """A sample with no command for a second goes out again; its answer, should it come twice (one
     from before the resend, one for it), is applied once: the second copy would slip the pairing of
     commands and samples by one period for the rest of the run."""
-    ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
-        mode="lockstep", **{"start.actuator_pressures_subscribers": 0}))
-    executor.add_node(plant)
-    states: list[JointState] = []
-    tester.create_subscription(JointState, "joint_states", states.append, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    executor = ros[1]
+    plant, states, cmd_pub = lockstep_plant(ros)
     spin_until(executor, lambda: len(states) == 1, 10.0, "sample 0")
     spin_until(executor, lambda: len(states) == 2, 10.0, "sample 0 sent again")
     assert [s.header.stamp.nanosec for s in states] == [0, 0] and plant.resent >= 1 and plant.k == 0
@@ -475,13 +476,8 @@ def test_lockstep_plant_takes_identical_commands_after_one_mistaken_echo(ros: tu
     """Byte-identical answers to consecutive samples are ambiguous after a resend: the plant drops the
     second as an echo once, and once that sample is sent again (nothing came for it) it is not
     armed again, so a constant command costs one resend, not one per sample."""
-    ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
-        mode="lockstep", **{"start.actuator_pressures_subscribers": 0}))
-    executor.add_node(plant)
-    states: list[JointState] = []
-    tester.create_subscription(JointState, "joint_states", states.append, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    executor = ros[1]
+    plant, _, cmd_pub = lockstep_plant(ros)
     spin_until(executor, lambda: plant.resent >= 1, 10.0, "sample 0 sent again")
     u = command_msg(np.array([0.1, 0.1, 0.1]))
     cmd_pub.publish(u)

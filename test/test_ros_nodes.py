@@ -518,6 +518,29 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
     assert not plant._timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
 
 
+def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """The plant's loop thread stalls 200 ms (descheduled, as a loaded machine does) with one command
+    received meanwhile and no other: the machine it simulates times out 3 periods after that
+    command's arrival and holds for the rest of the stall. It used to count the timeout from when
+    the loop got round to the command, so the arm ran on that command through the whole stall
+    (113 ms, 0.1 rad on two joints, in a realtime run, then a bad rejoin)."""
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="realtime", command_timeout_periods=3, **{"start.actuator_pressures_subscribers": 0}))
+    executor.add_node(plant)
+    tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
+    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")  # the path works
+    k0, nulls = plant.k, plant.null_periods
+    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    time.sleep(0.2)  # the loop stalls; the middleware's own thread receives the command meanwhile
+    spin_until(executor, lambda: plant.commands == 2 and plant.k >= k0 + 150, 5.0, "the plant to catch up")
+    assert plant.timeouts >= 1 and plant.null_periods - nulls >= 150, (plant.timeouts, plant.null_periods - nulls)
+    assert plant.safety_reason == "command_timeout" and plant.plant.locked
+
+
 def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanExecutor, Any]) -> None:
     """The command acts within the period it arrived in: the valve_states sample that closes that
     period shows it applied, the one before does not (it used to wait for the next tick)."""

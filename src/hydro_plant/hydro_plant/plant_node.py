@@ -583,7 +583,8 @@ class PlantNode(ManagedHydroNode):
             self.plant.command(u, arrival_ns * 1e-9)
             self.max_in_flight = max(self.max_in_flight, self.plant.schedule.in_flight)
             self.commands += 1
-            self._last_cmd = now
+            # its arrival on the steady clock: taken late (a stalled loop), it still counts from then
+            self._last_cmd = now - max(0, self._system.now().nanoseconds - self.last_received_ns)
             self._timed_out = False
             if self._awaiting and self.state == "running":  # the first command since the sample went out
                 self._awaiting = False
@@ -703,7 +704,9 @@ class PlantNode(ManagedHydroNode):
             if self.commands and (self.safety == "running" or self.overload.tripped):
                 self._watch_load(late, missed)
             while self.k < due:
-                self._check_timeout(now)
+                # each period ends at its own grid instant: a tick that comes late (the process was
+                # descheduled) must not stretch the last command over the periods it missed
+                self._check_timeout(min(now, self._epoch_steady + (self.k + 1) * self.grid.dt_ns))
                 if not self._advance():
                     return
         self.profile.lap("step")

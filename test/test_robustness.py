@@ -201,12 +201,14 @@ def test_sample_clock_counts_skipped_samples_and_caps_a_stall():
     assert clock.step(7.001) == 0.001 and not clock.gap
 
 
-def paused_run(sections, kind: str, report: bool, pause=(8.0, 8.02), duration=9.0):
+def paused_run(sections, kind: str, report: bool, pause=(8.0, 8.02), duration=9.0, anti_windup: bool = False):
     """The loop of hydro-sim with the valves held at null over ``pause`` [s]; with ``report`` the
-    controller is told (valve_states: applied 0, locked), else it is not."""
+    controller is told (valve_states: applied 0, locked), else it is not. The law without its
+    anti-windup by default, so the report is all that differs (test_anti_windup has the other)."""
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
     traj = trajectory_from_params(node_params(sections, "trajectory"), 3)
-    law = make_controller({**node_params(sections, "controller"), "valve_states.use": True}, kind)
+    law = make_controller({**node_params(sections, "controller"), "valve_states.use": True,
+                           "anti_windup": anti_windup}, kind)
     dt = plant.control_period
     out: dict[str, list[np.ndarray]] = {"u": [], "integrals": [], "error": []}
     for k in range(round(duration / dt)):

@@ -88,6 +88,7 @@ class BacksteppingController:
         self.net2 = GaussianLayer(grid_centres([params["nn2.nodes"]]), params["nn2.position_range"][:, None],
                                   params["nn2.width"])
         self._nn_params = params
+        self.anti_windup = bool(params["anti_windup"])
         self.acceleration_source = params["acceleration.source"]
         self._filter_tau = params["acceleration.filter_time_constant"]
         self._alpha = self.dt / (self._filter_tau + self.dt)  # the filter's gain over one period
@@ -127,7 +128,8 @@ class BacksteppingController:
         # what control() reads besides the period's inputs, packed once; the weights by reference
         hyd = self.hyd
         self._hydraulics = hydraulic_table(hyd.A1, hyd.A2, hyd.V01, hyd.V02, hyd.kt, hyd.Ct)
-        self._scalars = np.array([hyd.ps, hyd.pr, hyd.beta, self.dt, self.net1.inv_2b2, self.net2.inv_2b2])
+        self._scalars = np.array([hyd.ps, hyd.pr, hyd.beta, self.dt, self.net1.inv_2b2, self.net2.inv_2b2,
+                                  1.0 if self.anti_windup else 0.0])
         self._net1 = network_arrays(self.net1.centres, self.net1.ranges, self.w1.W, self.w1.gamma, self.w1.bound,
                                     self.w1.rate_bound)
         self._net2 = network_arrays(self.net2.centres, self.net2.ranges, self.w2.W, self.w2.gamma, self.w2.bound,

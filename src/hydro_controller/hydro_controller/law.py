@@ -32,7 +32,7 @@ GAIN_ROWS = ("k1", "k2", "k3", "kr1", "kr2", "ks", "beta1", "beta2")
 HYDRAULIC_ROWS = ("A1", "A2", "V01", "V02", "kt", "Ct")
 #: Entries of ``scalars``: supply and return pressure [Pa], bulk modulus [Pa], control period [s], and
 #: 1 / (2 b^2) of network 1 and network 2.
-SCALAR_NAMES = ("ps", "pr", "beta", "dt", "inv_2b2_1", "inv_2b2_2")
+SCALAR_NAMES = ("ps", "pr", "beta", "dt", "inv_2b2_1", "inv_2b2_2", "anti_windup")
 #: One network's arrays, in the order of its tuple: centres ``(H, d)`` (normalised), input ranges
 #: ``(n, d)``, weights ``W`` ``(n, H)`` (advanced in place) and ``adaptation`` ``(3, n)``, rows gamma,
 #: weight bound and rate bound of eqs. (23)-(24).
@@ -135,8 +135,10 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
     numba's dispatcher less than one argument per array. ``use_nn`` switches the networks of eqs.
     (21)-(24), ``use_rise`` the integrals of eqs. (30), (33). ``integrals`` rows: ``alpha2s2`` (eq. 30)
     and ``u_s2`` (eq. 33); they and the weights ``W`` of both networks advance by ``dt`` in place
-    (explicit Euler), after ``u`` is computed from the current values. ``signals`` is filled with the
-    rows of :data:`SIGNAL_NAMES`.
+    (explicit Euler), after ``u`` is computed from the current values. With ``anti_windup`` (scalar,
+    1.0 on) a joint whose ``u`` is beyond the valve's travel (``|u| >= 1``) does not take a step of
+    an integral or of a network's weights that would drive ``u`` further beyond (conditional
+    integration). ``signals`` is filled with the rows of :data:`SIGNAL_NAMES`.
     """
     q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, tau_ref, tau_ref_dot = vectors
     ps, pr, beta, dt, inv_2b2_1, inv_2b2_2 = scalars[0], scalars[1], scalars[2], scalars[3], scalars[4], scalars[5]
@@ -209,13 +211,29 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
         out[0, i] = u
         out[1, i] = d1_hat
 
-        # integrals and weights advance by one period
+        # integrals and weights advance by one period. Anti-windup: where the valve saturates, not the
+        # steps that push u further beyond it (a saturated valve through the plant's short safe holds
+        # wound the integrals up until joint 1 ran away). With f1 > 0 and the gains >= 0, the sign of
+        # du/d alpha2s2 is that of S, of du/d u_s2 +, of du/d hat Delta_t1 that of -S, of du/d hat Delta_t2 -
+        beyond = 0.0
+        if scalars[6] != 0.0 and abs(u) >= 1.0:
+            beyond = 1.0 if u > 0.0 else -1.0
         if use_rise:
-            integrals[0, i] = alpha2s2 + dt * alpha2s2_dot
-            integrals[1, i] = u_s2 - dt * (gains[4, i] * gains[2, i] * z3 + gains[7, i] * _sign(z3))
+            step = dt * alpha2s2_dot
+            if beyond * step * S[i] <= 0.0:
+                integrals[0, i] = alpha2s2 + step
+            step = -(dt * (gains[4, i] * gains[2, i] * z3 + gains[7, i] * _sign(z3)))
+            if beyond * step <= 0.0:
+                integrals[1, i] = u_s2 + step
         if use_nn:
+            effect = 0.0  # the steps' change of hat Delta_t1
             for j in range(H1):
-                W1[i, j] = advanced_weight(W1[i, j], scratch[r1 + j], dt, adaptation1[1, i])
+                new_weight = advanced_weight(W1[i, j], scratch[r1 + j], dt, adaptation1[1, i])
+                effect += (new_weight - W1[i, j]) * scratch[h1 + j]
+                scratch[r1 + j] = new_weight
+            if beyond * effect * S[i] >= 0.0:
+                for j in range(H1):
+                    W1[i, j] = scratch[r1 + j]
             norm2 = 0.0
             for j in range(H2):
                 # eq. (24), tau_2 = h2 z3
@@ -223,8 +241,14 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
                 scratch[r2 + j] = rate
                 norm2 += rate * rate
             _saturate(scratch, r2, H2, norm2, adaptation2[2, i])
+            effect = 0.0  # the steps' change of hat Delta_t2
             for j in range(H2):
-                W2[i, j] = advanced_weight(W2[i, j], scratch[r2 + j], dt, adaptation2[1, i])
+                new_weight = advanced_weight(W2[i, j], scratch[r2 + j], dt, adaptation2[1, i])
+                effect += (new_weight - W2[i, j]) * scratch[h2 + j]
+                scratch[r2 + j] = new_weight
+            if beyond * effect >= 0.0:
+                for j in range(H2):
+                    W2[i, j] = scratch[r2 + j]
 
         w1 = 0.0
         for j in range(H1):

@@ -103,6 +103,9 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
               "N*m/sqrt(s)", length=PER_JOINT, low=0.0, low_open=True, default=30.0),
     ParamSpec("state_filter.force_rate_drift", float, "how fast the force rate the nominal model misses wanders",
               "N/s/sqrt(s)", length=PER_JOINT, low=0.0, low_open=True, default=1.0e3),
+    ParamSpec("anti_windup", bool, "where a joint's unsaturated valve command is beyond the valve's travel "
+              "(|u| >= 1), its RISE integrals and network weights do not take a step that drives it further "
+              "beyond (conditional integration); false: the paper's law, which has none", default=True),
     ParamSpec("controller_type", str, "control law", choices=CONTROLLER_TYPES, default="mrbfnn_rise"),
     ParamSpec("payload.mass", float, "nominal payload at payload.frame", "kg", low=0.0, default=0.0),
     ParamSpec("payload.frame", str, "URDF frame of the nominal payload", default="tool_flange"),

@@ -138,8 +138,9 @@ def _realtime_cell(config: Config, kind: str, controller: dict[str, Any], durati
         f.write(params_file_text(sections))
         params = f.name
     try:
-        done = subprocess.run(["hydro-stack", "--config", params, "--controller", kind, "--mode", "realtime",
-                               "--duration", str(duration), "--out", str(folder), "--quiet"],
+        # hydro-stack by module (the same interpreter): its console script need not be on PATH
+        done = subprocess.run([sys.executable, "-m", "hydro_bringup.stack", "--config", params, "--controller", kind,
+                               "--mode", "realtime", "--duration", str(duration), "--out", str(folder), "--quiet"],
                               capture_output=True, text=True, check=False)
     finally:
         os.unlink(params)

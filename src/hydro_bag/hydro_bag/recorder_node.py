@@ -87,7 +87,7 @@ from hydro_bag.msgtypes import message_class
 from hydro_bag.recorder import STORAGES, BagRecorder
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
-from hydro_ros.middleware import bound_received_memory
+from hydro_ros.middleware import bound_received_memory, check_domain_id
 from hydro_ros.node import StopSignals
 
 NODE_NAME = "recorder"
@@ -498,6 +498,11 @@ def drain(executor: SingleThreadedExecutor, node: RecorderNode, quiet_s: float =
 
 def main(args: list[str] | None = None) -> int:
     """Run the recorder node until SIGINT/SIGTERM; return the exit status (2 on a bad parameter)."""
+    try:
+        check_domain_id()
+    except HydroError as exc:
+        print(f"recorder_node: {exc}", file=sys.stderr, flush=True)
+        return 2
     bound_received_memory()  # its readers keep nothing of a taken message (hydro_ros.middleware)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals()

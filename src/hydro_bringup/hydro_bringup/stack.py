@@ -55,7 +55,7 @@ from hydro_plant.sensors import sensors_ideal
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.lifecycle import LifecycleClient
-from hydro_ros.middleware import bound_received_memory
+from hydro_ros.middleware import bound_received_memory, check_domain_id
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -968,6 +968,7 @@ def main(argv: list[str] | None = None) -> int:
     # RMW_FASTRTPS_USE_QOS_FROM_XML without them loaded would give its library defaults
     bound_received_memory()
     try:
+        check_domain_id()
         result = run_stack(opts)
     except HydroError as exc:
         print(f"hydro-stack: {exc}", file=sys.stderr)

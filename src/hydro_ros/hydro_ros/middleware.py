@@ -24,6 +24,11 @@ import os
 from collections.abc import MutableMapping
 from pathlib import Path
 
+from hydro_common.errors import ConfigError
+
+#: The highest ``ROS_DOMAIN_ID`` Fast DDS's default ports allow (7400 + 250 * id + offsets <= 65535).
+MAX_DOMAIN_ID = 232
+
 #: The Fast DDS profiles of the hydro processes.
 PROFILES_FILE = Path(__file__).with_name("fastdds_profiles.xml")
 #: Fast DDS 2.x reads its default profiles from the file this variable names.
@@ -67,3 +72,15 @@ def bound_received_memory() -> None:
     ``main``), never a library function that tests call in-process."""
     use_hydro_profiles()
     fix_mmap_threshold()
+
+
+def check_domain_id(env: MutableMapping[str, str] | None = None) -> None:
+    """Raise :class:`~hydro_common.errors.ConfigError` naming ``ROS_DOMAIN_ID`` when it is set to
+    anything but an integer 0..232: Fast DDS would otherwise fail deep in its start-up with several
+    lines of port arithmetic ("Calculated port number is too high") and no node would come up."""
+    value = (os.environ if env is None else env).get("ROS_DOMAIN_ID", "").strip()
+    if not value:
+        return
+    if not value.isdigit() or int(value) > MAX_DOMAIN_ID:
+        raise ConfigError("ROS_DOMAIN_ID", f"{value!r} is not a domain id: an integer from 0 to {MAX_DOMAIN_ID} "
+                          "(the range Fast DDS's ports allow)")

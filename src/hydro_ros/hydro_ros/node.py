@@ -40,7 +40,7 @@ from hydro_common.params_file import read_params_file
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
 from hydro_ros.looptime import IdleCollector
-from hydro_ros.middleware import bound_received_memory
+from hydro_ros.middleware import bound_received_memory, check_domain_id
 from hydro_ros.params import describe_error
 
 #: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
@@ -433,6 +433,7 @@ def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: s
     faulthandler.register(signal.SIGUSR1, all_threads=True)
 
     try:  # our reader first: rcl's own errors on a bad file are several lines of parser jargon
+        check_domain_id()
         for path in params_files(argv):
             read_params_file(path)
     except HydroError as exc:

@@ -60,6 +60,7 @@ def test_lockstep_equals_hydro_sim(lockstep_runs: dict[str, Path], run_name: str
     assert info["duplicate_samples"] == 0 and info["malformed_messages"] == 0
     assert info["diagnostics"]["controller"]["controller_type"] == controller
     assert info["diagnostics"]["plant"]["state"] == "finished"
+    assert info["samples_published"] == info["samples_received"]  # lockstep: the monitor takes every sample
 
 
 def test_two_lockstep_runs_give_identical_joint_states(lockstep_runs: dict[str, Path]) -> None:
@@ -303,3 +304,14 @@ def test_in_process_realtime_runs_the_loop_first_and_restores_the_scheduling(tmp
         assert seen == [stack.REALTIME_NICE["plant"]]
     plant = result.run["diagnostics"]["plant"]
     assert plant["state"] == "finished" and int(plant["tick_total_count"]) == int(plant["tick_lateness_count"]) > 0
+
+
+def test_a_monitor_that_fell_behind_is_reported() -> None:
+    """Under two CPU hogs a monitor at niceness +5 once took 10,700 of the 13,404 samples the plant
+    published; the run said so only in run.json's samples_received."""
+    run = {"measured": True, "samples_received": 10700, "samples_published": 13404}
+    warning = stack.monitor_loss_warning(run)
+    assert warning is not None and "10700 of the 13404" in warning
+    assert stack.monitor_loss_warning({**run, "samples_received": 13404}) is None
+    assert stack.monitor_loss_warning({**run, "samples_published": None}) is None  # the plant's status missed
+    assert stack.monitor_loss_warning({**run, "measured": False}) is None  # the plant's host measures

@@ -910,9 +910,28 @@ class StackRun:
             "domain_id": os.environ.get("ROS_DOMAIN_ID", "0"),
             "nodes": list(self.opts.nodes), "measured": monitor.measure,
             "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
+            "samples_published": _int_or_none(monitor.diagnostics.get("plant", {}).get("samples")),
         }
         return StackResult(self.controller_name, self.opts.mode, self.names, t, series, valid,
                            exit_codes, run)
+
+
+def _int_or_none(value: Any) -> int | None:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def monitor_loss_warning(run: dict[str, Any]) -> str | None:
+    """The warning for a run whose monitor took fewer samples than the plant published (a monitor that
+    fell behind on a loaded machine: its queues overflowed), or None. The metrics are then over the
+    samples it took, which ``samples_received`` in ``run.json`` also says."""
+    published, received = run.get("samples_published"), run.get("samples_received", 0)
+    if not run.get("measured") or not published or received >= published:
+        return None
+    return (f"the monitor took {received} of the {published} samples the plant published (it fell behind: "
+            "this machine could not keep up with it); the metrics are over the samples it took")
 
 
 def run_stack(opts: StackOptions) -> StackResult:
@@ -979,6 +998,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.out / 'metrics.json'}, timeseries.npz and run.json")
     else:
         print(f"wrote {args.out / 'run.json'} (the hydro-stack running the plant measures the run)")
+    if (lost := monitor_loss_warning(result.run)) is not None:
+        print(f"hydro-stack: warning: {lost}", file=sys.stderr)
     for topic, senders in (result.run.get("foreign_messages") or {}).items():
         print(f"hydro-stack: warning: ignored {sum(senders.values())} {topic} messages not from its publisher "
               f"node: {senders}", file=sys.stderr)

@@ -55,7 +55,8 @@ def import_legacy_law(tmp: Path) -> Any:
 def run(updates: int, legacy: Any) -> tuple[float, float, float, bool]:
     sections = read_params_file(CONFIG)
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
-    controller: Any = make_controller(node_params(sections, "controller"), "mrbfnn_rise")
+    # without the anti-windup: the legacy law this benchmark compares against has none
+    controller: Any = make_controller({**node_params(sections, "controller"), "anti_windup": False}, "mrbfnn_rise")
     trajectory = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
     captured: list[tuple[Any, ...]] = []
     rates: list[tuple[Any, ...]] = []
@@ -93,7 +94,7 @@ def run(updates: int, legacy: Any) -> tuple[float, float, float, bool]:
             x1d_ddot, x1d_jerk = ref.acceleration, ref.jerk
             z1_dot = v - ref.velocity  # as law.errors
             A1, A2, V01, V02, kt, Ct = hyd
-            ps, pr, beta, step, inv1, inv2 = (float(x) for x in scal)
+            ps, pr, beta, step, inv1, inv2 = (float(x) for x in scal[:6])  # (7th: anti_windup, off here)
             n1 = (net1[0], net1[1], new_state[1], net1[3])
             n2 = (net2[0], net2[1], new_state[2], net2[3])
             outputs = {}

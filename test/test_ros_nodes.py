@@ -7,6 +7,7 @@ processes started here are those of the bad-parameter test (a node must exit wit
 from __future__ import annotations
 
 import subprocess
+import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -518,12 +519,15 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
     assert not plant._timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
 
 
-def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any, LeanExecutor, Any]) -> None:
+@pytest.mark.parametrize("second_after", [None, 0.1])
+def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any, LeanExecutor, Any],
+                                                                 second_after: float | None) -> None:
     """The plant's loop thread stalls 200 ms (descheduled, as a loaded machine does) with one command
-    received meanwhile and no other: the machine it simulates times out 3 periods after that
-    command's arrival and holds for the rest of the stall. It used to count the timeout from when
-    the loop got round to the command, so the arm ran on that command through the whole stall
-    (113 ms, 0.1 rad on two joints, in a realtime run, then a bad rejoin)."""
+    received as it begins (and, second case, another 100 ms into it): the machine it simulates times
+    out 3 periods after the first command's arrival. It used to count the timeout from when the loop
+    got round to the commands, so the arm ran on the first through the whole stall (113 ms, 0.1 rad
+    on two joints, in a realtime run, then a bad rejoin); then from the latest arrival, so it ran on
+    it until the second came."""
     ctx, executor, tester = ros
     plant = PlantNode(context=ctx, parameter_overrides=params(
         mode="realtime", command_timeout_periods=3, **{"start.actuator_pressures_subscribers": 0}))
@@ -535,8 +539,15 @@ def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any,
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")  # the path works
     k0, nulls = plant.k, plant.null_periods
     cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
-    time.sleep(0.2)  # the loop stalls; the middleware's own thread receives the command meanwhile
-    spin_until(executor, lambda: plant.commands == 2 and plant.k >= k0 + 150, 5.0, "the plant to catch up")
+    second = None
+    if second_after is not None:  # from another thread: the test's executor is the stalled one
+        second = threading.Timer(second_after, cmd_pub.publish, args=(command_msg(np.array([0.3, 0.3, 0.3])),))
+        second.start()
+    time.sleep(0.2)  # the loop stalls; the middleware's own thread receives the commands meanwhile
+    if second is not None:
+        second.join()
+    commands = 2 if second_after is None else 3
+    spin_until(executor, lambda: plant.commands == commands and plant.k >= k0 + 150, 5.0, "the plant to catch up")
     assert plant.timeouts >= 1 and plant.null_periods - nulls >= 150, (plant.timeouts, plant.null_periods - nulls)
     assert plant.safety_reason == "command_timeout" and plant.plant.locked
 

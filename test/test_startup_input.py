@@ -98,13 +98,14 @@ def test_bad_params_file_one_line_exit_2(tmp_path: Path, case: str, write: Calla
         assert want in lines[0], (name, want, lines[0])
 
 
-@pytest.mark.parametrize("value", ["233", "abc", "-1"])
+@pytest.mark.parametrize("value", ["233", "abc", "-1", "\u00b2"])
 def test_a_bad_ros_domain_id_one_line_exit_2(tmp_path: Path, value: str) -> None:
     """Fast DDS would fail deep in its start-up with several lines of port arithmetic; the nodes, the
     recorder and hydro-stack name the variable instead."""
     env = {**ros_env(ros_domain()), "ROS_DOMAIN_ID": value}
     commands = {name: _command(name, CONFIG, tmp_path / "out") for name in ALL}
     commands["recorder_node"] = [str(BIN / "recorder_node"), "--ros-args", "-p", f"output:={tmp_path / 'bag'}"]
+    commands["replay_node"] = [str(BIN / "replay_node"), "--ros-args", "-p", f"bag:={tmp_path / 'bag'}"]
     for name, command in commands.items():
         proc = subprocess.run(command, env=env, capture_output=True, text=True, stdin=subprocess.DEVNULL,
                               timeout=120)

@@ -910,17 +910,10 @@ class StackRun:
             "domain_id": os.environ.get("ROS_DOMAIN_ID", "0"),
             "nodes": list(self.opts.nodes), "measured": monitor.measure,
             "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
-            "samples_published": _int_or_none(monitor.diagnostics.get("plant", {}).get("samples")),
+            "samples_published": published_samples(monitor),
         }
         return StackResult(self.controller_name, self.opts.mode, self.names, t, series, valid,
                            exit_codes, run)
-
-
-def _int_or_none(value: Any) -> int | None:
-    try:
-        return int(value)
-    except (TypeError, ValueError):
-        return None
 
 
 def monitor_loss_warning(run: dict[str, Any]) -> str | None:

@@ -203,9 +203,13 @@ class BacksteppingController:
         u = self._law(state, reference, xs, S, dS, y_ddot)
         if held.any():  # the plant holds these valves at null: nothing integrates, nothing winds up
             self.integrals[:, held], self.w1.W[held], self.w2.W[held] = frozen
-        if not (sane(self._signals[_STATE_ROWS]) and finite(u)):
+        # the differentiator keeps this sample's velocity: an absurd one must not stay for the next (with the
+        # valves saturated the anti-windup holds the integrals, which would otherwise have shown it)
+        if not (sane(self._signals[_STATE_ROWS]) and finite(u) and (self._v_prev is None or sane(self._v_prev))):
             bad = {name: self._signals[i].tolist() for i, name in enumerate(SIGNAL_NAMES)
                    if not sane(self._signals[i])}
+            if self._v_prev is not None and not sane(self._v_prev):
+                bad["velocity"] = self._v_prev.tolist()
             self._put_back(replaced)
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: "
                                  + (f"non-finite or absurd {bad}" if bad else f"non-finite command {u.tolist()}"))

@@ -220,10 +220,10 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
             beyond = 1.0 if u > 0.0 else -1.0
         if use_rise:
             step = dt * alpha2s2_dot
-            if beyond * step * S[i] <= 0.0:
+            if beyond == 0.0 or beyond * step * S[i] <= 0.0:
                 integrals[0, i] = alpha2s2 + step
             step = -(dt * (gains[4, i] * gains[2, i] * z3 + gains[7, i] * _sign(z3)))
-            if beyond * step <= 0.0:
+            if beyond == 0.0 or beyond * step <= 0.0:
                 integrals[1, i] = u_s2 + step
         if use_nn:
             effect = 0.0  # the steps' change of hat Delta_t1
@@ -231,7 +231,7 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
                 new_weight = advanced_weight(W1[i, j], scratch[r1 + j], dt, adaptation1[1, i])
                 effect += (new_weight - W1[i, j]) * scratch[h1 + j]
                 scratch[r1 + j] = new_weight
-            if beyond * effect * S[i] >= 0.0:
+            if beyond == 0.0 or beyond * effect * S[i] >= 0.0:
                 for j in range(H1):
                     W1[i, j] = scratch[r1 + j]
             norm2 = 0.0
@@ -246,7 +246,7 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
                 new_weight = advanced_weight(W2[i, j], scratch[r2 + j], dt, adaptation2[1, i])
                 effect += (new_weight - W2[i, j]) * scratch[h2 + j]
                 scratch[r2 + j] = new_weight
-            if beyond * effect >= 0.0:
+            if beyond == 0.0 or beyond * effect >= 0.0:
                 for j in range(H2):
                     W2[i, j] = scratch[r2 + j]
 

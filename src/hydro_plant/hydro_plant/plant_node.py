@@ -269,7 +269,8 @@ class PlantNode(ManagedHydroNode):
         self._tick_timer: Timer | None = None
         self._start_timer: Timer | None = None
         self._epoch_steady = 0
-        self._last_cmd: int | None = None
+        self._last_cmd: int | None = None  # steady clock [ns]: the last command's arrival the ticks have passed
+        self._arrivals: list[int] = []  # steady clock [ns]: arrivals of the commands taken since, ascending
         self._published_at = 0
         self._timed_out = False
         self.on_time = 0
@@ -564,7 +565,7 @@ class PlantNode(ManagedHydroNode):
                 self._publish_sample(self.grid.stamp_ns(self.k))
                 self._await()
         elif self.overload.tripped:  # the overload's safe hold: the command is timed, not applied
-            self._last_cmd = self._steady.now().nanoseconds
+            self._arrivals.append(self._steady.now().nanoseconds)
             self._timed_out = False
             if self._awaiting and self.state == "running":
                 self._awaiting = False
@@ -572,6 +573,7 @@ class PlantNode(ManagedHydroNode):
             self.drops.drop("overload", "the plant is in its overload safe hold; not applied")
         else:
             now = self._steady.now().nanoseconds
+            system_now = self._system.now().nanoseconds
             self.u = u
             # acts from its arrival within the current period (that of sample k), plus the delay
             self.last_received_ns = self._received_ns(info)
@@ -584,7 +586,7 @@ class PlantNode(ManagedHydroNode):
             self.max_in_flight = max(self.max_in_flight, self.plant.schedule.in_flight)
             self.commands += 1
             # its arrival on the steady clock: taken late (a stalled loop), it still counts from then
-            self._last_cmd = now - max(0, self._system.now().nanoseconds - self.last_received_ns)
+            self._arrivals.append(now - max(0, system_now - self.last_received_ns))
             self._timed_out = False
             if self._awaiting and self.state == "running":  # the first command since the sample went out
                 self._awaiting = False
@@ -706,9 +708,14 @@ class PlantNode(ManagedHydroNode):
             while self.k < due:
                 # each period ends at its own grid instant: a tick that comes late (the process was
                 # descheduled) must not stretch the last command over the periods it missed
-                self._check_timeout(min(now, self._epoch_steady + (self.k + 1) * self.grid.dt_ns))
+                instant = min(now, self._epoch_steady + (self.k + 1) * self.grid.dt_ns)
+                # the period that ends now counts every command taken (one may have come while the
+                # tick was late); a period missed before it only those that had come by its end
+                self._pass_arrivals(instant if self.k < due - 1 else None)
+                self._check_timeout(instant)
                 if not self._advance():
                     return
+            self._pass_arrivals(None)
         self.profile.lap("step")
         self.lateness.add((now - (self._epoch_steady + self.k * self.grid.dt_ns)) * _US)
         self._publish_sample(self.grid.stamp_ns(self.k))
@@ -733,6 +740,14 @@ class PlantNode(ManagedHydroNode):
             elif change is False:
                 self.get_logger().info("overload cleared: the loop keeps up again; the next command is obeyed",
                                        throttle_duration_sec=1.0)
+
+    def _pass_arrivals(self, until: int | None) -> None:
+        """``_last_cmd``: the latest arrival at or before ``until`` (None: all of them). A tick that
+        catches up several periods checks each against the commands that had come by its end, not
+        against one that came later in the stall."""
+        arrivals = self._arrivals
+        while arrivals and (until is None or arrivals[0] <= until):
+            self._last_cmd = arrivals.pop(0)
 
     def _check_timeout(self, now: int) -> None:
         """Safe hold when the last command is older than the timeout (inactive: the hold is on already)."""

@@ -81,6 +81,6 @@ def check_domain_id(env: MutableMapping[str, str] | None = None) -> None:
     value = (os.environ if env is None else env).get("ROS_DOMAIN_ID", "").strip()
     if not value:
         return
-    if not value.isdigit() or int(value) > MAX_DOMAIN_ID:
+    if not (value.isascii() and value.isdecimal()) or int(value) > MAX_DOMAIN_ID:
         raise ConfigError("ROS_DOMAIN_ID", f"{value!r} is not a domain id: an integer from 0 to {MAX_DOMAIN_ID} "
                           "(the range Fast DDS's ports allow)")

@@ -78,29 +78,77 @@ def test_the_safe_holds_of_a_loaded_loop_no_longer_make_joint_1_run_away(paper_s
     assert np.all(kept[1:] < 1.5 * wound[1:]), (kept, wound)
 
 
+def probe(law: Any, state: Any, reference: Any, saved: tuple[np.ndarray, ...], y_ddot: np.ndarray) -> np.ndarray:
+    """The law's unsaturated command on ``state`` with its integrals and weights set to ``saved``, the
+    same acceleration estimate, and nothing advanced (a step of 0 s); the law is left as it was."""
+    kept = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy(), law.signal_array.copy(), law.delta_t1_hat)
+    step = law._scalars[3]
+    np.copyto(law.integrals, saved[0])
+    np.copyto(law.w1.W, saved[1])
+    np.copyto(law.w2.W, saved[2])
+    law._scalars[3] = 0.0
+    try:
+        xs, S, dS = law.hyd.linkage.kinematics(state.position)
+        return np.array(law._law(state, reference, xs, S, dS, y_ddot), copy=True)
+    finally:
+        np.copyto(law.integrals, kept[0])
+        np.copyto(law.w1.W, kept[1])
+        np.copyto(law.w2.W, kept[2])
+        np.copyto(law.signal_array, kept[3])
+        law.delta_t1_hat, law._scalars[3] = kept[4], step
+
+
 def test_saturated_steps_never_push_further_beyond(paper_sections: dict[str, Any]) -> None:
-    """Through the start of a run with the valves driven into saturation (a sluggish plant), every
-    integral step taken on a saturated joint moves the command back towards the valve's travel."""
+    """Through the start of a run with the valves driven into saturation (a sluggish plant), what an
+    update does to the integrals and weights of a saturated joint never moves that joint's command
+    further beyond the valve's travel: the command recomputed from the state after the update (same
+    inputs, nothing advanced) is no further out than the one computed from the state before. Measured
+    on the law itself, so a wrong sign in any of the four gates shows."""
     sections = copy.deepcopy(paper_sections)
     sections["plant"]["valve.time_constant"] = [0.02, 0.02, 0.02]  # the law assumes a fast valve
-    plant, trajectory, wrapper = build(sections, True)
-    controller = getattr(wrapper, "inner", wrapper)  # the law itself (a delay compensation wraps it)
+    plant, trajectory, law = build(sections, True)
     saturated = 0
     for k in range(1500):
         t = k * plant.control_period
-        state = measure(plant)
-        before = controller.integrals.copy()
-        u = wrapper.update(t, state, trajectory.sample(t))
-        raw = controller.signal_array[12]
-        S_sign = np.sign(controller.hyd.linkage.kinematics(state.position)[1])
-        for i in np.flatnonzero(np.abs(raw) >= 1.0):
-            saturated += 1
-            beyond = np.sign(raw[i])
-            assert beyond * (controller.integrals[1, i] - before[1, i]) <= 0.0, (k, i)  # du/du_s2 > 0
-            assert beyond * (controller.integrals[0, i] - before[0, i]) * S_sign[i] <= 0.0, (k, i)
+        state, reference = measure(plant), trajectory.sample(t)
+        before = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy())
+        u = law.update(t, state, reference)
+        raw, y_ddot = law.signal_array[12].copy(), law.signal_array[11].copy()
+        after = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy())
+        beyond = np.where(np.abs(raw) >= 1.0, np.sign(raw), 0.0)
+        if beyond.any():
+            u_before = probe(law, state, reference, before, y_ddot)
+            np.testing.assert_allclose(u_before, raw, rtol=1e-9, atol=1e-12)  # the probe is the update's law
+            u_after = probe(law, state, reference, after, y_ddot)
+            for i in np.flatnonzero(beyond):
+                saturated += 1
+                pushed = beyond[i] * (u_after[i] - u_before[i])
+                assert pushed <= 1e-9 * max(1.0, abs(u_before[i])), (k, i, u_before[i], u_after[i])
         plant.command(u, 0.0)
         plant.advance()
     assert saturated > 50, saturated  # the path was exercised
+
+
+def test_without_it_the_steps_do_push_further(paper_sections: dict[str, Any]) -> None:
+    """The same measure on the paper's law (anti_windup false): its steps do push saturated commands
+    further out, so the test above can fail."""
+    sections = copy.deepcopy(paper_sections)
+    sections["plant"]["valve.time_constant"] = [0.02, 0.02, 0.02]
+    plant, trajectory, law = build(sections, False)
+    pushed_out = 0
+    for k in range(1500):
+        t = k * plant.control_period
+        state, reference = measure(plant), trajectory.sample(t)
+        before = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy())
+        u = law.update(t, state, reference)
+        raw, y_ddot = law.signal_array[12].copy(), law.signal_array[11].copy()
+        if (np.abs(raw) >= 1.0).any():
+            u_after = probe(law, state, reference, (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy()), y_ddot)
+            u_before = probe(law, state, reference, before, y_ddot)
+            pushed_out += int(np.sum((np.abs(raw) >= 1.0) & (np.sign(raw) * (u_after - u_before) > 1e-9)))
+        plant.command(u, 0.0)
+        plant.advance()
+    assert pushed_out > 10, pushed_out
 
 
 @pytest.mark.parametrize("kind", ["mrbfnn_rise", "rise_only"])

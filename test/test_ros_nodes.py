@@ -552,6 +552,32 @@ def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any,
     assert plant.safety_reason == "command_timeout" and plant.plant.locked
 
 
+def test_a_command_that_ends_a_timeout_during_a_late_tick_is_obeyed(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """In a timeout hold (10 ms timeout), the plant's loop stalls 30 ms and a command arrives 25 ms
+    into it: the tick that catches up passes periods that ended before that arrival. They were in the
+    hold already; they are not a second timeout that throws the command away (seen once in CI on a
+    loaded machine, with a tick late by more than a period)."""
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="realtime", command_timeout_periods=10, **{"start.actuator_pressures_subscribers": 0}))
+    executor.add_node(plant)
+    tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
+    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
+    spin_until(executor, lambda: plant.timeouts == 1, 5.0, "the command timeout")  # the path works
+    u = np.array([0.1, 0.1, 0.1])
+    late = threading.Timer(0.025, cmd_pub.publish, args=(command_msg(u),))
+    late.start()
+    time.sleep(0.03)  # the loop stalls; the middleware's thread receives the command meanwhile
+    late.join()
+    k0 = plant.k
+    spin_until(executor, lambda: plant.commands == 2 and plant.k > k0, 5.0, "the command and a tick")
+    assert plant.timeouts == 1 and plant.safety == "running", (plant.timeouts, plant.safety_reason)
+    assert np.array_equal(plant.u, u) and not plant.plant.locked
+
+
 def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanExecutor, Any]) -> None:
     """The command acts within the period it arrived in: the valve_states sample that closes that
     period shows it applied, the one before does not (it used to wait for the next tick)."""

@@ -271,6 +271,7 @@ class PlantNode(ManagedHydroNode):
         self._epoch_steady = 0
         self._last_cmd: int | None = None  # steady clock [ns]: the last command's arrival the ticks have passed
         self._arrivals: list[int] = []  # steady clock [ns]: arrivals of the commands taken since, ascending
+        self._hold_ended_at: int | None = None  # steady [ns]: the arrival that ended a timeout hold, this wake
         self._published_at = 0
         self._timed_out = False
         self.on_time = 0
@@ -586,7 +587,10 @@ class PlantNode(ManagedHydroNode):
             self.max_in_flight = max(self.max_in_flight, self.plant.schedule.in_flight)
             self.commands += 1
             # its arrival on the steady clock: taken late (a stalled loop), it still counts from then
-            self._arrivals.append(now - max(0, system_now - self.last_received_ns))
+            arrived = now - max(0, system_now - self.last_received_ns)
+            self._arrivals.append(arrived)
+            if self._timed_out and self._hold_ended_at is None:  # it ends the timeout: the periods before it
+                self._hold_ended_at = arrived  # that the tick has still to pass were in that hold
             self._timed_out = False
             if self._awaiting and self.state == "running":  # the first command since the sample went out
                 self._awaiting = False
@@ -716,6 +720,7 @@ class PlantNode(ManagedHydroNode):
                 if not self._advance():
                     return
             self._pass_arrivals(None)
+        self._hold_ended_at = None
         self.profile.lap("step")
         self.lateness.add((now - (self._epoch_steady + self.k * self.grid.dt_ns)) * _US)
         self._publish_sample(self.grid.stamp_ns(self.k))
@@ -753,6 +758,9 @@ class PlantNode(ManagedHydroNode):
         """Safe hold when the last command is older than the timeout (inactive: the hold is on already)."""
         if (self._last_cmd is None or now - self._last_cmd <= self.timeout_ns
                 or self.safety_reason in ("inactive", "overload")):
+            return
+        if self._hold_ended_at is not None and now < self._hold_ended_at:
+            self.null_periods += 1  # still the hold a command taken this wake ended, later: not a new timeout
             return
         if not self._timed_out:
             self._timed_out = True

@@ -5,6 +5,7 @@ plant's safe holds no longer makes joint 1 run away."""
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -98,44 +99,15 @@ def probe(law: Any, state: Any, reference: Any, saved: tuple[np.ndarray, ...], y
         law.delta_t1_hat, law._scalars[3] = kept[4], step
 
 
-def test_saturated_steps_never_push_further_beyond(paper_sections: dict[str, Any]) -> None:
-    """Through the start of a run with the valves driven into saturation (a sluggish plant), what an
-    update does to the integrals and weights of a saturated joint never moves that joint's command
-    further beyond the valve's travel: the command recomputed from the state after the update (same
-    inputs, nothing advanced) is no further out than the one computed from the state before. Measured
-    on the law itself, so a wrong sign in any of the four gates shows."""
-    sections = copy.deepcopy(paper_sections)
-    sections["plant"]["valve.time_constant"] = [0.02, 0.02, 0.02]  # the law assumes a fast valve
-    plant, trajectory, law = build(sections, True)
-    saturated = 0
-    for k in range(1500):
-        t = k * plant.control_period
-        state, reference = measure(plant), trajectory.sample(t)
-        before = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy())
-        u = law.update(t, state, reference)
-        raw, y_ddot = law.signal_array[12].copy(), law.signal_array[11].copy()
-        after = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy())
-        beyond = np.where(np.abs(raw) >= 1.0, np.sign(raw), 0.0)
-        if beyond.any():
-            u_before = probe(law, state, reference, before, y_ddot)
-            np.testing.assert_allclose(u_before, raw, rtol=1e-9, atol=1e-12)  # the probe is the update's law
-            u_after = probe(law, state, reference, after, y_ddot)
-            for i in np.flatnonzero(beyond):
-                saturated += 1
-                pushed = beyond[i] * (u_after[i] - u_before[i])
-                assert pushed <= 1e-9 * max(1.0, abs(u_before[i])), (k, i, u_before[i], u_after[i])
-        plant.command(u, 0.0)
-        plant.advance()
-    assert saturated > 50, saturated  # the path was exercised
-
-
-def test_without_it_the_steps_do_push_further(paper_sections: dict[str, Any]) -> None:
-    """The same measure on the paper's law (anti_windup false): its steps do push saturated commands
-    further out, so the test above can fail."""
-    sections = copy.deepcopy(paper_sections)
+def saturated_steps(sections: dict[str, Any], anti_windup: bool) -> Iterator[tuple[int, np.ndarray, np.ndarray,
+                                                                                  np.ndarray]]:
+    """1.5 s of the paper scenario with the valves driven into saturation (a sluggish plant: the law
+    assumes a fast valve); for every update with a saturated joint, ``(k, u, u_before, u_after)``: its
+    unsaturated command and the command recomputed (same inputs, nothing advanced) from the integrals
+    and weights before and after it."""
+    sections = copy.deepcopy(sections)
     sections["plant"]["valve.time_constant"] = [0.02, 0.02, 0.02]
-    plant, trajectory, law = build(sections, False)
-    pushed_out = 0
+    plant, trajectory, law = build(sections, anti_windup)
     for k in range(1500):
         t = k * plant.control_period
         state, reference = measure(plant), trajectory.sample(t)
@@ -143,11 +115,32 @@ def test_without_it_the_steps_do_push_further(paper_sections: dict[str, Any]) ->
         u = law.update(t, state, reference)
         raw, y_ddot = law.signal_array[12].copy(), law.signal_array[11].copy()
         if (np.abs(raw) >= 1.0).any():
-            u_after = probe(law, state, reference, (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy()), y_ddot)
-            u_before = probe(law, state, reference, before, y_ddot)
-            pushed_out += int(np.sum((np.abs(raw) >= 1.0) & (np.sign(raw) * (u_after - u_before) > 1e-9)))
+            after = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy())
+            yield (k, raw, probe(law, state, reference, before, y_ddot), probe(law, state, reference, after, y_ddot))
         plant.command(u, 0.0)
         plant.advance()
+
+
+def test_saturated_steps_never_push_further_beyond(paper_sections: dict[str, Any]) -> None:
+    """What an update does to the integrals and weights of a saturated joint never moves that joint's
+    command further beyond the valve's travel: the command from the state after the update is no
+    further out than the one from the state before. Measured on the law itself, so a wrong sign in any
+    of the four gates shows."""
+    saturated = 0
+    for k, raw, u_before, u_after in saturated_steps(paper_sections, True):
+        np.testing.assert_allclose(u_before, raw, rtol=1e-9, atol=1e-12)  # the probe is the update's law
+        for i in np.flatnonzero(np.abs(raw) >= 1.0):
+            saturated += 1
+            pushed = np.sign(raw[i]) * (u_after[i] - u_before[i])
+            assert pushed <= 1e-9 * max(1.0, abs(u_before[i])), (k, i, u_before[i], u_after[i])
+    assert saturated > 50, saturated  # the path was exercised
+
+
+def test_without_it_the_steps_do_push_further(paper_sections: dict[str, Any]) -> None:
+    """The same measure on the paper's law (anti_windup false): its steps do push saturated commands
+    further out, so the test above can fail."""
+    pushed_out = sum(int(np.sum((np.abs(raw) >= 1.0) & (np.sign(raw) * (u_after - u_before) > 1e-9)))
+                     for _, raw, u_before, u_after in saturated_steps(paper_sections, False))
     assert pushed_out > 10, pushed_out
 
 

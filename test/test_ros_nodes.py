@@ -519,6 +519,18 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
     assert not plant._timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
 
 
+def realtime_plant(ros: tuple[Any, LeanExecutor, Any], timeout_periods: int) -> tuple[PlantNode, Any]:
+    """A running realtime plant whose samples the test node takes: the plant, a ``valve_command`` publisher."""
+    ctx, executor, tester = ros
+    plant = PlantNode(context=ctx, parameter_overrides=params(
+        mode="realtime", command_timeout_periods=timeout_periods, **{"start.actuator_pressures_subscribers": 0}))
+    executor.add_node(plant)
+    tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
+    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
+    return plant, cmd_pub
+
+
 @pytest.mark.parametrize("second_after", [None, 0.1])
 def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any, LeanExecutor, Any],
                                                                  second_after: float | None) -> None:
@@ -528,13 +540,8 @@ def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any,
     got round to the commands, so the arm ran on the first through the whole stall (113 ms, 0.1 rad
     on two joints, in a realtime run, then a bad rejoin); then from the latest arrival, so it ran on
     it until the second came."""
-    ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
-        mode="realtime", command_timeout_periods=3, **{"start.actuator_pressures_subscribers": 0}))
-    executor.add_node(plant)
-    tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
-    spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
+    executor = ros[1]
+    plant, cmd_pub = realtime_plant(ros, 3)
     cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")  # the path works
     k0, nulls = plant.k, plant.null_periods
@@ -557,13 +564,8 @@ def test_a_command_that_ends_a_timeout_during_a_late_tick_is_obeyed(ros: tuple[A
     into it: the tick that catches up passes periods that ended before that arrival. They were in the
     hold already; they are not a second timeout that throws the command away (seen once in CI on a
     loaded machine, with a tick late by more than a period)."""
-    ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
-        mode="realtime", command_timeout_periods=10, **{"start.actuator_pressures_subscribers": 0}))
-    executor.add_node(plant)
-    tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
-    spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
+    executor = ros[1]
+    plant, cmd_pub = realtime_plant(ros, 10)
     cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
     spin_until(executor, lambda: plant.timeouts == 1, 5.0, "the command timeout")  # the path works

@@ -87,7 +87,7 @@ from hydro_bag.msgtypes import message_class
 from hydro_bag.recorder import STORAGES, BagRecorder
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
-from hydro_ros.middleware import bound_received_memory, check_domain_id
+from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
 from hydro_ros.node import StopSignals
 
 NODE_NAME = "recorder"
@@ -504,6 +504,7 @@ def main(args: list[str] | None = None) -> int:
         print(f"recorder_node: {exc}", file=sys.stderr, flush=True)
         return 2
     bound_received_memory()  # its readers keep nothing of a taken message (hydro_ros.middleware)
+    dead_ids = DeadParticipantIds()  # not a killed process's id (hydro_ros.middleware)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals()
     node: RecorderNode | None = None
@@ -513,6 +514,8 @@ def main(args: list[str] | None = None) -> int:
         except HydroError as exc:
             print(f"recorder_node: {exc}", file=sys.stderr, flush=True)
             return 2
+        finally:
+            dead_ids.release()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spin_recorder(executor, node, lambda: bool(stop))

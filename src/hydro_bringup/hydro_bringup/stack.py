@@ -55,7 +55,7 @@ from hydro_plant.sensors import sensors_ideal
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.lifecycle import LifecycleClient
-from hydro_ros.middleware import bound_received_memory, check_domain_id
+from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -709,15 +709,23 @@ class StackRun:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         context = Context()
         args = ["--ros-args", "--params-file", str(self.opts.config)] if self.opts.in_process else []
-        rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        dead_ids = DeadParticipantIds()  # not a killed process's id (hydro_ros.middleware)
+        try:
+            rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        except Exception:
+            dead_ids.release()
+            raise
         executor = LeanExecutor(context=context)
         nodes: list[Node] = []
         processes: list[NodeProcess] = []
         exit_codes: dict[str, int] = {}
         error = None
         start_error: HydroError | None = None
-        monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
-                          measure="plant" in self.opts.nodes, expect_truth=self.expect_truth, context=context)
+        try:
+            monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
+                              measure="plant" in self.opts.nodes, expect_truth=self.expect_truth, context=context)
+        finally:
+            dead_ids.release()  # before the nodes start: they choose their own ids
         executor.add_node(monitor)
         wall0 = time.perf_counter()
         try:

@@ -20,7 +20,9 @@ The nodes also drop an oversized message before decoding it (the codecs' size bo
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import os
+import socket
 from collections.abc import MutableMapping
 from pathlib import Path
 
@@ -37,6 +39,13 @@ PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 USE_XML_VARIABLE = "RMW_FASTRTPS_USE_QOS_FROM_XML"
 #: Blocks at least this large [bytes] get their own mapping (no loop message comes near it).
 MMAP_THRESHOLD = 1 << 20
+#: Fast DDS's default ports (RTPS 9.6.1.1): PB + DG * domain + offset + PG * participant id
+PORT_BASE, DOMAIN_GAIN, ID_GAIN, METATRAFFIC_UNICAST, USER_UNICAST = 7400, 250, 2, 10, 11
+#: participant ids a localhost participant's discovery reaches (rmw_fastrtps: maxInitialPeersRange 32)
+PARTICIPANT_IDS = 32
+#: ids kept for Fast DDS to choose from: fewer fresh ones than this and no id is skipped
+MIN_FRESH_IDS = 4
+SHM_DIR = Path("/dev/shm")
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
 
 
@@ -84,3 +93,84 @@ def check_domain_id(env: MutableMapping[str, str] | None = None) -> None:
     if not (value.isascii() and value.isdecimal()) or int(value) > MAX_DOMAIN_ID:
         raise ConfigError("ROS_DOMAIN_ID", f"{value!r} is not a domain id: an integer from 0 to {MAX_DOMAIN_ID} "
                           "(the range Fast DDS's ports allow)")
+
+
+def dead_participant_ids(domain_id: int, shm_dir: Path = SHM_DIR) -> list[int]:
+    """The participant ids of ``domain_id`` whose shared-memory port a killed process left behind.
+
+    Fast DDS's shared-memory transport gives each participant a port, ``fastrtps_port<N>`` in
+    ``shm_dir`` with N its user unicast port, whose listener holds an exclusive ``flock`` on
+    ``fastrtps_port<N>_el`` while it lives. A process killed without a goodbye (SIGKILL, a crash)
+    leaves the port behind, unlocked."""
+    dead = []
+    for pid in range(PARTICIPANT_IDS):
+        port = PORT_BASE + DOMAIN_GAIN * domain_id + USER_UNICAST + ID_GAIN * pid
+        if not (shm_dir / f"fastrtps_port{port}").exists():
+            continue
+        try:
+            fd = os.open(shm_dir / f"fastrtps_port{port}_el", os.O_RDONLY)
+        except OSError:
+            dead.append(pid)  # a port without its listener's lock file has no listener
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue  # held: a live participant listens there
+        else:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            dead.append(pid)
+        finally:
+            os.close(fd)
+    return dead
+
+
+class DeadParticipantIds:
+    """Holds the ids a killed process left in this process's domain until :meth:`release`, so that
+    the participant this process creates meanwhile (``rclpy.init`` and its first node) gets an id
+    no peer has seen die; :attr:`skipped` lists them.
+
+    Why: a surviving peer keeps its shared-memory handle to the dead process's port. A new process
+    given the same id (Fast DDS takes the lowest id whose ports are free) opens that port afresh,
+    and the peer's writers go on writing into the old one until their transport's health check
+    reopens it: a restarted plant got its first command 1.4-3.4 s after its reader had matched the
+    controller's writer, where one started with another id got it in 10 ms (docs/safety.md,
+    "Restarts"). So each dead id's two unicast ports are bound here (UDP, no address reuse: Fast
+    DDS moves on to the next id) and its shared-memory port's listener lock is taken (the
+    shared-memory transport then opens the next port). Nothing is skipped where the user's own
+    profiles file is in use (its ports may differ), or where fewer than :data:`MIN_FRESH_IDS` ids
+    would be left."""
+
+    def __init__(self, env: MutableMapping[str, str] | None = None, shm_dir: Path = SHM_DIR) -> None:
+        env = os.environ if env is None else env
+        value = env.get("ROS_DOMAIN_ID", "").strip()
+        domain = int(value) if value.isascii() and value.isdecimal() else 0
+        self._sockets: list[socket.socket] = []
+        self._locks: list[int] = []  # file descriptors holding a flock
+        self.skipped: list[int] = []
+        if env.get(PROFILES_VARIABLE) != str(PROFILES_FILE):
+            return
+        dead = dead_participant_ids(domain, shm_dir)
+        if PARTICIPANT_IDS - len(dead) < MIN_FRESH_IDS:
+            return
+        for pid in dead:
+            ports = [PORT_BASE + DOMAIN_GAIN * domain + offset + ID_GAIN * pid
+                     for offset in (METATRAFFIC_UNICAST, USER_UNICAST)]
+            try:
+                for port in ports:
+                    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    self._sockets.append(sock)
+                    sock.bind(("0.0.0.0", port))
+                lock = os.open(shm_dir / f"fastrtps_port{ports[1]}_el", os.O_RDONLY)
+                self._locks.append(lock)
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                continue  # taken after all (a process starting now): Fast DDS passes it by anyway
+            self.skipped.append(pid)
+
+    def release(self) -> None:
+        """Let the ids go (the participant has its own by now); safe to call twice."""
+        for sock in self._sockets:
+            sock.close()
+        for lock in self._locks:
+            os.close(lock)  # and with it the flock
+        self._sockets, self._locks = [], []

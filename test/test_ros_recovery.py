@@ -254,9 +254,9 @@ def test_lockstep_restart_resumes_bumpless(tmp_path: Path, victim: str) -> None:
 
 
 @pytest.mark.xfail(strict=False, reason="the realtime loop on this 2-core machine chatters its valves at full travel "
-                   "(issues 11, 12): its own error varies by tens of mrad from one second to the next, so the 10 mrad "
-                   "margin is not always met (49 against 38 + 10 mrad once, quiet), and a law restarted into it lost "
-                   "joint 1 in 1 of about 10 trials at load 3")
+                   "(issues 11, 12): its own max error varies by 10-15 mrad from one second to the next (18-33 mrad in "
+                   "quiet trials), so the 10 mrad margin on the maxima is not always met; the resume itself is within "
+                   "1 s since a restarted node no longer takes a killed one's participant id (docs/safety.md)")
 @pytest.mark.parametrize("victim", ["controller", "trajectory", "plant"])
 def test_realtime_restart_resumes_within_a_second(tmp_path: Path, victim: str) -> None:
     """Realtime: the plant applies commands again within 1 s (stamp time) of the restarted node

@@ -32,9 +32,10 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "wrist_3dof.yaml"
 
 def _law(variant: str) -> Any:
     values = node_params(read_params_file(CONFIG), "controller")
-    if variant != "nominal":
+    if variant != "nominal":  # as the node on the wall clock has it, with the same y_ddot estimate
         values["timing.delay_source"] = "measured"
-    law = make_controller(values)
+        values["acceleration.realtime_source"] = values.get("acceleration.source", "differentiated")
+    law = make_controller(values, wall_time=variant != "nominal")
     if variant == "python":
         law.predictor._compiled = None
     return law

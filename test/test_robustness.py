@@ -126,9 +126,11 @@ def varying_delay_rms(sections, nominal: float | None) -> np.ndarray:
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
     traj = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
     values = dict(node_params(sections, "controller"))
-    values.update({"timing.actuation_delay": 0.0, "timing.delay_source": "measured"} if nominal is None
-                  else {"timing.actuation_delay": nominal})
-    law = make_controller(values, C1)
+    # the node's law on the wall clock (measured delays), with the lockstep estimate of y_ddot: the delay alone
+    values.update({"timing.actuation_delay": 0.0, "timing.delay_source": "measured",
+                   "acceleration.realtime_source": values.get("acceleration.source", "differentiated")}
+                  if nominal is None else {"timing.actuation_delay": nominal})
+    law = make_controller(values, C1, wall_time=nominal is None)
     dt, steps = plant.control_period, round(DURATION / plant.control_period)
     rng = np.random.default_rng(3)
     level: list[float] = []

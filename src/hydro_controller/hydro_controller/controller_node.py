@@ -155,14 +155,15 @@ class ControllerNode(ManagedHydroNode):
         specs = controller_specs() + CONTROLLER_NODE_SPECS
         values = declare_and_read(self, specs, NODE_NAME, runtime=is_runtime_parameter)
         core_names = {s.name for s in controller_specs()}
-        self.controller = make_controller({k: v for k, v in values.items() if k in core_names}, section=NODE_NAME)
+        self.sim_time: bool = self.get_parameter("use_sim_time").value
+        self.controller = make_controller({k: v for k, v in values.items() if k in core_names}, section=NODE_NAME,
+                                          wall_time=not self.sim_time)
         self.names: list[str] = list(values["joint_names"])
         self.n = len(self.names)
         self._warm_up(values)
         own = parse_params(CONTROLLER_NODE_SPECS, {k: v for k, v in values.items() if k not in core_names},
                            self.n, NODE_NAME)
         self.publish_signals: bool = own["publish_signals"]
-        self.sim_time: bool = self.get_parameter("use_sim_time").value
         self.keep_all = self.sim_time and bool(own["lockstep_keep_all"])  # lockstep: see hydro_ros.node.keep_all
         self._rate = values["control_rate_hz"]
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)

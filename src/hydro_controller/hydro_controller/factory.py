@@ -25,18 +25,24 @@ BACKSTEPPING_VARIANTS = {
 }
 
 
-def make_controller(values: dict[str, Any], controller_type: str | None = None, section: str = "controller"
-                    ) -> Controller:
+def make_controller(values: dict[str, Any], controller_type: str | None = None, section: str = "controller",
+                    wall_time: bool = False) -> Controller:
     """A controller from the flat parameters of the ``controller`` node (``/**`` merged in).
 
-    ``controller_type`` overrides the parameter of that name. Raises
-    :class:`~hydro_common.errors.ConfigError` naming the key at fault.
+    ``controller_type`` overrides the parameter of that name. ``wall_time``: for a node on the
+    machine's clock (realtime), where ``timing.delay_source`` applies and ``y_ddot`` is estimated as
+    ``acceleration.realtime_source`` says; otherwise (lockstep, hydro-sim) the delay is the nominal
+    one and the estimate ``acceleration.source``'s. Raises :class:`~hydro_common.errors.ConfigError`
+    naming the key at fault.
     """
     values = dict(values)
     if controller_type is not None:
         values["controller_type"] = controller_type
     n = joint_count(values)
     p = parse_params(controller_specs(), values, n, section)
+    if wall_time:
+        p["acceleration.source"] = p["acceleration.realtime_source"]
+    measured = wall_time and p["timing.delay_source"] == "measured"
     dt = 1.0 / p["control_rate_hz"]
     kind = p["controller_type"]
     delay, valve_tau = p["timing.actuation_delay"], p["valve.time_constant"]
@@ -45,7 +51,7 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
     filtered = bool(np.any(noise > 0.0))
     kalman = KalmanDesign(np.maximum(noise, 1e-12), np.vstack([p[f"state_filter.{r}_model_error"] for r in rows]),
                           np.vstack([p["state_filter.torque_drift"], p["state_filter.force_rate_drift"]]))
-    compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0)) or filtered or p["timing.delay_source"] == "measured"
+    compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0)) or filtered or measured
     if kind == "pid" and not compensate:
         pid = PidController(p, n, dt)
         pid.uses_valve_states = p["valve_states.use"]

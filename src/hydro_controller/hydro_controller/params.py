@@ -69,6 +69,10 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("acceleration.source", str, "how y_ddot (network 1 input, alpha2_dot) is estimated: "
               "'differentiated' measured velocity through a low-pass, or 'model' (nominal dynamics)",
               choices=("differentiated", "model"), default="differentiated"),
+    ParamSpec("acceleration.realtime_source", str, "the same for a node on the machine's clock (realtime); lockstep "
+              "and hydro-sim use acceleration.source. 'model': with the differentiated estimate, a short safe hold of "
+              "the plant (3 periods of null valves) throws C1 into a full-travel chatter it keeps for seconds "
+              "(docs/robustness.md, 'Short holds')", choices=("differentiated", "model"), default="model"),
     ParamSpec("acceleration.filter_time_constant", float, "low-pass of the differentiated velocity", "s",
               low=0.0, default=0.002),
     ParamSpec("timing.actuation_delay", float, "nominal delay from a sample to the instant its command acts; "
@@ -77,7 +81,7 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timing.delay_source", str, "nominal: every command acts timing.actuation_delay after its sample; "
               "measured (wall time; lockstep keeps nominal): each command's own delay, the age of its sample when "
               "the command goes out (on the stamps' clock, at most timing.max_step) plus timing.actuation_delay (the "
-              "transport and the plant's own delay)", choices=("nominal", "measured"), default="nominal"),
+              "transport and the plant's own delay)", choices=("nominal", "measured"), default="measured"),
     ParamSpec("valve_states.use", bool, "read the plant's valve_states: the measured spool position feeds the "
               "valve compensation, and a joint's integrals stop while the plant holds its valve at null",
               default=False),

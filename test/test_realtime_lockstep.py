@@ -11,9 +11,12 @@ the test session at nice 19) had the plant trip to its safe hold for overload wi
 second (docs/realtime.md); a run whose plant reports such a hold is skipped, naming it, since its
 error is the reference moving away from held valves, not tracking.
 
-Both runs compensate a nominal 1 ms delay (``timing.actuation_delay``; the median arrival measured
-on this 2-core machine is 1.1-1.2 ms). Joint 1 is left out, as the issue asks: its motor has the
-least damping, and on a loaded host realtime loses it first (docs/robustness.md).
+The realtime run has the paper config's own settings: on the wall clock the controller measures
+each command's delay and estimates ``y_ddot`` from its nominal model (``timing.delay_source``,
+``acceleration.realtime_source``); the lockstep run compensates its delay as a nominal one
+(``timing.actuation_delay`` = the latency). The plant's short safe holds (a command timeout) are
+part of the loop a machine has and stay in; only a run whose plant tripped its overload hold (the
+arm held for good) is skipped. Joint 1 is left out, as the issue asks.
 """
 
 from __future__ import annotations
@@ -25,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.robustness import median_arrival
@@ -35,16 +37,12 @@ from ros_helpers import CONFIG, PYTHON, ros_domain, ros_env, run
 HYDRO_STACK = Path(sys.executable).parent / "hydro-stack"
 #: 3 s after the start-up ramp (over by 7 s), with the velocity reversal at 3 pi s
 DURATION = STARTUP_END_S + 3.0
-NOMINAL_DELAY = 0.001
 
 
 @pytest.mark.skipif(os.environ.get("HYDRO_REALTIME_CRITERIA") != "1",
                     reason="the realtime criterion: set HYDRO_REALTIME_CRITERIA=1 on a host that holds the loop")
 def test_realtime_tracks_within_3x_of_lockstep_at_its_median_latency(tmp_path: Path) -> None:
-    config = yaml.safe_load(CONFIG.read_text())
-    config["controller"]["ros__parameters"]["timing"] = {"actuation_delay": NOMINAL_DELAY}
-    path = tmp_path / "loop.yaml"
-    path.write_text(yaml.safe_dump(config))
+    path = CONFIG
     out = tmp_path / "realtime"
     cmd = [str(HYDRO_STACK)] if HYDRO_STACK.exists() else [PYTHON, "-m", "hydro_bringup.stack"]
     proc = run([*cmd, "--config", str(path), "--controller", "mrbfnn_rise", "--mode", "realtime", "--duration",
@@ -53,13 +51,16 @@ def test_realtime_tracks_within_3x_of_lockstep_at_its_median_latency(tmp_path: P
     info = json.loads((out / "run.json").read_text())
     plant = info["diagnostics"]["plant"]
     assert plant["mode"] == "realtime" and plant["state"] == "finished", plant
-    if plant.get("safe_holds"):
-        pytest.skip(f"the plant held its valves ({plant['safe_holds']}; on time {plant['on_time_share']}): "
-                    "the host did not hold the loop")
+    if "overload" in str(plant.get("safe_holds", "")):
+        pytest.skip(f"the plant held its valves for overload ({plant['safe_holds']}; on time "
+                    f"{plant['on_time_share']}): the host did not hold the loop")
     latency = median_arrival(info)
     assert 0.0 < latency < 0.01, latency  # a command per sample, answered within a few periods
     realtime = np.array([j["rms_after_startup"] for j in json.loads((out / "metrics.json").read_text())["joints"]])
-    lockstep = simulate(path, "mrbfnn_rise", DURATION, overrides={"plant": {"actuation.delay": latency}})
+    lockstep = simulate(path, "mrbfnn_rise", DURATION, overrides={"plant": {"actuation.delay": latency},
+                                                                  "controller": {"timing.actuation_delay": latency}})
     reference = np.array([j["rms_after_startup"] for j in lockstep.metrics()["joints"]])
     assert np.all(np.isfinite(realtime)), realtime
+    print(f"realtime {realtime * 1e3} mrad, lockstep at {latency * 1e6:.0f} us {reference * 1e3} mrad, "
+          f"{plant['timeouts']} command timeouts, on time {plant['on_time_share']}")
     assert np.all(realtime[1:] <= 3.0 * reference[1:]), (realtime, reference, latency, plant["on_time_share"])

@@ -14,9 +14,10 @@ per joint [mrad] of the paper scenario. The rows:
   sensors' noise: a Kalman filter on the nominal model) and the bandwidth those sensors afford
   (:data:`SENSOR_GAINS`; docs/robustness.md);
 * ``realtime``: ``hydro-stack --mode realtime`` (separate processes, default scheduler); compensated
-  with ``timing.actuation_delay`` = ``--realtime-delay``, by default the median time from a sample
-  to its command's arrival at the plant (the plant's ``command_arrival_p50_us``) measured in an
-  uncompensated C1 realtime run first;
+  with the controller's own realtime settings (each command's delay measured, ``y_ddot`` from the
+  nominal model: ``timing.delay_source``, ``acceleration.realtime_source``), or with a nominal
+  ``timing.actuation_delay`` = ``--realtime-delay`` if given; uncompensated (:data:`REALTIME_UNCOMPENSATED`)
+  the lockstep law on the wall clock: no delay, the differentiated ``y_ddot``;
 * ``all together``: 1 ms delay, 5 ms valves and the sensors, with every compensation (delay, valve,
   sensors).
 
@@ -129,11 +130,16 @@ def _cell(job: tuple[Config, str, str, dict[str, Any], dict[str, Any], float]) -
 Config = str | dict[str, dict[str, Any]]  # a params file, or its sections
 
 
-def _realtime_cell(config: Config, kind: str, controller: dict[str, Any], duration: float, out: Path
-                   ) -> dict[str, Any]:
+#: the realtime row uncompensated: the law as lockstep runs it (no delay, the differentiated y_ddot)
+REALTIME_UNCOMPENSATED = {"timing.delay_source": "nominal", "timing.actuation_delay": 0.0,
+                          "acceleration.realtime_source": "differentiated"}
+
+
+def _realtime_cell(config: Config, kind: str, controller: dict[str, Any], duration: float, out: Path,
+                   compensated: bool = True) -> dict[str, Any]:
     sections = read_params_file(config) if isinstance(config, str) else {k: dict(v) for k, v in config.items()}
     sections.setdefault("controller", {}).update(controller)
-    folder = out / "realtime" / (kind + ("-compensated" if controller else ""))
+    folder = out / "realtime" / (kind + ("-compensated" if compensated else ""))
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
         f.write(params_file_text(sections))
         params = f.name
@@ -169,8 +175,9 @@ def realtime_figure(config: Config, out: Path, duration: float, controller: dict
     data = np.load(folder / "timeseries.npz")
     run = json.loads((folder / "run.json").read_text())
     latency = median_arrival(run)
-    sim = simulate(config, "mrbfnn_rise", duration, overrides={"plant": {"actuation.delay": latency},
-                                                               "controller": controller})
+    # lockstep compensates the delay it has as a nominal one
+    sim = simulate(config, "mrbfnn_rise", duration, overrides={
+        "plant": {"actuation.delay": latency}, "controller": {**controller, "timing.actuation_delay": latency}})
     valid = data["valid"].astype(bool)
     t_rt, e_rt = data["t"][valid], (data["position"] - data["reference"])[valid]
     e_sim = sim.series["position"] - sim.series["reference"]
@@ -223,8 +230,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--figure", type=Path, default=None,
                         help="PNG of C1's error in realtime against lockstep at the median latency")
     parser.add_argument("--realtime-delay", type=float, default=None,
-                        help="controller timing.actuation_delay for the realtime row [s] (default: the median "
-                        "command arrival measured in an uncompensated C1 realtime run)")
+                        help="a nominal timing.actuation_delay for the realtime row [s], instead of the "
+                        "controller's measured delays (its default in realtime)")
     add_override_argument(parser)
     args = parser.parse_args(argv)
     if not args.duration > STARTUP_END_S:
@@ -262,21 +269,16 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_realtime and "realtime" in spec:
         at = names.index("all together") if "all together" in names else len(names)
         delay = args.realtime_delay
-        if delay is None or args.uncompensated:
-            probe = _realtime_cell(config, "mrbfnn_rise", {}, args.duration, args.out)
-            if "arrival_p50_s" not in probe:
-                print(f"hydro-robustness: the realtime probe failed: {probe.get('error')}", file=sys.stderr)
-                return 2
-            delay = probe["arrival_p50_s"] if delay is None else delay
-            if args.uncompensated:
-                names.insert(at, "realtime, uncompensated")
-                probe["row"] = "realtime, uncompensated"
-                results.append(probe)
-                for kind in [k for k in controllers if k != "mrbfnn_rise"]:
-                    results.append({**_realtime_cell(config, kind, {}, args.duration, args.out),
-                                    "row": "realtime, uncompensated"})
-        realtime_controller["timing.actuation_delay"] = delay
-        label = f"realtime (nominal delay {1e6 * delay:.0f} us)"
+        if args.uncompensated:
+            names.insert(at, "realtime, uncompensated")
+            for kind in controllers:
+                results.append({**_realtime_cell(config, kind, REALTIME_UNCOMPENSATED, args.duration, args.out,
+                                                 compensated=False), "row": "realtime, uncompensated"})
+        if delay is None:
+            label = "realtime (measured delay)"
+        else:
+            realtime_controller.update({"timing.delay_source": "nominal", "timing.actuation_delay": delay})
+            label = f"realtime (nominal delay {1e6 * delay:.0f} us)"
         names.insert(at, label)
         for kind in controllers:
             cell = _realtime_cell(config, kind, realtime_controller, args.duration, args.out)

@@ -253,10 +253,11 @@ def test_lockstep_restart_resumes_bumpless(tmp_path: Path, victim: str) -> None:
     assert r.after_error <= r.pre_error + ERROR_MARGIN_RAD, r
 
 
-@pytest.mark.xfail(strict=False, reason="the realtime loop on this 2-core machine chatters its valves at full travel "
-                   "(issues 11, 12): its own max error varies by 10-15 mrad from one second to the next (18-33 mrad in "
-                   "quiet trials), so the 10 mrad margin on the maxima is not always met; the resume itself is within "
-                   "1 s since a restarted node no longer takes a killed one's participant id (docs/safety.md)")
+@pytest.mark.xfail(strict=False, reason="the resume is within 1 s (a restarted node no longer takes a killed "
+                   "one's participant id, docs/safety.md), but with the realtime defaults the loop tracks at 0.3-1.4 "
+                   "mrad before the fault, and the rejoin's transient in realtime is 1-68 mrad (a restarted controller "
+                   "up to 60 mrad 3-4 s later, 9 quiet trials), against 0.02-0.13 mrad in lockstep: not within 10 mrad "
+                   "every time")
 @pytest.mark.parametrize("victim", ["controller", "trajectory", "plant"])
 def test_realtime_restart_resumes_within_a_second(tmp_path: Path, victim: str) -> None:
     """Realtime: the plant applies commands again within 1 s (stamp time) of the restarted node

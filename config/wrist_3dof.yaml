@@ -118,5 +118,8 @@ controller:
       velocity_feedforward: [0.18, 1.7, 1.7]  # s/rad: 1 / (no-load speed at u = 1)
       integral_limit: [1.0, 0.5, 0.5]
     acceleration:                             # y_ddot for network 1 and alpha2_dot
-      source: differentiated
+      source: differentiated                  # lockstep and hydro-sim
+      realtime_source: model                  # the nodes on the wall clock: see docs/robustness.md, "Short holds"
       filter_time_constant: 0.002             # s
+    timing:
+      delay_source: measured                  # wall clock: each command's own delay (lockstep: the nominal one)

@@ -337,14 +337,23 @@ class ControllerNode(ManagedHydroNode):
             self._start_timer = None
 
     def _warm_up(self, values: dict[str, Any]) -> None:
-        """One update on a resting state, then ``reset()``: compiles the law before the first sample."""
+        """Updates on a resting state, a bumpless start and the delay prediction among them, then
+        ``reset()``: compiles and caches what the first samples and the first rejoin run. A cold
+        bumpless start took 4.1 ms (0.2 ms warm), more than the plant's 3-period command timeout, so a
+        restarted controller's first answers let the plant hold again right after it had resumed."""
         n = self.n
         zero = np.zeros(n)
         mid = np.full(n, 0.5 * (values["hydraulics.supply_pressure"] + values["hydraulics.return_pressure"]))
+        state, rest = Measurement(zero, zero, zero, mid, mid), ReferenceSample(zero, zero, zero, zero)
+        set_age = getattr(self.controller, "set_sample_age", None)
         with np.errstate(all="ignore"):
             try:
-                self.controller.update(0.0, Measurement(zero, zero, zero, mid, mid),
-                                       ReferenceSample(zero, zero, zero, zero))
+                self.controller.update(0.0, state, rest)
+                if isinstance(self.controller, BumplessStart):
+                    self.controller.start_bumpless(0.001, state, rest, None, zero)
+                if set_age is not None:
+                    set_age(0.001)
+                self.controller.update(0.001, state, rest)
             except Exception as exc:
                 self.get_logger().debug(f"warm-up update failed: {exc}")
         self.controller.reset()

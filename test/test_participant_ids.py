@@ -64,7 +64,8 @@ def test_dead_ids_are_the_ports_without_a_live_listener(tmp_path: Path) -> None:
 
 def test_the_dead_ids_ports_are_held_until_released(tmp_path: Path) -> None:
     el = make_port(tmp_path, 3)
-    env = {"ROS_DOMAIN_ID": str(DOMAIN), middleware.PROFILES_VARIABLE: str(middleware.PROFILES_FILE)}
+    env = {"ROS_DOMAIN_ID": str(DOMAIN), middleware.PROFILES_VARIABLE: str(middleware.PROFILES_FILE),
+           middleware.FRESH_ID_VARIABLE: "1"}
     metatraffic = PORT_BASE + DOMAIN_GAIN * DOMAIN + middleware.METATRAFFIC_UNICAST + 2 * 3
     assert bindable(metatraffic) and bindable(user_port(3))  # the check below can fail
     guard = DeadParticipantIds(env, tmp_path)
@@ -79,15 +80,18 @@ def test_the_dead_ids_ports_are_held_until_released(tmp_path: Path) -> None:
         guard.release()
     guard.release()
     assert bindable(metatraffic) and bindable(user_port(3))
-    # a user's own profiles file (other ports, perhaps): nothing is skipped
-    assert DeadParticipantIds({"ROS_DOMAIN_ID": str(DOMAIN), middleware.PROFILES_VARIABLE: "/x.xml"},
-                              tmp_path).skipped == []
+    # a user's own profiles file (other ports, perhaps), or the option off: nothing is skipped
+    assert DeadParticipantIds({"ROS_DOMAIN_ID": str(DOMAIN), middleware.PROFILES_VARIABLE: "/x.xml",
+                               middleware.FRESH_ID_VARIABLE: "1"}, tmp_path).skipped == []
+    off = {"ROS_DOMAIN_ID": str(DOMAIN), middleware.PROFILES_VARIABLE: str(middleware.PROFILES_FILE)}
+    assert DeadParticipantIds(off, tmp_path).skipped == []
 
 
 def test_nothing_is_skipped_when_too_few_ids_would_be_left(tmp_path: Path) -> None:
     for pid in range(middleware.PARTICIPANT_IDS - middleware.MIN_FRESH_IDS + 1):
         make_port(tmp_path, pid)
-    env = {"ROS_DOMAIN_ID": str(DOMAIN), middleware.PROFILES_VARIABLE: str(middleware.PROFILES_FILE)}
+    env = {"ROS_DOMAIN_ID": str(DOMAIN), middleware.PROFILES_VARIABLE: str(middleware.PROFILES_FILE),
+           middleware.FRESH_ID_VARIABLE: "1"}
     guard = DeadParticipantIds(env, tmp_path)
     guard.release()
     assert guard.skipped == []
@@ -142,7 +146,14 @@ SUBSCRIBER = textwrap.dedent("""
 
 @pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="no /dev/shm: Fast DDS has no shared-memory transport here")
 def test_a_reader_restarted_after_a_kill_gets_data_at_once(tmp_path: Path) -> None:
-    env = ros_env(ros_domain())
+    domain = ros_domain()
+    env = {**ros_env(domain), middleware.FRESH_ID_VARIABLE: "1"}
+    # the dead ports earlier runs on this machine left in the domain (no peer of theirs lives now): past
+    # 28 of them the guard steps aside, which is not what this test is about
+    for pid in dead_participant_ids(domain):
+        for name in (f"fastrtps_port{user_port(pid, domain)}", f"fastrtps_port{user_port(pid, domain)}_el",
+                     f"sem.fastrtps_port{user_port(pid, domain)}_mutex"):
+            Path("/dev/shm", name).unlink(missing_ok=True)
     pub = subprocess.Popen([PYTHON, "-c", PUBLISHER], env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                            text=True)
     try:

@@ -46,6 +46,8 @@ PARTICIPANT_IDS = 32
 #: ids kept for Fast DDS to choose from: fewer fresh ones than this and no id is skipped
 MIN_FRESH_IDS = 4
 SHM_DIR = Path("/dev/shm")
+#: set to 1 to have a process skip the participant ids killed processes left (:class:`DeadParticipantIds`)
+FRESH_ID_VARIABLE = "HYDRO_FRESH_PARTICIPANT_ID"
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
 
 
@@ -138,7 +140,12 @@ class DeadParticipantIds:
     DDS moves on to the next id) and its shared-memory port's listener lock is taken (the
     shared-memory transport then opens the next port). Nothing is skipped where the user's own
     profiles file is in use (its ports may differ), or where fewer than :data:`MIN_FRESH_IDS` ids
-    would be left."""
+    would be left.
+
+    Opt-in (``HYDRO_FRESH_PARTICIPANT_ID=1`` in the environment): in one of three fresh-clone test
+    runs with it always on, a trajectory node died of a segmentation fault inside the C library
+    (a write to an unmapped page, as a futex on a shared-memory mapping would) during a lockstep run,
+    the only such fault in the machine's log; the cause is not found (docs/safety.md)."""
 
     def __init__(self, env: MutableMapping[str, str] | None = None, shm_dir: Path = SHM_DIR) -> None:
         env = os.environ if env is None else env
@@ -147,7 +154,7 @@ class DeadParticipantIds:
         self._sockets: list[socket.socket] = []
         self._locks: list[int] = []  # file descriptors holding a flock
         self.skipped: list[int] = []
-        if env.get(PROFILES_VARIABLE) != str(PROFILES_FILE):
+        if env.get(PROFILES_VARIABLE) != str(PROFILES_FILE) or env.get(FRESH_ID_VARIABLE) != "1":
             return
         dead = dead_participant_ids(domain, shm_dir)
         if PARTICIPANT_IDS - len(dead) < MIN_FRESH_IDS:

@@ -1,0 +1,84 @@
+"""Why the controller estimates ``y_ddot`` from its model on the wall clock
+(``acceleration.realtime_source``, docs/robustness.md "Short holds").
+
+A ROS-free loop as the realtime plant sees it. Each command acts 0.9 ms after its sample, and the
+law knows that delay. Every 0.3-0.9 s the controller's answers are held back for 6 periods and
+then come out together. Meanwhile the plant's 3-period command timeout nulls and locks the valves,
+as ``PlantNode`` does, and the next command releases them. With the differentiated estimate, C1
+falls into a full-travel chatter on joints 2 and 3 that it keeps between the holds. With the
+model's estimate it tracks as without holds.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+
+from hydro_common.params_file import node_params
+from hydro_controller.factory import make_controller
+from hydro_model.trajectories import trajectory_from_params
+from hydro_plant.plant import HydraulicManipulatorPlant, measure
+
+DELAY = 0.0009
+DURATION = 10.0
+STARTUP = 7.0
+
+
+def held_loop(sections: dict[str, Any], source: str, stall: int) -> tuple[np.ndarray, np.ndarray]:
+    """C1's RMS error after start-up [rad] per joint, and the share of its commands at full travel."""
+    sections = copy.deepcopy(sections)
+    sections["controller"]["acceleration.source"] = source
+    sections["controller"]["timing.actuation_delay"] = DELAY
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    n, period = plant.n, plant.control_period
+    trajectory = trajectory_from_params(node_params(sections, "trajectory"), n)
+    law = make_controller(node_params(sections, "controller"))
+    steps = round(DURATION / period)
+    rng = np.random.default_rng(1)
+    stalls, t = {}, rng.uniform(0.3, 0.9)
+    while t < DURATION and stall:
+        stalls[round(t / period)] = stall
+        t += rng.uniform(0.3, 0.9)
+    pending: list[tuple[float, np.ndarray]] = []
+    last_arrival, stall_until, held = 0.0, -1, False
+    error, commands = np.zeros((steps, n)), np.zeros((steps, n))
+    for k in range(steps):
+        t_k = k * period
+        state, ref = measure(plant), trajectory.sample(t_k)
+        error[k] = state.position - ref.position
+        if k in stalls:
+            stall_until = k + stalls[k]
+        commands[k] = u = law.update(t_k, state, ref)
+        pending.append(((stall_until if k < stall_until else k) * period + DELAY, u))
+        while pending and pending[0][0] < t_k + period:
+            arrival, u = pending.pop(0)
+            if held:
+                plant.unlock()
+                held = False
+            plant.command(u, max(0.0, arrival - t_k))
+            last_arrival = arrival
+        if k > 5 and not held and t_k + period - last_arrival > 3 * period + 1e-9:
+            plant.override(np.zeros(n))
+            plant.lock()
+            held = True
+        plant.advance()
+    after = round(STARTUP / period)
+    rms = np.sqrt(np.mean(error[after:] ** 2, axis=0))
+    return rms, np.mean(np.abs(commands[after:]) >= 0.999, axis=0)
+
+
+def test_short_holds_throw_the_differentiated_estimate_into_chatter_and_not_the_models(
+        paper_sections: dict[str, Any]) -> None:
+    quiet, _ = held_loop(paper_sections, "differentiated", 0)
+    chatter, saturated = held_loop(paper_sections, "differentiated", 6)
+    modelled, model_saturated = held_loop(paper_sections, "model", 6)
+    print(f"no holds {quiet * 1e3}, holds {chatter * 1e3} (full travel {saturated}), "
+          f"holds with the model's y_ddot {modelled * 1e3} (full travel {model_saturated}) mrad")
+    # measured: 0.046 / 0.18 without holds, 2.7 / 7.0 with them (96 % / 76 % of commands at full travel)
+    assert np.all(chatter[1:] > 10 * quiet[1:]), (chatter, quiet)
+    assert np.all(saturated[1:] > 0.5), saturated
+    # measured: 0.065 / 0.23, no command at full travel
+    assert np.all(modelled[1:] < 2.5 * quiet[1:]), (modelled, quiet)
+    assert np.all(model_saturated[1:] < 0.01), model_saturated

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from held_loop import run_held_loop, stall_schedule
 
 from hydro_common.params_file import node_params
 from hydro_controller.factory import make_controller
@@ -28,44 +29,13 @@ def build(sections: dict[str, Any], anti_windup: bool) -> tuple[HydraulicManipul
 
 
 def held_loop(sections: dict[str, Any], anti_windup: bool, duration: float, seed: int) -> np.ndarray:
-    """The realtime loop as the plant node sees it on a loaded machine, without ROS: each command
-    acts from 0.5 ms after its sample; every 0.5-1 s the controller's commands are held back for
-    20-100 periods (it answers every sample, as if its commands acted) and come out together; the
-    plant's command timeout (3 periods after the last arrival) nulls and locks the valves meanwhile,
-    as ``PlantNode`` does, and the next command releases them. Returns the tracking error [rad]."""
+    """The realtime loop on a loaded machine (held_loop.run_held_loop): each command acts from
+    0.5 ms after its sample; every 0.5-1 s the controller's commands are held back for 20-100
+    periods. Returns the tracking error [rad]."""
     plant, trajectory, controller = build(sections, anti_windup)
-    n, period = plant.n, plant.control_period
-    steps = round(duration / period)
-    rng = np.random.default_rng(seed)
-    stalls, t = {}, rng.uniform(0.5, 1.0)
-    while t < duration:
-        stalls[round(t / period)] = int(rng.integers(20, 101))
-        t += rng.uniform(0.5, 1.0)
-    pending: list[tuple[float, np.ndarray]] = []
-    last_arrival, stall_until, held = 0.0, -1, False
-    error = np.zeros((steps, n))
-    for k in range(steps):
-        t_k = k * period
-        state, ref = measure(plant), trajectory.sample(t_k)
-        error[k] = state.position - ref.position
-        if k in stalls:
-            stall_until = k + stalls[k]
-        u = controller.update(t_k, state, ref)
-        arrival = (stall_until if k < stall_until else k) * period + 0.5e-3
-        pending.append((arrival, u))
-        while pending and pending[0][0] < t_k + period:
-            arrival, u = pending.pop(0)
-            if held:
-                plant.unlock()
-                held = False
-            plant.command(u, max(0.0, arrival - t_k))
-            last_arrival = arrival
-        if k > 5 and t_k + period - last_arrival > 3 * period + 1e-9:
-            plant.override(np.zeros(n))
-            plant.lock()
-            held = True
-        plant.advance()
-    return error
+    stalls = stall_schedule(duration, plant.control_period, (0.5, 1.0), lambda rng: rng.integers(20, 101),
+                            np.random.default_rng(seed))
+    return run_held_loop(plant, trajectory, controller, duration, stalls, 0.5e-3)[0]
 
 
 def test_the_safe_holds_of_a_loaded_loop_no_longer_make_joint_1_run_away(paper_sections: dict[str, Any]) -> None:

@@ -97,29 +97,8 @@ def test_nothing_is_skipped_when_too_few_ids_would_be_left(tmp_path: Path) -> No
     assert guard.skipped == []
 
 
-PUBLISHER = textwrap.dedent("""
-    import sys, time, rclpy
-    from hydro_ros.middleware import DeadParticipantIds, use_hydro_profiles
-    from hydro_ros.executor import LeanExecutor
-    from hydro_ros.node import qos
-    from std_msgs.msg import Float64MultiArray
-    use_hydro_profiles()
-    ids = DeadParticipantIds()
-    rclpy.init()
-    node = rclpy.create_node("long_lived_writer")
-    ids.release()
-    pub = node.create_publisher(Float64MultiArray, "ids_probe", qos(10))
-    msg = Float64MultiArray(data=[0.0])
-    node.create_timer(0.001, lambda: pub.publish(msg))
-    ex = LeanExecutor(); ex.add_node(node)
-    print("up", flush=True)
-    while True:
-        ex.spin_once(0.1)
-""")
-
-#: started fresh: prints the seconds from its reader matching the writer to the first message, then
-#: kills itself (SIGKILL: no goodbye, its participant's ports stay behind as a crash leaves them)
-SUBSCRIBER = textwrap.dedent("""
+#: a process as ``run_node`` starts one (the hydro profiles, the dead ids skipped), its node named NODE
+START = textwrap.dedent("""
     import os, signal, sys, time, rclpy
     from hydro_ros.middleware import DeadParticipantIds, use_hydro_profiles
     from hydro_ros.executor import LeanExecutor
@@ -128,11 +107,25 @@ SUBSCRIBER = textwrap.dedent("""
     use_hydro_profiles()
     ids = DeadParticipantIds()
     rclpy.init()
-    node = rclpy.create_node("restarted_reader")
+    node = rclpy.create_node(NODE)
     ids.release()
+    ex = LeanExecutor(); ex.add_node(node)
+""")
+
+PUBLISHER = START.replace("NODE", '"long_lived_writer"') + textwrap.dedent("""
+    pub = node.create_publisher(Float64MultiArray, "ids_probe", qos(10))
+    msg = Float64MultiArray(data=[0.0])
+    node.create_timer(0.001, lambda: pub.publish(msg))
+    print("up", flush=True)
+    while True:
+        ex.spin_once(0.1)
+""")
+
+#: started fresh: prints the seconds from its reader matching the writer to the first message, then
+#: kills itself (SIGKILL: no goodbye, its participant's ports stay behind as a crash leaves them)
+SUBSCRIBER = START.replace("NODE", '"restarted_reader"') + textwrap.dedent("""
     got = []
     sub = node.create_subscription(Float64MultiArray, "ids_probe", lambda m: got.append(time.monotonic()), qos(1))
-    ex = LeanExecutor(); ex.add_node(node)
     matched = None
     end = time.monotonic() + 30.0
     while not got and time.monotonic() < end:

@@ -15,11 +15,12 @@ import copy
 from typing import Any
 
 import numpy as np
+from held_loop import run_held_loop, stall_schedule
 
 from hydro_common.params_file import node_params
 from hydro_controller.factory import make_controller
 from hydro_model.trajectories import trajectory_from_params
-from hydro_plant.plant import HydraulicManipulatorPlant, measure
+from hydro_plant.plant import HydraulicManipulatorPlant
 
 DELAY = 0.0009
 DURATION = 10.0
@@ -32,39 +33,12 @@ def held_loop(sections: dict[str, Any], source: str, stall: int) -> tuple[np.nda
     sections["controller"]["acceleration.source"] = source
     sections["controller"]["timing.actuation_delay"] = DELAY
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
-    n, period = plant.n, plant.control_period
-    trajectory = trajectory_from_params(node_params(sections, "trajectory"), n)
+    trajectory = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
     law = make_controller(node_params(sections, "controller"))
-    steps = round(DURATION / period)
-    rng = np.random.default_rng(1)
-    stalls, t = {}, rng.uniform(0.3, 0.9)
-    while t < DURATION and stall:
-        stalls[round(t / period)] = stall
-        t += rng.uniform(0.3, 0.9)
-    pending: list[tuple[float, np.ndarray]] = []
-    last_arrival, stall_until, held = 0.0, -1, False
-    error, commands = np.zeros((steps, n)), np.zeros((steps, n))
-    for k in range(steps):
-        t_k = k * period
-        state, ref = measure(plant), trajectory.sample(t_k)
-        error[k] = state.position - ref.position
-        if k in stalls:
-            stall_until = k + stalls[k]
-        commands[k] = u = law.update(t_k, state, ref)
-        pending.append(((stall_until if k < stall_until else k) * period + DELAY, u))
-        while pending and pending[0][0] < t_k + period:
-            arrival, u = pending.pop(0)
-            if held:
-                plant.unlock()
-                held = False
-            plant.command(u, max(0.0, arrival - t_k))
-            last_arrival = arrival
-        if k > 5 and not held and t_k + period - last_arrival > 3 * period + 1e-9:
-            plant.override(np.zeros(n))
-            plant.lock()
-            held = True
-        plant.advance()
-    after = round(STARTUP / period)
+    stalls = (stall_schedule(DURATION, plant.control_period, (0.3, 0.9), lambda rng: stall,
+                             np.random.default_rng(1)) if stall else {})
+    error, commands = run_held_loop(plant, trajectory, law, DURATION, stalls, DELAY)
+    after = round(STARTUP / plant.control_period)
     rms = np.sqrt(np.mean(error[after:] ** 2, axis=0))
     return rms, np.mean(np.abs(commands[after:]) >= 0.999, axis=0)
 

@@ -95,18 +95,21 @@ def ping_pong(count: int, lean: bool) -> dict[str, float]:
     node = Node("bench_ping", context=context)
     pub = node.create_publisher(JointState, "bench_ping", QOS)
     times: list[float] = []
-    state = {"sent": 0.0}
+    state = {"sent": 0.0, "seq": 0.0}
 
     def send() -> None:
         msg = JointState()
         msg.name = ["joint1", "joint2", "joint3"]
-        msg.position = [0.1, 0.2, 0.3]
+        state["seq"] += 1.0  # echoed back: a late answer to a ping sent again is not taken for the new one
+        msg.position = [state["seq"], 0.2, 0.3]
         msg.velocity = [0.0, 0.0, 0.0]
         msg.effort = [0.0, 0.0, 0.0]
         state["sent"] = time.perf_counter()
         pub.publish(msg)
 
-    def on_pong(_msg: Float64MultiArray) -> None:
+    def on_pong(msg: Float64MultiArray) -> None:
+        if not msg.data or msg.data[0] != state["seq"]:
+            return
         times.append(time.perf_counter() - state["sent"])
         if len(times) < count + 100:
             send()
@@ -120,13 +123,22 @@ def ping_pong(count: int, lean: bool) -> dict[str, float]:
             executor.spin_once(timeout_sec=0.05)
             if time.monotonic() > deadline:
                 raise RuntimeError("the echo process did not connect")
-        # the first exchanges (discovery of the reply path) are not timed
+        # the first exchanges (discovery of the reply path) are not timed; the echo's reply writer may
+        # not have matched this reader yet when the first ping goes out (volatile: that pong is gone),
+        # so an unanswered ping is sent again
         send()
         while len(times) < 100:
-            executor.spin_once(timeout_sec=1.0)
+            before = len(times)
+            executor.spin_once(timeout_sec=0.5)
+            if len(times) == before and time.perf_counter() - state["sent"] > 0.5:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the echo process did not answer")
+                send()
         start = time.perf_counter()
         while len(times) < count + 100:
             executor.spin_once(timeout_sec=1.0)
+            if time.perf_counter() - state["sent"] > 10.0:
+                raise RuntimeError(f"round trip {len(times) - 100} of {count} was not answered in 10 s")
         wall = time.perf_counter() - start
     finally:
         executor.shutdown()
@@ -456,4 +468,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except RuntimeError as exc:  # the ping-pong's echo lost: one line, not a traceback
+        sys.exit(f"bench_ros: {exc}")

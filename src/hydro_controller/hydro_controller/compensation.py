@@ -323,6 +323,9 @@ class CompensatedController:
         #: command's departure (measured source, :meth:`set_sample_age`)
         self.nominal_delay = predictor.delay
         self._next_age: float | None = None
+        #: ``timing.delay_source`` measured, on the wall clock: the caller gives each update its
+        #: sample's age (:meth:`set_sample_age`); set by :func:`~hydro_controller.factory.make_controller`
+        self.measures_delay = False
 
     @property
     def signals(self) -> dict[str, np.ndarray]:

@@ -176,10 +176,10 @@ class ControllerNode(ManagedHydroNode):
         self._gap_ns = int(own["recovery.gap"] * 1e9)
         self._join_params = (own["recovery.join_time"], own["recovery.max_velocity"], own["recovery.max_acceleration"])
         self.use_valves = bool(values["valve_states.use"])
-        # timing.delay_source measured (wall time): each command's delay is its sample's age when it goes out
-        set_age = getattr(self.controller, "set_sample_age", None)
+        # timing.delay_source measured (the law built for the wall clock): each command's delay is its
+        # sample's age when it goes out
         self._set_age: Callable[[float], None] | None = (
-            set_age if values["timing.delay_source"] == "measured" and not self.sim_time else None)
+            self.controller.set_sample_age if getattr(self.controller, "measures_delay", False) else None)
         self._answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
         self._max_age = float(values["timing.max_step"])  # an age beyond it is a clock off, not a delay
         # the loop's topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost

@@ -69,5 +69,6 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
                                      kalman if filtered else None)
         law = CompensatedController(law, predictor, valve_tau, p["valve.compensation_time_constant"],
                                     p["timing.prediction_estimates"])
+        law.measures_delay = measured
     law.uses_valve_states = p["valve_states.use"]
     return law

@@ -61,6 +61,7 @@ from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import RejectedUpdateError
+from hydro_controller.compensation import CompensatedController
 from hydro_controller.factory import make_controller
 from hydro_controller.input_bounds import LIMIT_SPECS, InputBounds
 from hydro_controller.params import controller_specs
@@ -178,8 +179,9 @@ class ControllerNode(ManagedHydroNode):
         self.use_valves = bool(values["valve_states.use"])
         # timing.delay_source measured (the law built for the wall clock): each command's delay is its
         # sample's age when it goes out
+        law = self.controller
         self._set_age: Callable[[float], None] | None = (
-            self.controller.set_sample_age if getattr(self.controller, "measures_delay", False) else None)
+            law.set_sample_age if isinstance(law, CompensatedController) and law.measures_delay else None)
         self._answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
         self._max_age = float(values["timing.max_step"])  # an age beyond it is a clock off, not a delay
         # the loop's topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost

@@ -6,6 +6,7 @@ import gc
 import time
 
 from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
+from hydro_ros.node import freeze_heap
 
 
 def test_period_profile_times_each_phase_and_the_total() -> None:
@@ -56,6 +57,21 @@ def test_gc_pauses_counts_collections_by_generation() -> None:
     assert pauses.pauses.count >= count + 2 and pauses.pauses.max > 0.0
     values = pauses.summary()
     assert values["gc_collections_gen2"] == pauses.by_generation[2] and values["gc_pause_total_ms"] > 0.0
+
+
+def test_freezing_the_heap_leaves_the_start_up_collections_out_of_the_pauses() -> None:
+    """The collection before ``gc.freeze`` walks the whole start-up heap while no sample is due: it
+    used to be the run's longest pause in every node's figures (15-90 ms)."""
+    pauses = GcPauses.install()
+    gc.collect()
+    assert pauses.by_generation[2] >= 1  # the start-up's own collection was counted
+    try:
+        freeze_heap()
+        assert pauses.by_generation == [0, 0, 0] and pauses.pauses.count == 0 and pauses.total_us == 0.0
+        gc.collect(0)  # the loop's collections after it are counted
+        assert pauses.by_generation[0] == 1 and pauses.pauses.count == 1
+    finally:
+        gc.unfreeze()
 
 
 def test_idle_collector_moves_collections_out_of_the_profiled_periods() -> None:

@@ -205,6 +205,16 @@ class GcPauses:
             gc.callbacks.append(cls._installed._on_gc)
         return cls._installed
 
+    @classmethod
+    def restart(cls) -> None:
+        """Forget the collections so far (the process's start-up, before its heap was frozen), so that
+        the figures are the loop's: the collection that precedes ``gc.freeze`` walks the whole start-up
+        heap (15-90 ms measured) while no sample is due."""
+        if cls._installed is not None:
+            cls._installed.pauses = Histogram(resolution_us=1.0, bins=100000)
+            cls._installed.by_generation = [0, 0, 0]
+            cls._installed.total_us = 0.0
+
     def _on_gc(self, phase: str, info: dict[str, int]) -> None:
         if phase == "start":
             self._start = _perf_ns()

@@ -38,8 +38,8 @@ from hydro_common.errors import HydroError, StackError
 from hydro_common.params import ParamSpec
 from hydro_common.params_file import read_params_file
 from hydro_ros.executor import LeanExecutor
+from hydro_ros.looptime import GcPauses, IdleCollector
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
-from hydro_ros.looptime import IdleCollector
 from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
 from hydro_ros.params import describe_error
 
@@ -356,6 +356,7 @@ def freeze_heap() -> None:
     """
     gc.collect()
     gc.freeze()
+    GcPauses.restart()  # the pause statistics are the loop's, not the start-up's
 
 
 class StopSignals:

@@ -192,10 +192,13 @@ class GcPauses:
     collections = 0
 
     def __init__(self) -> None:
+        self._clear()
+        self._start = 0
+
+    def _clear(self) -> None:
         self.pauses = Histogram(resolution_us=1.0, bins=100000)
         self.by_generation = [0, 0, 0]
         self.total_us = 0.0
-        self._start = 0
 
     @classmethod
     def install(cls) -> GcPauses:
@@ -211,9 +214,7 @@ class GcPauses:
         the figures are the loop's: the collection that precedes ``gc.freeze`` walks the whole start-up
         heap (15-90 ms measured) while no sample is due."""
         if cls._installed is not None:
-            cls._installed.pauses = Histogram(resolution_us=1.0, bins=100000)
-            cls._installed.by_generation = [0, 0, 0]
-            cls._installed.total_us = 0.0
+            cls._installed._clear()
 
     def _on_gc(self, phase: str, info: dict[str, int]) -> None:
         if phase == "start":

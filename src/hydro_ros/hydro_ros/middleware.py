@@ -109,21 +109,28 @@ def dead_participant_ids(domain_id: int, shm_dir: Path = SHM_DIR) -> list[int]:
         port = PORT_BASE + DOMAIN_GAIN * domain_id + USER_UNICAST + ID_GAIN * pid
         if not (shm_dir / f"fastrtps_port{port}").exists():
             continue
-        try:
-            fd = os.open(shm_dir / f"fastrtps_port{port}_el", os.O_RDONLY)
-        except OSError:
-            dead.append(pid)  # a port without its listener's lock file has no listener
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            continue  # held: a live participant listens there
-        else:
-            fcntl.flock(fd, fcntl.LOCK_UN)
+        # a port without its listener's lock file has no listener; a held lock, a live one
+        if lock_is_free(shm_dir / f"fastrtps_port{port}_el") is not False:
             dead.append(pid)
-        finally:
-            os.close(fd)
     return dead
+
+
+def lock_is_free(lock: Path) -> bool | None:
+    """Whether nobody holds an ``flock`` on ``lock`` (a Fast DDS shared-memory lock file, held
+    exclusively by its owner while it lives); ``None`` if the file is missing or cannot be read."""
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return True
+    finally:
+        os.close(fd)
 
 
 class DeadParticipantIds:

@@ -29,7 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from hydro_ros.middleware import SHM_DIR
+from hydro_ros.middleware import SHM_DIR, lock_is_free
 
 #: a Fast DDS data segment's name (Fast DDS 2.x ``fastrtps_``, 3.x ``fastdds_``)
 SEGMENT_NAME = re.compile(r"^fast(rtps|dds)_[0-9a-f]{16}$")
@@ -50,18 +50,10 @@ def stale_segments(shm_dir: Path = SHM_DIR, min_age_s: float = MIN_AGE_S, now: f
         try:
             if now - max(path.stat().st_mtime, lock.stat().st_mtime) < min_age_s:
                 continue
-            fd = os.open(lock, os.O_RDONLY)
-        except OSError:  # no lock file (not a segment of Fast DDS's, or being made), or not ours to read
+        except OSError:  # no lock file (not a segment of Fast DDS's, or being made)
             continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            continue  # held: its participant lives
-        else:
-            fcntl.flock(fd, fcntl.LOCK_UN)
+        if lock_is_free(lock):  # not held (its participant is gone), and ours to read
             stale.append(path)
-        finally:
-            os.close(fd)
     return stale
 
 

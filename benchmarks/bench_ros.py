@@ -173,11 +173,12 @@ def core_loop(steps: int) -> float:
 # -- the stack -----------------------------------------------------------------------------------------
 def stack_run(mode: str, duration: float, out: Path, fifo: int = 0, in_process: bool = False,
               params: dict[str, dict[str, Any]] | None = None, loop_nice: bool = True,
-              affinity: dict[str, tuple[int, ...]] | None = None) -> tuple[dict, dict]:
-    """One ``hydro-stack`` run: its ``run.json`` and ``metrics.json`` contents."""
+              affinity: dict[str, tuple[int, ...]] | None = None, record: bool = False) -> tuple[dict, dict]:
+    """One ``hydro-stack`` run: its ``run.json`` and ``metrics.json`` contents (``record``: with the recorder)."""
     result = run_stack(StackOptions(config=CONFIG, controller="mrbfnn_rise", mode=mode, duration=duration, out=out,
                                     fifo_priority=fifo, in_process=in_process, progress=False, params=params or {},
-                                    loop_nice=loop_nice, affinity=affinity or {}))
+                                    loop_nice=loop_nice, affinity=affinity or {},
+                                    bag=out / "bag" if record else None))
     info = result.run
     if not result.ok:
         print(f"  warning: the {mode} run reported {info.get('error') or result.exit_codes}", file=sys.stderr)
@@ -198,6 +199,8 @@ def realtime_summary(info: dict[str, Any], metrics: dict[str, Any] | None = None
         "on_time_share": on_time / periods if periods else float("nan"),
         "timeouts": int(plant.get("timeouts", 0)),
         "overload_trips": int(plant.get("overload_trips", 0)),
+        "safe_holds": plant.get("safe_holds", ""), "safety_state": plant.get("safety_state", "?"),
+        "scheduler": plant.get("scheduler", "?"),
         "exit_codes": info["exit_codes"], "in_process": info.get("in_process", False),
     }
     for key in ("latency", "input_age", "compute", "arrival_joint_states", "arrival_actuator_pressures",
@@ -229,6 +232,8 @@ def print_realtime(rt: dict[str, Any]) -> None:
     ms = 1e-3
     print(f"  periods on time       {100 * rt['on_time_share']:8.3f} %   (target >= 99.9 %; "
           f"{rt['late']} late, {rt['missed_ticks']} ticks missed, {rt['timeouts']} timeouts, of {rt['periods']})")
+    print(f"  scheduler             {rt['scheduler']}; safe holds: {rt['safe_holds'] or 'none'}, "
+          f"{rt['overload_trips']} overload trips; the arm ended {rt['safety_state']}")
     print(f"  sample -> command p50 {rt['controller_latency_p50_us'] * ms:8.3f} ms  "
           f"p99 {rt['controller_latency_p99_us'] * ms:.3f} ms  max {rt['controller_latency_max_us'] * ms:.3f} ms"
           "   (target p99 <= 1 ms)")
@@ -382,8 +387,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lockstep-duration", type=float, default=10.0, help="simulated seconds of lockstep "
                         "(0 skips)")
     parser.add_argument("--pingpong", type=int, default=5000, help="timed round trips of the ping-pong")
-    parser.add_argument("--fifo-priority", type=int, default=0,
-                        help="also run realtime with the plant and controller SCHED_FIFO at this priority")
+    parser.add_argument("--fifo-priority", type=int, default=50,
+                        help="the plant's and the controller's thread_priority in the real-time set-up runs "
+                             "(SCHED_FIFO, mlockall, cpu_dma_latency; default 50)")
     parser.add_argument("--ab", choices=sorted(CANDIDATES), action="append", default=[],
                         help="an A/B comparison of a candidate change, interleaved runs (repeatable)")
     parser.add_argument("--ab-rounds", type=int, default=4, help="rounds of each A/B (A and B once each)")
@@ -405,21 +411,23 @@ def main(argv: list[str] | None = None) -> int:
     cost = instrumentation_cost()
     results["instrumentation_us_per_period"] = cost
     print(f"  per-period instrumentation (hydro_ros.looptime, four phases): {cost:.1f} us per period")
-    runs: list[tuple[str, float, int, bool, int]] = []  # name, duration, fifo, in-process, CPU hogs
+    # name, duration, thread priority, in-process, CPU hogs: the three node processes with the monitor and
+    # the recorder, with the real-time set-up, then as an ordinary user would run them (no privileges)
+    runs: list[tuple[str, float, int, bool, int]] = []
     if args.realtime_duration > 0:
-        runs += [("realtime", args.realtime_duration, 0, False, 0),
-                 ("realtime_in_process", args.realtime_duration, 0, True, 0)]
-        if args.fifo_priority > 0:
-            runs.append(("realtime_fifo", args.realtime_duration, args.fifo_priority, False, 0))
+        runs += [("realtime", args.realtime_duration, args.fifo_priority, False, 0),
+                 ("realtime_unprivileged", args.realtime_duration, 0, False, 0),
+                 ("realtime_in_process", args.realtime_duration, args.fifo_priority, True, 0)]
     if loaded > 0:
         runs.append(("realtime_loaded", loaded, 0, False, 2))
     for name, duration, fifo, in_process, hogs in runs:
         print(f"\n## {name}: {duration:g} s at 1 kHz, "
-              + ("the three nodes in one process (--in-process)" if in_process else "three node processes")
-              + (f", plant and controller SCHED_FIFO {fifo}" if fifo else ", default scheduler")
+              + ("the three nodes in one process (--in-process)" if in_process
+                 else "three node processes, the monitor and the recorder")
+              + (f", thread_priority {fifo}" if fifo else ", default scheduler (thread_priority 0)")
               + (f", with {hogs} CPU-bound processes running" if hogs else ""), flush=True)
         with CpuHogs(hogs):
-            info, metrics = stack_run("realtime", duration, out / name, fifo, in_process)
+            info, metrics = stack_run("realtime", duration, out / name, fifo, in_process, record=not in_process)
         rt = realtime_summary(info, metrics)
         results[name] = rt
         print_realtime(rt)

@@ -101,7 +101,8 @@ def test_8_mib_flood_is_dropped_and_not_kept(tmp_path: Path) -> None:
     env = ros_env(domain)
     plant_cmd = [PYTHON, "-m", "hydro_plant.plant_node", "--ros-args", "--params-file", str(CONFIG),
                  "-p", "plant:mode:=lockstep", "-p", "plant:start.joint_states_subscribers:=0",
-                 "-p", "plant:start.actuator_pressures_subscribers:=0", "-p", "plant:diagnostics_period:=0.1"]
+                 "-p", "plant:start.actuator_pressures_subscribers:=0", "-p", "plant:diagnostics_period:=0.1",
+                 "-p", "plant:command_owner:=flooder"]  # this test's client plays the controller for the plant
     ctrl_cmd = [PYTHON, "-m", "hydro_controller.controller_node", "--ros-args", "--params-file", str(CONFIG),
                 *(x for t in ("joint_states", "actuator_pressures", "reference", "valve_command")
                   for x in ("-r", f"{t}:=fl/{t}")),

@@ -137,8 +137,9 @@ def test_plant_refuses_commands_outside_the_valve_range() -> None:
 
 
 def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
-    """The first controller matched owns valve_command; a second publisher makes every command refused
-    and the plant's status ERROR naming it; when it leaves, the owner's commands are taken again."""
+    """The controller's publisher owns valve_command: a stranger's commands are refused one by one (the
+    owner's go on being obeyed) and the plant's status is ERROR naming it; a second publisher of the
+    owner node is refused while the first is in the graph, and succeeds it once it is gone."""
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from hydro_plant.plant_node import PlantNode
@@ -166,19 +167,24 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
             spin_until(executor, lambda: plant.cmd_sub.get_publisher_count() == 2
                        and len(plant.get_publishers_info_by_topic("/valve_command")) == 2, 20.0, "the second publisher")
             command(stray, 2)
-            command(owner, 3)  # the owner's too: while a stranger is on the topic, nobody drives the arm
-            assert plant.commands == 1 and plant.drops.counts == {"foreign_publisher": 2}, plant.drops.counts
+            command(owner, 3)  # the owner drives on: a stranger can neither drive nor stop the arm
+            assert plant.commands == 2 and plant.drops.counts == {"foreign_publisher": 1}, plant.drops.counts
             statuses: list[Any] = []
             plant.diag_pub.publish = lambda msg: statuses.append(msg.status[0])  # type: ignore[method-assign]
-            plant.publish_diagnostics()  # it reads the graph: the status names the stranger
+            plant.publish_diagnostics()
             assert statuses[-1].level == DiagnosticStatus.ERROR and "/stray" in statuses[-1].message
             assert plant.stats()["foreign_publishers"] == "/stray"
-            stray_node.destroy_publisher(stray)
-            spin_until(executor, lambda: plant.cmd_sub.get_publisher_count() == 1
-                       and len(plant.get_publishers_info_by_topic("/valve_command")) == 1, 20.0, "the stray to leave")
-            executor.spin_until(lambda: False, timeout_sec=0.3)
-            command(owner, 4)
-            assert plant.commands == 2 and not plant.owner.intruders
+            # a namesake of the owner (a second publisher of /controller) while the first is in the graph
+            second = owner_node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            spin_until(executor, lambda: len(plant.get_publishers_info_by_topic("/valve_command")) == 3, 20.0,
+                       "the owner's second publisher")
+            command(second, 4)
+            assert plant.commands == 2 and plant.drops.counts == {"foreign_publisher": 2}, plant.drops.counts
+            owner_node.destroy_publisher(owner)  # the first leaves: the second succeeds it
+            spin_until(executor, lambda: len(plant.get_publishers_info_by_topic("/valve_command")) == 2, 20.0,
+                       "the first publisher to leave")
+            command(second, 5)
+            assert plant.commands == 3 and plant.owner.successions == 1, (plant.commands, plant.drops.counts)
         finally:
             executor.shutdown()
             for node in (plant, owner_node, stray_node):

@@ -417,7 +417,7 @@ def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, Le
 def lockstep_plant(ros: tuple[Any, LeanExecutor, Any]) -> tuple[PlantNode, list[JointState], Any]:
     """A lockstep plant fed by the test node: the plant, the samples it sends, a ``valve_command`` publisher."""
     ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
+    plant = PlantNode(context=ctx, parameter_overrides=params(command_owner="tester",
         mode="lockstep", **{"start.actuator_pressures_subscribers": 0}))
     executor.add_node(plant)
     states: list[JointState] = []
@@ -497,7 +497,7 @@ def test_lockstep_plant_takes_identical_commands_after_one_mistaken_echo(ros: tu
 
 def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecutor, Any]) -> None:
     ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
+    plant = PlantNode(context=ctx, parameter_overrides=params(command_owner="tester",
         mode="realtime", command_timeout_periods=5, **{"start.actuator_pressures_subscribers": 0}))
     executor.add_node(plant)
     diags: list[Any] = []
@@ -522,7 +522,7 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
 def realtime_plant(ros: tuple[Any, LeanExecutor, Any], timeout_periods: int) -> tuple[PlantNode, Any]:
     """A running realtime plant whose samples the test node takes: the plant, a ``valve_command`` publisher."""
     ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
+    plant = PlantNode(context=ctx, parameter_overrides=params(command_owner="tester",
         mode="realtime", command_timeout_periods=timeout_periods, **{"start.actuator_pressures_subscribers": 0}))
     executor.add_node(plant)
     tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
@@ -584,7 +584,7 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
     """The command acts within the period it arrived in: the valve_states sample that closes that
     period shows it applied, the one before does not (it used to wait for the next tick)."""
     ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
+    plant = PlantNode(context=ctx, parameter_overrides=params(command_owner="tester",
         mode="realtime", command_timeout_periods=1000, **{"start.actuator_pressures_subscribers": 0,
                                                           "start.valve_states_subscribers": 1}))
     executor.add_node(plant)
@@ -624,7 +624,7 @@ def test_realtime_sample_grid_starts_at_the_tick_timers_phase(ros: tuple[Any, Le
     went out that much after its stamp: a delay of the plant's own making in every period (0.6 ms
     measured in-process, on top of the command's own)."""
     ctx, executor, _ = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
+    plant = PlantNode(context=ctx, parameter_overrides=params(command_owner="tester",
         mode="realtime", **{"start.joint_states_subscribers": 0, "start.actuator_pressures_subscribers": 0,
                             "start.command_publishers": 0}))
     executor.add_node(plant)
@@ -654,7 +654,7 @@ def test_realtime_plant_trips_to_its_safe_hold_when_the_loop_cannot_keep_up(ros:
     row: no command timeout) trips the overload: valves null, locked, an ERROR status; answering
     every sample again clears it and the commands act again."""
     ctx, executor, tester = ros
-    plant = PlantNode(context=ctx, parameter_overrides=params(
+    plant = PlantNode(context=ctx, parameter_overrides=params(command_owner="tester",
         mode="realtime", command_timeout_periods=3, **{"start.actuator_pressures_subscribers": 0,
                                                        "overload.window": 0.2, "overload.max_late_share": 0.3,
                                                        "overload.resume_late_share": 0.3}))

@@ -136,7 +136,10 @@ def test_children_start_without_preexec_fn(monkeypatch: pytest.MonkeyPatch, tmp_
         assert call.get("preexec_fn") is None and call["start_new_session"] is True
         assert call["cmd"][1:5] == ["-m", "hydro_bringup.spawn", "--parent", str(os.getpid())]
     plant = next(c["cmd"] for c in seen if "hydro_plant.plant_node" in c["cmd"])
-    assert plant[5:9] == ["--nice", "-5", "--fifo", "10"]
+    assert plant[5:8] == ["--nice", "-5", "--"]  # the niceness by the wrapper, SCHED_FIFO by the node itself
+    assert "plant:thread_priority:=10" in plant
+    trajectory = next(c["cmd"] for c in seen if "hydro_trajectory.trajectory_node" in c["cmd"])
+    assert not any("thread_priority" in arg for arg in trajectory)
 
 
 def test_spawn_wrapper_refuses_a_dead_parent_and_reports_a_missing_command() -> None:

@@ -1,13 +1,14 @@
 """Exec wrapper of ``hydro-stack``'s children: tie the child to its parent's life, set its scheduling, exec.
 
-``python -m hydro_bringup.spawn --parent PID [--nice N] [--fifo P] [--cpus LIST] -- COMMAND...`` runs in the new
+``python -m hydro_bringup.spawn --parent PID [--nice N] [--cpus LIST] -- COMMAND...`` runs in the new
 process (its own session, from ``subprocess.Popen(start_new_session=True)``) and, before it
 replaces itself with ``COMMAND``:
 
 - asks the kernel for SIGTERM when the parent dies (``PR_SET_PDEATHSIG``, kept across ``exec``),
   then checks the parent is still ``PID`` (it may have died before the request), so a killed
   ``hydro-stack`` leaves no orphans: the node's own SIGTERM handler stops it cleanly;
-- sets the niceness, SCHED_FIFO priority and CPU affinity the threads of ``COMMAND`` inherit.
+- sets the niceness and CPU affinity the threads of ``COMMAND`` inherit (the loop nodes set their
+  own real-time scheduling: ``thread_priority``, :mod:`hydro_ros.realtime`).
 
 This is what a ``preexec_fn`` would do, without one: ``hydro-stack`` has the middleware's
 threads running when it starts the nodes, and a ``preexec_fn`` runs Python between ``fork`` and
@@ -41,9 +42,9 @@ def die_with_parent(parent: int, signum: int = signal.SIGTERM) -> bool:
     return ok
 
 
-def set_scheduling(nice: int | None, fifo: int, cpus: tuple[int, ...] = ()) -> None:
-    """Absolute niceness ``nice`` (None: inherited), SCHED_FIFO at ``fifo`` (> 0) and the CPUs the
-    process may run on (``cpus``; empty: any); refusals ignored."""
+def set_scheduling(nice: int | None, cpus: tuple[int, ...] = ()) -> None:
+    """Absolute niceness ``nice`` (None: inherited) and the CPUs the process may run on (``cpus``;
+    empty: any); refusals ignored."""
     if cpus:
         with contextlib.suppress(OSError, ValueError):
             os.sched_setaffinity(0, cpus)
@@ -54,27 +55,21 @@ def set_scheduling(nice: int | None, fifo: int, cpus: tuple[int, ...] = ()) -> N
         # is alone in a new session: give the group the niceness, so it weighs against other sessions
         with contextlib.suppress(OSError), open("/proc/self/autogroup", "w") as group:
             group.write(str(nice))
-    if fifo > 0:
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
 
 
-def wrap(command: list[str], parent: int, nice: int | None = None, fifo: int = 0,
-         cpus: tuple[int, ...] = ()) -> list[str]:
+def wrap(command: list[str], parent: int, nice: int | None = None, cpus: tuple[int, ...] = ()) -> list[str]:
     """The command line that runs ``command`` through this wrapper (with the same interpreter)."""
     out = [sys.executable, "-m", __name__, "--parent", str(parent)]
     if nice is not None:
         out += ["--nice", str(nice)]
-    if fifo > 0:
-        out += ["--fifo", str(fifo)]
     if cpus:
         out += ["--cpus", ",".join(str(c) for c in cpus)]
     return [*out, "--", *command]
 
 
-def _parse(argv: list[str]) -> tuple[int, int | None, int, tuple[int, ...], list[str]]:
+def _parse(argv: list[str]) -> tuple[int, int | None, tuple[int, ...], list[str]]:
     if "--" not in argv:
-        raise SystemExit("usage: python -m hydro_bringup.spawn --parent PID [--nice N] [--fifo P] [--cpus LIST] "
+        raise SystemExit("usage: python -m hydro_bringup.spawn --parent PID [--nice N] [--cpus LIST] "
                          "-- COMMAND...")
     split = argv.index("--")
     opts, command = argv[:split], argv[split + 1:]
@@ -82,19 +77,18 @@ def _parse(argv: list[str]) -> tuple[int, int | None, int, tuple[int, ...], list
     try:
         parent = int(values["--parent"])
         nice = int(values["--nice"]) if "--nice" in values else None
-        fifo = int(values.get("--fifo", "0"))
         cpus = tuple(int(c) for c in values["--cpus"].split(",")) if "--cpus" in values else ()
     except (KeyError, ValueError) as exc:
         raise SystemExit(f"hydro_bringup.spawn: bad options {opts}: {exc}") from exc
     if not command:
         raise SystemExit("hydro_bringup.spawn: no command after --")
-    return parent, nice, fifo, cpus, command
+    return parent, nice, cpus, command
 
 
 def main(argv: list[str] | None = None) -> None:
-    parent, nice, fifo, cpus, command = _parse(sys.argv[1:] if argv is None else argv)
+    parent, nice, cpus, command = _parse(sys.argv[1:] if argv is None else argv)
     die_with_parent(parent)
-    set_scheduling(nice, fifo, cpus)
+    set_scheduling(nice, cpus)
     try:
         os.execv(command[0], command)
     except OSError as exc:

@@ -81,6 +81,8 @@ RECORDED_TOPICS = tuple(CONTRACT_TOPICS)
 RECORDER_MODULE = "hydro_bag.recorder_node"
 #: Niceness in realtime, where 2 cores are shared: the plant and the controller (the loop) first, the
 #: trajectory (points 0.2 s ahead) as usual, this monitor last.
+#: The nodes on the sample-to-command chain: their threads get the real-time set-up (``thread_priority``).
+LOOP_NODES = ("plant", "controller")
 REALTIME_NICE = {"plant": -5, "controller": -5, "trajectory": 0, "recorder": 0}
 MONITOR_NICE = 5
 #: Seconds the monitor lets messages queue between takes (it keeps 5000 per topic).
@@ -96,7 +98,6 @@ class NodeLaunch:
     params: dict[str, Any] = field(default_factory=dict)
     params_file: bool = True
     nice: int | None = None  # absolute niceness of the process (None: inherited); ignored if not allowed
-    fifo_priority: int = 0  # > 0: SCHED_FIFO at this priority (realtime, --fifo-priority); ignored if refused
     cpus: tuple[int, ...] = ()  # the CPUs the process may run on (empty: any)
 
     def command(self, config: Path) -> list[str]:
@@ -140,7 +141,8 @@ class StackOptions:
     out: Path | None = None
     bag: Path | None = None
     in_process: bool = False
-    fifo_priority: int = 0
+    #: realtime: the plant's and the controller's ``thread_priority`` (SCHED_FIFO, hydro_ros.realtime); 0: none
+    fifo_priority: int = 50
     startup_timeout: float = 60.0
     stall_timeout: float = 30.0
     progress: bool = True
@@ -192,7 +194,8 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
     launches = [plant, trajectory, controller]
     if not lockstep:  # on 2 cores the loop's two nodes get the CPU first, the monitor (this process) last
         launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name] if opts.loop_nice else None,
-                                  "fifo_priority": opts.fifo_priority if launch.name in ("plant", "controller") else 0})
+                                  "params": {**launch.params, **({"thread_priority": opts.fifo_priority}
+                                                                 if launch.name in LOOP_NODES else {})}})
                     for launch in launches]
     launches = [NodeLaunch(**{**launch.__dict__, "params": {**launch.params, **opts.params.get(launch.name, {})},
                               "cpus": opts.affinity.get(launch.name, ())}) for launch in launches]
@@ -514,7 +517,7 @@ class NodeProcess:
         # its own session: a Ctrl-C in the terminal reaches hydro-stack only, which stops the nodes
         # in order (the recorder last); the wrapper ties the child to our life and sets its
         # scheduling before exec, where a preexec_fn would run in a fork of our threaded process
-        command = wrap(launch.command(config), os.getpid(), launch.nice, launch.fifo_priority, launch.cpus)
+        command = wrap(launch.command(config), os.getpid(), launch.nice, cpus=launch.cpus)
         self.proc = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, env=env,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
 
@@ -527,7 +530,7 @@ class NodeProcess:
 
     def interrupt(self) -> None:
         if self.proc.poll() is None:
-            if self.launch.fifo_priority > 0:
+            if self.launch.params.get("thread_priority", 0) > 0:
                 normal_scheduling(self.pid)  # a FIFO thread spinning at shutdown could starve the others
             self.proc.send_signal(signal.SIGINT)
 
@@ -919,6 +922,8 @@ class StackRun:
             "nodes": list(self.opts.nodes), "measured": monitor.measure,
             "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
             "samples_published": published_samples(monitor),
+            # the real-time set-up each loop node put in force (hydro_ros.realtime)
+            "scheduler": {name: monitor.diagnostics.get(name, {}).get("scheduler") for name in LOOP_NODES},
         }
         return StackResult(self.controller_name, self.opts.mode, self.names, t, series, valid,
                            exit_codes, run)
@@ -959,9 +964,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bag", type=Path, default=None, help="also record every topic into this bag folder "
                         f"(needs {RECORDER_MODULE})")
     parser.add_argument("--in-process", action="store_true", help="the three nodes in this process, one executor")
-    parser.add_argument("--fifo-priority", type=int, default=0, metavar="N",
-                        help="realtime: run the plant and the controller SCHED_FIFO at priority N (1-99; needs "
-                        "CAP_SYS_NICE; default 0 = the normal scheduler, at niceness -5)")
+    parser.add_argument("--fifo-priority", type=int, default=50, metavar="N",
+                        help="realtime: the plant's and the controller's thread_priority: SCHED_FIFO at N with "
+                        "mlockall and cpu_dma_latency 0 (0-99, default 50; where not permitted they warn and run on "
+                        "the default scheduler; 0: the default scheduler, at niceness -5)")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds for the graph to connect")
     parser.add_argument("--stall-timeout", type=float, default=30.0, help="seconds without a new sample = failure")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -973,6 +979,8 @@ def main(argv: list[str] | None = None) -> int:
         nodes = parse_nodes(args.nodes)
     except ValueError as exc:
         parser.error(str(exc))
+    if not 0 <= args.fifo_priority <= 99:
+        parser.error(f"--fifo-priority {args.fifo_priority}: expected 0-99")
     if not args.duration > 0.0:
         parser.error("--duration must be positive")
     if args.bag is not None and args.in_process:

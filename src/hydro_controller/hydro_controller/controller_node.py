@@ -221,6 +221,7 @@ class ControllerNode(ManagedHydroNode):
                                + ("sim time" if self.sim_time else "wall time"))
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         set_timer_slack(own["timer_slack_ns"])
+        self._thread_priority: int = 0 if self.sim_time else own["thread_priority"]
         if own["gc_when_idle"]:
             self.collect_when_idle()
         if own["autostart"]:
@@ -303,6 +304,7 @@ class ControllerNode(ManagedHydroNode):
         samples are answered, so a lockstep loop goes on where it stopped (nothing moved meanwhile).
         """
         if not self.sim_time:
+            self.enter_realtime(self._thread_priority)  # the loop's threads, before the first answer
             for pending in (self._states, self._pressures, self._valves):
                 pending.clear()
             if self.run is None:
@@ -698,6 +700,7 @@ class ControllerNode(ManagedHydroNode):
         """Counters and timing (the values of the ``/diagnostics`` status)."""
         values: dict[str, Any] = {
             "controller_type": self.controller.name, "lifecycle_state": self.lifecycle_state,
+            "scheduler": self.realtime_setup.scheduler,
             "updates": self.updates,
             "unpaired_samples": self.unpaired, "non_finite_commands": self.bad_commands,
             "rejected_updates": self.rejected_updates,

@@ -110,6 +110,7 @@ from hydro_ros.node import (
 )
 from hydro_ros.owner import CommandOwner
 from hydro_ros.params import declare_and_read
+from hydro_ros.source import attach
 
 NODE_NAME = "plant"
 MODES = ("lockstep", "realtime")
@@ -120,8 +121,10 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               choices=MODES, default="realtime"),
     ParamSpec("duration", float, "simulated time after which the plant stops stepping; 0 runs until stopped",
               "s", low=0.0, default=0.0),
-    ParamSpec("command_timeout_periods", int, "realtime: safe hold (valves null, load-holding valves locked) "
-              "when the last command is older than this many control periods", low=1, high=1000000, default=3),
+    ParamSpec("command_timeout_periods", int, "realtime: a late command is not a lost one: the last command "
+              "is kept until it is older than this many control periods, then the safe hold (valves null, "
+              "load-holding valves locked); 20 as libfranka's 20 lost packets (docs/safety.md)",
+              low=1, high=1000000, default=20),
     ParamSpec("lockstep_warn_after", float, "lockstep: warn when a command is awaited longer than this",
               "s", low=0.0, low_open=True, default=2.0),
     ParamSpec("start.joint_states_subscribers", int,
@@ -136,8 +139,10 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "sample", low=0, default=0),
     ParamSpec("start.clock_subscribers", int, "lockstep: matched /clock subscriptions awaited before the first "
               "sample", low=0, default=0),
-    ParamSpec("command_owner", str, "the node whose valve_command is obeyed (e.g. controller); empty: the first "
-              "publisher matched. Any other publisher matched refuses every command (hydro_ros.owner)", default=""),
+    ParamSpec("command_owner", str, "the node whose valve_command is obeyed (the stack's own controller); a new "
+              "publisher of that node takes over only once the old one is gone (a restart); empty: the first "
+              "publisher matched. Any other publisher matched refuses every command (hydro_ros.owner)",
+              default="controller"),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
     ParamSpec("realtime_engine", str, "realtime: each RK4 step as one compiled call (hydro_plant.fast; "
@@ -146,12 +151,12 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               default="compiled"),
     ParamSpec("overload.window", float, "realtime: the sliding window over which late periods are counted", "s",
               low=0.0, low_open=True, default=1.0),
-    ParamSpec("overload.max_late_share", float, "realtime: more than this share of the window's periods late "
-              "(no command within the period, or a tick missed) trips the plant to its safe hold, reason "
-              "overload; 1 turns the trip off", low=0.0, high=1.0, default=0.5),
+    ParamSpec("overload.max_late_share", float, "realtime: the weakly-hard bound: more than this share of any "
+              "window's periods late (no command within the period, or a tick missed) trips the plant to its "
+              "safe hold, reason overload (a starved loop); 1 turns the trip off", low=0.0, high=1.0, default=0.8),
     ParamSpec("overload.resume_late_share", float, "realtime: after an overload trip, commands are obeyed again "
-              "once a whole window has passed since the trip with at most this share late", low=0.0, high=1.0,
-              default=0.05),
+              "once a whole window has passed since the trip with at most this share late (as a loaded machine "
+              "keeps up: the hysteresis)", low=0.0, high=1.0, default=0.5),
     ParamSpec("overload.auto_resume", bool, "realtime: resume after an overload trip by itself (false: stay in "
               "the safe hold until the node is deactivated and activated again)", default=True),
     ParamSpec("early_integration", bool, "realtime: integrate a period as soon as its command is in (taken back "
@@ -240,6 +245,7 @@ class PlantNode(ManagedHydroNode):
             + (f", {self.max_steps} steps" if self.max_steps else ""))
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         set_timer_slack(own["timer_slack_ns"])
+        self._thread_priority: int = own["thread_priority"] if self.mode == "realtime" else 0
         if own["gc_when_idle"]:
             self.collect_when_idle()
         if own["autostart"]:
@@ -326,6 +332,10 @@ class PlantNode(ManagedHydroNode):
         # two parameters: rclpy passes the message info too (the reception time, for realtime)
         on_command: Any = self._on_command
         self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
+        # each command with its publisher's GID (the owner is a publisher, not a name) and reception time
+        if not attach(self.cmd_sub, received=True):
+            raise ConfigError(f"{NODE_NAME}.command_owner", "rcl is not reachable through ctypes: the plant cannot "
+                              "tell which publisher sent a command, and obeys none")
         self.owner = CommandOwner(self, self.cmd_sub, self._command_owner)
         self._entities = [e for e in (self.js_pub, self.ap_pub, self.clock_pub, self.diag_pub, self.valve_pub,
                                       self.truth_pub, self.run_pub, self.cmd_sub) if e is not None]
@@ -339,6 +349,7 @@ class PlantNode(ManagedHydroNode):
         again (the safe hold ends with the first one; lockstep: a sample whose command was refused
         while inactive is stepped in the hold, so the loop goes on)."""
         if self.state == "idle":
+            self.enter_realtime(self._thread_priority)  # the loop's threads (mlockall takes ~0.5 s), realtime only
             self.state = "waiting"
             self.get_logger().info(
                 f"waiting for subscribers (joint_states {self.start_counts[0]}, actuator_pressures "
@@ -527,14 +538,14 @@ class PlantNode(ManagedHydroNode):
         self._awaiting = True
         self._await_since = self._steady.now().nanoseconds
 
-    def _on_command(self, msg: bytes, info: dict[str, Any] | None) -> None:
+    def _on_command(self, msg: bytes, gid: bytes, received_ns: int = 0) -> None:
         t0 = perf_counter_ns()
         try:
             u = self._cmd_codec.decode(msg)
         except MessageError as exc:
             self.drops.drop(exc.reason, exc.message)
             return
-        if (refused := self.owner.admit()) is not None:
+        if (refused := self.owner.admit(gid)) is not None:
             self.drops.drop("foreign_publisher", f"{refused}; not applied")
             return
         if not self.is_active:
@@ -577,7 +588,7 @@ class PlantNode(ManagedHydroNode):
             system_now = self._system.now().nanoseconds
             self.u = u
             # acts from its arrival within the current period (that of sample k), plus the delay
-            self.last_received_ns = self._received_ns(info)
+            self.last_received_ns = received_ns or self._system.now().nanoseconds
             arrival_ns = self.last_received_ns - self.grid.stamp_ns(self.k)
             if arrival_ns < 0:  # received in a period the physics has integrated already: acts from now
                 self.late_applied += 1
@@ -619,13 +630,6 @@ class PlantNode(ManagedHydroNode):
             self.plant.restore(self._early)
             self._early = None
             self.early_undone += 1
-
-    def _received_ns(self, info: dict[str, Any] | None) -> int:
-        """When the middleware received a message [ns, system clock, the realtime grid's clock]: a
-        command's arrival, not the moment this process got round to it (it may have been descheduled
-        meanwhile, while the machine it simulates goes on moving). Now, if the middleware gives none."""
-        received = info.get("received_timestamp") if info else None
-        return int(received) if received else self._system.now().nanoseconds
 
     def _watchdog(self) -> None:
         if self.mode != "lockstep":
@@ -782,6 +786,7 @@ class PlantNode(ManagedHydroNode):
             "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
             "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
             "safety_reason": self.safety_reason or "none", "safe_holds": self.safe_holds,
+            "scheduler": self.realtime_setup.scheduler,
         }
         if self.mode == "lockstep":
             values["stalls"] = self.stalls
@@ -818,8 +823,8 @@ class PlantNode(ManagedHydroNode):
         if self.failure is not None:
             level, message = ERROR, self.failure
         elif self.owner.intruders:
-            level, message = ERROR, (f"valve_command: publisher(s) {', '.join(self.owner.intruders)} besides "
-                                     f"{self.owner.owner}; commands refused")
+            level, message = ERROR, (f"valve_command: commands from {', '.join(self.owner.intruders)} refused; "
+                                     f"only {self.owner.owner}'s publisher is obeyed")
         elif self._stalled:
             level, message = WARN, f"lockstep stalled: waiting for the valve command of sample {self.k}"
         elif self.overload.tripped:

@@ -37,6 +37,7 @@ from rclpy.task import Future
 from hydro_common.errors import HydroError, StackError
 from hydro_common.params import ParamSpec
 from hydro_common.params_file import read_params_file
+from hydro_ros import realtime
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.looptime import GcPauses, IdleCollector
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
@@ -159,6 +160,20 @@ class HydroNode(Node):
         self.done: Future = Future()
         self.failure: str | None = None
         self._holds_collector = False
+        self.realtime_setup = realtime.RealtimeSetup(priority=0)
+
+    def enter_realtime(self, priority: int) -> None:
+        """The real-time set-up of :mod:`hydro_ros.realtime` for this process, once; warns if refused."""
+        if self.realtime_setup.priority or not priority:
+            return
+        self.realtime_setup = setup = realtime.apply(priority)
+        if setup.refused:
+            self.get_logger().warning(
+                f"thread_priority {priority}: {'; '.join(setup.refused)}; the loop runs with {setup.scheduler} "
+                "(grant CAP_SYS_NICE and CAP_IPC_LOCK, e.g. rtprio and memlock in /etc/security/limits.conf, "
+                "or set thread_priority: 0 for the default scheduler)")
+        else:
+            self.get_logger().info(f"real-time set-up: {setup.scheduler}")
 
     def collect_when_idle(self) -> None:
         """Garbage collection off the hot path from now on (:class:`~hydro_ros.looptime.IdleCollector`):
@@ -168,6 +183,9 @@ class HydroNode(Node):
             IdleCollector.hold()
 
     def destroy_node(self) -> None:
+        if self.realtime_setup.priority:
+            realtime.release()
+            self.realtime_setup = realtime.RealtimeSetup(priority=0)
         if self._holds_collector:
             self._holds_collector = False
             IdleCollector.release()
@@ -208,6 +226,10 @@ LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timer_slack_ns", int, "the loop thread's kernel timer slack (Linux prctl; the default 50 us "
               "lets the period's timed wait end that late); 0 keeps the system's", "ns", low=0,
               high=50_000_000, default=1),
+    ParamSpec("thread_priority", int, "wall clock (realtime): SCHED_FIFO priority of the node's threads, with "
+              "mlockall and /dev/cpu_dma_latency held at 0, as controller_manager's thread_priority "
+              "(hydro_ros.realtime); where that is not permitted the default scheduler, with one warning; "
+              "0: the default scheduler", low=0, high=99, default=50),
 )
 
 #: The parameter of the lockstep nodes' backpressure (the plant's samples and /clock, the controller's commands
@@ -468,6 +490,7 @@ def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: s
             return 0
         return int(done.result()) if done.done() and not stop else 0
     finally:
+        realtime.release()  # a FIFO thread spinning in the middleware's teardown could starve the machine
         if executor is not None:
             executor.shutdown()
         if node is not None:

@@ -77,9 +77,11 @@ def _libraries() -> tuple[Any, Any]:
 
 
 class SourcedTake:
-    """Takes one message of a raw subscription with its publisher's GID: ``(cdr_bytes, gid)`` or None."""
+    """Takes one message of a raw subscription with its publisher's GID: ``(cdr_bytes, gid)`` or None;
+    with ``received``, ``(cdr_bytes, gid, received_ns)`` (the middleware's reception time, system clock)."""
 
-    def __init__(self, subscription: Subscription) -> None:
+    def __init__(self, subscription: Subscription, received: bool = False) -> None:
+        self._received = received
         self._rcl, rcutils = _libraries()
         self._sub = subscription
         self._buffer = _Bytes()
@@ -89,7 +91,7 @@ class SourcedTake:
         self._fini = rcutils.rcutils_uint8_array_fini
         self._info = _MessageInfo()
 
-    def __call__(self) -> tuple[bytes, bytes] | None:
+    def __call__(self) -> tuple[bytes, bytes] | tuple[bytes, bytes, int] | None:
         buf, info = self._buffer, self._info
         with self._sub.handle:  # the handle stays valid for the call (as rclpy's own take holds it)
             ret = self._rcl.rcl_take_serialized_message(self._sub.handle.pointer, ctypes.byref(buf),
@@ -98,7 +100,8 @@ class SourcedTake:
             if ret == _RET_TAKE_FAILED:
                 return None
             raise SourceUnavailableError(f"rcl_take_serialized_message returned {ret}")
-        return ctypes.string_at(buf.buffer, buf.buffer_length), bytes(info.publisher_gid.data)
+        data, gid = ctypes.string_at(buf.buffer, buf.buffer_length), bytes(info.publisher_gid.data)
+        return (data, gid, int(info.received_timestamp)) if self._received else (data, gid)
 
     def __del__(self) -> None:
         fini = getattr(self, "_fini", None)
@@ -106,11 +109,12 @@ class SourcedTake:
             fini(ctypes.byref(self._buffer))
 
 
-def attach(subscription: Subscription) -> bool:
+def attach(subscription: Subscription, received: bool = False) -> bool:
     """Have :class:`~hydro_ros.executor.LeanExecutor` take ``subscription``'s messages with their publisher's
-    GID: its callback then gets ``(cdr_bytes, gid)``. False (nothing changed) where rcl is not reachable."""
+    GID: its callback then gets ``(cdr_bytes, gid)``, with ``received`` ``(cdr_bytes, gid, received_ns)``.
+    False (nothing changed) where rcl is not reachable."""
     try:
-        subscription.sourced_take = SourcedTake(subscription)  # type: ignore[attr-defined]
+        subscription.sourced_take = SourcedTake(subscription, received)  # type: ignore[attr-defined]
     except SourceUnavailableError:
         return False
     return True

@@ -388,8 +388,8 @@ def main(argv: list[str] | None = None) -> int:
                         "(0 skips)")
     parser.add_argument("--pingpong", type=int, default=5000, help="timed round trips of the ping-pong")
     parser.add_argument("--fifo-priority", type=int, default=50,
-                        help="the plant's and the controller's thread_priority in the real-time set-up runs "
-                             "(SCHED_FIFO, mlockall, cpu_dma_latency; default 50)")
+                        help="the nodes' thread_priority in the SCHED_FIFO run (SCHED_FIFO, mlockall, "
+                             "cpu_dma_latency; default 50; 0 skips that run)")
     parser.add_argument("--ab", choices=sorted(CANDIDATES), action="append", default=[],
                         help="an A/B comparison of a candidate change, interleaved runs (repeatable)")
     parser.add_argument("--ab-rounds", type=int, default=4, help="rounds of each A/B (A and B once each)")
@@ -412,12 +412,13 @@ def main(argv: list[str] | None = None) -> int:
     results["instrumentation_us_per_period"] = cost
     print(f"  per-period instrumentation (hydro_ros.looptime, four phases): {cost:.1f} us per period")
     # name, duration, thread priority, in-process, CPU hogs: the three node processes with the monitor and
-    # the recorder, with the real-time set-up, then as an ordinary user would run them (no privileges)
+    # the recorder, with the defaults (the loop at niceness -5), in one process, and with SCHED_FIFO
     runs: list[tuple[str, float, int, bool, int]] = []
     if args.realtime_duration > 0:
-        runs += [("realtime", args.realtime_duration, args.fifo_priority, False, 0),
-                 ("realtime_unprivileged", args.realtime_duration, 0, False, 0),
-                 ("realtime_in_process", args.realtime_duration, args.fifo_priority, True, 0)]
+        runs += [("realtime", args.realtime_duration, 0, False, 0),
+                 ("realtime_in_process", args.realtime_duration, 0, True, 0)]
+        if args.fifo_priority > 0:
+            runs.append(("realtime_fifo", args.realtime_duration, args.fifo_priority, False, 0))
     if loaded > 0:
         runs.append(("realtime_loaded", loaded, 0, False, 2))
     for name, duration, fifo, in_process, hogs in runs:

@@ -7,6 +7,7 @@ outlive a failed test.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -86,3 +87,33 @@ def test_a_participant_process_is_alive_while_its_pid_is(tmp_path: Path) -> None
 
 def test_this_process_is_alive_by_its_own_gid_layout() -> None:
     assert process_alive(_gid(os.getpid()), _gid(1)) is True
+
+
+def test_a_fifo_loop_near_the_kernel_budget_is_warned_about(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hydro_ros import realtime
+
+    fifo = realtime.RealtimeSetup(priority=50, fifo=True)
+    monkeypatch.setattr(realtime, "rt_budget", lambda: (0.95, 1.0))
+    warning = realtime.throttle_warning(fifo, 0.9)
+    assert warning is not None and "kernel.sched_rt_runtime_us" in warning and "thread_priority: 0" in warning
+    assert realtime.throttle_warning(fifo, 0.5) is None
+    assert realtime.throttle_warning(fifo, float("nan")) is None
+    assert realtime.throttle_warning(realtime.RealtimeSetup(priority=0), 0.99) is None  # not FIFO: nothing stops it
+    monkeypatch.setattr(realtime, "rt_budget", lambda: None)  # kernel.sched_rt_runtime_us = -1
+    assert realtime.throttle_warning(fifo, 0.99) is None
+
+
+def test_thread_load_measures_the_calling_threads_share() -> None:
+    import time
+
+    from hydro_ros.realtime import ThreadLoad
+
+    assert math.isnan(ThreadLoad(window=10.0).share())  # before a whole window
+    load = ThreadLoad(window=0.2)
+    end = time.monotonic() + 0.25
+    while time.monotonic() < end:
+        pass
+    busy = load.share()
+    assert 0.5 < busy <= 1.05, busy
+    time.sleep(0.25)
+    assert load.share() < 0.5

@@ -88,7 +88,10 @@ def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
     answered = int(plant["commands"]) + int(refused.get("overload", 0))
     assert info["samples_received"] >= 0.5 * steps and answered >= 0.3 * steps, plant
     assert float(plant["on_time_share"]) >= 0.3, plant
-    assert (plant["safety_reason"] == "overload") == (plant["overload_tripped"] == "True"), plant
+    # the arm ends running: no overload trip on a machine that keeps up, and late commands are not lost
+    assert int(plant["overload_trips"]) == 0 and plant["safety_state"] == "running", plant
+    assert int(plant["timeouts"]) <= 1, plant
+    assert info["scheduler"]["plant"] and info["scheduler"]["controller"], info["scheduler"]
     assert float(controller["latency_p50_us"]) < 10000.0, controller
     # the per-period instrumentation (hydro_ros.looptime): one profile sample per published tick and
     # per command sent, each phase no longer than its period's total, the collector's pauses counted
@@ -107,14 +110,14 @@ def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
     # hydro-robustness measure it); a fresh-clone CI run saw joint 1 at 0.19 rad max for one moment,
     # the runaways of the faults issue reach 1-4 rad
     for joint in metrics["joints"]:
-        assert np.isfinite(joint["rms"]) and joint["max_abs"] < 0.5, joint
+        assert np.isfinite(joint["rms"]) and joint["max_abs"] < 0.1, joint
 
 
 def test_realtime_under_two_cpu_hogs_does_not_run_away(tmp_path: Path) -> None:
-    """Two CPU-bound processes at the loop's niceness share the two cores with the realtime stack:
-    the run either keeps up or trips the plant to its overload safe hold (and says so). The arm
-    should not run away (the runaways seen before the trip reached 1-4 rad); one that still does,
-    late too little to trip (docs/safety.md), is reported as xfail with its numbers."""
+    """Two CPU-bound processes at the loop's niceness share the two cores with the realtime stack (its
+    default set-up): late periods, but not lost ones. The overload rule does not trip (only a starved
+    loop does), the arm ends running, and it does not run away (the runaways of the faults issue reached
+    1-4 rad; an arm held while the reference moves on is 0.1 rad off within a second)."""
     import subprocess
 
     hogs = []
@@ -133,17 +136,12 @@ def test_realtime_under_two_cpu_hogs_does_not_run_away(tmp_path: Path) -> None:
     info = json.loads((tmp_path / "run.json").read_text())
     plant = info["diagnostics"]["plant"]
     assert int(plant["periods"]) > 1000, plant  # the loop ran
-    tripped = int(plant["overload_trips"]) > 0
-    assert tripped == ("overload" in plant["safe_holds"]), plant
-    if not tripped:  # kept up: then it kept up well enough not to trip
-        assert float(plant["late_share_window_max"]) <= 0.5 + 1e-9, plant
+    assert int(plant["overload_trips"]) == 0 and plant["safety_state"] == "running", plant
+    # late is not lost: a command timeout needs 20 periods without a command; loose, for a loaded CI host
+    assert int(plant["timeouts"]) <= 3, plant
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    runaway = [(j["name"], round(j["max_abs"], 3)) for j in metrics["joints"]
-               if not (np.isfinite(j["rms"]) and j["max_abs"] < 0.5)]
-    if runaway:  # the checks above hold strictly; this one is the open part of the faults issue (item 6)
-        pytest.xfail(f"ran away under two CPU hogs, max |error| [rad] {runaway}, with {plant['timeouts']} command "
-                     f"timeouts and {float(plant['on_time_share']):.1%} on time and no overload trip: the issue's "
-                     "item 6, not met reliably (1 run in about 7 fresh-clone CI runs of this test)")
+    for joint in metrics["joints"]:
+        assert np.isfinite(joint["rms"]) and joint["max_abs"] < 0.1, joint
 
 
 def test_a_failing_node_fails_the_run_with_its_message(tmp_path: Path) -> None:

@@ -139,7 +139,7 @@ def test_children_start_without_preexec_fn(monkeypatch: pytest.MonkeyPatch, tmp_
     assert plant[5:8] == ["--nice", "-5", "--"]  # the niceness by the wrapper, SCHED_FIFO by the node itself
     assert "plant:thread_priority:=10" in plant
     trajectory = next(c["cmd"] for c in seen if "hydro_trajectory.trajectory_node" in c["cmd"])
-    assert not any("thread_priority" in arg for arg in trajectory)
+    assert "trajectory:thread_priority:=10" in trajectory  # the loop's own: below it, its points starve
 
 
 def test_spawn_wrapper_refuses_a_dead_parent_and_reports_a_missing_command() -> None:

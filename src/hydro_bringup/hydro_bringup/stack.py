@@ -81,6 +81,9 @@ RECORDED_TOPICS = tuple(CONTRACT_TOPICS)
 RECORDER_MODULE = "hydro_bag.recorder_node"
 #: Niceness in realtime, where 2 cores are shared: the plant and the controller (the loop) first, the
 #: trajectory (points 0.2 s ahead) as usual, this monitor last.
+#: ``--fifo-priority`` by default: the default scheduler. SCHED_FIFO (controller_manager's 50) waits for the
+#: loop's CPU per period to fit the kernel's real-time budget (docs/realtime.md, "Real-time scheduling").
+DEFAULT_FIFO_PRIORITY = 0
 #: The nodes on the sample-to-command chain: their threads get the real-time set-up (``thread_priority``).
 LOOP_NODES = ("plant", "controller")
 REALTIME_NICE = {"plant": -5, "controller": -5, "trajectory": 0, "recorder": 0}
@@ -142,7 +145,7 @@ class StackOptions:
     bag: Path | None = None
     in_process: bool = False
     #: realtime: the plant's and the controller's ``thread_priority`` (SCHED_FIFO, hydro_ros.realtime); 0: none
-    fifo_priority: int = 50
+    fifo_priority: int = DEFAULT_FIFO_PRIORITY
     startup_timeout: float = 60.0
     stall_timeout: float = 30.0
     progress: bool = True
@@ -194,8 +197,7 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
     launches = [plant, trajectory, controller]
     if not lockstep:  # on 2 cores the loop's two nodes get the CPU first, the monitor (this process) last
         launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name] if opts.loop_nice else None,
-                                  "params": {**launch.params, **({"thread_priority": opts.fifo_priority}
-                                                                 if launch.name in LOOP_NODES else {})}})
+                                  "params": {**launch.params, **thread_priority(launch.name, opts.fifo_priority)}})
                     for launch in launches]
     launches = [NodeLaunch(**{**launch.__dict__, "params": {**launch.params, **opts.params.get(launch.name, {})},
                               "cpus": opts.affinity.get(launch.name, ())}) for launch in launches]
@@ -207,6 +209,12 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
             recorder_node = NodeLaunch(**{**recorder_node.__dict__, "nice": REALTIME_NICE["recorder"]})
         launches.append(recorder_node)
     return launches
+
+
+def thread_priority(node: str, fifo_priority: int) -> dict[str, int]:
+    """The ``thread_priority`` parameter of ``node`` for ``--fifo-priority``: the loop's nodes and the
+    trajectory at it (a trajectory below a busy SCHED_FIFO loop starves, and its points come late)."""
+    return {"thread_priority": fifo_priority} if node in (*LOOP_NODES, "trajectory") else {}
 
 
 def parse_nodes(text: str) -> tuple[str, ...]:
@@ -964,10 +972,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bag", type=Path, default=None, help="also record every topic into this bag folder "
                         f"(needs {RECORDER_MODULE})")
     parser.add_argument("--in-process", action="store_true", help="the three nodes in this process, one executor")
-    parser.add_argument("--fifo-priority", type=int, default=50, metavar="N",
-                        help="realtime: the plant's and the controller's thread_priority: SCHED_FIFO at N with "
-                        "mlockall and cpu_dma_latency 0 (0-99, default 50; where not permitted they warn and run on "
-                        "the default scheduler; 0: the default scheduler, at niceness -5)")
+    parser.add_argument("--fifo-priority", type=int, default=DEFAULT_FIFO_PRIORITY, metavar="N",
+                        help="realtime: the nodes' thread_priority: SCHED_FIFO at N with mlockall and "
+                        "cpu_dma_latency 0 (1-99; where not permitted they warn and run on the default scheduler); "
+                        "0 (the default, docs/realtime.md): the default scheduler, the loop at niceness -5")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds for the graph to connect")
     parser.add_argument("--stall-timeout", type=float, default=30.0, help="seconds without a new sample = failure")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -700,7 +700,7 @@ class ControllerNode(ManagedHydroNode):
         """Counters and timing (the values of the ``/diagnostics`` status)."""
         values: dict[str, Any] = {
             "controller_type": self.controller.name, "lifecycle_state": self.lifecycle_state,
-            "scheduler": self.realtime_setup.scheduler,
+            "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
             "updates": self.updates,
             "unpaired_samples": self.unpaired, "non_finite_commands": self.bad_commands,
             "rejected_updates": self.rejected_updates,
@@ -730,6 +730,7 @@ class ControllerNode(ManagedHydroNode):
         IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
         if self.diag_pub is None:  # not configured
             return
+        self.look_at_loop_load()
         dropped = sum(c.total for c in self.drops.values())
         if self.failure is not None:
             level, message = ERROR, self.failure

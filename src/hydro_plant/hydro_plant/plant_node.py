@@ -786,7 +786,7 @@ class PlantNode(ManagedHydroNode):
             "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
             "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
             "safety_reason": self.safety_reason or "none", "safe_holds": self.safe_holds,
-            "scheduler": self.realtime_setup.scheduler,
+            "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
         }
         if self.mode == "lockstep":
             values["stalls"] = self.stalls
@@ -819,6 +819,7 @@ class PlantNode(ManagedHydroNode):
         IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
         if self.diag_pub is None:  # not configured
             return
+        self.look_at_loop_load()
         self.owner.look()
         if self.failure is not None:
             level, message = ERROR, self.failure

@@ -161,6 +161,22 @@ class HydroNode(Node):
         self.failure: str | None = None
         self._holds_collector = False
         self.realtime_setup = realtime.RealtimeSetup(priority=0)
+        self._loop_load: realtime.ThreadLoad | None = None  # from the first look on, in the loop's thread
+        self._throttle_warned = False
+        #: the loop thread's CPU share over the last status period (nan before the second status)
+        self.loop_share = float("nan")
+
+    def look_at_loop_load(self) -> None:
+        """The loop thread's CPU share since the last call (a status timer calls it, in the loop's thread);
+        warns once when a SCHED_FIFO loop is near the kernel's real-time budget (RT throttling)."""
+        if self._loop_load is None:
+            self._loop_load = realtime.ThreadLoad()
+            return
+        self.loop_share = self._loop_load.share()
+        warning = realtime.throttle_warning(self.realtime_setup, self.loop_share)
+        if warning and not self._throttle_warned:
+            self._throttle_warned = True
+            self.get_logger().warning(warning)
 
     def enter_realtime(self, priority: int) -> None:
         """The real-time set-up of :mod:`hydro_ros.realtime` for this process, once; warns if refused."""
@@ -228,8 +244,9 @@ LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
               high=50_000_000, default=1),
     ParamSpec("thread_priority", int, "wall clock (realtime): SCHED_FIFO priority of the node's threads, with "
               "mlockall and /dev/cpu_dma_latency held at 0, as controller_manager's thread_priority "
-              "(hydro_ros.realtime); where that is not permitted the default scheduler, with one warning; "
-              "0: the default scheduler", low=0, high=99, default=50),
+              "(hydro_ros.realtime); where that is not permitted the default scheduler, with one warning. "
+              "0 (the default until the loop's CPU per period fits the kernel's real-time budget, "
+              "docs/realtime.md): the default scheduler", low=0, high=99, default=0),
 )
 
 #: The parameter of the lockstep nodes' backpressure (the plant's samples and /clock, the controller's commands

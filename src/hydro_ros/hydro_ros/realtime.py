@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 import os
 import struct
 import sys
+import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import IO
 
 #: ``mlockall`` flags (Linux): the pages mapped now, and every page mapped later.
@@ -25,6 +28,10 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 DMA_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 #: The highest SCHED_FIFO priority Linux has.
 MAX_PRIORITY = 99
+#: The kernel's budget for real-time threads: at most RUNTIME of every PERIOD [us] per CPU (-1: no limit).
+RT_RUNTIME, RT_PERIOD = "/proc/sys/kernel/sched_rt_runtime_us", "/proc/sys/kernel/sched_rt_period_us"
+#: A SCHED_FIFO loop thread busier than this share of the kernel's budget is about to be throttled.
+THROTTLE_MARGIN = 0.9
 
 _held: dict[str, IO[bytes]] = {}  # the open PM QoS request, while the set-up is in force
 _locked = False
@@ -87,6 +94,49 @@ def release() -> None:
     device = _held.pop(DMA_LATENCY_DEVICE, None)
     if device is not None:
         device.close()
+
+
+def rt_budget() -> tuple[float, float] | None:
+    """The kernel's real-time budget as (runtime, period) [s]: SCHED_FIFO threads get at most ``runtime``
+    of each ``period`` on a CPU, and are stopped for the rest (RT throttling). None: no limit (-1), or
+    not Linux."""
+    try:
+        runtime, period = int(Path(RT_RUNTIME).read_text()), int(Path(RT_PERIOD).read_text())
+    except (OSError, ValueError):
+        return None
+    return None if runtime < 0 or period <= 0 else (runtime * 1e-6, period * 1e-6)
+
+
+class ThreadLoad:
+    """The CPU share of the calling thread over windows of at least ``window`` [s] (CPU time over wall time)."""
+
+    def __init__(self, window: float = 0.5) -> None:
+        self._window_ns = int(window * 1e9)
+        self._cpu, self._wall = time.thread_time_ns(), time.monotonic_ns()
+        self.last = float("nan")
+
+    def share(self) -> float:
+        """The calling thread's CPU share, 0-1, over the window that ended last (nan before the first)."""
+        cpu, wall = time.thread_time_ns(), time.monotonic_ns()
+        if wall - self._wall >= self._window_ns:
+            self.last = (cpu - self._cpu) / (wall - self._wall)
+            self._cpu, self._wall = cpu, wall
+        return self.last
+
+
+def throttle_warning(setup: RealtimeSetup, share: float) -> str | None:
+    """The warning for a SCHED_FIFO loop thread that uses ``share`` of a CPU, close to the kernel's
+    real-time budget (it will be stopped for the rest of each budget period), or None."""
+    budget = rt_budget()
+    if not setup.fifo or budget is None or math.isnan(share):  # (nan: not measured yet)
+        return None
+    runtime, period = budget
+    if share < THROTTLE_MARGIN * runtime / period:
+        return None
+    return (f"the loop thread used {100 * share:.0f} % of a CPU under SCHED_FIFO; the kernel stops SCHED_FIFO threads "
+            f"for {1e3 * (period - runtime):.0f} ms of every {period:g} s beyond {100 * runtime / period:.0f} % "
+            "(kernel.sched_rt_runtime_us), which stalls the loop: set kernel.sched_rt_runtime_us to -1, or "
+            "thread_priority: 0")
 
 
 def _threads() -> list[int]:

@@ -73,6 +73,10 @@ TRAJECTORY_NODE_SPECS: tuple[ParamSpec, ...] = (
               "point", low=0, default=1),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
+    ParamSpec("thread_priority", int, "wall clock: SCHED_FIFO priority of the node's threads (hydro_ros.realtime), "
+              "the loop's own when it runs SCHED_FIFO (below it, its points starve behind a busy loop); where not "
+              "permitted the default scheduler, with one warning; 0: the default scheduler", low=0, high=99,
+              default=0),
     *LOCKSTEP_SPECS,
 )
 
@@ -130,6 +134,8 @@ class TrajectoryNode(HydroNode):
         self.create_timer(p["diagnostics_period"], self.publish_diagnostics, clock=steady)
         self.get_logger().info(f"{self.trajectory.__class__.__name__} reference, {p['horizon']} s ahead, "
                                + ("sim time from 0" if self.sim_time else "wall time from the first joint_states"))
+        if not self.sim_time:
+            self.enter_realtime(p["thread_priority"])
 
     def _on_run(self, msg: TimeReference) -> None:
         """The plant's run: in realtime its grid is this node's (lockstep: sim time already is)."""
@@ -216,6 +222,7 @@ class TrajectoryNode(HydroNode):
         else:
             message = "publishing"
         values = {"points": self.next_k, "last_time": self.grid.time(max(self.next_k - 1, 0)),
+                  "scheduler": self.realtime_setup.scheduler,
                   "horizon": self.horizon_ns * 1e-9, "sim_time": self.sim_time,
                   "dropped_joint_states": self.drops.total, "plant_runs": self.runs, "clock_jumps": self.jumps,
                   "origin_ns": self.grid.origin_ns}

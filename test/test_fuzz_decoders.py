@@ -235,3 +235,38 @@ def test_mcap_random_mutations(tmp_path_factory: pytest.TempPathFactory, mcap_by
 @given(payload=st.binary(max_size=400))
 def test_mcap_random_bytes(tmp_path_factory: pytest.TempPathFactory, payload: bytes) -> None:
     _scan_checked(tmp_path_factory.getbasetemp() / "random.mcap", b"\x89MCAP0\r\n" + payload)
+
+
+def test_joint_states_in_another_order_are_matched_by_name() -> None:
+    """A driver may list its joints in its own order: the sample is the same, matched by name; a
+    duplicated or unknown name is still refused."""
+    import numpy as np
+    import pytest
+
+    from hydro_common.errors import MessageError
+    from hydro_ros.cdr import JointStateCodec
+
+    ours, theirs = JointStateCodec(["joint1", "joint2", "joint3"]), JointStateCodec(["joint3", "joint1", "joint2"])
+    data = theirs.encode(1_000_000, np.array([3.0, 1.0, 2.0]), np.array([30.0, 10.0, 20.0]), np.array([0.3, 0.1, 0.2]))
+    stamp, q, v, tau = ours.decode(data)
+    assert stamp == 1_000_000 and q.tolist() == [1.0, 2.0, 3.0] and v.tolist() == [10.0, 20.0, 30.0]
+    assert tau.tolist() == [0.1, 0.2, 0.3]
+    for names in (["joint1", "joint1", "joint2"], ["joint1", "joint2", "joint4"]):
+        with pytest.raises(MessageError) as info:
+            ours.decode(JointStateCodec(names).encode(0, np.zeros(3), np.zeros(3), np.zeros(3)))
+        assert info.value.reason == "names"
+
+
+def test_a_re_sent_time_reference_is_the_same_run() -> None:
+    """plant/time_reference re-sent with a fresh time_ref (as GPS or PTP drivers do) is the same run; a
+    later origin is a restarted plant; an earlier one (a stale message) is none. In sim time every run
+    starts at 0 and a later time_ref is a restart."""
+    from hydro_ros.msgs import is_new_run
+
+    run = (5_000, 100)
+    assert is_new_run(None, run, sim_time=False)
+    assert not is_new_run(run, (5_000, 200), sim_time=False)
+    assert is_new_run(run, (6_000, 200), sim_time=False)
+    assert not is_new_run(run, (4_000, 300), sim_time=False)
+    assert is_new_run((0, 100), (0, 200), sim_time=True) and not is_new_run((0, 200), (0, 100), sim_time=True)
+    assert not is_new_run((0, 100), (0, 100), sim_time=True)

@@ -213,3 +213,23 @@ def test_a_named_owner_refuses_anyone_else() -> None:
             executor.shutdown()
             for node in (plant, impostor):
                 node.destroy_node()
+
+
+def test_use_sim_time_is_read_only_once_a_node_runs() -> None:
+    """Set at run time, use_sim_time switched a node's clock under its loop (the controller dropped every
+    sample as future, the trajectory stopped its points); each node refuses it with a reason."""
+    from hydro_controller.controller_node import ControllerNode
+    from hydro_plant.plant_node import PlantNode
+    from hydro_trajectory.trajectory_node import TrajectoryNode
+
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        nodes = [cls(context=ctx, parameter_overrides=[Parameter("autostart", value=False)])
+                 for cls in (PlantNode, ControllerNode)] + [TrajectoryNode(context=ctx)]
+        try:
+            for node in nodes:
+                result = node.set_parameters([Parameter("use_sim_time", value=True)])[0]
+                assert not result.successful and "read-only" in result.reason, (node.get_name(), result.reason)
+                assert node.get_parameter("use_sim_time").value is False
+        finally:
+            for node in nodes:
+                node.destroy_node()

@@ -112,3 +112,30 @@ def test_a_bad_ros_domain_id_one_line_exit_2(tmp_path: Path, value: str) -> None
         lines = [line for line in (proc.stdout + proc.stderr).splitlines() if line.strip()]
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, (name, proc.stdout, proc.stderr)
         assert len(lines) == 1 and "ROS_DOMAIN_ID" in lines[0] and value in lines[0], (name, lines)
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["--duration", "inf"], "--duration inf"),
+    (["--duration", "1e300"], "--duration 1e+300"),
+    (["--duration", "nan"], "--duration nan"),
+    (["--duration", "1e-9"], "--duration 1e-09 s is shorter than one control period"),
+    (["--startup-timeout", "-1"], "--startup-timeout -1.0"),
+    (["--stall-timeout", "0"], "--stall-timeout 0.0"),
+    (["--fifo-priority", "100"], "--fifo-priority 100"),
+])
+def test_hydro_stack_refuses_bad_flags_in_one_line(tmp_path: Path, args: list[str], names: str) -> None:
+    """A non-finite, absurd or too-short duration or timeout: one line naming the flag, exit 2, no traceback."""
+    proc = subprocess.run([str(BIN / "hydro-stack"), "--config", str(CONFIG), "--out", str(tmp_path / "o"), *args],
+                          env=ros_env(ros_domain()), capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert names in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_hydro_stack_refuses_an_out_that_is_a_file(tmp_path: Path) -> None:
+    out = tmp_path / "a_file"
+    out.write_text("x")
+    proc = subprocess.run([str(BIN / "hydro-stack"), "--config", str(CONFIG), "--out", str(out), "--duration", "0.1"],
+                          env=ros_env(ros_domain()), capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 2 and "--out" in proc.stderr and "is a file" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and out.read_text() == "x"

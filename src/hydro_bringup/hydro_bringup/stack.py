@@ -20,6 +20,7 @@ import argparse
 import contextlib
 import importlib.util
 import json
+import math
 import os
 import signal
 import subprocess
@@ -81,6 +82,8 @@ RECORDED_TOPICS = tuple(CONTRACT_TOPICS)
 RECORDER_MODULE = "hydro_bag.recorder_node"
 #: Niceness in realtime, where 2 cores are shared: the plant and the controller (the loop) first, the
 #: trajectory (points 0.2 s ahead) as usual, this monitor last.
+#: The longest ``--duration`` and timeouts [s]: a week (a float beyond it is a typo, not a run).
+MAX_SECONDS = 7 * 24 * 3600.0
 #: ``--fifo-priority`` by default: the default scheduler. SCHED_FIFO (controller_manager's 50) waits for the
 #: loop's CPU per period to fit the kernel's real-time budget (docs/realtime.md, "Real-time scheduling").
 DEFAULT_FIFO_PRIORITY = 0
@@ -694,6 +697,9 @@ class StackRun:
         self.controller_name = opts.controller or str(
             node_params(sections, "controller").get("controller_type", CONTROLLER_TYPES[0]))
         self.steps = round(opts.duration * self.rate)
+        if self.steps < 1:
+            raise StackError(f"--duration {opts.duration} s is shorter than one control period "
+                             f"({1.0 / self.rate:g} s at control_rate_hz {self.rate:g})")
         self.launches = plan(opts)
 
     def log(self, text: str) -> None:
@@ -989,8 +995,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     if not 0 <= args.fifo_priority <= 99:
         parser.error(f"--fifo-priority {args.fifo_priority}: expected 0-99")
-    if not args.duration > 0.0:
-        parser.error("--duration must be positive")
+    for flag, value in (("--duration", args.duration), ("--startup-timeout", args.startup_timeout),
+                        ("--stall-timeout", args.stall_timeout)):
+        if not (math.isfinite(value) and 0.0 < value <= MAX_SECONDS):
+            parser.error(f"{flag} {value}: expected seconds in (0, {MAX_SECONDS:g}]")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out}: is a file, not a folder")
     if args.bag is not None and args.in_process:
         parser.error("--bag runs the recorder as a process; it does not combine with --in-process")
     opts = StackOptions(config=args.config, controller=args.controller, mode=args.mode, duration=args.duration,

@@ -82,6 +82,7 @@ from hydro_ros.msgs import (
     VALVE_COMMAND,
     VALVE_STATES,
     SampleGrid,
+    is_new_run,
     read_run_reference,
 )
 from hydro_ros.node import (
@@ -414,7 +415,7 @@ class ControllerNode(ManagedHydroNode):
         """The plant's run (``plant/time_reference``): the first one seen is taken as the current run; a
         different one is a restarted plant, followed onto its new grid."""
         run = read_run_reference(msg)
-        if run == self.run:
+        if not is_new_run(self.run, run, self.sim_time):
             return
         first = self.run is None
         self.run = run

@@ -276,10 +276,14 @@ class JointStateCodec:
         stamp = r.time_ns()
         r.string()  # frame_id
         names = r.strings()
-        if names != self.names:
-            raise MessageError("names", f"{self.what} names {names} differ from joint_names {self.names}")
         n, (fq, fv, fe) = self.n, self._fields
-        return stamp, r.doubles(n, fq), r.doubles(n, fv), r.doubles(n, fe)
+        if names == self.names:
+            return stamp, r.doubles(n, fq), r.doubles(n, fv), r.doubles(n, fe)
+        # the same joints in another order (a driver's own order): matched by name
+        if len(set(names)) != len(names) or sorted(names) != sorted(self.names):
+            raise MessageError("names", f"{self.what} names {names} differ from joint_names {self.names}")
+        order = [names.index(name) for name in self.names]
+        return stamp, r.doubles(n, fq)[order], r.doubles(n, fv)[order], r.doubles(n, fe)[order]
 
 
 # -- trajectory_msgs/JointTrajectory (one point) ------------------------------------------------------

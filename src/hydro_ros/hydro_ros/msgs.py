@@ -124,6 +124,21 @@ def read_run_reference(msg: TimeReference) -> tuple[int, int]:
     return stamp_to_ns(msg.header.stamp), stamp_to_ns(msg.time_ref)
 
 
+def is_new_run(current: tuple[int, int] | None, run: tuple[int, int], sim_time: bool) -> bool:
+    """Whether ``run`` (``(origin_ns, started_ns)``) is a new plant run after ``current``.
+
+    On the wall clock a run is its grid's origin, and a restarted plant's is later: the same origin
+    with a fresh ``time_ref`` (a driver that re-sends its time reference, as GPS or PTP drivers do) is
+    the same run, and an earlier origin (a stale message) is none. In sim time every run starts at
+    stamp 0, so a later ``time_ref`` tells a restarted plant apart.
+    """
+    if current is None:
+        return True
+    if sim_time:
+        return (run[0] == current[0] and run[1] > current[1]) or run[0] > current[0]
+    return run[0] > current[0]
+
+
 # -- joint_states / actuator_pressures ---------------------------------------------------------
 def joint_state(names: Sequence[str], stamp_ns: int, position: np.ndarray, velocity: np.ndarray,
                 effort: np.ndarray) -> JointState:

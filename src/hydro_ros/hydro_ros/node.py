@@ -25,6 +25,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -165,6 +166,7 @@ class HydroNode(Node):
         self._throttle_warned = False
         #: the loop thread's CPU share over the last status period (nan before the second status)
         self.loop_share = float("nan")
+        self.add_on_set_parameters_callback(_refuse_clock_change)
 
     def look_at_loop_load(self) -> None:
         """The loop thread's CPU share since the last call (a status timer calls it, in the loop's thread);
@@ -229,6 +231,15 @@ class HydroNode(Node):
 
     def publish_diagnostics(self) -> None:
         """Publish the node's health; subclasses override."""
+
+
+def _refuse_clock_change(params: list[Any]) -> SetParametersResult:
+    """``use_sim_time`` is read-only once the node is built: the loop's stamps and timers follow the clock
+    it started with (set at run time, the controller dropped every sample as ``future``)."""
+    if any(p.name == "use_sim_time" for p in params):
+        return SetParametersResult(successful=False, reason="use_sim_time is read-only once the node has started: "
+                                   "start the node again with the clock it should use")
+    return SetParametersResult(successful=True)
 
 
 #: The parameter every managed node declares (``hydro-stack`` sets it false and drives the transitions).

@@ -36,7 +36,15 @@ from hydro_common.params import ParamSpec, parse_params
 from hydro_model.common import LOOP_SPECS
 from hydro_model.trajectories import REFERENCE_SPECS, trajectory_from_params
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
-from hydro_ros.msgs import DIAGNOSTICS, JOINT_STATES, REFERENCE, TIME_REFERENCE, SampleGrid, read_run_reference
+from hydro_ros.msgs import (
+    DIAGNOSTICS,
+    JOINT_STATES,
+    REFERENCE,
+    TIME_REFERENCE,
+    SampleGrid,
+    is_new_run,
+    read_run_reference,
+)
 from hydro_ros.node import (
     DIAGNOSTICS_QOS,
     LOCKSTEP_SPECS,
@@ -140,7 +148,7 @@ class TrajectoryNode(HydroNode):
     def _on_run(self, msg: TimeReference) -> None:
         """The plant's run: in realtime its grid is this node's (lockstep: sim time already is)."""
         run = read_run_reference(msg)
-        if run == self.run:
+        if not is_new_run(self.run, run, self.sim_time):
             return
         self.run = run
         self.runs += 1

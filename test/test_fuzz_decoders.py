@@ -270,3 +270,22 @@ def test_a_re_sent_time_reference_is_the_same_run() -> None:
     assert not is_new_run(run, (4_000, 300), sim_time=False)
     assert is_new_run((0, 100), (0, 200), sim_time=True) and not is_new_run((0, 200), (0, 100), sim_time=True)
     assert not is_new_run((0, 100), (0, 100), sim_time=True)
+
+
+def test_a_stamp_near_the_grid_is_taken_as_its_grid_point() -> None:
+    """A driver stamps its sample when it read the sensors, near the sample instant rather than on it:
+    within the tolerance it is that grid point; further off it is refused, naming the offset."""
+    import pytest
+
+    from hydro_common.errors import MessageError
+    from hydro_ros.msgs import SampleGrid
+
+    grid = SampleGrid(1000.0, origin_ns=7_000_000_123)
+    assert grid.nearest(grid.stamp_ns(5) + 180_000, 250_000) == grid.stamp_ns(5)
+    assert grid.nearest(grid.stamp_ns(5) - 249_000, 250_000) == grid.stamp_ns(5)
+    assert grid.nearest(grid.stamp_ns(5), 0) == grid.stamp_ns(5)
+    with pytest.raises(MessageError, match=r"\+300 us from the sample grid") as info:
+        grid.nearest(grid.stamp_ns(5) + 300_000, 250_000)
+    assert info.value.reason == "stamp"
+    with pytest.raises(MessageError):
+        grid.nearest(grid.origin_ns - 1_000_000, 250_000)  # before sample 0

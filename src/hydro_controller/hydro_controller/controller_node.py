@@ -131,6 +131,9 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "first command", low=0, default=0),
     ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
               "(hydro_ros.looptime.IdleCollector)", default=False),
+    ParamSpec("stamp_tolerance", float, "wall time: a sample or reference stamp this close to the plant's sample "
+              "grid is taken as that grid point (a driver's sensor stamp near its sample instant); further off it is "
+              "dropped (reason stamp); sim time: exact", "s", low=0.0, default=0.00025),
     ParamSpec("max_stamp_lead", float, "a message stamped further ahead of this node's clock is dropped (it would "
               "silence the controller until its time); 0: no limit", "s", low=0.0, default=1.0),
     ParamSpec("passive_hold_tracking", bool, "wall time, without valve_states.use: take valve_states (the plant's "
@@ -169,6 +172,7 @@ class ControllerNode(ManagedHydroNode):
         self.keep_all = self.sim_time and bool(own["lockstep_keep_all"])  # lockstep: see hydro_ros.node.keep_all
         self._rate = values["control_rate_hz"]
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
+        self._stamp_tolerance_ns = int(own["stamp_tolerance"] * 1e9)
         self._passive_hold_tracking: bool = own["passive_hold_tracking"]
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
         self.bounds = InputBounds.from_limits(urdf.lowerPositionLimit, urdf.upperPositionLimit, urdf.velocityLimit,
@@ -367,15 +371,21 @@ class ControllerNode(ManagedHydroNode):
     def _stale(self, stamp: int) -> bool:
         return self.last_stamp is not None and stamp <= self.last_stamp
 
-    def _check_stamp(self, stamp: int) -> None:
+    def _check_stamp(self, stamp: int) -> int:
+        """The stamp to file the message under (wall time: the grid point within ``stamp_tolerance``);
+        raises :class:`MessageError` off the grid or too far ahead."""
         if self.grid is not None:
-            self.grid.index(stamp)  # raises MessageError off the grid
+            if self.sim_time:
+                self.grid.index(stamp)  # raises MessageError off the grid
+            else:
+                stamp = self.grid.nearest(stamp, self._stamp_tolerance_ns)
         now = self.get_clock().now().nanoseconds
         if now and self._clock_awaited:
             self._clock_awaited, self._replay_due = False, True
         if self._max_lead_ns and stamp - now > self._max_lead_ns:
             raise MessageError("future", f"stamp {stamp * 1e-9:.3f} s is more than {self._max_lead_ns * 1e-9:g} s "
                                f"ahead of this node's clock")
+        return stamp
 
     def _on_joint_states(self, msg: bytes) -> None:
         self._accept_sample(JOINT_STATES, self._js_codec, self._states, msg, lambda q, v, tau: (q, v, tau),
@@ -471,7 +481,7 @@ class ControllerNode(ManagedHydroNode):
         received = time.time_ns()  # the stamps' clock (system time), without an rclpy Time object
         try:
             stamp, a, b, c = codec.decode(msg)
-            self._check_stamp(stamp)
+            stamp = self._check_stamp(stamp)
             if topic == JOINT_STATES:  # nothing absurd may reach the law's state (integrals, weights, filters)
                 self.bounds.check_state(a, b)
             else:
@@ -505,7 +515,7 @@ class ControllerNode(ManagedHydroNode):
         self.profile.begin()
         try:
             stamp, x, xd, xdd, xddd = self._ref_codec.decode(msg)
-            self._check_stamp(stamp)
+            stamp = self._check_stamp(stamp)
             self.bounds.check_reference(x, xd, xdd, xddd)
         except MessageError as exc:
             self._hold_back_if(exc.reason, self._on_reference, msg)

@@ -103,6 +103,17 @@ class SampleGrid:
                                         f"{self.origin_ns} + k * {self.dt_ns} ns")
         return int(k)
 
+    def nearest(self, stamp_ns: int, tolerance_ns: int) -> int:
+        """The stamp of the grid point nearest ``stamp_ns`` if it is at most ``tolerance_ns`` away (a
+        driver's sensor stamp near its sample instant); raises :class:`MessageError` otherwise."""
+        k, rest = divmod(stamp_ns - self.origin_ns + self.dt_ns // 2, self.dt_ns)
+        off = rest - self.dt_ns // 2
+        if abs(off) > tolerance_ns or k < 0:
+            raise MessageError("stamp", f"stamp {stamp_ns} ns is {off * 1e-3:+.0f} us from the sample grid "
+                                        f"{self.origin_ns} + k * {self.dt_ns} ns "
+                                        f"(tolerance {tolerance_ns * 1e-3:g} us)")
+        return self.stamp_ns(int(k))
+
     def with_origin(self, origin_ns: int) -> SampleGrid:
         return SampleGrid(self.rate_hz, origin_ns)
 

@@ -233,3 +233,22 @@ def test_use_sim_time_is_read_only_once_a_node_runs() -> None:
         finally:
             for node in nodes:
                 node.destroy_node()
+
+
+def test_run_time_gains_are_bounded_by_their_spec() -> None:
+    """A finite but huge gain (k1 = 1e308 froze lockstep, k3 = 1e6 and beta2 = 1e9 drove joints past their
+    velocity limits) is refused with its range in the reason; one inside the range is taken."""
+    from hydro_controller.controller_node import ControllerNode
+
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        node = ControllerNode(context=ctx, parameter_overrides=[Parameter("autostart", value=False)])
+        try:
+            huge = (("gains.k1", [1e308, 20.0, 20.0], "6000"), ("gains.k3", [1e6, 80.0, 80.0], "8000"),
+                    ("gains.beta2", [1e9, 100.0, 150.0], "100000"))
+            for name, value, bound in huge:
+                result = node.set_parameters([Parameter(name, value=value)])[0]
+                assert not result.successful and name in result.reason and bound in result.reason, result.reason
+            ok = node.set_parameters([Parameter("gains.k3", value=[120.0, 80.0, 80.0])])[0]
+            assert ok.successful, ok.reason
+        finally:
+            node.destroy_node()

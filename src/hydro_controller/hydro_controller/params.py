@@ -9,20 +9,25 @@ from hydro_model.hydraulics import GEOMETRY_SPECS, OIL_SPECS
 CONTROLLER_TYPES = ("mrbfnn_rise", "feedback_linearization", "rise_only", "nn_only", "pid")
 
 
-def _gain(name: str, what: str, unit: str) -> ParamSpec:
-    return ParamSpec(f"gains.{name}", float, what, unit, length=PER_JOINT, low=0.0)
+#: Run-time tunables are bounded to this many times the largest value of the paper's (or the tuned) set:
+#: finite but huge gains froze lockstep (k1 = 1e308) or drove joints past their velocity limits.
+GAIN_HEADROOM = 100.0
 
 
-#: Gains of eqs. (29)-(33); run-time changeable. Defaults are the paper's C1 gains (section 5).
+def _gain(name: str, what: str, unit: str, paper_max: float) -> ParamSpec:
+    return ParamSpec(f"gains.{name}", float, what, unit, length=PER_JOINT, low=0.0, high=GAIN_HEADROOM * paper_max)
+
+
+#: Gains of eqs. (29)-(33); run-time changeable, each within 0 and 100x the paper's largest (section 5).
 GAIN_SPECS: tuple[ParamSpec, ...] = (
-    _gain("k1", "k1 of eq. (29)", "1/s"),
-    _gain("k2", "k2 of eq. (29)", "1/s"),
-    _gain("k3", "k3 of eq. (29)", "1/s"),
-    _gain("kr1", "k_r1 of eq. (30)", "N*m*s/rad"),
-    _gain("kr2", "k_r2 of eq. (33)", "1/s"),
-    _gain("ks", "k_s of eq. (30)", "N*m*s/rad"),
-    _gain("beta1", "beta_1 of eq. (30)", "N*m/s"),
-    _gain("beta2", "beta_2 of eq. (33)", "N/s^2 (N*m/s^2 for a motor)"),
+    _gain("k1", "k1 of eq. (29)", "1/s", 60.0),
+    _gain("k2", "k2 of eq. (29)", "1/s", 800.0),
+    _gain("k3", "k3 of eq. (29)", "1/s", 80.0),
+    _gain("kr1", "k_r1 of eq. (30)", "N*m*s/rad", 5.0),
+    _gain("kr2", "k_r2 of eq. (33)", "1/s", 10.0),
+    _gain("ks", "k_s of eq. (30)", "N*m*s/rad", 10.0),
+    _gain("beta1", "beta_1 of eq. (30)", "N*m/s", 8.0),
+    _gain("beta2", "beta_2 of eq. (33)", "N/s^2 (N*m/s^2 for a motor)", 1000.0),
 )
 
 NN_SPECS: tuple[ParamSpec, ...] = (
@@ -55,14 +60,17 @@ NN_SPECS: tuple[ParamSpec, ...] = (
 )
 
 PID_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("pid.kp", float, "proportional gain", "1/rad", length=PER_JOINT, low=0.0, default=1.0),
-    ParamSpec("pid.ki", float, "integral gain", "1/(rad*s)", length=PER_JOINT, low=0.0, default=0.0),
+    # bounded as the gains are: 100x the largest of the tuned set (config/wrist_3dof.yaml)
+    ParamSpec("pid.kp", float, "proportional gain", "1/rad", length=PER_JOINT, low=0.0,
+              high=GAIN_HEADROOM * 30.0, default=1.0),
+    ParamSpec("pid.ki", float, "integral gain", "1/(rad*s)", length=PER_JOINT, low=0.0,
+              high=GAIN_HEADROOM * 400.0, default=0.0),
     ParamSpec("pid.kd", float, "derivative gain (on the velocity error)", "s/rad", length=PER_JOINT, low=0.0,
-              default=0.0),
+              high=GAIN_HEADROOM * 3.0, default=0.0),
     ParamSpec("pid.velocity_feedforward", float, "valve command per unit reference velocity", "s/rad",
-              length=PER_JOINT, low=0.0, default=0.0),
-    ParamSpec("pid.integral_limit", float, "anti-windup clamp of the integral term's contribution", "1",
-              length=PER_JOINT, low=0.0, default=0.5),
+              length=PER_JOINT, low=0.0, high=GAIN_HEADROOM * 1.7, default=0.0),
+    ParamSpec("pid.integral_limit", float, "anti-windup clamp of the integral term's contribution (1: the whole "
+              "valve travel)", "1", length=PER_JOINT, low=0.0, high=1.0, default=0.5),
 )
 
 CONTROLLER_SPECS: tuple[ParamSpec, ...] = (

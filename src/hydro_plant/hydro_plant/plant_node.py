@@ -141,7 +141,7 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = (
               "sample", low=0, default=0),
     ParamSpec("command_owner", str, "the node whose valve_command is obeyed (the stack's own controller); a new "
               "publisher of that node takes over only once the old one is gone (a restart); empty: the first "
-              "publisher matched. Any other publisher matched refuses every command (hydro_ros.owner)",
+              "publisher heard. Any other publisher's commands are refused, one by one (hydro_ros.owner)",
               default="controller"),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
@@ -329,7 +329,6 @@ class PlantNode(ManagedHydroNode):
         self.truth_pub = (None if self.plant.sensors.ideal
                           else self.create_publisher(JointState, TRUE_JOINT_STATES, state_qos))
         # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
-        # two parameters: rclpy passes the message info too (the reception time, for realtime)
         on_command: Any = self._on_command
         self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
         # each command with its publisher's GID (the owner is a publisher, not a name) and reception time

@@ -248,16 +248,20 @@ MANAGED_NODE_SPECS: tuple[ParamSpec, ...] = (
               "starts it); false: it waits unconfigured for a lifecycle manager's transitions", default=True),
 )
 
+#: The real-time set-up of a node on the loop's data path (the plant, the controller, the trajectory).
+THREAD_PRIORITY_SPEC = ParamSpec(
+    "thread_priority", int, "wall clock (realtime): SCHED_FIFO priority of the node's threads, with mlockall and "
+    "/dev/cpu_dma_latency held at 0, as controller_manager's thread_priority (hydro_ros.realtime); the same for "
+    "the plant, the controller and the trajectory (a trajectory below a busy FIFO loop starves); where that is "
+    "not permitted the default scheduler, with one warning. 0 (the default until the loop's CPU per period fits "
+    "the kernel's real-time budget, docs/realtime.md): the default scheduler", low=0, high=99, default=0)
+
 #: Parameters of the nodes on the realtime loop (the plant and the controller).
 LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timer_slack_ns", int, "the loop thread's kernel timer slack (Linux prctl; the default 50 us "
               "lets the period's timed wait end that late); 0 keeps the system's", "ns", low=0,
               high=50_000_000, default=1),
-    ParamSpec("thread_priority", int, "wall clock (realtime): SCHED_FIFO priority of the node's threads, with "
-              "mlockall and /dev/cpu_dma_latency held at 0, as controller_manager's thread_priority "
-              "(hydro_ros.realtime); where that is not permitted the default scheduler, with one warning. "
-              "0 (the default until the loop's CPU per period fits the kernel's real-time budget, "
-              "docs/realtime.md): the default scheduler", low=0, high=99, default=0),
+    THREAD_PRIORITY_SPEC,
 )
 
 #: The parameter of the lockstep nodes' backpressure (the plant's samples and /clock, the controller's commands

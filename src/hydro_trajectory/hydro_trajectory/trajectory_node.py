@@ -51,6 +51,7 @@ from hydro_ros.node import (
     OK,
     REFERENCE_DEPTH,
     REFERENCE_WRITER_QOS,
+    THREAD_PRIORITY_SPEC,
     TIME_REFERENCE_QOS,
     DropCounter,
     HydroNode,
@@ -81,10 +82,7 @@ TRAJECTORY_NODE_SPECS: tuple[ParamSpec, ...] = (
               "point", low=0, default=1),
     ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
               low=0.0, low_open=True, default=1.0),
-    ParamSpec("thread_priority", int, "wall clock: SCHED_FIFO priority of the node's threads (hydro_ros.realtime), "
-              "the loop's own when it runs SCHED_FIFO (below it, its points starve behind a busy loop); where not "
-              "permitted the default scheduler, with one warning; 0: the default scheduler", low=0, high=99,
-              default=0),
+    THREAD_PRIORITY_SPEC,
     *LOCKSTEP_SPECS,
 )
 

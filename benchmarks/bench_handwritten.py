@@ -5,14 +5,14 @@ Run: ``.venv/bin/python benchmarks/bench_handwritten.py [--round-trips 3000] [--
 environment; the load average is printed, as every figure depends on it.
 
 1. Executors. A ping-pong between this process and an echo process, both spinning the executor
-   under test: a 3-joint ``JointState`` out, a ``Float64MultiArray`` back, both as CDR bytes on raw
+   under test: a 3-joint ``JointState`` out, a stamped command (``JointState``) back, both as CDR bytes on raw
    subscriptions (what the hydro nodes do, so the executor is what differs). Round trips per second
    for :class:`~hydro_ros.executor.LeanExecutor`, rclpy's ``SingleThreadedExecutor`` and
    ``rclpy.experimental.EventsExecutor``, in rounds (each executor once per round, the order
    rotating), median over the rounds.
 2. Codecs. Encode from numpy arrays to CDR bytes and decode back to numpy arrays, per message, for
    a 3-joint ``sensor_msgs/JointState``, a one-point ``trajectory_msgs/JointTrajectory`` (the
-   ``reference``) and a 3-value ``std_msgs/Float64MultiArray`` (``valve_command``):
+   ``reference``) and a 3-joint ``valve_command`` (``JointState``, position only):
    :mod:`hydro_ros.cdr` (which also checks names, lengths and finiteness on decode) against
    ``rosbags.serde`` (``Typestore.serialize_cdr``/``deserialize_cdr`` with rosbags' message
    classes) and ``rclpy.serialization`` (``serialize_message``/``deserialize_message`` with rclpy's
@@ -41,7 +41,6 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec
@@ -73,16 +72,16 @@ def make_executor(kind: str, context: Context) -> Any:
 
 # -- 1. executors ---------------------------------------------------------------------------------------
 def echo(kind: str) -> None:
-    """The far side: answer each ping (JointState bytes) with a command (Float64MultiArray bytes)."""
+    """The far side: answer each ping (JointState bytes) with a stamped command (JointState bytes)."""
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = Node("bench_hw_echo", context=context)
-    pub = node.create_publisher(Float64MultiArray, "bench_hw_pong", QOS)
-    states, command = JointStateCodec(NAMES), CommandCodec(N)
+    pub = node.create_publisher(JointState, "bench_hw_pong", QOS)
+    states, command = JointStateCodec(NAMES), CommandCodec(NAMES)
 
     def on_ping(data: bytes) -> None:
-        _, q, _, _ = states.decode(data)
-        pub.publish(command.encode(q))
+        stamp, q, _, _ = states.decode(data)
+        pub.publish(command.encode(stamp, np.clip(q, -1.0, 1.0)))
 
     node.create_subscription(JointState, "bench_hw_ping", on_ping, QOS, raw=True)
     stop: list[int] = []
@@ -104,7 +103,7 @@ def ping_pong(kind: str, count: int) -> float:
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = Node("bench_hw_ping", context=context)
     pub = node.create_publisher(JointState, "bench_hw_ping", QOS)
-    states, command = JointStateCodec(NAMES), CommandCodec(N)
+    states, command = JointStateCodec(NAMES), CommandCodec(NAMES)
     q, zero = np.array([0.1, 0.2, 0.3]), np.zeros(N)
     received = [0]
 
@@ -117,7 +116,7 @@ def ping_pong(kind: str, count: int) -> float:
         if 100 <= received[0] < count + 100:  # warm-up sends are paced by ping_pong itself
             send()
 
-    node.create_subscription(Float64MultiArray, "bench_hw_pong", on_pong, QOS, raw=True)
+    node.create_subscription(JointState, "bench_hw_pong", on_pong, QOS, raw=True)
     executor = make_executor(kind, context)
     executor.add_node(node)
     try:
@@ -241,31 +240,30 @@ def codec_cases() -> dict[str, dict[str, tuple[Callable[[], object], Callable[[]
         p = deserialize_message(ref_bytes, JointTrajectory).points[0]
         return from_array(p.positions), from_array(p.velocities), from_array(p.accelerations), from_array(p.effort)
 
-    # std_msgs/Float64MultiArray (valve_command)
-    cmd = CommandCodec(N)
-    cmd_bytes = cmd.encode(q)
-    FMA, Layout, Dim = (t["std_msgs/msg/Float64MultiArray"], t["std_msgs/msg/MultiArrayLayout"],
-                        t["std_msgs/msg/MultiArrayDimension"])
+    # sensor_msgs/JointState, position only (valve_command)
+    cmd = CommandCodec(NAMES)
+    u = np.clip(q, -1.0, 1.0)
+    cmd_bytes = cmd.encode(stamp, u)
 
     def rb_cmd_encode() -> bytes:
-        layout = Layout(dim=[Dim(label="joints", size=N, stride=N)], data_offset=0)
-        return bytes(store.serialize_cdr(FMA(layout=layout, data=q.copy()), FMA.__msgtype__))
+        msg = JS(header=rb_header(), name=list(NAMES), position=u.copy(), velocity=np.zeros(0), effort=np.zeros(0))
+        return bytes(store.serialize_cdr(msg, JS.__msgtype__))
 
     def rb_cmd_decode() -> np.ndarray:
-        return np.array(store.deserialize_cdr(cmd_bytes, FMA.__msgtype__).data)
+        return np.array(store.deserialize_cdr(cmd_bytes, JS.__msgtype__).position)
 
     def rc_cmd_encode() -> bytes:
-        return serialize_message(command_msg(q))
+        return serialize_message(command_msg(NAMES, stamp, u))
 
     def rc_cmd_decode() -> np.ndarray:
-        return from_array(deserialize_message(cmd_bytes, Float64MultiArray).data)
+        return from_array(deserialize_message(cmd_bytes, JointState).position)
 
     # the three must agree before their speed means anything: rosbags writes our bytes exactly; rclpy
     # leaves its padding bytes uninitialised, so its bytes are compared through our decoder
     for name, ours, rosbags_bytes, rclpy_bytes, decode in (
             ("JointState", js_bytes, rb_js_encode(), rc_js_encode(), js.decode),
             ("JointTrajectory", ref_bytes, rb_ref_encode(), rc_ref_encode(), ref.decode),
-            ("Float64MultiArray", cmd_bytes, rb_cmd_encode(), rc_cmd_encode(), cmd.decode)):
+            ("valve_command", cmd_bytes, rb_cmd_encode(), rc_cmd_encode(), cmd.decode)):
         if rosbags_bytes != ours or repr(decode(rclpy_bytes)) != repr(decode(ours)):
             raise RuntimeError(f"{name}: the implementations encode different messages")
     return {
@@ -276,7 +274,8 @@ def codec_cases() -> dict[str, dict[str, tuple[Callable[[], object], Callable[[]
                                                         lambda: ref.decode(ref_bytes)),
                                       "rosbags.serde": (rb_ref_encode, rb_ref_decode),
                                       "rclpy.serialization": (rc_ref_encode, rc_ref_decode)},
-        "Float64MultiArray (3 values)": {"hydro_ros.cdr": (lambda: cmd.encode(q), lambda: cmd.decode(cmd_bytes)),
+        "valve_command (JointState, 3 positions)": {"hydro_ros.cdr": (lambda: cmd.encode(stamp, u),
+                                                                      lambda: cmd.decode(cmd_bytes)),
                                          "rosbags.serde": (rb_cmd_encode, rb_cmd_decode),
                                          "rclpy.serialization": (rc_cmd_encode, rc_cmd_decode)},
     }

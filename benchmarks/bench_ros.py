@@ -193,7 +193,7 @@ def realtime_summary(info: dict[str, Any], metrics: dict[str, Any] | None = None
     """The realtime figures of one run, from the plant's and the controller's last ``/diagnostics``."""
     plant, ctrl = info["diagnostics"].get("plant", {}), info["diagnostics"].get("controller", {})
     on_time, late, missed = (int(plant.get(k, 0)) for k in ("on_time", "late", "missed_ticks"))
-    periods = on_time + late + missed
+    periods = int(plant.get("periods", 0))  # the ticks' periods and those they missed
     out: dict[str, Any] = {
         "periods": periods, "on_time": on_time, "late": late, "missed_ticks": missed,
         "on_time_share": on_time / periods if periods else float("nan"),
@@ -230,8 +230,9 @@ def realtime_summary(info: dict[str, Any], metrics: dict[str, Any] | None = None
 def print_realtime(rt: dict[str, Any]) -> None:
     """The on-time share, the sample-to-command latency and where a period's time went."""
     ms = 1e-3
-    print(f"  periods on time       {100 * rt['on_time_share']:8.3f} %   (target >= 99.9 %; "
-          f"{rt['late']} late, {rt['missed_ticks']} ticks missed, {rt['timeouts']} timeouts, of {rt['periods']})")
+    print(f"  periods on time       {100 * rt['on_time_share']:8.3f} %   (target >= 99.9 %: the answer to a "
+          f"period's own sample within it; {rt['late']} with no command at all, {rt['missed_ticks']} ticks missed, "
+          f"{rt['timeouts']} timeouts, of {rt['periods']})")
     print(f"  scheduler             {rt['scheduler']}; safe holds: {rt['safe_holds'] or 'none'}, "
           f"{rt['overload_trips']} overload trips; the arm ended {rt['safety_state']}")
     print(f"  sample -> command p50 {rt['controller_latency_p50_us'] * ms:8.3f} ms  "

@@ -122,11 +122,12 @@ def _layout(dims: list[tuple[str, int, int]]) -> Any:
              for lab, size, stride in dims], data_offset=0)
 
 
-def contract_messages(result: RunResult, dt_ns: int, controller_type: str | None,
-                      joints: slice = slice(None)) -> Iterator[tuple[int, str, str, Any]]:
+def contract_messages(result: RunResult, dt_ns: int, controller_type: str | None, joints: slice = slice(None),
+                      stamped_commands: bool = True) -> Iterator[tuple[int, str, str, Any]]:
     """``(bag time, topic, type, message)`` of ``result`` as the node stack publishes them, per step.
 
-    Sample ``k`` is stamped ``k * dt_ns``; ``joints`` keeps a subset of the joints. JointTrajectory
+    Sample ``k`` is stamped ``k * dt_ns``; ``joints`` keeps a subset of the joints;
+    ``stamped_commands`` false writes ``valve_command`` in its earlier ``Float64MultiArray`` layout. JointTrajectory
     ``effort`` (jerk) and ``actuator_pressures.effort`` (x3) are left empty: the run does not hold them.
     """
     types = default_typestore().types
@@ -156,8 +157,12 @@ def contract_messages(result: RunResult, dt_ns: int, controller_type: str | None
             time_from_start=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0))
         yield ns, "/reference", "trajectory_msgs/msg/JointTrajectory", types["trajectory_msgs/msg/JointTrajectory"](
             header=_header(ns), joint_names=names, points=[point])
-        yield ns, "/valve_command", "std_msgs/msg/Float64MultiArray", types["std_msgs/msg/Float64MultiArray"](
-            layout=_layout([("joints", n, n)]), data=s["command"][k])
+        if stamped_commands:
+            yield ns, "/valve_command", "sensor_msgs/msg/JointState", types["sensor_msgs/msg/JointState"](
+                header=_header(ns), name=names, position=s["command"][k], velocity=empty, effort=empty)
+        else:
+            yield ns, "/valve_command", "std_msgs/msg/Float64MultiArray", types["std_msgs/msg/Float64MultiArray"](
+                layout=_layout([("joints", n, n)]), data=s["command"][k])
         rows = np.array([s[f"signal.{name}"][k] for name in signal_names] + [np.zeros(n)])
         label = ",".join([*signal_names, "compute_time"])
         yield ns, "/controller/signals", "std_msgs/msg/Float64MultiArray", types["std_msgs/msg/Float64MultiArray"](
@@ -166,12 +171,13 @@ def contract_messages(result: RunResult, dt_ns: int, controller_type: str | None
 
 def write_run_bag(result: RunResult, path: Path, *, storage: str = "mcap", controller_type: str | None = None,
                   dt_ns: int = 1_000_000, joints: slice = slice(None), skip_topics: tuple[str, ...] = (),
-                  custom_data: dict[str, str] | None = None) -> dict[str, list[bytes]]:
+                  custom_data: dict[str, str] | None = None, stamped_commands: bool = True
+                  ) -> dict[str, list[bytes]]:
     """Write ``result`` into a bag at ``path`` as the stack would publish it; return the bytes per topic."""
     store = default_typestore()
     written: dict[str, list[bytes]] = {}
     with BagRecorder(path, storage=storage, flush_interval=None, custom_data=custom_data) as rec:
-        for ns, topic, msgtype, msg in contract_messages(result, dt_ns, controller_type, joints):
+        for ns, topic, msgtype, msg in contract_messages(result, dt_ns, controller_type, joints, stamped_commands):
             if topic in skip_topics:
                 continue
             if not rec.has_topic(topic):

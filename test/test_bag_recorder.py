@@ -25,7 +25,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bag_helpers import NodeProcess, ros_domain, ros_node, wait_until
@@ -42,6 +42,7 @@ from hydro_common.errors import (
     TruncatedBagError,
     TruncatedBagWarning,
 )
+from hydro_ros.msgs import command_msg
 
 RECORDER = "hydro_bag.recorder_node"
 JS = "sensor_msgs/msg/JointState"
@@ -56,10 +57,8 @@ def joint_state(k: int) -> JointState:
     return msg
 
 
-def command(k: int) -> Float64MultiArray:
-    msg = Float64MultiArray(data=[np.sin(k), np.cos(k), -0.25])
-    msg.layout.dim = [MultiArrayDimension(label="joints", size=3, stride=3)]
-    return msg
+def command(k: int) -> JointState:
+    return command_msg(["joint1", "joint2", "joint3"], k * 1_000_000, np.array([np.sin(k), np.cos(k), -0.25]))
 
 
 def clock(k: int) -> Clock:
@@ -110,7 +109,7 @@ def test_recorded_bag_holds_every_published_message_with_its_bytes(tmp_path: Pat
         with ros_node("test_publisher", domain) as node:
             # publishers keep every message of the burst until it is acknowledged (depth >= n)
             pubs = {"/joint_states": (node.create_publisher(JointState, "joint_states", reliable(n)), joint_state),
-                    "/valve_command": (node.create_publisher(Float64MultiArray, "valve_command", reliable(n)),
+                    "/valve_command": (node.create_publisher(JointState, "valve_command", reliable(n)),
                                        command),
                     "/clock": (node.create_publisher(Clock, "/clock", reliable(n)), clock),
                     "/reference": (node.create_publisher(JointTrajectory, "reference", reliable(1000, True)),

@@ -37,7 +37,7 @@ FUZZ = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCh
 
 JS = JointStateCodec(NAMES)
 REF = ReferenceCodec(NAMES)
-CMD = CommandCodec(N)
+CMD = CommandCodec(NAMES)
 
 
 def _values(seed: int) -> list[np.ndarray]:
@@ -52,16 +52,29 @@ def _valid_messages() -> dict[str, tuple[Callable[[bytes], Any], bytes]]:
     framed.header.frame_id = "base_link"
     ref = reference_msg(NAMES, 5_000_000, q, v, e, j)
     ref.header.frame_id = "world"
-    cmd = command_msg(np.clip(q, -1, 1))
-    cmd.layout.data_offset = 0
+    cmd = command_msg(NAMES, 7_000_000, np.clip(q, -1, 1))
+    cmd.header.frame_id = "base_link"
     return {
         "joint_states": (JS.decode, JS.encode(123_000_000, q, v, e)),
         "joint_states_rclpy": (JS.decode, serialize_message(framed)),
         "reference": (REF.decode, REF.encode(5_000_000, q, v, e, j)),
         "reference_rclpy": (REF.decode, serialize_message(ref)),
-        "valve_command": (CMD.decode, CMD.encode(np.clip(q, -1, 1))),
-        "valve_command_rclpy": (CMD.decode, serialize_message(cmd)),
+        "valve_command": (CMD.decode, CMD.encode(7_000_000, np.clip(q, -1, 1))),
+        "valve_command_rclpy": (CMD.decode, _whole(CMD.decode, serialize_message(cmd))),
     }
+
+
+def _whole(decode: Callable[[bytes], Any], data: bytes) -> bytes:
+    """``data`` without what rclpy writes past the message's end (its buffer rounds up: up to 8 bytes,
+    uninitialised, after a command's empty velocity and effort), checked to decode alike."""
+    for cut in range(len(data) - 8, len(data) + 1):
+        try:
+            out = decode(data[:cut])
+        except MessageError:
+            continue
+        assert repr(out) == repr(decode(data))
+        return data[:cut]
+    raise AssertionError("no prefix of the message decodes")
 
 
 VALID = _valid_messages()

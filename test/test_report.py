@@ -208,3 +208,17 @@ def test_velocity_reversals_and_the_errors_there() -> None:
     assert rows[0]["error"] == pytest.approx(1e-4 * np.pi, rel=1e-6)
     assert rows[1]["peak_abs"] == pytest.approx(1e-3 + 1e-4 * (3 * np.pi + 0.5), rel=1e-3)
     assert velocity_reversals(t, np.zeros_like(t)) == []
+
+
+@pytest.mark.parametrize("stamped", [True, False])
+def test_valve_commands_read_from_either_layout(short_run: RunResult, tmp_path: Path, stamped: bool) -> None:
+    """A bag's valve commands, stamped JointState (each at the sample it answers) or the earlier
+    Float64MultiArray (at its bag time, moved onto the stamp time line), give the run's commands."""
+    from hydro_analysis.bagseries import load_run
+
+    write_run_bag(short_run, tmp_path / "bag", controller_type="pid", stamped_commands=stamped)
+    run = load_run(tmp_path / "bag")
+    assert run.command is not None
+    assert np.array_equal(run.command.values, short_run.series["command"])
+    assert np.allclose(run.command.t, short_run.t, rtol=0.0, atol=1e-9)
+

@@ -104,7 +104,7 @@ def test_ros2_run_starts_every_node_from_the_install(install: Path, tmp_path: Pa
                        and all(watcher.count_publishers(t) > 0 for t in wanted), 180.0, "the nodes' topics")
             topics = dict(watcher.get_topic_names_and_types())
             assert topics["/joint_states"] == ["sensor_msgs/msg/JointState"]
-            assert topics["/valve_command"] == ["std_msgs/msg/Float64MultiArray"]
+            assert topics["/valve_command"] == ["sensor_msgs/msg/JointState"]
             assert topics["/reference"] == ["trajectory_msgs/msg/JointTrajectory"]
         finally:
             executor.shutdown()

@@ -3,7 +3,7 @@
 The plant and the controller run as processes, as ``ros2 run`` starts them (the controller's loop
 topics remapped under ``fl/``, so only this test feeds it). The path is proven first: the plant
 applies one valid command and the controller answers one valid set. Then our client publishes 20
-messages of 8 MiB (a ``JointState`` / ``JointTrajectory`` / ``Float64MultiArray`` of a million
+messages of 8 MiB (a ``JointState`` / ``JointTrajectory`` of a million
 doubles) on each topic the two nodes subscribe to. Each node must count them as dropped for their
 size, stay up, still take a valid message, and its resident memory (``/proc/PID/status`` VmRSS)
 may grow by at most 20 MB (before hydro_ros.middleware: +88 MB plant, +375 MB controller).
@@ -21,7 +21,6 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec
@@ -50,7 +49,7 @@ def big_messages() -> dict[str, bytes]:
     values = [0.0] * DOUBLES
     js = JointState(name=NAMES, position=values)
     ref = JointTrajectory(joint_names=NAMES, points=[JointTrajectoryPoint(positions=values)])
-    cmd = Float64MultiArray(data=values)
+    cmd = JointState(name=NAMES, position=values)
     return {"js": serialize_message(js), "ref": serialize_message(ref), "cmd": serialize_message(cmd)}
 
 
@@ -61,12 +60,12 @@ class Client:
         self.node = Node("flooder", context=context)
         executor.add_node(self.node)
         self.executor = executor
-        self.cmd = self.node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+        self.cmd = self.node.create_publisher(JointState, "valve_command", COMMAND_QOS)
         self.js = self.node.create_publisher(JointState, "fl/joint_states", STATE_QOS)
         self.ap = self.node.create_publisher(JointState, "fl/actuator_pressures", STATE_QOS)
         self.ref = self.node.create_publisher(JointTrajectory, "fl/reference", REFERENCE_QOS)
         self.commands: list[bytes] = []
-        self.node.create_subscription(Float64MultiArray, "fl/valve_command", self.commands.append, COMMAND_QOS,
+        self.node.create_subscription(JointState, "fl/valve_command", self.commands.append, COMMAND_QOS,
                                       raw=True)
         self.status: dict[str, dict[str, str]] = {}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
@@ -110,7 +109,7 @@ def test_8_mib_flood_is_dropped_and_not_kept(tmp_path: Path) -> None:
     plant = NodeProcess(plant_cmd, env, tmp_path / "plant.log")
     controller = NodeProcess(ctrl_cmd, env, tmp_path / "controller.log")
     js, ap, ref, cmd = (JointStateCodec(NAMES), JointStateCodec(NAMES, "actuator_pressures"), ReferenceCodec(NAMES),
-                        CommandCodec(N))
+                        CommandCodec(NAMES))
     zero, mid = np.zeros(N), np.full(N, 10.0e6)
     big = big_messages()
     assert all(len(b) > 8 << 20 for b in big.values())
@@ -128,7 +127,7 @@ def test_8_mib_flood_is_dropped_and_not_kept(tmp_path: Path) -> None:
 
         # the path works: a command applied, a set answered
         c.settle(lambda: c.value("plant", "samples"), 1, "plant samples")
-        c.cmd.publish(cmd.encode(np.full(N, 0.01)))
+        c.cmd.publish(cmd.encode(0, np.full(N, 0.01)))  # the answer to sample 0
         c.settle(lambda: c.value("plant", "commands"), 1, "plant commands")
         valid_set(1)
         spin_until(executor, lambda: len(c.commands) == 1, 60.0, "the controller's answer to a valid set")
@@ -159,7 +158,7 @@ def test_8_mib_flood_is_dropped_and_not_kept(tmp_path: Path) -> None:
         assert c.value("plant", "commands") == 1 and c.value("controller", "updates") == 1, c.status
 
         # still in service: one more valid message of each
-        c.cmd.publish(cmd.encode(np.zeros(N)))
+        c.cmd.publish(cmd.encode(DT_NS, np.zeros(N)))  # sample 1's
         c.settle(lambda: c.value("plant", "commands"), 2, "plant commands after the flood")
         valid_set(2)
         spin_until(executor, lambda: len(c.commands) == 2, 60.0, f"an answer after the flood ({c.status})")

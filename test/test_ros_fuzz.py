@@ -26,7 +26,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import MessageError
@@ -92,12 +91,12 @@ class Client:
         self.node = Node("fuzzer", context=context)
         executor.add_node(self.node)
         self.executor = executor
-        self.cmd = self.node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+        self.cmd = self.node.create_publisher(JointState, "valve_command", COMMAND_QOS)
         self.js = self.node.create_publisher(JointState, "fz/joint_states", STATE_QOS)
         self.ap = self.node.create_publisher(JointState, "fz/actuator_pressures", STATE_QOS)
         self.ref = self.node.create_publisher(JointTrajectory, "fz/reference", REFERENCE_QOS)
         self.commands: list[bytes] = []
-        self.node.create_subscription(Float64MultiArray, "fz/valve_command", self.commands.append, COMMAND_QOS,
+        self.node.create_subscription(JointState, "fz/valve_command", self.commands.append, COMMAND_QOS,
                                       raw=True)
         self.status: dict[str, dict[str, str]] = {}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
@@ -141,7 +140,7 @@ def test_ten_thousand_malformed_messages_per_topic(tmp_path: Path) -> None:
     plant = NodeProcess(plant_cmd, env, tmp_path / "plant.log")
     controller = NodeProcess(ctrl_cmd, env, tmp_path / "controller.log")
     js, ap, ref, cmd = (JointStateCodec(NAMES), JointStateCodec(NAMES, "actuator_pressures"), ReferenceCodec(NAMES),
-                        CommandCodec(N))
+                        CommandCodec(NAMES))
     zero, mid = np.zeros(N), np.full(N, 10.0e6)
     with processes(plant, controller), ros_context(domain) as ctx:
         executor = LeanExecutor(context=ctx)
@@ -151,19 +150,19 @@ def test_ten_thousand_malformed_messages_per_topic(tmp_path: Path) -> None:
 
         # -- the plant: one valid command is applied, then none of 10,000 malformed ones
         c.settle("plant", "samples", 1)
-        c.cmd.publish(cmd.encode(np.full(N, 0.01)))
+        c.cmd.publish(cmd.encode(0, np.full(N, 0.01)))  # the answer to sample 0
         c.settle("plant", "commands", 1)
 
         def out_of_range(rng: random.Random) -> bytes:
             u = [rng.uniform(-0.5, 0.5) for _ in range(N)]
             u[rng.randrange(N)] = rng.choice((1.0 + 1e-9, -1.0 - 1e-9, 3.0, -7.5, 1e308))
-            return cmd.encode(np.array(u))
+            return cmd.encode(DT_NS, np.array(u))
 
-        bad_commands = malformed(cmd.encode(np.full(N, 0.2)), cmd.decode, PER_TOPIC, 1, out_of_range)
+        bad_commands = malformed(cmd.encode(DT_NS, np.full(N, 0.2)), cmd.decode, PER_TOPIC, 1, out_of_range)
         c.flood(c.cmd, bad_commands)
         c.settle("plant", "dropped_commands", int(SEEN * PER_TOPIC))
         assert c.value("plant", "commands") == 1, c.status["plant"]
-        c.cmd.publish(cmd.encode(np.zeros(N)))
+        c.cmd.publish(cmd.encode(DT_NS, np.zeros(N)))  # sample 1's
         c.settle("plant", "commands", 2)
 
         # -- the controller: one valid set is answered, then no malformed half of a set is taken

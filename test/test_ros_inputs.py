@@ -17,7 +17,6 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import MessageError
@@ -46,8 +45,8 @@ def loop() -> Iterator[dict[str, Any]]:
         controller = ControllerNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True)])
         executor.add_node(controller)
         commands: list[np.ndarray] = []
-        codec = CommandCodec(3)
-        client.create_subscription(Float64MultiArray, "valve_command", lambda b: commands.append(codec.decode(b)),
+        codec = CommandCodec(NAMES)
+        client.create_subscription(JointState, "valve_command", lambda b: commands.append(codec.decode(b)[1]),
                                    COMMAND_QOS, raw=True)
         pubs = {"js": client.create_publisher(JointState, "joint_states", STATE_QOS),
                 "ap": client.create_publisher(JointState, "actuator_pressures", STATE_QOS),
@@ -128,12 +127,12 @@ def test_bad_inputs_are_dropped_and_leave_the_state_untouched(loop: dict[str, An
 
 
 def test_plant_refuses_commands_outside_the_valve_range() -> None:
-    codec = CommandCodec(3)
+    codec = CommandCodec(NAMES)
     for u in ([1.0 + 1e-12, 0.0, 0.0], [0.0, -3.0, 0.0], [0.0, 0.0, 1e308]):
         with pytest.raises(MessageError) as info:
-            codec.decode(codec.encode(np.array(u)))
+            codec.decode(codec.encode(0, np.array(u)))
         assert info.value.reason == "range"
-    assert np.array_equal(codec.decode(codec.encode(np.array([1.0, -1.0, 0.5]))), [1.0, -1.0, 0.5])
+    assert np.array_equal(codec.decode(codec.encode(0, np.array([1.0, -1.0, 0.5])))[1], [1.0, -1.0, 0.5])
 
 
 def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
@@ -144,7 +143,7 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
 
     from hydro_plant.plant_node import PlantNode
 
-    codec = CommandCodec(3)
+    codec = CommandCodec(NAMES)
     with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
         executor = LeanExecutor(ctx)
         plant = PlantNode(context=ctx, parameter_overrides=[
@@ -154,16 +153,16 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
         for node in (plant, owner_node, stray_node):
             executor.add_node(node)
         try:
-            owner = owner_node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            owner = owner_node.create_publisher(JointState, "valve_command", COMMAND_QOS)
             spin_until(executor, lambda: plant.state == "running", 20.0, "the plant to start")
 
             def command(pub: Any, expect: int) -> None:
-                pub.publish(codec.encode(np.full(3, 0.01)))
+                pub.publish(codec.encode(plant.grid.stamp_ns(plant.k), np.full(3, 0.01)))  # the awaited sample
                 spin_until(executor, lambda: plant.commands + plant.drops.total >= expect, 20.0, "the command")
 
             command(owner, 1)
             assert plant.commands == 1 and plant.owner.owner == "/controller"
-            stray = stray_node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            stray = stray_node.create_publisher(JointState, "valve_command", COMMAND_QOS)
             spin_until(executor, lambda: plant.cmd_sub.get_publisher_count() == 2
                        and len(plant.get_publishers_info_by_topic("/valve_command")) == 2, 20.0, "the second publisher")
             command(stray, 2)
@@ -175,7 +174,7 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
             assert statuses[-1].level == DiagnosticStatus.ERROR and "/stray" in statuses[-1].message
             assert plant.stats()["foreign_publishers"] == "/stray"
             # a namesake of the owner (a second publisher of /controller) while the first is in the graph
-            second = owner_node.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            second = owner_node.create_publisher(JointState, "valve_command", COMMAND_QOS)
             spin_until(executor, lambda: len(plant.get_publishers_info_by_topic("/valve_command")) == 3, 20.0,
                        "the owner's second publisher")
             command(second, 4)
@@ -194,7 +193,7 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
 def test_a_named_owner_refuses_anyone_else() -> None:
     from hydro_plant.plant_node import PlantNode
 
-    codec = CommandCodec(3)
+    codec = CommandCodec(NAMES)
     with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
         executor = LeanExecutor(ctx)
         plant = PlantNode(context=ctx, parameter_overrides=[
@@ -204,9 +203,9 @@ def test_a_named_owner_refuses_anyone_else() -> None:
         for node in (plant, impostor):
             executor.add_node(node)
         try:
-            pub = impostor.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+            pub = impostor.create_publisher(JointState, "valve_command", COMMAND_QOS)
             spin_until(executor, lambda: plant.state == "running", 20.0, "the plant to start")
-            pub.publish(codec.encode(np.zeros(3)))
+            pub.publish(codec.encode(0, np.zeros(3)))
             spin_until(executor, lambda: plant.drops.total == 1, 20.0, "the command to be refused")
             assert plant.commands == 0 and plant.drops.counts == {"foreign_publisher": 1}
         finally:

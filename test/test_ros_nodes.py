@@ -22,7 +22,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_analysis.sim import simulate
@@ -72,7 +72,7 @@ class Probe:
         self.valves: dict[int, tuple[np.ndarray, ...]] = {}
         js, ref = JointStateCodec(NAMES), ReferenceCodec(NAMES)
         ap = JointStateCodec(NAMES, "actuator_pressures")
-        cmd = CommandCodec(len(NAMES))
+        cmd = CommandCodec(NAMES)
 
         def on_state(data: bytes) -> None:
             stamp, *arrays = js.decode(data)
@@ -96,8 +96,12 @@ class Probe:
         self.node.create_subscription(JointState, "actuator_pressures", on_pressures, qos(5000), raw=True)
         self.node.create_subscription(JointState, "valve_states", on_valves, qos(5000), raw=True)
         self.node.create_subscription(JointTrajectory, "reference", on_ref, qos(5000, transient_local=True), raw=True)
-        self.node.create_subscription(Float64MultiArray, "valve_command", lambda d: self.commands.append(cmd.decode(d)),
-                                      qos(5000), raw=True)
+        def on_command(data: bytes) -> None:
+            stamp, u = cmd.decode(data)
+            assert stamp in self.states, "a command names the sample it answers"
+            self.commands.append(u)
+
+        self.node.create_subscription(JointState, "valve_command", on_command, qos(5000), raw=True)
 
 
 # -- the three nodes in one executor, lockstep -------------------------------------------------------
@@ -164,7 +168,7 @@ def test_in_process_diagnostics(lockstep_in_process: dict[str, Any]) -> None:
     plant, controller = lockstep_in_process["plant"], lockstep_in_process["controller"]
     stats = plant.stats()
     assert stats["state"] == "finished" and stats["samples"] == lockstep_in_process["steps"]
-    assert stats["dropped_commands"] == 0 and stats["unexpected_commands"] == 0 and stats["stalls"] == 0
+    assert stats["dropped_commands"] == 0 and stats["stalls"] == 0
     c = controller.stats()
     assert c["updates"] == lockstep_in_process["steps"] and c["controller_type"] == "mrbfnn_rise"
     assert all(c[f"dropped_{t}"] == 0 for t in ("joint_states", "actuator_pressures", "reference"))
@@ -193,12 +197,18 @@ def test_codecs_write_and_read_the_standard_messages(names: list[str]) -> None:
                                                     (x, y, z, w), strict=True))
     stamp, *arrays = ref.decode(serialize_message(reference_msg(names, 42, x, y, z, w)))
     assert stamp == 42 and all(np.array_equal(a, b) for a, b in zip(arrays, (x, y, z, w), strict=True))
-    cmd = CommandCodec(n)
+    cmd = CommandCodec(names)
     u = rng.uniform(-1.0, 1.0, size=n)  # a spool command is in [-1, 1]; anything else is dropped
-    m = deserialize_message(cmd.encode(u), Float64MultiArray)
-    assert np.array_equal(m.data, u) and [(d.label, d.size, d.stride) for d in m.layout.dim] == [("joints", n, n)]
-    assert np.array_equal(cmd.decode(serialize_message(command_msg(u))), u)
-    assert np.array_equal(cmd.decode(serialize_message(Float64MultiArray(data=list(u)))), u)  # data only
+    m = deserialize_message(cmd.encode(42, u), JointState)
+    assert np.array_equal(m.position, u) and list(m.name) == names and stamp_to_ns(m.header.stamp) == 42
+    assert len(m.velocity) == 0 and len(m.effort) == 0
+    assert m == command_msg(names, 42, u)
+    stamp, back = cmd.decode(serialize_message(command_msg(names, 42, u)))
+    assert stamp == 42 and np.array_equal(back, u)
+    stamp, back = cmd.decode(serialize_message(command_msg(names[::-1], 7, u[::-1])))  # by name, any order
+    assert stamp == 7 and np.array_equal(back, u)
+    stamp, back = cmd.decode(serialize_message(command_msg([], 7, u)))  # no names: joint_names order
+    assert np.array_equal(back, u)
     sig = SignalsCodec(["z1", "z2", "compute_time"], n)
     rows = np.vstack([x, y, np.full(n, 1e-4)])
     decoded = read_signals(deserialize_message(sig.encode(rows), Float64MultiArray))
@@ -210,7 +220,7 @@ def test_codecs_write_and_read_the_standard_messages(names: list[str]) -> None:
 
 
 def test_codecs_reject_what_breaks_the_contract() -> None:
-    js, ref, cmd = JointStateCodec(NAMES), ReferenceCodec(NAMES), CommandCodec(3)
+    js, ref, cmd = JointStateCodec(NAMES), ReferenceCodec(NAMES), CommandCodec(NAMES)
     x = np.array([0.1, 0.2, 0.3])
     cases = [
         (js, serialize_message(joint_state(["joint1", "joint2", "jointX"], 0, x, x, x)), "names"),
@@ -221,13 +231,12 @@ def test_codecs_reject_what_breaks_the_contract() -> None:
         (js, b"garbage!", "encoding"),
         (ref, serialize_message(JointTrajectory(joint_names=NAMES)), "points"),
         (ref, ref.encode(0, x, x, x, np.array([np.nan, 0.0, 0.0])), "non_finite"),
-        (cmd, cmd.encode(np.array([0.1, -np.inf, 0.0])), "non_finite"),
-        (cmd, serialize_message(Float64MultiArray(data=[0.1, 0.2])), "length"),
-        (cmd, serialize_message(command_msg(np.zeros(4))), "layout"),
+        (cmd, cmd.encode(0, np.array([0.1, -np.inf, 0.0])), "non_finite"),
+        (cmd, cmd.encode(0, np.array([0.1, 3.0, 0.0])), "range"),
+        (cmd, serialize_message(command_msg([], 0, x[:2])), "length"),
+        (cmd, serialize_message(command_msg(NAMES[:2], 0, x[:2])), "names"),
+        (cmd, serialize_message(command_msg(["joint1", "joint2", "jointX"], 0, x)), "names"),
     ]
-    wrong_label = command_msg(x)
-    wrong_label.layout.dim = [MultiArrayDimension(label="valves", size=3, stride=3)]
-    cases.append((cmd, serialize_message(wrong_label), "layout"))
     for codec, data, reason in cases:
         with pytest.raises(MessageError) as info:
             codec.decode(data)
@@ -331,7 +340,7 @@ def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tupl
     ap_pub = tester.create_publisher(JointState, "actuator_pressures", STATE_QOS)
     ref_pub = tester.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
     commands: list[np.ndarray] = []
-    tester.create_subscription(Float64MultiArray, "valve_command", lambda m: commands.append(np.array(m.data)),
+    tester.create_subscription(JointState, "valve_command", lambda m: commands.append(np.array(m.position)),
                                COMMAND_QOS)
     spin_until(executor, lambda: all(s.get_publisher_count() for s in (controller.js_sub, controller.ap_sub,
                controller.ref_sub)) and controller.cmd_pub.get_subscription_count(), 10.0, "matching")
@@ -397,7 +406,7 @@ def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, Le
     js_pub = tester.create_publisher(JointState, "joint_states", STATE_QOS)
     ap_pub = tester.create_publisher(JointState, "actuator_pressures", STATE_QOS)
     ref_pub = tester.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
-    tester.create_subscription(Float64MultiArray, "valve_command", lambda m: None, COMMAND_QOS)
+    tester.create_subscription(JointState, "valve_command", lambda m: None, COMMAND_QOS)
     spin_until(executor, lambda: controller.started and js_pub.get_subscription_count()
                and ap_pub.get_subscription_count() and ref_pub.get_subscription_count(), 10.0, "matching")
     js, ap, ref = _sample(0)
@@ -422,25 +431,33 @@ def lockstep_plant(ros: tuple[Any, LeanExecutor, Any]) -> tuple[PlantNode, list[
     executor.add_node(plant)
     states: list[JointState] = []
     tester.create_subscription(JointState, "joint_states", states.append, STATE_QOS)
-    return plant, states, tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    return plant, states, tester.create_publisher(JointState, "valve_command", COMMAND_QOS)
+
+
+def command(stamp_ns: int, u: Any) -> JointState:
+    """The valve command ``u`` answering the sample stamped ``stamp_ns``."""
+    return command_msg(NAMES, stamp_ns, np.asarray(u, dtype=float))
+
+
+def answer(plant: PlantNode, u: Any) -> JointState:
+    """The valve command ``u`` answering the plant's last sample (read as it is built: a timer's)."""
+    return command(plant.grid.stamp_ns(plant.k), u)
 
 
 def test_plant_drops_bad_commands_and_steps_on_a_good_one(ros: tuple[Any, LeanExecutor, Any]) -> None:
     executor = ros[1]
     plant, states, cmd_pub = lockstep_plant(ros)
     spin_until(executor, lambda: len(states) == 1, 10.0, "sample 0")
-    wrong = command_msg(np.zeros(3))
-    wrong.layout.dim[0].label = "valves"
-    offset = command_msg(np.zeros(3))
-    offset.layout.data_offset = 1
-    for msg in (Float64MultiArray(data=[0.1, 0.2]), Float64MultiArray(data=[0.1, float("nan"), 0.0]),
-                wrong, offset, command_msg(np.array([0.0, float("inf"), 0.0]))):
+    wrong = command(0, np.zeros(3))
+    wrong.name = ["joint1", "joint2", "valveX"]
+    for msg in (command_msg([], 0, np.array([0.1, 0.2])), command(0, [0.1, float("nan"), 0.0]), wrong,
+                command(0, [0.0, float("inf"), 0.0]), command(DT_NS, np.zeros(3)), command(DT_NS // 2, np.zeros(3))):
         cmd_pub.publish(msg)
-    spin_until(executor, lambda: plant.drops.total == 5, 10.0, "the bad commands to be dropped")
-    assert plant.drops.counts == {"length": 1, "non_finite": 2, "layout": 2}
+    spin_until(executor, lambda: plant.drops.total == 6, 10.0, "the bad commands to be dropped")
+    assert plant.drops.counts == {"length": 1, "non_finite": 2, "names": 1, "future": 1, "stamp": 1}
     assert plant.k == 0 and len(states) == 1  # nothing applied, no step
     u = np.array([0.2, -0.1, 0.05])
-    cmd_pub.publish(command_msg(u))
+    cmd_pub.publish(command(0, u))
     spin_until(executor, lambda: len(states) == 2, 10.0, "sample 1")
     reference = HydraulicManipulatorPlant(node_params(read_params_file(CONFIG), "plant"))
     reference.step(u)
@@ -449,50 +466,32 @@ def test_plant_drops_bad_commands_and_steps_on_a_good_one(ros: tuple[Any, LeanEx
     assert np.array_equal(states[1].position, m.position) and np.array_equal(states[1].effort, m.effort)
 
 
-def test_lockstep_plant_sends_a_waiting_sample_again_and_drops_the_echo_of_its_answer(
+def test_lockstep_plant_sends_a_waiting_sample_again_and_its_second_answer_is_stale(
         ros: tuple[Any, LeanExecutor, Any]) -> None:
     """A sample with no command for a second goes out again; its answer, should it come twice (one
-    from before the resend, one for it), is applied once: the second copy would slip the pairing of
-    commands and samples by one period for the rest of the run."""
+    from before the resend, one for it), is applied once: the second names sample 0 by its stamp
+    when the plant waits for sample 1's. Identical answers to consecutive samples are each applied."""
     executor = ros[1]
     plant, states, cmd_pub = lockstep_plant(ros)
     spin_until(executor, lambda: len(states) == 1, 10.0, "sample 0")
     spin_until(executor, lambda: len(states) == 2, 10.0, "sample 0 sent again")
     assert [s.header.stamp.nanosec for s in states] == [0, 0] and plant.resent >= 1 and plant.k == 0
     u0, u1 = np.array([0.2, -0.1, 0.05]), np.array([-0.3, 0.1, 0.0])
-    cmd_pub.publish(command_msg(u0))
+    cmd_pub.publish(command(0, u0))
     spin_until(executor, lambda: plant.k == 1, 10.0, "sample 0's command applied")
-    cmd_pub.publish(command_msg(u0))  # the echo
-    spin_until(executor, lambda: plant.drops.counts.get("echo") == 1, 10.0, "the echo to be dropped")
+    cmd_pub.publish(command(0, u0))  # its second answer
+    spin_until(executor, lambda: plant.drops.counts.get("stale") == 1, 10.0, "the second answer to be dropped")
     assert plant.k == 1  # not applied to sample 1
-    cmd_pub.publish(command_msg(u1))
-    spin_until(executor, lambda: plant.k == 2, 10.0, "sample 1's command applied")
+    resent = plant.resent
+    for k in range(1, 5):
+        cmd_pub.publish(command(k * DT_NS, u1))
+        spin_until(executor, lambda k=k: plant.k == k + 1, 0.9, f"sample {k}'s command applied at once")
+    assert plant.resent == resent
     reference = HydraulicManipulatorPlant(node_params(read_params_file(CONFIG), "plant"))
     reference.step(u0)
-    reference.step(u1)
+    for _ in range(4):
+        reference.step(u1)
     assert np.array_equal(measure(plant.plant).position, measure(reference).position), "each command to its sample"
-
-
-def test_lockstep_plant_takes_identical_commands_after_one_mistaken_echo(ros: tuple[Any, LeanExecutor, Any]) -> None:
-    """Byte-identical answers to consecutive samples are ambiguous after a resend: the plant drops the
-    second as an echo once, and once that sample is sent again (nothing came for it) it is not
-    armed again, so a constant command costs one resend, not one per sample."""
-    executor = ros[1]
-    plant, _, cmd_pub = lockstep_plant(ros)
-    spin_until(executor, lambda: plant.resent >= 1, 10.0, "sample 0 sent again")
-    u = command_msg(np.array([0.1, 0.1, 0.1]))
-    cmd_pub.publish(u)
-    spin_until(executor, lambda: plant.k == 1, 10.0, "sample 0's command applied")
-    cmd_pub.publish(u)  # sample 1's own answer, the same bytes: taken for an echo
-    spin_until(executor, lambda: plant.drops.counts.get("echo") == 1, 10.0, "the mistaken echo")
-    spin_until(executor, lambda: plant.resent >= 2, 10.0, "sample 1 sent again")
-    cmd_pub.publish(u)
-    spin_until(executor, lambda: plant.k == 2, 10.0, "sample 1's command applied")
-    resent = plant.resent
-    for k in (3, 4, 5):
-        cmd_pub.publish(u)
-        spin_until(executor, lambda k=k: plant.k == k, 0.9, f"sample {k - 1}'s command applied at once")
-    assert plant.resent == resent and plant.drops.counts.get("echo") == 1
 
 
 def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecutor, Any]) -> None:
@@ -503,9 +502,9 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
     diags: list[Any] = []
     tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
     tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    cmd_pub = tester.create_publisher(JointState, "valve_command", COMMAND_QOS)
     spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
-    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    cmd_pub.publish(answer(plant, np.array([0.3, 0.3, 0.3])))
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
     assert np.array_equal(plant.u, [0.3, 0.3, 0.3])
     spin_until(executor, lambda: plant.timeouts == 1, 5.0, "the command timeout")
@@ -514,7 +513,7 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
     spin_until(executor, lambda: any("timeout" in d.status[0].message for d in diags), 5.0, "a WARN status")
     warn = next(d.status[0] for d in diags if "timeout" in d.status[0].message)
     assert warn.level == warn.WARN and dict((kv.key, kv.value) for kv in warn.values)["timeouts"] == "1"
-    cmd_pub.publish(command_msg(np.array([0.1, 0.1, 0.1])))
+    cmd_pub.publish(answer(plant, np.array([0.1, 0.1, 0.1])))
     spin_until(executor, lambda: plant.commands == 2, 5.0, "the command after the timeout")
     assert not plant._timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
 
@@ -526,7 +525,7 @@ def realtime_plant(ros: tuple[Any, LeanExecutor, Any], timeout_periods: int) -> 
         mode="realtime", command_timeout_periods=timeout_periods, **{"start.actuator_pressures_subscribers": 0}))
     executor.add_node(plant)
     tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    cmd_pub = tester.create_publisher(JointState, "valve_command", COMMAND_QOS)
     spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
     return plant, cmd_pub
 
@@ -542,13 +541,16 @@ def test_realtime_plant_times_out_inside_a_stall_of_its_own_loop(ros: tuple[Any,
     it until the second came."""
     executor = ros[1]
     plant, cmd_pub = realtime_plant(ros, 3)
-    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    cmd_pub.publish(answer(plant, np.array([0.3, 0.3, 0.3])))
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")  # the path works
+    spin_until(executor, lambda: plant.k > plant._last_answered + 2, 5.0, "two more samples")
     k0, nulls = plant.k, plant.null_periods
-    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    # the first answers the sample before the last (late), the second the last: both are taken
+    cmd_pub.publish(command(plant.grid.stamp_ns(k0 - 1), [0.3, 0.3, 0.3]))
     second = None
     if second_after is not None:  # from another thread: the test's executor is the stalled one
-        second = threading.Timer(second_after, cmd_pub.publish, args=(command_msg(np.array([0.3, 0.3, 0.3])),))
+        second = threading.Timer(second_after, lambda: cmd_pub.publish(command(plant.grid.stamp_ns(k0),
+                                                                               [0.3, 0.3, 0.3])))
         second.start()
     time.sleep(0.2)  # the loop stalls; the middleware's own thread receives the commands meanwhile
     if second is not None:
@@ -566,11 +568,11 @@ def test_a_command_that_ends_a_timeout_during_a_late_tick_is_obeyed(ros: tuple[A
     loaded machine, with a tick late by more than a period)."""
     executor = ros[1]
     plant, cmd_pub = realtime_plant(ros, 10)
-    cmd_pub.publish(command_msg(np.array([0.3, 0.3, 0.3])))
+    cmd_pub.publish(answer(plant, np.array([0.3, 0.3, 0.3])))
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
     spin_until(executor, lambda: plant.timeouts == 1, 5.0, "the command timeout")  # the path works
     u = np.array([0.1, 0.1, 0.1])
-    late = threading.Timer(0.025, cmd_pub.publish, args=(command_msg(u),))
+    late = threading.Timer(0.025, lambda: cmd_pub.publish(answer(plant, u)))
     late.start()
     time.sleep(0.03)  # the loop stalls; the middleware's thread receives the command meanwhile
     late.join()
@@ -597,10 +599,10 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
 
     tester.create_subscription(JointState, "valve_states", on_valves, qos(5000), raw=True)
     tester.create_subscription(JointState, "joint_states", lambda m: None, STATE_QOS)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    cmd_pub = tester.create_publisher(JointState, "valve_command", COMMAND_QOS)
     spin_until(executor, lambda: plant.state == "running" and len(valves) > 5, 10.0, "the realtime plant to run")
     u = np.array([0.3, -0.2, 0.1])
-    cmd_pub.publish(command_msg(u))
+    cmd_pub.publish(answer(plant, u))
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
     received = plant.last_received_ns
     spin_until(executor, lambda: any(s > received + 2 * DT_NS for s in valves), 5.0, "the samples after it")
@@ -663,15 +665,15 @@ def test_realtime_plant_trips_to_its_safe_hold_when_the_loop_cannot_keep_up(ros:
     u = np.array([0.05, 0.05, 0.05])
     every = [2]
 
-    def answer(data: bytes) -> None:
+    def on_sample(data: bytes) -> None:
         stamp = codec.decode(data)[0]
         if (stamp // DT_NS) % every[0] == 0:
-            cmd_pub.publish(command_msg(u))
+            cmd_pub.publish(answer(plant, u))
 
     diags: list[Any] = []
     tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
-    tester.create_subscription(JointState, "joint_states", answer, STATE_QOS, raw=True)
-    cmd_pub = tester.create_publisher(Float64MultiArray, "valve_command", COMMAND_QOS)
+    tester.create_subscription(JointState, "joint_states", on_sample, STATE_QOS, raw=True)
+    cmd_pub = tester.create_publisher(JointState, "valve_command", COMMAND_QOS)
     spin_until(executor, lambda: plant.commands > 5, 10.0, "the plant to take commands")  # the path works
     spin_until(executor, lambda: plant.overload.trips == 1, 20.0, "the overload trip")
     assert plant.safety == "safe_hold" and plant.safety_reason == "overload" and plant.plant.locked

@@ -4,8 +4,10 @@
 ``header.stamp`` (exact): sample ``k`` is the ``joint_states`` message stamped ``t_k`` with the
 ``reference`` stamped ``t_k``, ``t`` is that stamp in seconds -- the series ``hydro-sim`` computes
 its metrics on. Optional topics add series with their own time axes: ``actuator_pressures``
-(its stamps), ``valve_command`` and ``controller/signals`` (no header: their bag times, moved onto
-the stamp time line by the median offset between the bag times and stamps of ``joint_states``).
+(its stamps), ``valve_command`` (at the stamp of the sample each answers; in bags of the
+earlier ``Float64MultiArray`` layout at its bag time, as below) and ``controller/signals`` (no header:
+their bag times, moved onto the stamp time line by the median offset between the bag times and
+stamps of ``joint_states``).
 With non-ideal sensors the plant publishes its true state on ``plant/true_joint_states``: when the
 bag has it for every paired sample, ``position``, ``velocity``, ``effort`` are the truth (what the
 report scores) and ``measured_position``, ``measured_velocity``, ``measured_effort`` the sensors'.
@@ -101,7 +103,9 @@ class _Collected:
     resent: int = 0
     refs: dict[int, tuple[list[str], np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     pressures: list[tuple[int, list[str], np.ndarray, np.ndarray]] = field(default_factory=list)
-    commands: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    #: (time [ns], stamped, u): a stamped command's time is the stamp of the sample it answers, on
+    #: the stamp time line; an unstamped one's (the Float64MultiArray layout) its bag time
+    commands: list[tuple[int, bool, np.ndarray]] = field(default_factory=list)
     signals: list[tuple[int, list[str], int, int, np.ndarray]] = field(default_factory=list)
     controller: str | None = None
 
@@ -157,7 +161,15 @@ def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
             m = len(names) or len(msg.position)
             out.pressures.append((_stamp_ns(msg), names, _as_row(msg.position, m), _as_row(msg.velocity, m)))
         elif what == "valve_command":
-            out.commands.append((raw.timestamp, np.asarray(msg.data, dtype=float)[int(msg.layout.data_offset):]))
+            if hasattr(msg, "layout"):  # std_msgs/Float64MultiArray: the layout before the stamped command
+                out.commands.append((raw.timestamp, False,
+                                     np.asarray(msg.data, dtype=float)[int(msg.layout.data_offset):]))
+            else:  # sensor_msgs/JointState, stamped with the sample it answers
+                u = _as_row(msg.position, len(msg.position))
+                names = list(msg.name)
+                if out.names and names and sorted(names) == sorted(out.names) and names != out.names:
+                    u = u[[names.index(name) for name in out.names]]
+                out.commands.append((_stamp_ns(msg), True, u))
         elif what == "controller/signals":
             dims = msg.layout.dim
             if len(dims) >= 2:
@@ -232,8 +244,15 @@ def _load(bag: Bag) -> BagRun:
     offset = int(np.median([bag_ns - stamp for stamp, (bag_ns, *_) in c.states.items()]))
     _pressures(c, run)
     if c.commands:
-        t_command = np.array([ts - offset for ts, _ in c.commands], dtype=float) / 1e9
-        run.command = TimedSeries(t_command, np.array([_as_row(u, n) for _, u in c.commands]))
+        seen: set[int] = set()
+        rows = []
+        for ts, stamped, u in c.commands:
+            if stamped and ts in seen:  # the same answer sent again (a lockstep resend)
+                continue
+            seen.add(ts)
+            rows.append((ts if stamped else ts - offset, u))
+        run.command = TimedSeries(np.array([ts for ts, _ in rows], dtype=float) / 1e9,
+                                  np.array([_as_row(u, n) for _, u in rows]))
     _signals(c, run, offset)
     return run
 

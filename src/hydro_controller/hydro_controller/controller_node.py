@@ -2,7 +2,8 @@
 
 It pairs ``joint_states``, ``actuator_pressures`` and ``reference`` by exact stamp, never mixing
 samples, and for each complete set calls the core controller's ``update`` once and publishes
-exactly one ``valve_command``, then the update's internal signals on ``controller/signals``. Until
+exactly one ``valve_command`` (stamped with the sample it answers), then the update's internal
+signals on ``controller/signals``. Until
 a complete, valid set exists it publishes nothing. A message with wrong joint names or lengths, NaN
 or inf, or (with sim time) a stamp off the sample grid is dropped, counted and warned about
 (throttled); a stamp older than the last set answered is dropped as stale. The first command goes
@@ -198,7 +199,7 @@ class ControllerNode(ManagedHydroNode):
         self._vs_tail = 8 * self.n
         self._vs_unlocked = bytes(self._vs_tail)  # effort all 0.0: no valve locked
         self._ref_codec = ReferenceCodec(self.names)
-        self._cmd_codec = CommandCodec(self.n)
+        self._cmd_codec = CommandCodec(self.names)
         self._sig_codec: SignalsCodec | None = None
         warn = self.get_logger().warning
         self.drops = {topic: DropCounter(warn, topic) for topic in (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE)}
@@ -290,7 +291,7 @@ class ControllerNode(ManagedHydroNode):
             make_passive(self.applied_sub)  # realtime: taken when a sample wakes the node, a wake per period saved
         self.run_sub = self.create_subscription(TimeReference, TIME_REFERENCE, self._on_run, TIME_REFERENCE_QOS)
         self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, ref_qos, raw=True)
-        self.cmd_pub = self.create_publisher(Float64MultiArray, VALVE_COMMAND,
+        self.cmd_pub = self.create_publisher(JointState, VALVE_COMMAND,
                                              keep_all(COMMAND_QOS) if self.keep_all else COMMAND_QOS)
         self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS,
                                              keep_all(SIGNALS_QOS) if self.keep_all else SIGNALS_QOS)
@@ -612,7 +613,7 @@ class ControllerNode(ManagedHydroNode):
             self.get_logger().warning(f"non-finite valve command at t = {t:.4f} s not published: {u.tolist()}",
                                       throttle_duration_sec=2.0)
             return
-        command = self._cmd_codec.encode(u)
+        command = self._cmd_codec.encode(stamp, u)  # it names the sample it answers
         if not self.publish_or_fail(self.cmd_pub, command, f"the command for sample {stamp}"):
             return
         self._last_command = command
@@ -636,7 +637,7 @@ class ControllerNode(ManagedHydroNode):
         again. The plant takes the null as the end of a command timeout, or (re-activated) as its
         first command: either way its valves do not step."""
         self._forget(stamp)
-        self._last_command = self._cmd_codec.encode(np.zeros(self.n))
+        self._last_command = self._cmd_codec.encode(stamp, np.zeros(self.n))
         if not self.publish_or_fail(self.cmd_pub, self._last_command, f"the held null for sample {stamp}"):
             return
         self.hold_commands += 1

@@ -7,9 +7,9 @@ with non-ideal sensors, the true state on ``plant/true_joint_states``; applies `
 ``/diagnostics``. Two modes (parameter ``mode``):
 
 - ``lockstep``: the plant owns simulated time. Sample ``k`` is stamped ``k * dt`` (integer ns), then
-  the plant waits for the valve command computed from it: the next ``valve_command`` message (the
-  controller answers each complete sample exactly once, and the plant has one sample outstanding),
-  steps one period with it, and publishes sample ``k + 1`` and ``/clock``. The order is
+  the plant waits for the valve command computed from it: the ``valve_command`` stamped ``k * dt``
+  (every command names the sample it answers; any other is dropped, counted as ``stale`` or
+  ``future``), steps one period with it, and publishes sample ``k + 1`` and ``/clock``. The order is
   ``hydro-sim``'s, so the run is deterministic and equals it. No command, no step: after
   ``lockstep_warn_after`` seconds it warns (and says so on ``/diagnostics``) but keeps waiting.
 - ``realtime``: a steady-clock timer at ``control_rate_hz``. Tick ``k`` integrates the period that
@@ -17,7 +17,9 @@ with non-ideal sensors, the true state on ``plant/true_joint_states``; applies `
   ``epoch + k * dt``). A command acts from its measured arrival time within the period (steady
   clock, relative to the grid) plus ``actuation.delay``: the plant integrates the part of the
   period before it with the previous command and the rest with the new one, as a machine's valves
-  see it. A period is on time when the command arrived before the next tick. A
+  see it. A period is on time when the answer to its sample arrived before the next tick; an answer
+  to an older sample is still applied from its arrival (late is not lost), one older than the last
+  taken is dropped as ``stale``. A
   command older than ``command_timeout_periods`` periods puts the plant in its safe hold (below)
   until commands come back, with a warning and a WARN status. Until the first command the physics
   holds still (the arm rests, valves closed) while samples go out; its simulated time starts then.
@@ -44,12 +46,9 @@ on that time, a controller follows a restarted plant onto its new grid (docs/saf
 "Recovery"). In lockstep a sample waiting for its command is sent again (with its ``/clock``):
 after ``RESEND_AFTER`` when a node joined the graph lately (a restarted controller or trajectory
 never saw it), and every ``RESEND_EVERY`` whatever the graph did (a node that learned a new run
-only after it had dropped sample 0). Commands pair with samples by their order (``valve_command``
-carries no stamp), so a second answer to a sample sent again, byte for byte the first, is dropped
-as an ``echo`` instead of being applied to the next sample (which would delay every later command by
-one period). ``duration`` > 0 stops the run after that many
-simulated seconds (the node keeps running, idle, until it is stopped). No mathematics here beyond
-``x3 = A1 p1 - A2 p2`` for the ``actuator_pressures`` effort field.
+only after it had dropped sample 0); a second answer to it is stale by its stamp.
+``duration`` > 0 stops the run after that many simulated seconds (the node keeps running, idle,
+until it is stopped). No mathematics here beyond ``x3 = A1 p1 - A2 p2`` for the ``actuator_pressures`` effort field.
 """
 
 from __future__ import annotations
@@ -65,7 +64,6 @@ from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
-from std_msgs.msg import Float64MultiArray
 
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
@@ -221,7 +219,7 @@ class PlantNode(ManagedHydroNode):
         self.plant.reset()
         self._js_codec = JointStateCodec(self.names, JOINT_STATES)
         self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
-        self._cmd_codec = CommandCodec(self.n)
+        self._cmd_codec = CommandCodec(self.names)
         self._valve_codec = JointStateCodec(self.names, VALVE_STATES)
         self._truth_codec = JointStateCodec(self.names, TRUE_JOINT_STATES)
         self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
@@ -264,7 +262,6 @@ class PlantNode(ManagedHydroNode):
         self.overload = OverloadMonitor(*self._overload_args)  # realtime: late periods, the overload trip
         self.published = 0
         self.commands = 0
-        self.unexpected = 0
         self.inactive_commands = 0
         # lockstep
         self._awaiting = False
@@ -280,8 +277,10 @@ class PlantNode(ManagedHydroNode):
         self._hold_ended_at: int | None = None  # steady [ns]: the arrival that ended a timeout hold, this wake
         self._published_at = 0
         self._timed_out = False
-        self.on_time = 0
-        self.late = 0
+        self.periods = 0  # realtime: periods ended since the first command (while active)
+        self.on_time = 0  # ... in which the answer to their own sample came
+        self.late = 0  # ... in which no command came at all (the overload rule counts these)
+        self._commanded = False  # a command came in the current period
         self.missed_ticks = 0
         self.early_ticks = 0
         self.startup_periods = 0
@@ -306,13 +305,11 @@ class PlantNode(ManagedHydroNode):
         self._watched: frozenset[bytes] | None = None  # the endpoints the watchdog saw last
         self._joined_at: int | None = None  # steady clock [ns]: when an endpoint last joined
         self._resent_at = 0  # steady clock [ns]: the last sample sent again
-        # lockstep: commands pair with samples by order (valve_command has no stamp), so an answer to a
-        # sample sent again can come twice (the first, from a link that matched late, after the resend)
-        self._resent_k = -1  # the sample sent again last
-        self._echoes = 0  # answers to it that may still come twice (one per resend)
-        self._applied_msg = b""  # the command applied to the last sample, as received
-        self._inactive_msg = b""  # the last command refused while inactive
-        self._echo_dropped_at = -1  # the sample that awaited when an echo was last dropped
+        # commands pair with samples by stamp: each names the sample it answers
+        self._last_answered = -1  # the newest sample a command was taken for
+        self._inactive_answer = -1  # the sample the last command refused while inactive answered
+        self.late_answers = 0  # realtime: commands taken for a sample older than the last published
+        self.command_age = Histogram()  # realtime: a command's reception after its sample's stamp [us]
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -330,7 +327,7 @@ class PlantNode(ManagedHydroNode):
                           else self.create_publisher(JointState, TRUE_JOINT_STATES, state_qos))
         # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
         on_command: Any = self._on_command
-        self.cmd_sub = self.create_subscription(Float64MultiArray, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
+        self.cmd_sub = self.create_subscription(JointState, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
         # each command with its publisher's GID (the owner is a publisher, not a name) and reception time
         if not attach(self.cmd_sub, received=True):
             raise ConfigError(f"{NODE_NAME}.command_owner", "rcl is not reachable through ctypes: the plant cannot "
@@ -356,10 +353,10 @@ class PlantNode(ManagedHydroNode):
             self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
             return
         self.overload.reset()  # an activation is the operator's reset of an overload trip
-        if self.mode == "lockstep" and self.state == "running" and self._awaiting and self.inactive_commands:
-            self.inactive_commands = 0
+        if self.mode == "lockstep" and self.state == "running" and self._awaiting and self._inactive_answer == self.k:
+            self._inactive_answer = -1
             self._awaiting = False
-            self._applied_msg = self._inactive_msg  # the answers to it, should more come, are its echoes
+            self._last_answered = self.k  # its answers, should more come, are stale
             if self._advance():
                 self._publish_sample(self.grid.stamp_ns(self.k))
                 self._await()
@@ -537,48 +534,61 @@ class PlantNode(ManagedHydroNode):
         self._awaiting = True
         self._await_since = self._steady.now().nanoseconds
 
+    def _answered(self, stamp: int) -> int:
+        """The index of the sample a command answers (its stamp); raises :class:`MessageError` for a
+        stamp that names no sample of this run awaiting a command: off the grid (``stamp``), of a
+        sample not published yet (``future``), or answered already or of an earlier run (``stale``).
+        Lockstep takes only the answer to the sample it waits for; realtime any newer than the last
+        taken (late is not lost)."""
+        j, rest = divmod(stamp - self.grid.origin_ns, self.grid.dt_ns)
+        if rest:
+            raise MessageError("stamp", f"stamp {stamp} ns names no sample: off the grid {self.grid.origin_ns} + "
+                                        f"k * {self.grid.dt_ns} ns")
+        if not self.published or j > self.k:
+            raise MessageError("future", f"it answers sample {j}, not published yet")
+        if j < 0 or j <= self._last_answered or (self.mode == "lockstep" and (j < self.k or not self._awaiting)):
+            raise MessageError("stale", f"it answers sample {j}, answered already or not awaited (the last "
+                                        f"published is {self.k})")
+        return int(j)
+
     def _on_command(self, msg: bytes, gid: bytes, received_ns: int = 0) -> None:
         t0 = perf_counter_ns()
         try:
-            u = self._cmd_codec.decode(msg)
+            stamp, u = self._cmd_codec.decode(msg)
         except MessageError as exc:
             self.drops.drop(exc.reason, exc.message)
             return
         if (refused := self.owner.admit(gid)) is not None:
             self.drops.drop("foreign_publisher", f"{refused}; not applied")
             return
+        try:
+            j = self._answered(stamp)
+        except MessageError as exc:
+            self.drops.drop(exc.reason, f"{exc.message}; not applied")
+            return
         if not self.is_active:
             self.inactive_commands += 1
-            self._inactive_msg = bytes(msg)  # activate steps the waiting sample: its answers may come again
+            self._inactive_answer = j  # activate steps the sample waiting for it, in the hold
             self.drops.drop("inactive", f"the plant is {self.lifecycle_state}; not applied")
-            return
-        if (self.mode == "lockstep" and self._echoes and self._resent_k == self.k - 1
-                and msg == self._applied_msg):  # before the release: an echo does not end a safe hold
-            self._echoes -= 1  # the same answer to sample k - 1 again: applied to k it would slip the pairing
-            self._echo_dropped_at = self.k
-            self.drops.drop("echo", f"the command for sample {self.k - 1} (sent again) came twice; not applied")
             return
         if self.safety != "running" and not self.overload.tripped:
             self._release()
+        self._last_answered = j
         if self.mode == "lockstep":
-            if not self._awaiting:
-                self.unexpected += 1
-                self.drops.drop("unexpected", f"no sample awaits a command (state {self.state}); not applied")
-                return
-            self._awaiting = False
             self.commands += 1
             if self._stalled:
                 self._stalled = False
                 self.get_logger().info("valve command arrived: lockstep continues")
+            self._awaiting = False
             self.u = u
-            self._applied_msg = bytes(msg)
             if self._advance():
                 self._publish_sample(self.grid.stamp_ns(self.k))
                 self._await()
         elif self.overload.tripped:  # the overload's safe hold: the command is timed, not applied
             self._arrivals.append(self._steady.now().nanoseconds)
             self._timed_out = False
-            if self._awaiting and self.state == "running":
+            self._commanded = True
+            if self._awaiting and j == self.k:
                 self._awaiting = False
                 self.on_time += 1
             self.drops.drop("overload", "the plant is in its overload safe hold; not applied")
@@ -602,7 +612,11 @@ class PlantNode(ManagedHydroNode):
             if self._timed_out and self._hold_ended_at is None:  # it ends the timeout: the periods before it
                 self._hold_ended_at = arrived  # that the tick has still to pass were in that hold
             self._timed_out = False
-            if self._awaiting and self.state == "running":  # the first command since the sample went out
+            self._commanded = True
+            self.command_age.add((self.last_received_ns - stamp) * _US)
+            if j < self.k:
+                self.late_answers += 1  # late is not lost: it acts from its arrival on
+            elif self._awaiting:  # the answer to the sample that went out last, within its period
                 self._awaiting = False
                 self.on_time += 1
                 self.round_trip.add((now - self._published_at) * _US)
@@ -677,12 +691,6 @@ class PlantNode(ManagedHydroNode):
             return
         self._resent_at = now
         self.resent += 1
-        if self._resent_k != self.k:
-            self._resent_k, self._echoes = self.k, 0
-        # a sample that waits after an echo was dropped for it: what was dropped was its own answer
-        # (byte for byte the last one); its copies then come once more, not twice, and nothing is armed
-        if self._echo_dropped_at != self.k:
-            self._echoes += 1
         self.get_logger().info(f"lockstep: sample {self.k} sent again (no command for it after "
                                f"{waited * 1e-9:.2f} s{', a node joined' if joined else ''})",
                                throttle_duration_sec=1.0)
@@ -702,13 +710,15 @@ class PlantNode(ManagedHydroNode):
         self.profile.begin()
         if self.published:
             late = False
-            if self._awaiting and self.is_active:  # no command came during the last period
+            missed = max(0, due - self.k - 1)
+            if self.commands and self.is_active:
+                self.periods += 1 + missed
+            if not self._commanded and self.is_active:  # no command came during the last period
                 if self.commands:
                     self.late += 1
                     late = True
                 else:
                     self.startup_periods += 1  # the controller has not answered yet
-            missed = max(0, due - self.k - 1)
             self.missed_ticks += missed  # the executor skipped ticks: the physics does not wait
             if self.commands and (self.safety == "running" or self.overload.tripped):
                 self._watch_load(late, missed)
@@ -729,6 +739,7 @@ class PlantNode(ManagedHydroNode):
         self._publish_sample(self.grid.stamp_ns(self.k))
         self._published_at = now
         self._awaiting = True
+        self._commanded = False
         self.profile.lap("publish")
         self.profile.end()
 
@@ -779,7 +790,7 @@ class PlantNode(ManagedHydroNode):
             "mode": self.mode, "engine": self.engine, "state": self.state, "samples": self.published,
             "sim_time": self.grid.time(max(self.published - 1, 0)),
             "commands": self.commands, "dropped_commands": self.drops.total,
-            "dropped_by_reason": self.drops.counts, "unexpected_commands": self.unexpected,
+            "dropped_by_reason": self.drops.counts,
             "command_publishers": self.cmd_sub.get_publisher_count() if self.cmd_sub is not None else 0,
             "command_owner": self.owner.owner if self.owner is not None else "",
             "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
@@ -791,7 +802,7 @@ class PlantNode(ManagedHydroNode):
             values["stalls"] = self.stalls
             values["resent_samples"] = self.resent
         else:
-            periods = self.on_time + self.late
+            periods = self.periods
             values.update({
                 "periods": periods, "on_time": self.on_time, "late": self.late,
                 # every thread of the process (the middleware's too; in-process: the other nodes' as well)
@@ -804,7 +815,8 @@ class PlantNode(ManagedHydroNode):
                 **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
                 **self.arrival.summary("command_arrival"), **self.profile.summary(), **self.gc_pauses.summary(),
                 "gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections,
-                **self.command_cost.summary("command_handling"),
+                **self.command_cost.summary("command_handling"), **self.command_age.summary("command_age"),
+                "late_answers": self.late_answers,
                 **self.early_cost.summary("early_step"), "early_steps_undone": self.early_undone,
                 "command_arrival_p90_us": self.arrival.percentile(90.0),
                 "max_commands_in_flight": self.max_in_flight,

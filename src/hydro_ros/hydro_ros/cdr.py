@@ -11,13 +11,13 @@ other subscriber (RViz, robot_state_publisher, a bag recorder) sees the ordinary
 
 Kept because it wins clearly against both libraries that could do the job (``.venv/bin/python
 benchmarks/bench_handwritten.py``, us per message, numpy arrays to bytes and back, load average 9 on
-2 cores; the decode here also checks names, lengths and finiteness):
+2 cores; the decode here also checks names, lengths and finiteness; ``valve_command`` is a
+JointState too):
 
     message (3 joints)          hydro_ros.cdr     rosbags.serde     rclpy.serialization
                                 encode  decode    encode  decode    encode  decode
     JointState                   2.2     3.7       7.3     6.9      11.3    13.4
     JointTrajectory, 1 point     1.5     3.1       9.4     9.5      15.7    18.6
-    Float64MultiArray            0.5     1.0       4.1     3.7       8.0     8.9
 
 Doubles go in and out as their exact IEEE-754 bytes. Decoding checks the contract (joint names,
 lengths, finite values) and raises :class:`~hydro_common.errors.MessageError` (reason ``encoding``
@@ -331,55 +331,57 @@ class ReferenceCodec:
         return out
 
 
-# -- std_msgs/Float64MultiArray (valve_command) ---------------------------------------------------------
+# -- sensor_msgs/JointState (valve_command) ----------------------------------------------------------
 class CommandCodec:
-    """``valve_command``: ``data`` = u per joint, ``layout.dim[0]`` = (``joints``, n, n)."""
+    """``valve_command``: a ``sensor_msgs/JointState`` whose stamp is that of the sample it answers,
+    ``position`` the spool command u [-1, 1] per joint (``valve_states.position`` is the spool
+    itself), ``velocity`` and ``effort`` empty. Joints are matched by name, in any order."""
 
-    def __init__(self, n: int) -> None:
-        self.n = n
-        w = _Writer()
-        w.u32(1)
-        w.string(_JOINTS_LABEL)
-        w.align(4)
-        w.buf += _DIM.pack(n, n)
-        w.u32(0)  # data_offset
-        self._t = _Template(bytes(w.buf), n, 1)
-        #: the size bound [bytes]: the canonical command of n joints (the largest valid layout) and padding
-        self.max_bytes = self._t.size + 8
+    def __init__(self, names: Sequence[str]) -> None:
+        self.names = list(names)
+        self.n = len(self.names)
+        self._t = _Template(_names_head(self.names), self.n, 1, _U32.pack(0) + _U32.pack(0))
+        #: the size bound [bytes]: the canonical command with a frame_id of MAX_FRAME_ID and filled
+        #: velocity and effort (which are read past, not used)
+        self.max_bytes = self._t.size + MAX_FRAME_ID + 16 * self.n + 16
 
-    def encode(self, u: np.ndarray) -> bytes:
-        return self._t.pack(self._t.head, (u,))
+    def encode(self, stamp_ns: int, u: np.ndarray) -> bytes:
+        first = CDR_LE + _TIME.pack(*_split(stamp_ns)) + self._t.head[12:]
+        return self._t.pack(first, (u,))
 
-    def decode(self, data: bytes) -> np.ndarray:
-        """The checked command; an empty layout is accepted (data-only, as ``ros2 topic pub`` sends).
+    def decode(self, data: bytes) -> tuple[int, np.ndarray]:
+        """``(stamp_ns, u)``; raises :class:`MessageError`.
 
-        A spool command outside [-1, 1] raises ``MessageError`` (reason ``range``): it is dropped,
-        never clipped, since a sender that computes 3.0 is not one whose 1.0 can be trusted.
+        A spool command outside [-1, 1] raises it with reason ``range``: it is dropped, never
+        clipped, since a sender that computes 3.0 is not one whose 1.0 can be trusted.
         """
-        if self._t.matches(data, 0):
-            u = self._t.arrays(data, ("valve_command.data",))[0]
+        if data[:4] == CDR_LE and self._t.matches(data, 12):
+            sec, nanosec = _TIME.unpack_from(data, 4)
+            stamp, u = sec * 1_000_000_000 + nanosec, self._t.arrays(data, ("valve_command.position",))[0]
         else:
             _check_size(data, self.max_bytes, "valve_command")
-            u = _decode(self._parse, data)
+            stamp, u = _decode(self._parse, data)
         if not all(-1.0 <= x <= 1.0 for x in u.tolist()):
-            raise MessageError("range", f"valve_command.data {u.tolist()} outside [-1, 1]")
-        return u
+            raise MessageError("range", f"valve_command.position {u.tolist()} outside [-1, 1]")
+        return stamp, u
 
-    def _parse(self, r: _Reader) -> np.ndarray:
-        dims = []
-        for _ in range(r.u32()):
-            label = r.string()
-            r.align(4)
-            size, _stride = _DIM.unpack_from(r.data, r.pos)  # a label, then two uint32
-            r.pos += 8
-            dims.append((label, size))
-        offset = r.u32()
-        n = self.n
-        if dims and (len(dims) != 1 or dims[0][1] != n or dims[0][0] not in ("", _JOINTS_LABEL)):
-            raise MessageError("layout", f"layout {dims} is not [('{_JOINTS_LABEL}', {n})]")
-        if offset != 0:
-            raise MessageError("layout", f"data_offset {offset} is not 0")
-        return r.doubles(n, "valve_command.data")
+    def _parse(self, r: _Reader) -> tuple[int, np.ndarray]:
+        stamp = r.time_ns()
+        r.string()  # frame_id
+        names = r.strings()
+        u = r.doubles(len(names), "valve_command.position") if names else r.doubles(self.n, "valve_command.position")
+        for what in ("velocity", "effort"):  # not used, but a message cut inside them is not whole
+            count = r.u32()
+            if count > len(r.data):
+                raise MessageError("encoding", f"valve_command.{what}: {count} doubles in {len(r.data)} bytes")
+            r.skip_doubles(count)
+            if r.pos > len(r.data):
+                raise MessageError("encoding", f"valve_command.{what} runs past the end of the message")
+        if not names or names == self.names:
+            return stamp, u
+        if len(set(names)) != len(names) or sorted(names) != sorted(self.names):
+            raise MessageError("names", f"valve_command names {names} differ from joint_names {self.names}")
+        return stamp, u[[names.index(name) for name in self.names]]
 
 
 # -- rosgraph_msgs/Clock -----------------------------------------------------------------------------

@@ -39,7 +39,7 @@ from hydro_ros.topics import (  # noqa: F401
     VALVE_STATES,
 )
 
-#: Label of the joint dimension of ``valve_command`` and ``controller/signals``.
+#: Label of the joint dimension of ``controller/signals``.
 JOINTS_LABEL = "joints"
 #: Name of the last row of ``controller/signals``: wall time of the update [s].
 COMPUTE_TIME = "compute_time"
@@ -181,12 +181,12 @@ def reference_msg(names: Sequence[str], stamp_ns: int, position: np.ndarray, vel
 
 
 # -- valve_command --------------------------------------------------------------------------------
-def command_msg(u: np.ndarray) -> Float64MultiArray:
-    """``std_msgs/Float64MultiArray`` as forward_command_controller takes it: ``data`` = u per joint."""
-    msg = Float64MultiArray()
-    n = len(u)
-    msg.layout.dim = [MultiArrayDimension(label=JOINTS_LABEL, size=n, stride=n)]
-    msg.data = to_array(u)
+def command_msg(names: Sequence[str], stamp_ns: int, u: np.ndarray) -> JointState:
+    """``valve_command``: ``sensor_msgs/JointState`` stamped with the sample it answers, ``position`` = u."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = list(names)
+    msg.position = to_array(u)
     return msg
 
 

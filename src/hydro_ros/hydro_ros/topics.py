@@ -26,7 +26,7 @@ CONTRACT_TOPICS: dict[str, str] = {
     JOINT_STATES: "sensor_msgs/msg/JointState",
     ACTUATOR_PRESSURES: "sensor_msgs/msg/JointState",
     REFERENCE: "trajectory_msgs/msg/JointTrajectory",
-    VALVE_COMMAND: "std_msgs/msg/Float64MultiArray",
+    VALVE_COMMAND: "sensor_msgs/msg/JointState",
     CONTROLLER_SIGNALS: "std_msgs/msg/Float64MultiArray",
     VALVE_STATES: "sensor_msgs/msg/JointState",
     TRUE_JOINT_STATES: "sensor_msgs/msg/JointState",

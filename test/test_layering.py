@@ -24,10 +24,11 @@ LAYERS: dict[str, int] = {
 
 #: Modules that must import without rclpy (ROS-free cores and the analysis side).
 ROS_FREE_PACKAGES = ("hydro_common", "hydro_model", "hydro_analysis")
-ROS_FREE_MODULES = ("hydro_plant.plant", "hydro_controller.factory", "hydro_controller.backstepping",
+ROS_FREE_MODULES = ("hydro_plant.plant", "hydro_plant.simulated_arm", "hydro_controller.factory",
+                    "hydro_controller.backstepping",
                     "hydro_controller.pid", "hydro_controller.law", "hydro_controller.rbfnn",
                     "hydro_bag.bagio", "hydro_bag.recorder", "hydro_bag.replay", "hydro_bag.bagtopics",
-                    "hydro_ros.topics")
+                    "hydro_ros.topics", "hydro_ros.supervisor")
 
 #: rosdep keys of the third-party Python modules the packages import.
 ROSDEP_KEYS: dict[str, str] = {

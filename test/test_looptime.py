@@ -189,3 +189,46 @@ def test_the_plant_default_overload_rule_spares_a_loaded_loop_and_trips_a_starve
     assert events.count(False) == 1 and not starved.tripped and starved.trips == 1
     # once the window is at most half late: within a window of keeping up, not at its first good period
     assert window // 3 < events.index(False) < window
+
+
+def test_the_safety_supervisor_holds_a_lost_command_and_not_a_late_one() -> None:
+    """ROS-free: with a 20 ms timeout a command 15 ms old is late, not lost (no hold); at 21 ms the arm
+    is held once (counted once however many periods pass), the next command releases it; a
+    deactivated arm's hold is not taken over by a timeout; an overload trip holds it and says so."""
+    from hydro_ros.looptime import OverloadMonitor
+    from hydro_ros.supervisor import SafetySupervisor
+
+    class Arm:
+        def __init__(self) -> None:
+            self.calls: list[str] = []
+
+        def hold(self) -> None:
+            self.calls.append("hold")
+
+        def release(self) -> None:
+            self.calls.append("release")
+
+    arm, lines, forgotten = Arm(), [], []
+    ms = 1_000_000
+    sup = SafetySupervisor(arm, 20 * ms, OverloadMonitor(10, 0.8, 0.5, True),  # type: ignore[arg-type]
+                           lines.append, lines.append, lambda: forgotten.append(1))
+    sup.command_arrived(0, obeyed=True)
+    sup.pass_arrivals(None)
+    for t in range(1, 21):
+        sup.check_timeout(t * ms)
+    assert sup.running and arm.calls == [] and sup.timeouts == 0
+    for t in range(21, 30):
+        sup.check_timeout(t * ms)
+    assert sup.reason == "command_timeout" and sup.timeouts == 1 and sup.null_periods == 9 and arm.calls == ["hold"]
+    assert forgotten == [1] and "safe hold (command_timeout)" in lines[-1]
+    sup.command_arrived(30 * ms, obeyed=True)
+    sup.release()
+    sup.pass_arrivals(None)
+    sup.end_wake()
+    assert sup.running and arm.calls[-1] == "release" and not sup.timed_out
+    sup.enter("inactive", "deactivated")
+    for t in range(60, 80):
+        sup.check_timeout(t * ms)
+    assert sup.reason == "inactive" and sup.timeouts == 1  # the hold of a deactivate is not a timeout
+    sup.release()
+    assert sup.watch_load(True, 9) is True and sup.reason == "overload" and sup.holds["overload"] == 1

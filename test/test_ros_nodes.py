@@ -515,7 +515,7 @@ def test_plant_realtime_puts_valves_to_null_on_timeout(ros: tuple[Any, LeanExecu
     assert warn.level == warn.WARN and dict((kv.key, kv.value) for kv in warn.values)["timeouts"] == "1"
     cmd_pub.publish(answer(plant, np.array([0.1, 0.1, 0.1])))
     spin_until(executor, lambda: plant.commands == 2, 5.0, "the command after the timeout")
-    assert not plant._timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
+    assert not plant.supervisor.timed_out and np.array_equal(plant.u, [0.1, 0.1, 0.1])
 
 
 def realtime_plant(ros: tuple[Any, LeanExecutor, Any], timeout_periods: int) -> tuple[PlantNode, Any]:
@@ -609,7 +609,7 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
     before = [s for s in valves if s < received]
     assert before and all(np.array_equal(valves[s], np.zeros(3)) for s in before)  # not before its arrival
     assert plant.arrival.count == 1
-    assert plant.early_cost.count == 1  # integrated as it came in: the tick that ended the period only published
+    assert plant.arm.early_steps == 1  # integrated as it came in: the tick that ended the period only published
     # the first sample after the arrival closes the period the command arrived in (samples of missed
     # ticks are not published: then a later one); unless a loaded machine made the plant take the
     # message after it had integrated that period, the command shows there already

@@ -1,0 +1,777 @@
+"""The arm node: any :class:`~hydro_common.arm.ArmInterface` as a managed ROS 2 node.
+
+The plant node (``hydro_plant.plant_node``) is this node over the simulator; a driver for a real
+arm is this node over the driver's arm (docs/hardware.md). It publishes ``joint_states`` and
+``actuator_pressures`` (one sample, one stamp: what the sensors read), ``valve_states`` (spool
+positions, the commands acting, the locks) and, where the arm has it, the true state on
+``plant/true_joint_states``; applies ``valve_command`` (each names the sample it answers by its
+stamp), publishes ``/clock`` in lockstep and its health on ``/diagnostics``. Two modes (parameter
+``mode``):
+
+- ``lockstep``: the node owns simulated time. Sample ``k`` is stamped ``k * dt`` (integer ns), then
+  the node waits for the valve command computed from it: the ``valve_command`` stamped ``k * dt``
+  (any other is dropped, counted as ``stale`` or ``future``), writes it, advances the arm one
+  period and publishes sample ``k + 1`` and ``/clock``. The order is ``hydro-sim``'s, so the run is
+  deterministic and equals it. No command, no step: after ``lockstep_warn_after`` seconds it warns
+  (and says so on ``/diagnostics``) but keeps waiting.
+- ``realtime``: a steady-clock timer at ``control_rate_hz``. Tick ``k`` advances the arm over the
+  period that just ended, ``[t_(k-1), t_k]``, then publishes sample ``k`` (wall-clock stamp on the
+  grid ``epoch + k * dt``). A command is written with its measured arrival time within the period
+  (steady clock, relative to the grid), as a machine's valves see it. A period is on time when the
+  answer to its sample arrived before the next tick; an answer to an older sample is still applied
+  from its arrival (late is not lost), one older than the last taken is dropped as ``stale``. A
+  command older than ``command_timeout_periods`` periods puts the arm in its safe hold (below)
+  until commands come back, with a warning and a WARN status.
+
+Managed node (lifecycle): ``configure`` creates the publishers, the command subscription and the
+timers; the first ``activate`` waits for the expected subscribers and command publisher
+(``start.*`` parameters), so nobody misses the first sample, then runs. ``deactivate`` puts the
+arm in its safe hold and refuses commands (dropped, counted as ``inactive``); as a machine's
+hardware does when inactive, a realtime arm node goes on publishing its state. The next ``activate``
+takes commands again (in lockstep a sample whose command was refused meanwhile is stepped in the
+hold, so the loop goes on). ``cleanup`` releases everything and resets the arm
+(:meth:`~hydro_common.arm.ArmInterface.reset`); ``shutdown`` ends the process. ``autostart``
+(default true) configures and activates the node once built, as ``ros2 run`` starts it;
+``hydro-stack`` sets it false and drives the transitions through the standard services.
+
+Safety layer (docs/safety.md): ``safe_hold`` = valves null (commands in flight dropped) and the
+load-holding valves locked, entered on a command timeout or deactivate, left with the first
+command accepted; ``/diagnostics`` carries ``safety_state`` (``running`` or ``safe_hold``) and
+``safety_reason``, ``valve_states`` the locks in ``effort``.
+
+Its run goes out once on ``plant/time_reference`` (transient-local, so a node started later gets
+it): the stamp of sample 0 and the system time the run started; a restarted trajectory continues
+on that time, a controller follows a restarted plant onto its new grid (docs/safety.md,
+"Recovery"). In lockstep a sample waiting for its command is sent again (with its ``/clock``):
+after ``RESEND_AFTER`` when a node joined the graph lately (a restarted controller or trajectory
+never saw it), and every ``RESEND_EVERY`` whatever the graph did (a node that learned a new run
+only after it had dropped sample 0); a second answer to it is stale by its stamp.
+``duration`` > 0 stops the run after that many simulated seconds (the node keeps running, idle,
+until it is stopped). No mathematics here beyond ``x3 = A1 p1 - A2 p2`` for the
+``actuator_pressures`` effort field (the arm's ``areas``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from time import perf_counter_ns, process_time_ns
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState, TimeReference
+
+from hydro_common.arm import ArmInterface
+from hydro_common.errors import ConfigError, MessageError
+from hydro_common.params import ParamSpec, parse_params
+from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
+from hydro_ros.looptime import GcPauses, IdleCollector, OverloadMonitor, PeriodProfile, set_timer_slack
+from hydro_ros.msgs import (
+    ACTUATOR_PRESSURES,
+    CLOCK,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    TIME_REFERENCE,
+    TRUE_JOINT_STATES,
+    VALVE_COMMAND,
+    VALVE_STATES,
+    SampleGrid,
+    run_reference,
+)
+from hydro_ros.node import (
+    CLOCK_QOS,
+    COMMAND_QOS,
+    DIAGNOSTICS_QOS,
+    ERROR,
+    LOCKSTEP_SPECS,
+    LOOP_NODE_SPECS,
+    MANAGED_NODE_SPECS,
+    OK,
+    STATE_QOS,
+    TIME_REFERENCE_QOS,
+    VALVE_STATES_QOS,
+    WARN,
+    DropCounter,
+    Histogram,
+    ManagedHydroNode,
+    RCLError,
+    diagnostics,
+    freeze_heap,
+    keep_all,
+    steady_clock,
+)
+from hydro_ros.owner import CommandOwner
+from hydro_ros.params import declare_and_read
+from hydro_ros.source import attach
+from hydro_ros.supervisor import SafetySupervisor
+
+MODES = ("lockstep", "realtime")
+
+#: Parameters of the arm node itself (an arm's own come with it: the plant's are
+#: :func:`~hydro_plant.plant.plant_specs`).
+ARM_NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("mode", str, "lockstep: wait for each command, publish /clock; realtime: wall-clock timer",
+              choices=MODES, default="realtime"),
+    ParamSpec("duration", float, "simulated time after which the plant stops stepping; 0 runs until stopped",
+              "s", low=0.0, default=0.0),
+    ParamSpec("command_timeout_periods", int, "realtime: a late command is not a lost one: the last command "
+              "is kept until it is older than this many control periods, then the safe hold (valves null, "
+              "load-holding valves locked); 20 as libfranka's 20 lost packets (docs/safety.md)",
+              low=1, high=1000000, default=20),
+    ParamSpec("lockstep_warn_after", float, "lockstep: warn when a command is awaited longer than this",
+              "s", low=0.0, low_open=True, default=2.0),
+    ParamSpec("start.joint_states_subscribers", int,
+              "matched joint_states subscriptions awaited before the first sample", low=0, default=1),
+    ParamSpec("start.actuator_pressures_subscribers", int,
+              "matched actuator_pressures subscriptions awaited before the first sample", low=0, default=1),
+    ParamSpec("start.command_publishers", int, "matched valve_command publishers awaited before the first "
+              "sample", low=0, default=1),
+    ParamSpec("start.true_joint_states_subscribers", int, "matched plant/true_joint_states subscriptions "
+              "awaited before the first sample (published with non-ideal sensors only)", low=0, default=0),
+    ParamSpec("start.valve_states_subscribers", int, "matched valve_states subscriptions awaited before the first "
+              "sample", low=0, default=0),
+    ParamSpec("start.clock_subscribers", int, "lockstep: matched /clock subscriptions awaited before the first "
+              "sample", low=0, default=0),
+    ParamSpec("command_owner", str, "the node whose valve_command is obeyed (the stack's own controller); a new "
+              "publisher of that node takes over only once the old one is gone (a restart); empty: the first "
+              "publisher heard. Any other publisher's commands are refused, one by one (hydro_ros.owner)",
+              default="controller"),
+    ParamSpec("diagnostics_period", float, "period of the /diagnostics status (wall clock)", "s",
+              low=0.0, low_open=True, default=1.0),
+    ParamSpec("overload.window", float, "realtime: the sliding window over which late periods are counted", "s",
+              low=0.0, low_open=True, default=1.0),
+    ParamSpec("overload.max_late_share", float, "realtime: the weakly-hard bound: more than this share of any "
+              "window's periods late (no command within the period, or a tick missed) trips the plant to its "
+              "safe hold, reason overload (a starved loop); 1 turns the trip off", low=0.0, high=1.0, default=0.8),
+    ParamSpec("overload.resume_late_share", float, "realtime: after an overload trip, commands are obeyed again "
+              "once a whole window has passed since the trip with at most this share late (as a loaded machine "
+              "keeps up: the hysteresis)", low=0.0, high=1.0, default=0.5),
+    ParamSpec("overload.auto_resume", bool, "realtime: resume after an overload trip by itself (false: stay in "
+              "the safe hold until the node is deactivated and activated again)", default=True),
+    ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
+              "(hydro_ros.looptime.IdleCollector)", default=False),
+    *MANAGED_NODE_SPECS,
+    *LOOP_NODE_SPECS,
+    *LOCKSTEP_SPECS,
+)
+
+_US = 1e-3  # ns -> us
+#: Lockstep: a sample awaiting its command this long [ns] is sent again when an endpoint joined.
+RESEND_AFTER = 250_000_000
+#: ... for this long [ns] after the graph changed.
+RESEND_FOR = 3_000_000_000
+#: Lockstep: a sample awaiting its command this long [ns] is sent again, and again each as long.
+RESEND_EVERY = 1_000_000_000
+
+
+#: ``(the arm's parameter values, the node's own) -> the arm``: how an arm node builds its arm.
+ArmFactory = Callable[[dict[str, Any], dict[str, Any]], ArmInterface]
+
+
+class ArmNode(ManagedHydroNode):
+    """An arm in a managed node; see the module docstring for the protocol and the lifecycle.
+
+    Args:
+        node_name: the node's name, and its params-file section.
+        arm_specs: the arm's own parameters (declared with the node's, :data:`ARM_NODE_SPECS`).
+        make_arm: builds the arm from its parameter values and the node's (``mode`` among them).
+
+    Raises:
+        ConfigError: a parameter the node or the arm refuses (the node does not start).
+    """
+
+    def __init__(self, node_name: str, arm_specs: tuple[ParamSpec, ...], make_arm: ArmFactory,
+                 **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.node_name = node_name
+        values = declare_and_read(self, arm_specs + ARM_NODE_SPECS, node_name)
+        arm_names = {s.name for s in arm_specs}
+        own = parse_params(ARM_NODE_SPECS, {k: v for k, v in values.items() if k not in arm_names},
+                           None, node_name)
+        self.mode: str = own["mode"]
+        self.arm: ArmInterface = make_arm({k: v for k, v in values.items() if k in arm_names}, own)
+        self.keep_all = self.mode == "lockstep" and bool(own["lockstep_keep_all"])
+        self.names = list(self.arm.joint_names)
+        self.n = len(self.names)
+        self._rate = self.arm.control_rate_hz
+        self.grid = SampleGrid(self._rate)
+        dt = 1.0 / self._rate
+        self.max_steps = max(1, round(own["duration"] / dt)) if own["duration"] > 0.0 else None
+        self.timeout_ns = own["command_timeout_periods"] * self.grid.dt_ns
+        self.warn_after_ns = int(own["lockstep_warn_after"] * 1e9)
+        self.start_counts = (own["start.joint_states_subscribers"], own["start.actuator_pressures_subscribers"],
+                             own["start.command_publishers"], own["start.clock_subscribers"])
+        self.truth_start, self.valve_start = own["start.true_joint_states_subscribers"], own[
+            "start.valve_states_subscribers"]
+        self._diagnostics_period = own["diagnostics_period"]
+        self._A1, self._A2 = self.arm.areas
+        self._has_truth = self.arm.truth() is not None
+        if own["overload.resume_late_share"] > own["overload.max_late_share"]:
+            raise ConfigError(f"{node_name}.overload.resume_late_share",
+                              f"{own['overload.resume_late_share']} is above overload.max_late_share "
+                              f"({own['overload.max_late_share']}): the trip would clear as it trips")
+        self._overload_args = (max(1, round(own["overload.window"] / dt)), own["overload.max_late_share"],
+                               own["overload.resume_late_share"], own["overload.auto_resume"])
+        self._js_codec = JointStateCodec(self.names, JOINT_STATES)
+        self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
+        self._cmd_codec = CommandCodec(self.names)
+        self._valve_codec = JointStateCodec(self.names, VALVE_STATES)
+        self._truth_codec = JointStateCodec(self.names, TRUE_JOINT_STATES)
+        self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
+        self._command_owner: str = own["command_owner"]
+        self.owner: Any = None  # CommandOwner of the valve_command subscription, made by configure
+        self._steady = steady_clock()
+        self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
+        self._entities: list[Any] = []
+        # created by configure, released by cleanup (Any: the hot paths do not test them for None)
+        self.js_pub: Any = None
+        self.ap_pub: Any = None
+        self.clock_pub: Any = None
+        self.diag_pub: Any = None
+        self.cmd_sub: Any = None
+        self.valve_pub: Any = None
+        self.truth_pub: Any = None
+        self.run_pub: Any = None
+        self._reset_run()
+        self.get_logger().info(
+            f"{self.mode} {node_name}, {self.n} joints at {self._rate} Hz"
+            + (f", {self.max_steps} steps" if self.max_steps else ""))
+        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
+        set_timer_slack(own["timer_slack_ns"])
+        self._thread_priority: int = own["thread_priority"] if self.mode == "realtime" else 0
+        if own["gc_when_idle"]:
+            self.collect_when_idle()
+        if own["autostart"]:
+            self.start_by_itself()
+
+    def _reset_run(self) -> None:
+        """The run's state and counters as at construction (and after ``cleanup``)."""
+        self.state = "unconfigured"  # unconfigured -> idle -> waiting -> running -> finished | failed
+        self.grid = SampleGrid(self._rate)
+        self.k = 0  # index of the sample published last (or to publish next, before the start)
+        self.u = np.zeros(self.n)  # the latest command accepted (null in the safe hold)
+        log = self.get_logger()
+        # throttled: on a loaded machine short timeouts may come and go many times a second
+        self.supervisor = SafetySupervisor(
+            self.arm, self.timeout_ns, OverloadMonitor(*self._overload_args),
+            lambda line: log.warning(line, throttle_duration_sec=1.0),
+            lambda line: log.info(line, throttle_duration_sec=1.0), self._forget_command)
+        self.published = 0
+        self.commands = 0
+        self.inactive_commands = 0
+        # lockstep
+        self._awaiting = False
+        self._await_since = 0
+        self.stalls = 0
+        self._stalled = False
+        # realtime
+        self._tick_timer: Timer | None = None
+        self._start_timer: Timer | None = None
+        self._epoch_steady = 0
+        self._published_at = 0
+        self.periods = 0  # realtime: periods ended since the first command (while active)
+        self.on_time = 0  # ... in which the answer to their own sample came
+        self.late = 0  # ... in which no command came at all (the overload rule counts these)
+        self._commanded = False  # a command came in the current period
+        self.missed_ticks = 0
+        self.early_ticks = 0
+        self.startup_periods = 0
+        self.lateness = Histogram()
+        self.round_trip = Histogram()
+        self.arrival = Histogram()  # a command's reception after the start of its sample's period
+        # realtime: a tick's integration of the ended periods and its sample's publishing [us]
+        self.profile = PeriodProfile("tick", ("step", "publish"))
+        self.command_cost = Histogram(resolution_us=1.0)  # realtime: decoding and scheduling a command [us]
+        self._cpu_start: int | None = None
+        self.write_cost = Histogram(resolution_us=1.0)  # realtime: the arm's write of a command [us]
+        self.gc_pauses = GcPauses.install()
+        self.late_applied = 0
+        self.last_received_ns = 0  # system clock
+        self.resent = 0  # lockstep: samples sent again (no command came for them)
+        self._watched: frozenset[bytes] | None = None  # the endpoints the watchdog saw last
+        self._joined_at: int | None = None  # steady clock [ns]: when an endpoint last joined
+        self._resent_at = 0  # steady clock [ns]: the last sample sent again
+        # commands pair with samples by stamp: each names the sample it answers
+        self._last_answered = -1  # the newest sample a command was taken for
+        self._inactive_answer = -1  # the sample the last command refused while inactive answered
+        self.late_answers = 0  # realtime: commands taken for a sample older than the last published
+        self.command_age = Histogram()  # realtime: a command's reception after its sample's stamp [us]
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def configure(self) -> None:
+        """Create the publishers, the command subscription and the timers; the plant is ``idle``."""
+        # lockstep: keep-all, so a slow recorder or monitor loses nothing and the loop waits for it
+        state_qos, valve_qos, clock_qos = ((keep_all(STATE_QOS), keep_all(VALVE_STATES_QOS), keep_all(CLOCK_QOS))
+                                           if self.keep_all else (STATE_QOS, VALVE_STATES_QOS, CLOCK_QOS))
+        self.js_pub = self.create_publisher(JointState, JOINT_STATES, state_qos)
+        self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, state_qos)
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, clock_qos) if self.mode == "lockstep" else None
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.valve_pub = self.create_publisher(JointState, VALVE_STATES, valve_qos)
+        self.run_pub = self.create_publisher(TimeReference, TIME_REFERENCE, TIME_REFERENCE_QOS)
+        self.truth_pub = (self.create_publisher(JointState, TRUE_JOINT_STATES, state_qos) if self._has_truth
+                          else None)
+        # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
+        on_command: Any = self._on_command
+        self.cmd_sub = self.create_subscription(JointState, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
+        # each command with its publisher's GID (the owner is a publisher, not a name) and reception time
+        if not attach(self.cmd_sub, received=True):
+            raise ConfigError(f"{self.node_name}.command_owner", "rcl is not reachable through ctypes: the node "
+                              "cannot tell which publisher sent a command, and obeys none")
+        self.owner = CommandOwner(self, self.cmd_sub, self._command_owner)
+        self._entities = [e for e in (self.js_pub, self.ap_pub, self.clock_pub, self.diag_pub, self.valve_pub,
+                                      self.truth_pub, self.run_pub, self.cmd_sub) if e is not None]
+        self._entities.append(self.create_timer(0.1, self._watchdog, clock=self._steady))
+        self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
+                                                clock=self._steady))
+        self.state = "idle"
+
+    def activate(self) -> None:
+        """First activation: wait for the ``start.*`` subscribers, then run. Later ones: take commands
+        again (the safe hold ends with the first one; lockstep: a sample whose command was refused
+        while inactive is stepped in the hold, so the loop goes on)."""
+        if self.state == "idle":
+            self.enter_realtime(self._thread_priority)  # the loop's threads (mlockall takes ~0.5 s), realtime only
+            self.state = "waiting"
+            self.get_logger().info(
+                f"waiting for subscribers (joint_states {self.start_counts[0]}, actuator_pressures "
+                f"{self.start_counts[1]}, valve_command publishers {self.start_counts[2]})")
+            self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
+            return
+        self.overload.reset()  # an activation is the operator's reset of an overload trip
+        if self.mode == "lockstep" and self.state == "running" and self._awaiting and self._inactive_answer == self.k:
+            self._inactive_answer = -1
+            self._awaiting = False
+            self._last_answered = self.k  # its answers, should more come, are stale
+            if self._advance():
+                self._publish_sample(self.grid.stamp_ns(self.k))
+                self._await()
+
+    def deactivate(self) -> None:
+        """Valves to null, load-holding valves locked; commands are refused until activate."""
+        self._enter_safe_hold("inactive", "deactivated")
+        if self.state == "waiting":  # not started yet: back to idle
+            self._stop_start_timer()
+            self.state = "idle"
+
+    def cleanup(self) -> None:
+        """Release every entity and reset the simulation to its initial state."""
+        self._stop_start_timer()
+        if self._tick_timer is not None:
+            self.destroy_timer(self._tick_timer)
+        for entity in self._entities:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            else:
+                self.destroy_publisher(entity)
+        self._entities = []
+        self.js_pub = self.ap_pub = self.clock_pub = self.diag_pub = self.cmd_sub = None
+        self.valve_pub = self.truth_pub = self.run_pub = self.owner = None
+        self.arm.reset()
+        self._reset_run()
+
+    def _stop_start_timer(self) -> None:
+        if self._start_timer is not None:
+            self._start_timer.cancel()
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
+
+    # -- the safety layer (hydro_ros.supervisor) -------------------------------------------
+    @property
+    def safety(self) -> str:
+        """``running``, or ``safe_hold`` (valves null, load-holding valves locked)."""
+        return self.supervisor.state
+
+    @property
+    def safety_reason(self) -> str:
+        return self.supervisor.reason
+
+    @property
+    def overload(self) -> OverloadMonitor:
+        return self.supervisor.overload
+
+    @property
+    def timeouts(self) -> int:
+        return self.supervisor.timeouts
+
+    @property
+    def null_periods(self) -> int:
+        return self.supervisor.null_periods
+
+    def _forget_command(self) -> None:
+        """The hold: the command held is null (lockstep steps with it)."""
+        self.u = np.zeros(self.n)
+
+    def _enter_safe_hold(self, reason: str, detail: str) -> None:
+        self.supervisor.enter(reason, detail)
+
+    def _release(self) -> None:
+        self.supervisor.release()
+
+    # -- start -------------------------------------------------------------------------------
+    def ready(self) -> bool:
+        """True once the ``start.*`` subscribers and publishers have matched."""
+        js, ap, cmd, clock = self.start_counts
+        return (self.js_pub.get_subscription_count() >= js and self.ap_pub.get_subscription_count() >= ap
+                and self.cmd_sub.get_publisher_count() >= cmd
+                and (self.clock_pub is None or self.clock_pub.get_subscription_count() >= clock)
+                and self.valve_pub.get_subscription_count() >= self.valve_start
+                and (self.truth_pub is None or self.truth_pub.get_subscription_count() >= self.truth_start))
+
+    def _try_start(self) -> None:
+        if self.state != "waiting" or not self.ready():
+            return
+        self._stop_start_timer()
+        self.state = "running"
+        self.get_logger().info("subscribers matched: running")
+        started = self._system.now().nanoseconds
+        if self.mode == "lockstep":
+            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
+            self._publish_sample(self.grid.stamp_ns(0))
+            self._await()
+        else:
+            self._tick_timer = self.create_timer(self.grid.dt, self._tick, clock=self._steady)
+            self._epoch_steady, origin = self._tick_epoch(self._tick_timer)
+            self.grid = self.grid.with_origin(origin)
+            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
+            self._cpu_start = process_time_ns()  # the process's CPU time per period, in stats()
+            self._tick()
+
+    def _tick_epoch(self, timer: Timer) -> tuple[int, int]:
+        """The tick timer's phase [ns, steady clock] and the same instant on the system clock, the
+        origin of the sample grid: sample ``k`` is stamped at the instant its tick is due.
+
+        Both come from one pair of clock reads, nothing between them: the stamps and the arrival times
+        measured against them are system time, the ticks steady time, and any offset between the two
+        epochs would be a delay of the plant's own making in every period (a publish between the reads
+        once put the grid 0.6 ms before the ticks: every sample went out 0.6 ms after its stamp and every
+        command acted that much later than the controller's nominal delay)."""
+        steady, system = self._steady.now().nanoseconds, self._system.now().nanoseconds
+        until = timer.time_until_next_call()
+        # the timer fires at its creation + k periods (rcl: drift-free); it was created before the reads
+        epoch = steady + (until if until is not None else 0) - self.grid.dt_ns
+        return epoch, system - (steady - epoch)
+
+    # -- samples -----------------------------------------------------------------------------
+    def _publish_sample(self, stamp_ns: int) -> None:
+        self.published += 1
+        m = self.arm.read()
+        try:
+            self.js_pub.publish(self._js_codec.encode(stamp_ns, m.position, m.velocity, m.effort))
+            x3 = self._A1 * m.pressure_1 - self._A2 * m.pressure_2
+            self.ap_pub.publish(self._ap_codec.encode(stamp_ns, m.pressure_1, m.pressure_2, x3))
+            self._publish_plant_states(stamp_ns)
+            if self.clock_pub is not None:
+                self.clock_pub.publish(encode_clock(stamp_ns))
+        except RCLError as exc:  # keep-all: a reader took nothing for the writers' whole max_blocking_time
+            self.state = "failed"
+            self.fail(f"sample {self.k} could not be published ({str(exc).split(',')[0]}): a reliable subscriber "
+                      f"has not taken the last samples (lockstep_keep_all waits for it up to max_blocking_time)")
+
+    # -- valve states and the truth ----------------------------------------------------------
+    def _publish_plant_states(self, stamp_ns: int) -> None:
+        """``valve_states`` of the sample (spool positions; the command acting at its instant, i.e.
+        over the end of the period that led to it), and the truth where the arm has it."""
+        valves = self.arm.valves()
+        self.valve_pub.publish(self._valve_codec.encode(stamp_ns, valves.spool, valves.applied, valves.locked))
+        if self.truth_pub is not None and (t := self.arm.truth()) is not None:
+            self.truth_pub.publish(self._truth_codec.encode(stamp_ns, t.position, t.velocity, t.effort))
+
+    def _advance(self) -> bool:
+        """Advance the arm one period (lockstep: with the held command written first); False when the
+        run is over (finished, or failed: the arm's fault)."""
+        if self.mode == "lockstep":
+            self.arm.write(self.u, 0.0)
+        self.arm.advance()
+        if (fault := self.arm.fault()) is not None:
+            self.state = "failed"
+            self.fail(fault)
+            return False
+        self.k += 1
+        if self.max_steps is not None and self.k >= self.max_steps:
+            self._finish()
+            return False
+        return True
+
+    def _finish(self) -> None:
+        self.state = "finished"
+        self._awaiting = False
+        if self._tick_timer is not None:
+            self._tick_timer.cancel()
+        self.get_logger().info(f"finished: {self.published} samples, last t = {self.grid.time(self.k - 1):.4f} s")
+        self.publish_diagnostics()
+
+    # -- lockstep ----------------------------------------------------------------------------
+    def _await(self) -> None:
+        self._awaiting = True
+        self._await_since = self._steady.now().nanoseconds
+
+    def _answered(self, stamp: int) -> int:
+        """The index of the sample a command answers (its stamp); raises :class:`MessageError` for a
+        stamp that names no sample of this run awaiting a command: off the grid (``stamp``), of a
+        sample not published yet (``future``), or answered already or of an earlier run (``stale``).
+        Lockstep takes only the answer to the sample it waits for; realtime any newer than the last
+        taken (late is not lost)."""
+        j, rest = divmod(stamp - self.grid.origin_ns, self.grid.dt_ns)
+        if rest:
+            raise MessageError("stamp", f"stamp {stamp} ns names no sample: off the grid {self.grid.origin_ns} + "
+                                        f"k * {self.grid.dt_ns} ns")
+        if not self.published or j > self.k:
+            raise MessageError("future", f"it answers sample {j}, not published yet")
+        if j < 0 or j <= self._last_answered or (self.mode == "lockstep" and (j < self.k or not self._awaiting)):
+            raise MessageError("stale", f"it answers sample {j}, answered already or not awaited (the last "
+                                        f"published is {self.k})")
+        return int(j)
+
+    def _on_command(self, msg: bytes, gid: bytes, received_ns: int = 0) -> None:
+        t0 = perf_counter_ns()
+        try:
+            stamp, u = self._cmd_codec.decode(msg)
+        except MessageError as exc:
+            self.drops.drop(exc.reason, exc.message)
+            return
+        if (refused := self.owner.admit(gid)) is not None:
+            self.drops.drop("foreign_publisher", f"{refused}; not applied")
+            return
+        try:
+            j = self._answered(stamp)
+        except MessageError as exc:
+            self.drops.drop(exc.reason, f"{exc.message}; not applied")
+            return
+        if not self.is_active:
+            self.inactive_commands += 1
+            self._inactive_answer = j  # activate steps the sample waiting for it, in the hold
+            self.drops.drop("inactive", f"the plant is {self.lifecycle_state}; not applied")
+            return
+        if self.safety != "running" and not self.overload.tripped:
+            self._release()
+        self._last_answered = j
+        if self.mode == "lockstep":
+            self.commands += 1
+            if self._stalled:
+                self._stalled = False
+                self.get_logger().info("valve command arrived: lockstep continues")
+            self._awaiting = False
+            self.u = u
+            if self._advance():
+                self._publish_sample(self.grid.stamp_ns(self.k))
+                self._await()
+        elif self.overload.tripped:  # the overload's safe hold: the command is timed, not applied
+            self.supervisor.command_arrived(self._steady.now().nanoseconds, obeyed=False)
+            self._commanded = True
+            if self._awaiting and j == self.k:
+                self._awaiting = False
+                self.on_time += 1
+            self.drops.drop("overload", "the plant is in its overload safe hold; not applied")
+        else:
+            now = self._steady.now().nanoseconds
+            system_now = self._system.now().nanoseconds
+            self.u = u
+            # acts from its arrival within the current period (that of sample k), plus the delay
+            self.last_received_ns = received_ns or self._system.now().nanoseconds
+            arrival_ns = self.last_received_ns - self.grid.stamp_ns(self.k)
+            if arrival_ns < 0:  # received in a period the physics has integrated already: acts from now
+                self.late_applied += 1
+            self.arrival.add(arrival_ns * _US)
+            t1 = perf_counter_ns()
+            self.arm.write(u, arrival_ns * 1e-9)
+            self.write_cost.add((perf_counter_ns() - t1) * _US)
+            self.commands += 1
+            # its arrival on the steady clock: taken late (a stalled loop), it still counts from then
+            arrived = now - max(0, system_now - self.last_received_ns)
+            self.supervisor.command_arrived(arrived, obeyed=True)
+            self._commanded = True
+            self.command_age.add((self.last_received_ns - stamp) * _US)
+            if j < self.k:
+                self.late_answers += 1  # late is not lost: it acts from its arrival on
+            elif self._awaiting:  # the answer to the sample that went out last, within its period
+                self._awaiting = False
+                self.on_time += 1
+                self.round_trip.add((now - self._published_at) * _US)
+            self.command_cost.add((perf_counter_ns() - t0) * _US)
+        IdleCollector.collect_if_due()  # the period's command is in: nothing is due before the next tick
+
+    def _watchdog(self) -> None:
+        if self.mode != "lockstep":
+            return
+        self._watch_graph()
+        if not self._awaiting:
+            return
+        waited = self._steady.now().nanoseconds - self._await_since
+        self._resend_if_missed(waited)
+        if waited > self.warn_after_ns and not self._stalled:
+            self._stalled = True
+            self.stalls += 1
+            self.get_logger().warning(f"lockstep: no valve command for sample {self.k} "
+                                      f"(t = {self.grid.time(self.k):.4f} s) after {waited * 1e-9:.1f} s; waiting")
+            self.publish_diagnostics()
+
+    def _graph(self) -> frozenset[bytes]:
+        """The endpoints that take the sample or answer it: a set, not counts, so a node that joins as
+        a killed one's lease ends is still a change."""
+        ids: set[bytes] = set()
+        for topic, info in ((self.js_pub.topic_name, self.get_subscriptions_info_by_topic),
+                            (self.ap_pub.topic_name, self.get_subscriptions_info_by_topic),
+                            (self.clock_pub.topic_name, self.get_subscriptions_info_by_topic),
+                            (self.cmd_sub.topic_name, self.get_publishers_info_by_topic)):
+            ids.update(bytes(i.endpoint_gid) for i in info(topic))
+        return frozenset(ids)
+
+    def _watch_graph(self) -> None:
+        """Note when an endpoint joined (whether or not a sample waits: one that joined just before
+        the wait began may have missed the sample too)."""
+        graph = self._graph()
+        if self._watched is not None and graph - self._watched and self.commands:
+            self._joined_at = self._steady.now().nanoseconds  # (not the matching at start-up)
+        self._watched = graph
+
+    def _resend_if_missed(self, waited: int) -> None:
+        """Send the waiting sample (and its ``/clock``) again: every watchdog tick once it waited
+        :data:`RESEND_AFTER` if an endpoint joined within the last :data:`RESEND_FOR` (a restarted
+        controller or trajectory never got it: volatile topics; a subscription the plant matched may
+        not have matched the plant yet), and every :data:`RESEND_EVERY` once it waited that long
+        whatever the graph did (a node that learned a new run only after its sample 0 dropped it)."""
+        now = self._steady.now().nanoseconds
+        joined = self._joined_at is not None and now - self._joined_at < RESEND_FOR
+        if not ((joined and waited >= RESEND_AFTER)
+                or (waited >= RESEND_EVERY and now - self._resent_at >= RESEND_EVERY)):
+            return
+        self._resent_at = now
+        self.resent += 1
+        self.get_logger().info(f"lockstep: sample {self.k} sent again (no command for it after "
+                               f"{waited * 1e-9:.2f} s{', a node joined' if joined else ''})",
+                               throttle_duration_sec=1.0)
+        self._publish_sample(self.grid.stamp_ns(self.k))
+        self.published -= 1  # the same sample: counted once
+
+    # -- realtime ----------------------------------------------------------------------------
+    def _tick(self) -> None:
+        """Integrate the periods that ended (with the commands as they arrived), then publish the sample."""
+        if self.state != "running":
+            return
+        now = self._steady.now().nanoseconds
+        due = (now - self._epoch_steady) // self.grid.dt_ns
+        if self.published and due <= self.k:  # a late timer catching up: sample k is out, its period not over
+            self.early_ticks += 1
+            return
+        self.profile.begin()
+        if self.published:
+            late = False
+            missed = max(0, due - self.k - 1)
+            if self.commands and self.is_active:
+                self.periods += 1 + missed
+            if not self._commanded and self.is_active:  # no command came during the last period
+                if self.commands:
+                    self.late += 1
+                    late = True
+                else:
+                    self.startup_periods += 1  # the controller has not answered yet
+            self.missed_ticks += missed  # the executor skipped ticks: the physics does not wait
+            if self.commands and (self.safety == "running" or self.overload.tripped):
+                self._watch_load(late, missed)
+            while self.k < due:
+                # each period ends at its own grid instant: a tick that comes late (the process was
+                # descheduled) must not stretch the last command over the periods it missed
+                instant = min(now, self._epoch_steady + (self.k + 1) * self.grid.dt_ns)
+                # the period that ends now counts every command taken (one may have come while the
+                # tick was late); a period missed before it only those that had come by its end
+                self.supervisor.pass_arrivals(instant if self.k < due - 1 else None)
+                self.supervisor.check_timeout(instant)
+                if not self._advance():
+                    return
+            self.supervisor.pass_arrivals(None)
+        self.supervisor.end_wake()
+        self.profile.lap("step")
+        self.lateness.add((now - (self._epoch_steady + self.k * self.grid.dt_ns)) * _US)
+        self._publish_sample(self.grid.stamp_ns(self.k))
+        self._published_at = now
+        self._awaiting = True
+        self._commanded = False
+        self.profile.lap("publish")
+        self.profile.end()
+
+    def _watch_load(self, late: bool, missed: int) -> None:
+        """Count the periods that ended (a missed tick is a late period); say when the overload trips or clears."""
+        change = self.supervisor.watch_load(late, missed)
+        monitor = self.overload
+        if change is True:
+            self.get_logger().error(f"overload: {100 * monitor.late_share:.0f} % of the last {monitor.window} periods "
+                                    "late; safe hold until the loop keeps up again", throttle_duration_sec=1.0)
+            self.publish_diagnostics()
+        elif change is False:
+            self.get_logger().info("overload cleared: the loop keeps up again; the next command is obeyed",
+                                   throttle_duration_sec=1.0)
+
+    # -- health ------------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """Counters and timing of the run so far (the values of the ``/diagnostics`` status)."""
+        values: dict[str, Any] = {
+            "mode": self.mode, **self.arm.stats(), "state": self.state, "samples": self.published,
+            "sim_time": self.grid.time(max(self.published - 1, 0)),
+            "commands": self.commands, "dropped_commands": self.drops.total,
+            "dropped_by_reason": self.drops.counts,
+            "command_publishers": self.cmd_sub.get_publisher_count() if self.cmd_sub is not None else 0,
+            "command_owner": self.owner.owner if self.owner is not None else "",
+            "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
+            "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
+            "safety_reason": self.safety_reason or "none", "safe_holds": self.supervisor.holds,
+            "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
+        }
+        if self.mode == "lockstep":
+            values["stalls"] = self.stalls
+            values["resent_samples"] = self.resent
+        else:
+            periods = self.periods
+            values.update({
+                "periods": periods, "on_time": self.on_time, "late": self.late,
+                # every thread of the process (the middleware's too; in-process: the other nodes' as well)
+                "cpu_per_period_us": ((process_time_ns() - self._cpu_start) * _US / periods
+                                      if periods and self._cpu_start is not None else float("nan")),
+                "on_time_share": self.on_time / periods if periods else float("nan"),
+                "startup_periods": self.startup_periods, "missed_ticks": self.missed_ticks,
+                "early_ticks": self.early_ticks,
+                "timeouts": self.timeouts, "null_periods": self.null_periods,
+                **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
+                **self.arrival.summary("command_arrival"), **self.profile.summary(), **self.gc_pauses.summary(),
+                "gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections,
+                **self.command_cost.summary("command_handling"), **self.command_age.summary("command_age"),
+                "late_answers": self.late_answers,
+                **self.write_cost.summary("arm_write"),
+                "command_arrival_p90_us": self.arrival.percentile(90.0),
+                "late_applied_commands": self.late_applied,
+                "overload_trips": self.overload.trips, "overload_tripped": self.overload.tripped,
+                "late_share_window": self.overload.late_share, "late_share_window_max": self.overload.worst_share,
+            })
+        return values
+
+    def publish_diagnostics(self) -> None:
+        IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
+        if self.diag_pub is None:  # not configured
+            return
+        self.look_at_loop_load()
+        self.owner.look()
+        if self.failure is not None:
+            level, message = ERROR, self.failure
+        elif self.owner.intruders:
+            level, message = ERROR, (f"valve_command: commands from {', '.join(self.owner.intruders)} refused; "
+                                     f"only {self.owner.owner}'s publisher is obeyed")
+        elif self._stalled:
+            level, message = WARN, f"lockstep stalled: waiting for the valve command of sample {self.k}"
+        elif self.overload.tripped:
+            level, message = ERROR, (f"overload: {100 * self.overload.late_share:.0f} % of the last "
+                                     f"{self.overload.window} periods late; safe hold, valves null, load-holding "
+                                     "valves locked")
+        elif self.safety != "running":
+            level, message = WARN, f"safe hold ({self.safety_reason}): valves null, load-holding valves locked"
+        elif self.state == "waiting":
+            level, message = OK, "waiting for subscribers"
+        else:
+            level, message = OK, self.state
+        self.diag_pub.publish(diagnostics(self, level, message, self.stats()))
+

@@ -105,7 +105,8 @@ def test_8_mib_flood_is_dropped_and_not_kept(tmp_path: Path) -> None:
     ctrl_cmd = [PYTHON, "-m", "hydro_controller.controller_node", "--ros-args", "--params-file", str(CONFIG),
                 *(x for t in ("joint_states", "actuator_pressures", "reference", "valve_command")
                   for x in ("-r", f"{t}:=fl/{t}")),
-                "-p", "controller:use_sim_time:=true", "-p", "controller:diagnostics_period:=0.1"]
+                "-p", "controller:use_sim_time:=true", "-p", "controller:diagnostics_period:=0.1",
+                "-p", "controller:sources.plant:=flooder", "-p", "controller:sources.trajectory:=flooder"]
     plant = NodeProcess(plant_cmd, env, tmp_path / "plant.log")
     controller = NodeProcess(ctrl_cmd, env, tmp_path / "controller.log")
     js, ap, ref, cmd = (JointStateCodec(NAMES), JointStateCodec(NAMES, "actuator_pressures"), ReferenceCodec(NAMES),

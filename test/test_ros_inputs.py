@@ -9,6 +9,7 @@ them (its integrals, weights and filters were not touched). The plant drops a co
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -27,7 +28,7 @@ from hydro_controller.factory import make_controller
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
-from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS
+from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, TIME_REFERENCE_QOS
 from ros_helpers import CONFIG, ros_context, ros_domain, spin_until
 
 NAMES = ["joint1", "joint2", "joint3"]
@@ -42,7 +43,9 @@ def loop() -> Iterator[dict[str, Any]]:
         executor = LeanExecutor(ctx)
         client = Node("client", context=ctx)
         executor.add_node(client)
-        controller = ControllerNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True)])
+        controller = ControllerNode(context=ctx, parameter_overrides=[
+            Parameter("use_sim_time", value=True), Parameter("sources.plant", value="client"),
+            Parameter("sources.trajectory", value="client")])
         executor.add_node(controller)
         commands: list[np.ndarray] = []
         codec = CommandCodec(NAMES)
@@ -124,6 +127,46 @@ def test_bad_inputs_are_dropped_and_leave_the_state_untouched(loop: dict[str, An
         expected = clean.update(k * 1e-3, Measurement(q, v, tau, P1, P2), _ref(k))
         assert np.array_equal(u, expected), k
         assert np.all(np.isfinite(u))
+
+
+def test_the_controller_reads_only_its_plant_and_trajectory(loop: dict[str, Any]) -> None:
+    """A stray node's well-formed samples on the grid (ahead of the plant's), its reference points and
+    one plant/time_reference are dropped and counted (reason foreign_publisher); the controller goes
+    on answering its own sources, on the grid it had, with the law's state as if nothing had come."""
+    from sensor_msgs.msg import TimeReference
+
+    from hydro_ros.msgs import run_reference
+
+    ex, commands, controller = loop["executor"], loop["commands"], loop["controller"]
+    _send(loop, 1)
+    spin_until(ex, lambda: len(commands) == 1, 20.0, "the answer to a valid set")  # the path works
+    stray = Node("stray", context=controller.context)
+    ex.add_node(stray)
+    try:
+        pubs = {"js": stray.create_publisher(JointState, "joint_states", STATE_QOS),
+                "ap": stray.create_publisher(JointState, "actuator_pressures", STATE_QOS),
+                "ref": stray.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)}
+        run = stray.create_publisher(TimeReference, "plant/time_reference", TIME_REFERENCE_QOS)
+        spin_until(ex, lambda: all(p.get_subscription_count() for p in pubs.values())
+                   and run.get_subscription_count(), 20.0, "the stray publishers to match")
+        run.publish(run_reference(5_000_000_000, 1))
+        off = _state(2)[0] + 0.05
+        _send(pubs, 2, state=(off, np.zeros(3), np.zeros(3)))  # 50 mrad off, the sample the plant sends next
+        spin_until(ex, lambda: all(controller.drops[t].counts.get("foreign_publisher", 0) >= 1 for t in
+                                   ("joint_states", "actuator_pressures", "reference", "plant/time_reference")),
+                   20.0, "the stray messages to be dropped")
+        assert len(commands) == 1 and controller.updates == 1 and controller.runs == 0
+        _send(loop, 2)
+        spin_until(ex, lambda: len(commands) == 2, 20.0, "the answer to the plant's own sample")
+        clean = make_controller(node_params(read_params_file(CONFIG), "controller"))
+        for k, u in zip((1, 2), commands, strict=True):
+            q, v, tau = _state(k)
+            assert np.array_equal(u, clean.update(k * 1e-3, Measurement(q, v, tau, P1, P2), _ref(k))), k
+        stats = controller.stats()
+        assert stats["dropped_joint_states_by_reason"] == {"foreign_publisher": 1}, stats
+    finally:
+        ex.remove_node(stray)
+        stray.destroy_node()
 
 
 def test_plant_refuses_commands_outside_the_valve_range() -> None:
@@ -251,3 +294,35 @@ def test_run_time_gains_are_bounded_by_their_spec() -> None:
             assert ok.successful, ok.reason
         finally:
             node.destroy_node()
+
+
+def test_the_trajectory_takes_its_time_only_from_the_plant() -> None:
+    """One plant/time_reference from a stray node (origin 5 s back) would have moved every point 5 s
+    ahead; it is dropped and counted, and the plant's own is taken."""
+    from sensor_msgs.msg import TimeReference
+
+    from hydro_ros.msgs import run_reference
+    from hydro_trajectory.trajectory_node import TrajectoryNode
+
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        trajectory = TrajectoryNode(context=ctx)
+        stray, plant = Node("stray", context=ctx), Node("plant", context=ctx)
+        for node in (trajectory, stray, plant):
+            executor.add_node(node)
+        try:
+            pubs = [n.create_publisher(TimeReference, "plant/time_reference", TIME_REFERENCE_QOS)
+                    for n in (stray, plant)]
+            spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs), 20.0, "matching")
+            now = time.time_ns()
+            pubs[0].publish(run_reference(now - 5_000_000_000, now))
+            spin_until(executor, lambda: trajectory.drops.counts.get("foreign_publisher", 0) == 1, 20.0,
+                       "the stray time reference to be dropped")
+            assert trajectory.runs == 0 and not trajectory.origin_known
+            pubs[1].publish(run_reference(now, now))
+            spin_until(executor, lambda: trajectory.runs == 1, 20.0, "the plant's own")
+            assert trajectory.grid.origin_ns == now
+        finally:
+            executor.shutdown()
+            for node in (trajectory, stray, plant):
+                node.destroy_node()

@@ -53,6 +53,8 @@ from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, spin_u
 
 NAMES = ["joint1", "joint2", "joint3"]
 DT_NS = 1_000_000
+#: the test node speaks for the plant and the trajectory (the controller reads only their publishers)
+TESTER_SOURCES = {"sources.plant": "tester", "sources.trajectory": "tester"}
 
 
 def params(**values: Any) -> list[Parameter]:
@@ -334,7 +336,7 @@ def _sample(k: int = 0) -> tuple[Any, Any, Any]:
 
 def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tuple[Any, LeanExecutor, Any]) -> None:
     ctx, executor, tester = ros
-    controller = ControllerNode(context=ctx, parameter_overrides=params(use_sim_time=True))
+    controller = ControllerNode(context=ctx, parameter_overrides=params(use_sim_time=True, **TESTER_SOURCES))
     executor.add_node(controller)
     js_pub = tester.create_publisher(JointState, "joint_states", STATE_QOS)
     ap_pub = tester.create_publisher(JointState, "actuator_pressures", STATE_QOS)
@@ -401,7 +403,7 @@ def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, Le
     computed for at least 5 ms after the sample (its age when it goes out, plus the nominal part)."""
     ctx, executor, tester = ros
     controller = ControllerNode(context=ctx, parameter_overrides=params(
-        **{"timing.delay_source": "measured", "timing.actuation_delay": 0.0001}))
+        **{"timing.delay_source": "measured", "timing.actuation_delay": 0.0001}, **TESTER_SOURCES))
     executor.add_node(controller)
     js_pub = tester.create_publisher(JointState, "joint_states", STATE_QOS)
     ap_pub = tester.create_publisher(JointState, "actuator_pressures", STATE_QOS)

@@ -67,7 +67,7 @@ from hydro_ros.msgs import (
     SampleGrid,
 )
 from hydro_ros.node import DIAGNOSTICS_QOS, keep_all, qos
-from hydro_ros.source import PublisherCheck, attach
+from hydro_ros.source import PublisherCheck, SourceFilter, attach
 from hydro_ros.topics import CONTRACT_TOPICS
 
 MODES = ("lockstep", "realtime")
@@ -319,7 +319,7 @@ class Monitor(Node):
         #: per topic, the publisher checks (hydro_ros.source): samples only from the plant, points only from
         #: the trajectory; what others sent is counted in ``foreign`` and never stored
         self.checks: dict[str, PublisherCheck] = {}
-        self._held: list[tuple[PublisherCheck, dict[bytes, list[bytes]], Callable[[bytes], None]]] = []
+        self._filters: list[SourceFilter] = []
         self.sources_checked = True
         if measure:
             # lockstep: keep-all, as the plant's writers, so a monitor that falls behind loses nothing
@@ -340,43 +340,18 @@ class Monitor(Node):
     def _sourced(self, msg_type: Any, topic: str, handle: Callable[[bytes], None], profile: QoSProfile,
                  sender: str) -> Any:
         """A raw subscription whose messages are handled only if ``sender`` (a node name) published them."""
-        check = PublisherCheck(self, topic, (sender,))
-        held: dict[bytes, list[bytes]] = {}
-        self.checks[topic] = check
-        self._held.append((check, held, handle))
-
-        def on_message(msg: bytes, source: Any) -> None:
-            if not isinstance(source, bytes):  # rclpy's MessageInfo (rcl not reachable): no GID to check
-                handle(msg)
-                return
-            verdict = check.admit(source)
-            if verdict is None:  # the graph does not name the sender yet: held until it does
-                held.setdefault(source, []).append(msg)
-                return
-            if held:
-                self.release_held()
-            if verdict:
-                handle(msg)
-            else:
-                check.refused(source)
-
-        callback: Any = on_message  # two parameters: rclpy would pass its MessageInfo, the executor the GID
+        source = SourceFilter(self, topic, (sender,), handle)
+        self.checks[topic] = source.check
+        self._filters.append(source)
+        callback: Any = source  # two parameters: rclpy would pass its MessageInfo, the executor the GID
         sub = self.create_subscription(msg_type, topic, callback, profile, raw=True)
         self.sources_checked = attach(sub) and self.sources_checked
         return sub
 
     def release_held(self) -> None:
         """Handle or refuse the messages held while their sender was not named yet, as far as it is now."""
-        for check, held, handle in self._held:
-            for gid in list(held):
-                verdict = check.admit(gid)
-                if verdict is None:
-                    continue
-                for msg in held.pop(gid):
-                    if verdict:
-                        handle(msg)
-                    else:
-                        check.refused(gid)
+        for source in self._filters:
+            source.release_held()
 
     @property
     def foreign(self) -> dict[str, dict[str, int]]:

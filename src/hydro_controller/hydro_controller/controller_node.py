@@ -52,6 +52,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState, TimeReference
@@ -110,6 +111,7 @@ from hydro_ros.node import (
     steady_clock,
 )
 from hydro_ros.params import declare_and_read, parameters_to_dict, set_result
+from hydro_ros.source import PLANT_SOURCE, TRAJECTORY_SOURCE, SourceFilter, attach
 
 NODE_NAME = "controller"
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
@@ -140,6 +142,8 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("passive_hold_tracking", bool, "wall time, without valve_states.use: take valve_states (the plant's "
               "hold, for the recovery) whenever a sample wakes the node instead of waking for it, one wake per "
               "period fewer (hydro_ros.executor.make_passive)", default=True),
+    PLANT_SOURCE,
+    TRAJECTORY_SOURCE,
     *LIMIT_SPECS,
     *RECOVERY_SPECS,
     *MANAGED_NODE_SPECS,
@@ -175,6 +179,9 @@ class ControllerNode(ManagedHydroNode):
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
         self._stamp_tolerance_ns = int(own["stamp_tolerance"] * 1e9)
         self._passive_hold_tracking: bool = own["passive_hold_tracking"]
+        self._plant_source: str = own["sources.plant"]
+        self._trajectory_source: str = own["sources.trajectory"]
+        self._sources: list[SourceFilter] = []  # made by configure: the loop topics' publisher checks
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
         self.bounds = InputBounds.from_limits(urdf.lowerPositionLimit, urdf.upperPositionLimit, urdf.velocityLimit,
                                               values["hydraulics.supply_pressure"], own)
@@ -279,18 +286,19 @@ class ControllerNode(ManagedHydroNode):
         # lockstep keep-all: nothing a stray publisher floods in can push one of the loop's samples out
         state_qos = keep_all(qos(depth)) if self.keep_all else qos(depth)
         ref_qos = keep_all(REFERENCE_QOS) if self.keep_all else REFERENCE_QOS
-        self.js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, state_qos, raw=True)
-        self.ap_sub = self.create_subscription(JointState, ACTUATOR_PRESSURES, self._on_pressures, state_qos,
-                                               raw=True)
-        self.vs_sub = (self.create_subscription(JointState, VALVE_STATES, self._on_valve_states, state_qos, raw=True)
+        self._sources = []
+        plant, trajectory = self._plant_source, self._trajectory_source
+        self.js_sub = self._subscribe(JointState, JOINT_STATES, self._on_joint_states, state_qos, plant)
+        self.ap_sub = self._subscribe(JointState, ACTUATOR_PRESSURES, self._on_pressures, state_qos, plant)
+        self.vs_sub = (self._subscribe(JointState, VALVE_STATES, self._on_valve_states, state_qos, plant)
                        if self.use_valves else None)
         # the plant's safe hold and the command it applies (a bumpless start needs it), from valve_states
         self.applied_sub = (None if self.use_valves else
-                            self.create_subscription(JointState, VALVE_STATES, self._on_applied, qos(1), raw=True))
+                            self._subscribe(JointState, VALVE_STATES, self._on_applied, qos(1), plant))
         if self.applied_sub is not None and not self.sim_time and self._passive_hold_tracking:
             make_passive(self.applied_sub)  # realtime: taken when a sample wakes the node, a wake per period saved
-        self.run_sub = self.create_subscription(TimeReference, TIME_REFERENCE, self._on_run, TIME_REFERENCE_QOS)
-        self.ref_sub = self.create_subscription(JointTrajectory, REFERENCE, self._on_reference, ref_qos, raw=True)
+        self.run_sub = self._subscribe(TimeReference, TIME_REFERENCE, self._on_run_bytes, TIME_REFERENCE_QOS, plant)
+        self.ref_sub = self._subscribe(JointTrajectory, REFERENCE, self._on_reference, ref_qos, trajectory)
         self.cmd_pub = self.create_publisher(JointState, VALVE_COMMAND,
                                              keep_all(COMMAND_QOS) if self.keep_all else COMMAND_QOS)
         self.sig_pub = self.create_publisher(Float64MultiArray, CONTROLLER_SIGNALS,
@@ -300,6 +308,8 @@ class ControllerNode(ManagedHydroNode):
                                       self.ref_sub, self.cmd_pub, self.sig_pub, self.diag_pub) if e is not None]
         self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
                                                 clock=steady_clock()))
+        if self._sources:  # the messages of a publisher the graph named late
+            self._entities.append(self.create_timer(0.05, self._release_held, clock=steady_clock()))
 
     def activate(self) -> None:
         """Answer samples once the command's subscribers (``start.*``) have matched.
@@ -387,6 +397,49 @@ class ControllerNode(ManagedHydroNode):
             raise MessageError("future", f"stamp {stamp * 1e-9:.3f} s is more than {self._max_lead_ns * 1e-9:g} s "
                                f"ahead of this node's clock")
         return stamp
+
+    def _subscribe(self, msg_type: Any, topic: str, handle: Callable[[bytes], None], profile: Any,
+                   source: str) -> Any:
+        """A raw subscription whose messages go to ``handle`` if the node ``source`` published them
+        (hydro_ros.source; empty ``source``: any publisher's)."""
+        if not source:
+            return self.create_subscription(msg_type, topic, handle, profile, raw=True)
+        check = SourceFilter(self, topic, (source,), handle, lambda name: self._foreign(topic, source, name))
+        callback: Any = check  # two parameters: the executor passes the publisher's GID
+        sub = self.create_subscription(msg_type, topic, callback, profile, raw=True)
+        if not attach(sub):
+            raise ConfigError(f"{NODE_NAME}.sources.plant", "rcl is not reachable through ctypes: the controller "
+                              "cannot tell who sent a message; set sources.plant and sources.trajectory empty to "
+                              "read any publisher")
+        self._sources.append(check)
+        return sub
+
+    def _foreign(self, topic: str, source: str, sender: str) -> None:
+        """Count a message on a loop topic from a node other than its source."""
+        counter = self.drops.get(topic)
+        if counter is None:
+            counter = self.drops[topic] = DropCounter(self.get_logger().warning, topic)
+        counter.drop("foreign_publisher", f"from {sender}; only /{source}'s are read")
+
+    def _release_held(self) -> None:
+        """Take the messages held while the graph did not name their publisher yet."""
+        for source in self._sources:
+            if source.held:
+                source.release_held()
+
+    def _on_run_bytes(self, msg: bytes) -> None:
+        try:
+            run = deserialize_message(msg, TimeReference)
+        except Exception as exc:  # rclpy raises a bare RuntimeError or TypeError for malformed bytes
+            self._foreign_or_bad(TIME_REFERENCE, f"a plant/time_reference that does not decode: {exc}")
+            return
+        self._on_run(run)
+
+    def _foreign_or_bad(self, topic: str, message: str) -> None:
+        counter = self.drops.get(topic)
+        if counter is None:
+            counter = self.drops[topic] = DropCounter(self.get_logger().warning, topic)
+        counter.drop("encoding", message)
 
     def _on_joint_states(self, msg: bytes) -> None:
         self._accept_sample(JOINT_STATES, self._js_codec, self._states, msg, lambda q, v, tau: (q, v, tau),

@@ -18,8 +18,21 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.subscription import Subscription
+
+from hydro_common.params import ParamSpec
+
+#: The node whose samples a loop node reads: ``joint_states``, ``actuator_pressures``, ``valve_states``,
+#: ``plant/time_reference`` (the controller; the trajectory's time reference too).
+PLANT_SOURCE = ParamSpec("sources.plant", str, "the node whose joint_states, actuator_pressures, valve_states and "
+                         "plant/time_reference are read (by publisher, in any namespace); another node's are dropped "
+                         "and counted (reason foreign_publisher); empty: any publisher", default="plant")
+#: The node whose ``reference`` the controller reads.
+TRAJECTORY_SOURCE = ParamSpec("sources.trajectory", str, "the node whose reference points are read; another node's "
+                              "are dropped and counted (reason foreign_publisher); empty: any publisher",
+                              default="trajectory")
 
 #: rmw's GID size (``RMW_GID_STORAGE_SIZE`` of Jazzy)
 GID_SIZE = 16
@@ -93,9 +106,12 @@ class SourcedTake:
 
     def __call__(self) -> tuple[bytes, bytes] | tuple[bytes, bytes, int] | None:
         buf, info = self._buffer, self._info
-        with self._sub.handle:  # the handle stays valid for the call (as rclpy's own take holds it)
-            ret = self._rcl.rcl_take_serialized_message(self._sub.handle.pointer, ctypes.byref(buf),
-                                                        ctypes.byref(info), None)
+        try:
+            with self._sub.handle:  # the handle stays valid for the call (as rclpy's own take holds it)
+                ret = self._rcl.rcl_take_serialized_message(self._sub.handle.pointer, ctypes.byref(buf),
+                                                            ctypes.byref(info), None)
+        except InvalidHandle:  # destroyed by a callback of the same wake (the executor still had it ready)
+            return None
         if ret != _RET_OK:
             if ret == _RET_TAKE_FAILED:
                 return None
@@ -170,7 +186,68 @@ class PublisherCheck:
                                             f"{', '.join(sorted(self.nodes))} is read)")
         return verdict
 
+    def name_of(self, gid: bytes) -> str:
+        """The node that publishes with ``gid``, as the graph named it."""
+        return self._named.get(gid, "(unnamed)")
+
     def refused(self, gid: bytes) -> None:
         """Count one refused message of ``gid``."""
-        name = self._named.get(gid, "(unnamed)")
+        name = self.name_of(gid)
         self.strangers[name] = self.strangers.get(name, 0) + 1
+
+
+#: Messages kept per publisher the graph does not name yet (the oldest go first).
+MAX_HELD = 1000
+
+
+class SourceFilter:
+    """The callback of a raw subscription (:func:`attach`) that hands on only what ``nodes`` published.
+
+    ``handle`` gets the CDR bytes of each message a publisher of ``nodes`` sent; a stranger's are
+    counted (:attr:`PublisherCheck.strangers`), passed to ``refuse`` by the sender's name, and never
+    handled. A publisher the graph does not name yet has its messages held (up to
+    :data:`MAX_HELD`) until it is named: :meth:`release_held`, called with the next message and by
+    the node's timer. Without a GID (rcl not reachable) every message is handled.
+    """
+
+    def __init__(self, node: Node, topic: str, nodes: Iterable[str], handle: Callable[[bytes], None],
+                 refuse: Callable[[str], None] | None = None) -> None:
+        self.check = PublisherCheck(node, topic, nodes)
+        self._handle = handle
+        self._refuse = refuse
+        self.held: dict[bytes, list[bytes]] = {}
+
+    def __call__(self, msg: bytes, source: Any) -> None:
+        if not isinstance(source, bytes):  # rclpy's MessageInfo (rcl not reachable): no GID to check
+            self._handle(msg)
+            return
+        verdict = self.check.admit(source)
+        if verdict is None:  # the graph does not name the sender yet: held until it does
+            held = self.held.setdefault(source, [])
+            held.append(msg)
+            if len(held) > MAX_HELD:
+                del held[0]
+            return
+        if self.held:
+            self.release_held()
+        if verdict:
+            self._handle(msg)
+        else:
+            self._refused(source)
+
+    def release_held(self) -> None:
+        """Handle or refuse the messages held while their sender was not named yet, as far as it is now."""
+        for gid in list(self.held):
+            verdict = self.check.admit(gid)
+            if verdict is None:
+                continue
+            for msg in self.held.pop(gid):
+                if verdict:
+                    self._handle(msg)
+                else:
+                    self._refused(gid)
+
+    def _refused(self, gid: bytes) -> None:
+        self.check.refused(gid)
+        if self._refuse is not None:
+            self._refuse(self.check.name_of(gid))

@@ -41,6 +41,8 @@ UNKNOWN = "_NODE_NAME_UNKNOWN_"
 #: Seconds between two looks at the graph for a GID it did not know.
 LOOK_PERIOD = 0.05
 _RET_OK = 0
+#: Bytes of take buffer a subscription keeps between messages (a loop message is a few hundred).
+KEEP_BUFFER = 65536
 _RET_TAKE_FAILED = 401  # RCL_RET_SUBSCRIPTION_TAKE_FAILED: nothing to take
 
 
@@ -102,6 +104,8 @@ class SourcedTake:
         if rcutils.rcutils_uint8_array_init(ctypes.byref(self._buffer), 0, ctypes.byref(allocator)) != _RET_OK:
             raise SourceUnavailableError("rcutils_uint8_array_init failed")
         self._fini = rcutils.rcutils_uint8_array_fini
+        self._init = rcutils.rcutils_uint8_array_init
+        self._allocator = allocator
         self._info = _MessageInfo()
 
     def __call__(self) -> tuple[bytes, bytes] | tuple[bytes, bytes, int] | None:
@@ -117,6 +121,9 @@ class SourcedTake:
                 return None
             raise SourceUnavailableError(f"rcl_take_serialized_message returned {ret}")
         data, gid = ctypes.string_at(buf.buffer, buf.buffer_length), bytes(info.publisher_gid.data)
+        if buf.buffer_capacity > KEEP_BUFFER:  # an oversized message: its buffer is not kept (a flood's would be)
+            self._fini(ctypes.byref(buf))
+            self._init(ctypes.byref(buf), 0, ctypes.byref(self._allocator))
         return (data, gid, int(info.received_timestamp)) if self._received else (data, gid)
 
     def __del__(self) -> None:

@@ -29,6 +29,7 @@ from hydro_common.signals import ValveState
 from hydro_controller.base import Controller, PackedSignals
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
+from hydro_controller.setup_check import setup_warnings
 from hydro_model.common import joint_count
 from hydro_model.jit import aot_status
 from hydro_model.trajectories import Trajectory, trajectory_from_params
@@ -198,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--duration must be positive")
     try:
         config = read_with_overrides(args.config, args.set) if args.set else args.config
+        sections = config if isinstance(config, dict) else read_params_file(config)
+        for line in setup_warnings(node_params(sections, "controller"), node_params(sections, "plant")):
+            print(f"hydro-sim: warning: {line}", file=sys.stderr)
         result = simulate(config, args.controller, args.duration, progress=not args.quiet, engine=args.engine)
     except HydroError as exc:
         print(f"hydro-sim: {exc}", file=sys.stderr)

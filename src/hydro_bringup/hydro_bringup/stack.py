@@ -49,6 +49,7 @@ from hydro_common.errors import ConfigError, HydroError, MessageError, StackErro
 from hydro_common.params import check_joint_names, check_value
 from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.params import CONTROLLER_TYPES, controller_specs
+from hydro_controller.setup_check import setup_warnings
 from hydro_model.common import LOOP_SPECS
 from hydro_model.trajectories import REFERENCE_SPECS
 from hydro_plant.plant import plant_specs
@@ -676,6 +677,8 @@ class StackRun:
             raise StackError(f"--duration {opts.duration} s is shorter than one control period "
                              f"({1.0 / self.rate:g} s at control_rate_hz {self.rate:g})")
         self.launches = plan(opts)
+        for line in setup_warnings(node_params(sections, "controller"), plant):
+            print(f"hydro-stack: warning: {line}", file=sys.stderr, flush=True)
 
     def log(self, text: str) -> None:
         if self.opts.progress:

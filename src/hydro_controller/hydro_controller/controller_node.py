@@ -68,6 +68,7 @@ from hydro_controller.factory import make_controller
 from hydro_controller.input_bounds import LIMIT_SPECS, InputBounds
 from hydro_controller.params import controller_specs
 from hydro_controller.recovery import RECOVERY_SPECS, BumplessStart, MinJerkJoin
+from hydro_controller.setup_check import setup_warnings
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CDR_LE, CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
@@ -232,6 +233,8 @@ class ControllerNode(ManagedHydroNode):
         self._reset_run()
         self.get_logger().info(f"{self.controller.name} controller, {self.n} joints, "
                                + ("sim time" if self.sim_time else "wall time"))
+        for line in setup_warnings(values):
+            self.get_logger().warning(line)
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         set_timer_slack(own["timer_slack_ns"])
         self._thread_priority: int = 0 if self.sim_time else own["thread_priority"]

@@ -29,6 +29,7 @@ from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, TIME_REFERENCE_QOS
+from hydro_ros.owner import LOOK_PERIOD
 from ros_helpers import CONFIG, ros_context, ros_domain, spin_until
 
 NAMES = ["joint1", "joint2", "joint3"]
@@ -225,6 +226,7 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
             owner_node.destroy_publisher(owner)  # the first leaves: the second succeeds it
             spin_until(executor, lambda: len(plant.get_publishers_info_by_topic("/valve_command")) == 2, 20.0,
                        "the first publisher to leave")
+            time.sleep(LOOK_PERIOD)  # the plant asks the graph again at most this often
             command(second, 5)
             assert plant.commands == 3 and plant.owner.successions == 1, (plant.commands, plant.drops.counts)
         finally:

@@ -138,12 +138,15 @@ class CommandOwner:
         return self._names.get(gid)
 
     def _gone(self, gid: bytes, now: float) -> bool:
-        """The owner's publisher has left the graph, or is silent and its process dead."""
-        self.look()
-        if gid not in self._names:
-            return True
+        """The owner's publisher has left the graph, or is silent and its process dead. Heard within
+        :data:`SUCCESSOR_SILENCE` it is live, without asking the graph (a namesake's flood costs no graph
+        call per message); the graph is looked at most every :data:`LOOK_PERIOD`."""
         if now - self._heard.get(gid, now) < SUCCESSOR_SILENCE:
             return False
+        if now - self._looked >= LOOK_PERIOD:
+            self.look()
+        if gid not in self._names:
+            return True
         return self._alive(gid, self._own()) is False
 
     def _own(self) -> bytes | None:

@@ -28,7 +28,7 @@ from hydro_controller.factory import make_controller
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec
 from hydro_ros.executor import LeanExecutor
-from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, TIME_REFERENCE_QOS
+from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, TIME_REFERENCE_QOS, diagnostics
 from hydro_ros.owner import LOOK_PERIOD
 from ros_helpers import CONFIG, ros_context, ros_domain, spin_until
 
@@ -327,4 +327,39 @@ def test_the_trajectory_takes_its_time_only_from_the_plant() -> None:
         finally:
             executor.shutdown()
             for node in (trajectory, stray, plant):
+                node.destroy_node()
+
+
+def test_a_burst_of_lifecycle_requests_that_overflows_the_queue_is_reported() -> None:
+    """40 get_state requests at once: the service's queue (keep-last 10) keeps 10 and the middleware drops
+    the rest unanswered; the node answers every request it got and says on /diagnostics that the queue
+    overflowed. Five at once are all answered, and nothing is reported."""
+    from lifecycle_msgs.srv import GetState
+
+    from hydro_plant.plant_node import PlantNode
+
+    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
+        executor = LeanExecutor(ctx)
+        plant = PlantNode(context=ctx, parameter_overrides=[Parameter("autostart", value=False)])
+        client = Node("burster", context=ctx)
+        for node in (plant, client):
+            executor.add_node(node)
+        try:
+            get = client.create_client(GetState, "/plant/get_state")
+            spin_until(executor, get.service_is_ready, 20.0, "the service")
+            def status() -> dict[str, str]:
+                msg = diagnostics(plant, 0, "test", {})
+                return {kv.key: kv.value for kv in msg.status[0].values}
+
+            few = [get.call_async(GetState.Request()) for _ in range(5)]
+            spin_until(executor, lambda: all(f.done() for f in few), 20.0, "five answers")
+            assert "service_queues_overflowed" not in status()
+            burst = [get.call_async(GetState.Request()) for _ in range(40)]
+            spin_until(executor, lambda: sum(f.done() for f in burst) >= 10, 20.0, "the queue's answers")
+            executor.spin_until(lambda: False, timeout_sec=0.3)
+            assert sum(f.done() for f in burst) < 40
+            assert status()["service_queues_overflowed"] == "/plant/get_state=1"
+        finally:
+            executor.shutdown()
+            for node in (plant, client):
                 node.destroy_node()

@@ -47,6 +47,7 @@ from collections.abc import Callable
 from contextlib import ExitStack, suppress
 from typing import Any
 
+import rclpy.logging
 from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException
@@ -59,11 +60,26 @@ from rclpy.utilities import get_default_context
 
 #: Messages taken from one ready subscription per wake before the others get their turn.
 DRAIN_LIMIT = 64
+#: The request queue of a service (rmw's services default, keep-last 10), where its QoS does not say.
+SERVICE_QUEUE_DEPTH = 10
 #: Messages taken from one passive subscription per wake (its whole history, in practice).
 PASSIVE_DRAIN_LIMIT = 10_000
 #: Services, clients and waitables (the parameter services, QoS event handlers) are waited on at
 #: most this often [s]: every entity in a wait set costs on each wake, and these are rarely ready.
 SLOW_PERIOD = 0.05
+
+
+def _note_full_queue(service: Any, taken: int) -> None:
+    """A service whose queue was full at a look (keep-last: a burst's later requests were lost, and the
+    middleware says nothing): counted on the service (``hydro_full_queue``) and warned about."""
+    profile = getattr(service, "qos_profile", None)
+    depth = getattr(profile, "depth", SERVICE_QUEUE_DEPTH) or SERVICE_QUEUE_DEPTH
+    if taken < depth:
+        return
+    service.hydro_full_queue = getattr(service, "hydro_full_queue", 0) + 1
+    rclpy.logging.get_logger("executor").warning(
+        f"{service.srv_name}: {taken} requests at once filled its queue ({depth}): requests beyond it were lost "
+        "unanswered; a client should wait for each answer", throttle_duration_sec=1.0)
 
 
 def make_passive(subscription: Subscription) -> Subscription:
@@ -275,10 +291,15 @@ class LeanExecutor:
             ready = set(services_ready)
             for srv in self._services:
                 if srv.handle.pointer in ready:
-                    request, header = srv.handle.service_take_request(srv.srv_type.Request)
-                    if header is not None:
+                    taken = 0
+                    for _ in range(DRAIN_LIMIT):  # every request queued since the last look
+                        request, header = srv.handle.service_take_request(srv.srv_type.Request)
+                        if header is None:
+                            break
+                        taken += 1
                         response = _finish(srv.callback(request, srv.srv_type.Response()))
                         srv.send_response(response, header)
+                    _note_full_queue(srv, taken)
         if clients_ready:
             ready = set(clients_ready)
             for cli in self._clients:

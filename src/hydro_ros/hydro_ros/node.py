@@ -134,6 +134,9 @@ def diagnostics(node: Node, level: bytes, message: str, values: Mapping[str, Any
     """One ``DiagnosticArray`` with one status named after the node, values as strings."""
     status = DiagnosticStatus(level=level, name=node.get_fully_qualified_name().lstrip("/"), message=message,
                               hardware_id=node.get_name())
+    full = {srv.srv_name: count for srv in node.services if (count := getattr(srv, "hydro_full_queue", 0))}
+    if full:  # a burst of requests overflowed a service's queue (hydro_ros.executor): some went unanswered
+        values = {**values, "service_queues_overflowed": full}
     status.values = [KeyValue(key=str(k), value=_text(v)) for k, v in values.items()]
     msg = DiagnosticArray()
     msg.header.stamp = node.get_clock().now().to_msg()

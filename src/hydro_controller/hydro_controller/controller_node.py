@@ -52,7 +52,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
-from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState, TimeReference
@@ -85,6 +84,7 @@ from hydro_ros.msgs import (
     VALVE_COMMAND,
     VALVE_STATES,
     SampleGrid,
+    decode_run,
     is_new_run,
     read_run_reference,
 )
@@ -112,7 +112,7 @@ from hydro_ros.node import (
     steady_clock,
 )
 from hydro_ros.params import declare_and_read, parameters_to_dict, set_result
-from hydro_ros.source import PLANT_SOURCE, TRAJECTORY_SOURCE, SourceFilter, attach
+from hydro_ros.source import PLANT_SOURCE, TRAJECTORY_SOURCE, SourcedSubscriptions
 
 NODE_NAME = "controller"
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
@@ -182,7 +182,7 @@ class ControllerNode(ManagedHydroNode):
         self._passive_hold_tracking: bool = own["passive_hold_tracking"]
         self._plant_source: str = own["sources.plant"]
         self._trajectory_source: str = own["sources.trajectory"]
-        self._sources: list[SourceFilter] = []  # made by configure: the loop topics' publisher checks
+        self._sources = SourcedSubscriptions(self, f"{NODE_NAME}.sources.plant")  # remade by configure
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
         self.bounds = InputBounds.from_limits(urdf.lowerPositionLimit, urdf.upperPositionLimit, urdf.velocityLimit,
                                               values["hydraulics.supply_pressure"], own)
@@ -289,7 +289,7 @@ class ControllerNode(ManagedHydroNode):
         # lockstep keep-all: nothing a stray publisher floods in can push one of the loop's samples out
         state_qos = keep_all(qos(depth)) if self.keep_all else qos(depth)
         ref_qos = keep_all(REFERENCE_QOS) if self.keep_all else REFERENCE_QOS
-        self._sources = []
+        self._sources = SourcedSubscriptions(self, f"{NODE_NAME}.sources.plant")
         plant, trajectory = self._plant_source, self._trajectory_source
         self.js_sub = self._subscribe(JointState, JOINT_STATES, self._on_joint_states, state_qos, plant)
         self.ap_sub = self._subscribe(JointState, ACTUATOR_PRESSURES, self._on_pressures, state_qos, plant)
@@ -311,8 +311,8 @@ class ControllerNode(ManagedHydroNode):
                                       self.ref_sub, self.cmd_pub, self.sig_pub, self.diag_pub) if e is not None]
         self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
                                                 clock=steady_clock()))
-        if self._sources:  # the messages of a publisher the graph named late
-            self._entities.append(self.create_timer(0.05, self._release_held, clock=steady_clock()))
+        if self._sources.filters:  # the messages of a publisher the graph named late
+            self._entities.append(self.create_timer(0.05, self._sources.release_held, clock=steady_clock()))
 
     def activate(self) -> None:
         """Answer samples once the command's subscribers (``start.*``) have matched.
@@ -405,17 +405,8 @@ class ControllerNode(ManagedHydroNode):
                    source: str) -> Any:
         """A raw subscription whose messages go to ``handle`` if the node ``source`` published them
         (hydro_ros.source; empty ``source``: any publisher's)."""
-        if not source:
-            return self.create_subscription(msg_type, topic, handle, profile, raw=True)
-        check = SourceFilter(self, topic, (source,), handle, lambda name: self._foreign(topic, source, name))
-        callback: Any = check  # two parameters: the executor passes the publisher's GID
-        sub = self.create_subscription(msg_type, topic, callback, profile, raw=True)
-        if not attach(sub):
-            raise ConfigError(f"{NODE_NAME}.sources.plant", "rcl is not reachable through ctypes: the controller "
-                              "cannot tell who sent a message; set sources.plant and sources.trajectory empty to "
-                              "read any publisher")
-        self._sources.append(check)
-        return sub
+        return self._sources.create(msg_type, topic, handle, profile, source,
+                                    lambda name: self._foreign(topic, source, name))
 
     def _foreign(self, topic: str, source: str, sender: str) -> None:
         """Count a message on a loop topic from a node other than its source."""
@@ -424,17 +415,11 @@ class ControllerNode(ManagedHydroNode):
             counter = self.drops[topic] = DropCounter(self.get_logger().warning, topic)
         counter.drop("foreign_publisher", f"from {sender}; only /{source}'s are read")
 
-    def _release_held(self) -> None:
-        """Take the messages held while the graph did not name their publisher yet."""
-        for source in self._sources:
-            if source.held:
-                source.release_held()
-
     def _on_run_bytes(self, msg: bytes) -> None:
         try:
-            run = deserialize_message(msg, TimeReference)
-        except Exception as exc:  # rclpy raises a bare RuntimeError or TypeError for malformed bytes
-            self._foreign_or_bad(TIME_REFERENCE, f"a plant/time_reference that does not decode: {exc}")
+            run = decode_run(msg)
+        except MessageError as exc:
+            self._foreign_or_bad(TIME_REFERENCE, exc.message)
             return
         self._on_run(run)
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -119,6 +120,15 @@ class SampleGrid:
 
 
 # -- plant/time_reference ------------------------------------------------------------------------
+def decode_run(data: bytes) -> TimeReference:
+    """A ``plant/time_reference`` from its CDR bytes; raises :class:`MessageError` (reason ``encoding``)."""
+    try:
+        msg: TimeReference = deserialize_message(data, TimeReference)
+    except Exception as exc:  # rclpy raises a bare RuntimeError or TypeError for malformed bytes
+        raise MessageError("encoding", f"a plant/time_reference that does not decode: {exc}") from exc
+    return msg
+
+
 def run_reference(origin_ns: int, started_ns: int, source: str = "plant") -> TimeReference:
     """The plant's run on ``plant/time_reference``: ``header.stamp`` = the stamp of its sample 0 (the
     origin of its :class:`SampleGrid`, sim time 0 in lockstep), ``time_ref`` = the system time the run

@@ -22,6 +22,7 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 
+from hydro_common.errors import ConfigError
 from hydro_common.params import ParamSpec
 
 #: The node whose samples a loop node reads: ``joint_states``, ``actuator_pressures``, ``valve_states``,
@@ -258,3 +259,41 @@ class SourceFilter:
         self.check.refused(gid)
         if self._refuse is not None:
             self._refuse(self.check.name_of(gid))
+
+
+class SourcedSubscriptions:
+    """A node's raw subscriptions whose messages are handed on only from their source node (each a
+    :class:`SourceFilter`); :meth:`release_held` (the node's timer) takes what was held meanwhile.
+
+    ``parameter`` names the node's source parameters in the error when rcl is not reachable.
+    """
+
+    def __init__(self, node: Node, parameter: str) -> None:
+        self._node = node
+        self._parameter = parameter
+        self.filters: list[SourceFilter] = []
+
+    def create(self, msg_type: Any, topic: str, handle: Callable[[bytes], None], profile: Any, source: str,
+               refuse: Callable[[str], None]) -> Subscription:
+        """A raw subscription whose messages go to ``handle`` if the node ``source`` published them; another
+        node's go to ``refuse`` by its name. Empty ``source``: every publisher's go to ``handle``.
+
+        Raises:
+            ConfigError: rcl is not reachable, so senders cannot be told apart (``source`` not empty).
+        """
+        if not source:
+            return self._node.create_subscription(msg_type, topic, handle, profile, raw=True)
+        check = SourceFilter(self._node, topic, (source,), handle, refuse)
+        callback: Any = check  # two parameters: the executor passes the publisher's GID
+        sub = self._node.create_subscription(msg_type, topic, callback, profile, raw=True)
+        if not attach(sub):
+            raise ConfigError(self._parameter, "rcl is not reachable through ctypes: the node cannot tell who "
+                              "sent a message; set it empty to read any publisher")
+        self.filters.append(check)
+        return sub
+
+    def release_held(self) -> None:
+        """Take the messages held while the graph did not name their publisher yet."""
+        for source in self.filters:
+            if source.held:
+                source.release_held()

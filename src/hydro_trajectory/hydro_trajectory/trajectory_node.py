@@ -28,7 +28,6 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, TimeReference
 from trajectory_msgs.msg import JointTrajectory
 
@@ -43,6 +42,7 @@ from hydro_ros.msgs import (
     REFERENCE,
     TIME_REFERENCE,
     SampleGrid,
+    decode_run,
     is_new_run,
     read_run_reference,
 )
@@ -65,7 +65,7 @@ from hydro_ros.node import (
     steady_clock,
 )
 from hydro_ros.params import declare_and_read
-from hydro_ros.source import PLANT_SOURCE, SourceFilter, attach
+from hydro_ros.source import PLANT_SOURCE, SourcedSubscriptions
 
 NODE_NAME = "trajectory"
 #: Wall time: a first joint_states stamp farther than this from the node's clock is not taken as the origin.
@@ -134,15 +134,15 @@ class TrajectoryNode(HydroNode):
         self.jumps = 0  # times the clock was not where the points were (a restart of this node or of the plant)
         self._js_sub = None
         self._source: str = p["sources.plant"]
-        self._sources: list[SourceFilter] = []
+        self._sources = SourcedSubscriptions(self, f"{NODE_NAME}.sources.plant")
         self._run_sub = self._subscribe(TimeReference, TIME_REFERENCE, self._on_run_bytes, TIME_REFERENCE_QOS)
         if not self.sim_time:
             # deep: the first sample must still be there when this node first spins
             self._js_sub = self._subscribe(JointState, JOINT_STATES, self._on_first_sample, qos(REFERENCE_DEPTH))
         steady = steady_clock()
         self.create_timer(p["publish_period"], self.top_up, clock=steady)
-        if self._sources:  # the messages of a publisher the graph named late
-            self.create_timer(0.05, self._release_held, clock=steady)
+        if self._sources.filters:  # the messages of a publisher the graph named late
+            self.create_timer(0.05, self._sources.release_held, clock=steady)
         self.create_timer(p["diagnostics_period"], self.publish_diagnostics, clock=steady)
         self.get_logger().info(f"{self.trajectory.__class__.__name__} reference, {p['horizon']} s ahead, "
                                + ("sim time from 0" if self.sim_time else "wall time from the first joint_states"))
@@ -152,28 +152,14 @@ class TrajectoryNode(HydroNode):
     def _subscribe(self, msg_type: Any, topic: str, handle: Any, profile: Any) -> Any:
         """A raw subscription whose messages go to ``handle`` if the plant node (``sources.plant``)
         published them; another node's are dropped and counted (empty ``sources.plant``: any)."""
-        if not self._source:
-            return self.create_subscription(msg_type, topic, handle, profile, raw=True)
-        check = SourceFilter(self, topic, (self._source,), handle, lambda name: self.drops.drop(
+        return self._sources.create(msg_type, topic, handle, profile, self._source, lambda name: self.drops.drop(
             "foreign_publisher", f"{topic} from {name}; only /{self._source}'s is read"))
-        callback: Any = check  # two parameters: the executor passes the publisher's GID
-        sub = self.create_subscription(msg_type, topic, callback, profile, raw=True)
-        if not attach(sub):
-            raise ConfigError(f"{NODE_NAME}.sources.plant", "rcl is not reachable through ctypes: the trajectory "
-                              "cannot tell who sent a message; set sources.plant empty to read any publisher")
-        self._sources.append(check)
-        return sub
-
-    def _release_held(self) -> None:
-        for source in self._sources:
-            if source.held:
-                source.release_held()
 
     def _on_run_bytes(self, msg: bytes) -> None:
         try:
-            run = deserialize_message(msg, TimeReference)
-        except Exception as exc:  # rclpy raises a bare RuntimeError or TypeError for malformed bytes
-            self.drops.drop("encoding", f"a plant/time_reference that does not decode: {exc}")
+            run = decode_run(msg)
+        except MessageError as exc:
+            self.drops.drop(exc.reason, exc.message)
             return
         self._on_run(run)
 

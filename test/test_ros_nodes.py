@@ -477,18 +477,18 @@ def test_lockstep_plant_sends_a_waiting_sample_again_and_its_second_answer_is_st
     plant, states, cmd_pub = lockstep_plant(ros)
     spin_until(executor, lambda: len(states) == 1, 10.0, "sample 0")
     spin_until(executor, lambda: len(states) == 2, 10.0, "sample 0 sent again")
-    assert [s.header.stamp.nanosec for s in states] == [0, 0] and plant.resent >= 1 and plant.k == 0
+    assert [s.header.stamp.nanosec for s in states] == [0, 0] and plant.clock.resent >= 1 and plant.k == 0
     u0, u1 = np.array([0.2, -0.1, 0.05]), np.array([-0.3, 0.1, 0.0])
     cmd_pub.publish(command(0, u0))
     spin_until(executor, lambda: plant.k == 1, 10.0, "sample 0's command applied")
     cmd_pub.publish(command(0, u0))  # its second answer
     spin_until(executor, lambda: plant.drops.counts.get("stale") == 1, 10.0, "the second answer to be dropped")
     assert plant.k == 1  # not applied to sample 1
-    resent = plant.resent
+    resent = plant.clock.resent
     for k in range(1, 5):
         cmd_pub.publish(command(k * DT_NS, u1))
         spin_until(executor, lambda k=k: plant.k == k + 1, 0.9, f"sample {k}'s command applied at once")
-    assert plant.resent == resent
+    assert plant.clock.resent == resent
     reference = HydraulicManipulatorPlant(node_params(read_params_file(CONFIG), "plant"))
     reference.step(u0)
     for _ in range(4):
@@ -606,17 +606,17 @@ def test_realtime_plant_applies_a_command_from_its_arrival(ros: tuple[Any, LeanE
     u = np.array([0.3, -0.2, 0.1])
     cmd_pub.publish(answer(plant, u))
     spin_until(executor, lambda: plant.commands == 1, 5.0, "the command")
-    received = plant.last_received_ns
+    received = plant.clock.last_received_ns
     spin_until(executor, lambda: any(s > received + 2 * DT_NS for s in valves), 5.0, "the samples after it")
     before = [s for s in valves if s < received]
     assert before and all(np.array_equal(valves[s], np.zeros(3)) for s in before)  # not before its arrival
-    assert plant.arrival.count == 1
+    assert plant.clock.arrival.count == 1
     assert plant.arm.early_steps == 1  # integrated as it came in: the tick that ended the period only published
     # the first sample after the arrival closes the period the command arrived in (samples of missed
     # ticks are not published: then a later one); unless a loaded machine made the plant take the
     # message after it had integrated that period, the command shows there already
     after = min(s for s in valves if s >= received)
-    if not plant.late_applied:
+    if not plant.clock.late_applied:
         assert np.array_equal(valves[after], u), (received, after)
     assert np.array_equal(valves[max(valves)], u)
 
@@ -648,7 +648,7 @@ def test_realtime_sample_grid_starts_at_the_tick_timers_phase(ros: tuple[Any, Le
         s1 = time.monotonic_ns()
         offsets.append((s1 - s0, system - (s0 + s1) // 2))
     offset = min(offsets)[1]
-    gap_ns = plant.grid.origin_ns - (plant._epoch_steady + offset)
+    gap_ns = plant.grid.origin_ns - (plant.clock.epoch_steady + offset)
     assert abs(gap_ns) < 10_000_000, f"the sample grid starts {gap_ns * 1e-6:.2f} ms off the tick epoch"
 
 

@@ -6,7 +6,8 @@ arm is this node over the driver's arm (docs/hardware.md). It publishes ``joint_
 positions, the commands acting, the locks) and, where the arm has it, the true state on
 ``plant/true_joint_states``; applies ``valve_command`` (each names the sample it answers by its
 stamp), publishes ``/clock`` in lockstep and its health on ``/diagnostics``. Two modes (parameter
-``mode``):
+``mode``; each is a clock of :mod:`hydro_ros.arm_clock`, which the node asks when a period ends and
+what a command does):
 
 - ``lockstep``: the node owns simulated time. Sample ``k`` is stamped ``k * dt`` (integer ns), then
   the node waits for the valve command computed from it: the ``valve_command`` stamped ``k * dt``
@@ -43,9 +44,10 @@ Its run goes out once on ``plant/time_reference`` (transient-local, so a node st
 it): the stamp of sample 0 and the system time the run started; a restarted trajectory continues
 on that time, a controller follows a restarted plant onto its new grid (docs/safety.md,
 "Recovery"). In lockstep a sample waiting for its command is sent again (with its ``/clock``):
-after ``RESEND_AFTER`` when a node joined the graph lately (a restarted controller or trajectory
-never saw it), and every ``RESEND_EVERY`` whatever the graph did (a node that learned a new run
-only after it had dropped sample 0); a second answer to it is stale by its stamp.
+after ``RESEND_AFTER`` (:mod:`hydro_ros.arm_clock`) when a node joined the graph lately (a
+restarted controller or trajectory never saw it), and every ``RESEND_EVERY`` whatever the graph
+did (a node that learned a new run only after it had dropped sample 0); a second answer to it is
+stale by its stamp.
 ``duration`` > 0 stops the run after that many simulated seconds (the node keeps running, idle,
 until it is stopped). No mathematics here beyond ``x3 = A1 p1 - A2 p2`` for the
 ``actuator_pressures`` effort field (the arm's ``areas``).
@@ -54,7 +56,7 @@ until it is stopped). No mathematics here beyond ``x3 = A1 p1 - A2 p2`` for the
 from __future__ import annotations
 
 from collections.abc import Callable
-from time import perf_counter_ns, process_time_ns
+from time import perf_counter_ns
 from typing import Any
 
 import numpy as np
@@ -68,8 +70,9 @@ from sensor_msgs.msg import JointState, TimeReference
 from hydro_common.arm import ArmInterface
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
+from hydro_ros.arm_clock import LockstepClock, RealtimeClock
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_ros.looptime import GcPauses, IdleCollector, OverloadMonitor, PeriodProfile, set_timer_slack
+from hydro_ros.looptime import IdleCollector, OverloadMonitor, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -80,7 +83,6 @@ from hydro_ros.msgs import (
     VALVE_COMMAND,
     VALVE_STATES,
     SampleGrid,
-    run_reference,
 )
 from hydro_ros.node import (
     CLOCK_QOS,
@@ -96,7 +98,6 @@ from hydro_ros.node import (
     VALVE_STATES_QOS,
     WARN,
     DropCounter,
-    Histogram,
     ManagedHydroNode,
     RCLError,
     diagnostics,
@@ -159,14 +160,6 @@ ARM_NODE_SPECS: tuple[ParamSpec, ...] = (
     *LOCKSTEP_SPECS,
 )
 
-_US = 1e-3  # ns -> us
-#: Lockstep: a sample awaiting its command this long [ns] is sent again when an endpoint joined.
-RESEND_AFTER = 250_000_000
-#: ... for this long [ns] after the graph changed.
-RESEND_FOR = 3_000_000_000
-#: Lockstep: a sample awaiting its command this long [ns] is sent again, and again each as long.
-RESEND_EVERY = 1_000_000_000
-
 
 #: ``(the arm's parameter values, the node's own) -> the arm``: how an arm node builds its arm.
 ArmFactory = Callable[[dict[str, Any], dict[str, Any]], ArmInterface]
@@ -193,8 +186,10 @@ class ArmNode(ManagedHydroNode):
         own = parse_params(ARM_NODE_SPECS, {k: v for k, v in values.items() if k not in arm_names},
                            None, node_name)
         self.mode: str = own["mode"]
+        self._clock_type: type[LockstepClock] | type[RealtimeClock] = (
+            LockstepClock if self.mode == "lockstep" else RealtimeClock)
         self.arm: ArmInterface = make_arm({k: v for k, v in values.items() if k in arm_names}, own)
-        self.keep_all = self.mode == "lockstep" and bool(own["lockstep_keep_all"])
+        self.keep_all = self._clock_type.sim_time and bool(own["lockstep_keep_all"])
         self.names = list(self.arm.joint_names)
         self.n = len(self.names)
         self._rate = self.arm.control_rate_hz
@@ -242,7 +237,7 @@ class ArmNode(ManagedHydroNode):
             + (f", {self.max_steps} steps" if self.max_steps else ""))
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         set_timer_slack(own["timer_slack_ns"])
-        self._thread_priority: int = own["thread_priority"] if self.mode == "realtime" else 0
+        self._thread_priority: int = 0 if self._clock_type.sim_time else own["thread_priority"]
         if own["gc_when_idle"]:
             self.collect_when_idle()
         if own["autostart"]:
@@ -263,43 +258,12 @@ class ArmNode(ManagedHydroNode):
         self.published = 0
         self.commands = 0
         self.inactive_commands = 0
-        # lockstep
-        self._awaiting = False
-        self._await_since = 0
-        self.stalls = 0
-        self._stalled = False
-        # realtime
-        self._tick_timer: Timer | None = None
+        self._awaiting = False  # the sample published last waits for its answer
         self._start_timer: Timer | None = None
-        self._epoch_steady = 0
-        self._published_at = 0
-        self.periods = 0  # realtime: periods ended since the first command (while active)
-        self.on_time = 0  # ... in which the answer to their own sample came
-        self.late = 0  # ... in which no command came at all (the overload rule counts these)
-        self._commanded = False  # a command came in the current period
-        self.missed_ticks = 0
-        self.early_ticks = 0
-        self.startup_periods = 0
-        self.lateness = Histogram()
-        self.round_trip = Histogram()
-        self.arrival = Histogram()  # a command's reception after the start of its sample's period
-        # realtime: a tick's integration of the ended periods and its sample's publishing [us]
-        self.profile = PeriodProfile("tick", ("step", "publish"))
-        self.command_cost = Histogram(resolution_us=1.0)  # realtime: decoding and scheduling a command [us]
-        self._cpu_start: int | None = None
-        self.write_cost = Histogram(resolution_us=1.0)  # realtime: the arm's write of a command [us]
-        self.gc_pauses = GcPauses.install()
-        self.late_applied = 0
-        self.last_received_ns = 0  # system clock
-        self.resent = 0  # lockstep: samples sent again (no command came for them)
-        self._watched: frozenset[bytes] | None = None  # the endpoints the watchdog saw last
-        self._joined_at: int | None = None  # steady clock [ns]: when an endpoint last joined
-        self._resent_at = 0  # steady clock [ns]: the last sample sent again
         # commands pair with samples by stamp: each names the sample it answers
         self._last_answered = -1  # the newest sample a command was taken for
         self._inactive_answer = -1  # the sample the last command refused while inactive answered
-        self.late_answers = 0  # realtime: commands taken for a sample older than the last published
-        self.command_age = Histogram()  # realtime: a command's reception after its sample's stamp [us]
+        self.clock: LockstepClock | RealtimeClock = self._clock_type(self)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -309,7 +273,7 @@ class ArmNode(ManagedHydroNode):
                                            if self.keep_all else (STATE_QOS, VALVE_STATES_QOS, CLOCK_QOS))
         self.js_pub = self.create_publisher(JointState, JOINT_STATES, state_qos)
         self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, state_qos)
-        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, clock_qos) if self.mode == "lockstep" else None
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, clock_qos) if self._clock_type.sim_time else None
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.valve_pub = self.create_publisher(JointState, VALVE_STATES, valve_qos)
         self.run_pub = self.create_publisher(TimeReference, TIME_REFERENCE, TIME_REFERENCE_QOS)
@@ -343,13 +307,7 @@ class ArmNode(ManagedHydroNode):
             self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
             return
         self.overload.reset()  # an activation is the operator's reset of an overload trip
-        if self.mode == "lockstep" and self.state == "running" and self._awaiting and self._inactive_answer == self.k:
-            self._inactive_answer = -1
-            self._awaiting = False
-            self._last_answered = self.k  # its answers, should more come, are stale
-            if self._advance():
-                self._publish_sample(self.grid.stamp_ns(self.k))
-                self._await()
+        self.clock.reactivated()
 
     def deactivate(self) -> None:
         """Valves to null, load-holding valves locked; commands are refused until activate."""
@@ -361,8 +319,7 @@ class ArmNode(ManagedHydroNode):
     def cleanup(self) -> None:
         """Release every entity and reset the simulation to its initial state."""
         self._stop_start_timer()
-        if self._tick_timer is not None:
-            self.destroy_timer(self._tick_timer)
+        self.clock.stop()
         for entity in self._entities:
             if isinstance(entity, Timer):
                 self.destroy_timer(entity)
@@ -430,33 +387,7 @@ class ArmNode(ManagedHydroNode):
         self._stop_start_timer()
         self.state = "running"
         self.get_logger().info("subscribers matched: running")
-        started = self._system.now().nanoseconds
-        if self.mode == "lockstep":
-            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
-            self._publish_sample(self.grid.stamp_ns(0))
-            self._await()
-        else:
-            self._tick_timer = self.create_timer(self.grid.dt, self._tick, clock=self._steady)
-            self._epoch_steady, origin = self._tick_epoch(self._tick_timer)
-            self.grid = self.grid.with_origin(origin)
-            self.run_pub.publish(run_reference(self.grid.origin_ns, started))
-            self._cpu_start = process_time_ns()  # the process's CPU time per period, in stats()
-            self._tick()
-
-    def _tick_epoch(self, timer: Timer) -> tuple[int, int]:
-        """The tick timer's phase [ns, steady clock] and the same instant on the system clock, the
-        origin of the sample grid: sample ``k`` is stamped at the instant its tick is due.
-
-        Both come from one pair of clock reads, nothing between them: the stamps and the arrival times
-        measured against them are system time, the ticks steady time, and any offset between the two
-        epochs would be a delay of the plant's own making in every period (a publish between the reads
-        once put the grid 0.6 ms before the ticks: every sample went out 0.6 ms after its stamp and every
-        command acted that much later than the controller's nominal delay)."""
-        steady, system = self._steady.now().nanoseconds, self._system.now().nanoseconds
-        until = timer.time_until_next_call()
-        # the timer fires at its creation + k periods (rcl: drift-free); it was created before the reads
-        epoch = steady + (until if until is not None else 0) - self.grid.dt_ns
-        return epoch, system - (steady - epoch)
+        self.clock.start(self._system.now().nanoseconds)
 
     # -- samples -----------------------------------------------------------------------------
     def _publish_sample(self, stamp_ns: int) -> None:
@@ -486,8 +417,7 @@ class ArmNode(ManagedHydroNode):
     def _advance(self) -> bool:
         """Advance the arm one period (lockstep: with the held command written first); False when the
         run is over (finished, or failed: the arm's fault)."""
-        if self.mode == "lockstep":
-            self.arm.write(self.u, 0.0)
+        self.clock.before_advance()
         self.arm.advance()
         if (fault := self.arm.fault()) is not None:
             self.state = "failed"
@@ -502,16 +432,11 @@ class ArmNode(ManagedHydroNode):
     def _finish(self) -> None:
         self.state = "finished"
         self._awaiting = False
-        if self._tick_timer is not None:
-            self._tick_timer.cancel()
+        self.clock.stop()
         self.get_logger().info(f"finished: {self.published} samples, last t = {self.grid.time(self.k - 1):.4f} s")
         self.publish_diagnostics()
 
-    # -- lockstep ----------------------------------------------------------------------------
-    def _await(self) -> None:
-        self._awaiting = True
-        self._await_since = self._steady.now().nanoseconds
-
+    # -- commands ----------------------------------------------------------------------------
     def _answered(self, stamp: int) -> int:
         """The index of the sample a command answers (its stamp); raises :class:`MessageError` for a
         stamp that names no sample of this run awaiting a command: off the grid (``stamp``), of a
@@ -524,7 +449,7 @@ class ArmNode(ManagedHydroNode):
                                         f"k * {self.grid.dt_ns} ns")
         if not self.published or j > self.k:
             raise MessageError("future", f"it answers sample {j}, not published yet")
-        if j < 0 or j <= self._last_answered or (self.mode == "lockstep" and (j < self.k or not self._awaiting)):
+        if j < 0 or j <= self._last_answered or not self.clock.accepts(j):
             raise MessageError("stale", f"it answers sample {j}, answered already or not awaited (the last "
                                         f"published is {self.k})")
         return int(j)
@@ -547,166 +472,16 @@ class ArmNode(ManagedHydroNode):
         if not self.is_active:
             self.inactive_commands += 1
             self._inactive_answer = j  # activate steps the sample waiting for it, in the hold
-            self.drops.drop("inactive", f"the plant is {self.lifecycle_state}; not applied")
+            self.drops.drop("inactive", f"the arm node is {self.lifecycle_state}; not applied")
             return
         if self.safety != "running" and not self.overload.tripped:
             self._release()
         self._last_answered = j
-        if self.mode == "lockstep":
-            self.commands += 1
-            if self._stalled:
-                self._stalled = False
-                self.get_logger().info("valve command arrived: lockstep continues")
-            self._awaiting = False
-            self.u = u
-            if self._advance():
-                self._publish_sample(self.grid.stamp_ns(self.k))
-                self._await()
-        elif self.overload.tripped:  # the overload's safe hold: the command is timed, not applied
-            self.supervisor.command_arrived(self._steady.now().nanoseconds, obeyed=False)
-            self._commanded = True
-            if self._awaiting and j == self.k:
-                self._awaiting = False
-                self.on_time += 1
-            self.drops.drop("overload", "the plant is in its overload safe hold; not applied")
-        else:
-            now = self._steady.now().nanoseconds
-            system_now = self._system.now().nanoseconds
-            self.u = u
-            # acts from its arrival within the current period (that of sample k), plus the delay
-            self.last_received_ns = received_ns or self._system.now().nanoseconds
-            arrival_ns = self.last_received_ns - self.grid.stamp_ns(self.k)
-            if arrival_ns < 0:  # received in a period the physics has integrated already: acts from now
-                self.late_applied += 1
-            self.arrival.add(arrival_ns * _US)
-            t1 = perf_counter_ns()
-            self.arm.write(u, arrival_ns * 1e-9)
-            self.write_cost.add((perf_counter_ns() - t1) * _US)
-            self.commands += 1
-            # its arrival on the steady clock: taken late (a stalled loop), it still counts from then
-            arrived = now - max(0, system_now - self.last_received_ns)
-            self.supervisor.command_arrived(arrived, obeyed=True)
-            self._commanded = True
-            self.command_age.add((self.last_received_ns - stamp) * _US)
-            if j < self.k:
-                self.late_answers += 1  # late is not lost: it acts from its arrival on
-            elif self._awaiting:  # the answer to the sample that went out last, within its period
-                self._awaiting = False
-                self.on_time += 1
-                self.round_trip.add((now - self._published_at) * _US)
-            self.command_cost.add((perf_counter_ns() - t0) * _US)
+        self.clock.apply(j, u, stamp, received_ns, t0)
         IdleCollector.collect_if_due()  # the period's command is in: nothing is due before the next tick
 
     def _watchdog(self) -> None:
-        if self.mode != "lockstep":
-            return
-        self._watch_graph()
-        if not self._awaiting:
-            return
-        waited = self._steady.now().nanoseconds - self._await_since
-        self._resend_if_missed(waited)
-        if waited > self.warn_after_ns and not self._stalled:
-            self._stalled = True
-            self.stalls += 1
-            self.get_logger().warning(f"lockstep: no valve command for sample {self.k} "
-                                      f"(t = {self.grid.time(self.k):.4f} s) after {waited * 1e-9:.1f} s; waiting")
-            self.publish_diagnostics()
-
-    def _graph(self) -> frozenset[bytes]:
-        """The endpoints that take the sample or answer it: a set, not counts, so a node that joins as
-        a killed one's lease ends is still a change."""
-        ids: set[bytes] = set()
-        for topic, info in ((self.js_pub.topic_name, self.get_subscriptions_info_by_topic),
-                            (self.ap_pub.topic_name, self.get_subscriptions_info_by_topic),
-                            (self.clock_pub.topic_name, self.get_subscriptions_info_by_topic),
-                            (self.cmd_sub.topic_name, self.get_publishers_info_by_topic)):
-            ids.update(bytes(i.endpoint_gid) for i in info(topic))
-        return frozenset(ids)
-
-    def _watch_graph(self) -> None:
-        """Note when an endpoint joined (whether or not a sample waits: one that joined just before
-        the wait began may have missed the sample too)."""
-        graph = self._graph()
-        if self._watched is not None and graph - self._watched and self.commands:
-            self._joined_at = self._steady.now().nanoseconds  # (not the matching at start-up)
-        self._watched = graph
-
-    def _resend_if_missed(self, waited: int) -> None:
-        """Send the waiting sample (and its ``/clock``) again: every watchdog tick once it waited
-        :data:`RESEND_AFTER` if an endpoint joined within the last :data:`RESEND_FOR` (a restarted
-        controller or trajectory never got it: volatile topics; a subscription the plant matched may
-        not have matched the plant yet), and every :data:`RESEND_EVERY` once it waited that long
-        whatever the graph did (a node that learned a new run only after its sample 0 dropped it)."""
-        now = self._steady.now().nanoseconds
-        joined = self._joined_at is not None and now - self._joined_at < RESEND_FOR
-        if not ((joined and waited >= RESEND_AFTER)
-                or (waited >= RESEND_EVERY and now - self._resent_at >= RESEND_EVERY)):
-            return
-        self._resent_at = now
-        self.resent += 1
-        self.get_logger().info(f"lockstep: sample {self.k} sent again (no command for it after "
-                               f"{waited * 1e-9:.2f} s{', a node joined' if joined else ''})",
-                               throttle_duration_sec=1.0)
-        self._publish_sample(self.grid.stamp_ns(self.k))
-        self.published -= 1  # the same sample: counted once
-
-    # -- realtime ----------------------------------------------------------------------------
-    def _tick(self) -> None:
-        """Integrate the periods that ended (with the commands as they arrived), then publish the sample."""
-        if self.state != "running":
-            return
-        now = self._steady.now().nanoseconds
-        due = (now - self._epoch_steady) // self.grid.dt_ns
-        if self.published and due <= self.k:  # a late timer catching up: sample k is out, its period not over
-            self.early_ticks += 1
-            return
-        self.profile.begin()
-        if self.published:
-            late = False
-            missed = max(0, due - self.k - 1)
-            if self.commands and self.is_active:
-                self.periods += 1 + missed
-            if not self._commanded and self.is_active:  # no command came during the last period
-                if self.commands:
-                    self.late += 1
-                    late = True
-                else:
-                    self.startup_periods += 1  # the controller has not answered yet
-            self.missed_ticks += missed  # the executor skipped ticks: the physics does not wait
-            if self.commands and (self.safety == "running" or self.overload.tripped):
-                self._watch_load(late, missed)
-            while self.k < due:
-                # each period ends at its own grid instant: a tick that comes late (the process was
-                # descheduled) must not stretch the last command over the periods it missed
-                instant = min(now, self._epoch_steady + (self.k + 1) * self.grid.dt_ns)
-                # the period that ends now counts every command taken (one may have come while the
-                # tick was late); a period missed before it only those that had come by its end
-                self.supervisor.pass_arrivals(instant if self.k < due - 1 else None)
-                self.supervisor.check_timeout(instant)
-                if not self._advance():
-                    return
-            self.supervisor.pass_arrivals(None)
-        self.supervisor.end_wake()
-        self.profile.lap("step")
-        self.lateness.add((now - (self._epoch_steady + self.k * self.grid.dt_ns)) * _US)
-        self._publish_sample(self.grid.stamp_ns(self.k))
-        self._published_at = now
-        self._awaiting = True
-        self._commanded = False
-        self.profile.lap("publish")
-        self.profile.end()
-
-    def _watch_load(self, late: bool, missed: int) -> None:
-        """Count the periods that ended (a missed tick is a late period); say when the overload trips or clears."""
-        change = self.supervisor.watch_load(late, missed)
-        monitor = self.overload
-        if change is True:
-            self.get_logger().error(f"overload: {100 * monitor.late_share:.0f} % of the last {monitor.window} periods "
-                                    "late; safe hold until the loop keeps up again", throttle_duration_sec=1.0)
-            self.publish_diagnostics()
-        elif change is False:
-            self.get_logger().info("overload cleared: the loop keeps up again; the next command is obeyed",
-                                   throttle_duration_sec=1.0)
+        self.clock.watchdog()
 
     # -- health ------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
@@ -723,31 +498,7 @@ class ArmNode(ManagedHydroNode):
             "safety_reason": self.safety_reason or "none", "safe_holds": self.supervisor.holds,
             "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
         }
-        if self.mode == "lockstep":
-            values["stalls"] = self.stalls
-            values["resent_samples"] = self.resent
-        else:
-            periods = self.periods
-            values.update({
-                "periods": periods, "on_time": self.on_time, "late": self.late,
-                # every thread of the process (the middleware's too; in-process: the other nodes' as well)
-                "cpu_per_period_us": ((process_time_ns() - self._cpu_start) * _US / periods
-                                      if periods and self._cpu_start is not None else float("nan")),
-                "on_time_share": self.on_time / periods if periods else float("nan"),
-                "startup_periods": self.startup_periods, "missed_ticks": self.missed_ticks,
-                "early_ticks": self.early_ticks,
-                "timeouts": self.timeouts, "null_periods": self.null_periods,
-                **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
-                **self.arrival.summary("command_arrival"), **self.profile.summary(), **self.gc_pauses.summary(),
-                "gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections,
-                **self.command_cost.summary("command_handling"), **self.command_age.summary("command_age"),
-                "late_answers": self.late_answers,
-                **self.write_cost.summary("arm_write"),
-                "command_arrival_p90_us": self.arrival.percentile(90.0),
-                "late_applied_commands": self.late_applied,
-                "overload_trips": self.overload.trips, "overload_tripped": self.overload.tripped,
-                "late_share_window": self.overload.late_share, "late_share_window_max": self.overload.worst_share,
-            })
+        values.update(self.clock.stats())
         return values
 
     def publish_diagnostics(self) -> None:
@@ -761,8 +512,8 @@ class ArmNode(ManagedHydroNode):
         elif self.owner.intruders:
             level, message = ERROR, (f"valve_command: commands from {', '.join(self.owner.intruders)} refused; "
                                      f"only {self.owner.owner}'s publisher is obeyed")
-        elif self._stalled:
-            level, message = WARN, f"lockstep stalled: waiting for the valve command of sample {self.k}"
+        elif (stalled := self.clock.status()) is not None:
+            level, message = WARN, stalled
         elif self.overload.tripped:
             level, message = ERROR, (f"overload: {100 * self.overload.late_share:.0f} % of the last "
                                      f"{self.overload.window} periods late; safe hold, valves null, load-holding "

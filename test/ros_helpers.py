@@ -89,6 +89,23 @@ def ros_context(domain: int, args: Sequence[str] = ()) -> Iterator[Context]:
         rclpy.try_shutdown(context=context)
 
 
+@contextmanager
+def ros_tester(args: Sequence[str] = ()) -> Iterator[tuple[Context, LeanExecutor, Node]]:
+    """A context on a private domain (with ``args``, e.g. a params file), an executor, and a test node
+    named ``tester``; every node on the executor is destroyed at the end."""
+    with ros_context(ros_domain(), args) as ctx:
+        executor = LeanExecutor(ctx)
+        tester = Node("tester", context=ctx)
+        executor.add_node(tester)
+        try:
+            yield ctx, executor, tester
+        finally:
+            nodes = {*executor.get_nodes(), tester}  # before shutdown, which removes them from the executor
+            executor.shutdown()
+            for node in nodes:
+                node.destroy_node()
+
+
 def spin_until(executor: LeanExecutor, condition: Callable[[], bool], timeout: float, what: str) -> None:
     """Spin until ``condition`` holds; fail naming ``what`` after ``timeout`` seconds."""
     if not executor.spin_until(condition, timeout_sec=timeout, poll=0.02):

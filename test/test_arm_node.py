@@ -25,7 +25,7 @@ from hydro_ros.cdr import JointStateCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.msgs import command_msg
 from hydro_ros.node import COMMAND_QOS, qos
-from ros_helpers import ros_context, ros_domain, spin_until
+from ros_helpers import ros_tester, spin_until
 
 NAMES = ["swing", "boom"]
 RATE_HZ = 500.0  # not the plant's 1 kHz: the node takes its period from the arm
@@ -88,17 +88,8 @@ class ScriptedArm:
 @pytest.fixture
 def ros() -> Iterator[tuple[Any, LeanExecutor, Node]]:
     """A context on a private domain (no params file: the arm node's defaults), an executor, a test node."""
-    with ros_context(ros_domain()) as ctx:
-        executor = LeanExecutor(ctx)
-        tester = Node("tester", context=ctx)
-        executor.add_node(tester)
-        try:
-            yield ctx, executor, tester
-        finally:
-            nodes = {*executor.get_nodes(), tester}
-            executor.shutdown()
-            for node in nodes:
-                node.destroy_node()
+    with ros_tester() as triple:
+        yield triple
 
 
 def arm_node(ros: tuple[Any, LeanExecutor, Node], arm: ScriptedArm, **values: Any) -> tuple[ArmNode, list[Any]]:

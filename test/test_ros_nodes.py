@@ -49,7 +49,7 @@ from hydro_ros.msgs import (
 )
 from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, DropCounter, Histogram, qos
 from hydro_trajectory.trajectory_node import TrajectoryNode
-from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, spin_until
+from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, ros_tester, spin_until
 
 NAMES = ["joint1", "joint2", "joint3"]
 DT_NS = 1_000_000
@@ -279,17 +279,8 @@ def test_histogram_percentiles() -> None:
 @pytest.fixture
 def ros() -> Iterator[tuple[Any, LeanExecutor, Any]]:
     """A context on a private domain (the params file loaded), an executor, and a test node."""
-    with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
-        executor = LeanExecutor(ctx)
-        tester = Node("tester", context=ctx)
-        executor.add_node(tester)
-        try:
-            yield ctx, executor, tester
-        finally:
-            nodes = {*executor.get_nodes(), tester}  # before shutdown, which removes them from the executor
-            executor.shutdown()
-            for node in nodes:
-                node.destroy_node()
+    with ros_tester(["--params-file", str(CONFIG)]) as triple:
+        yield triple
 
 
 def test_a_passive_subscription_is_taken_at_every_wake_but_never_wakes(ros: tuple[Any, LeanExecutor, Any]) -> None:

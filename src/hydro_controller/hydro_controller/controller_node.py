@@ -52,7 +52,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
-from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Float64MultiArray
@@ -340,13 +339,7 @@ class ControllerNode(ManagedHydroNode):
     def cleanup(self) -> None:
         """Release every entity; the law and the buffers start afresh at the next configure."""
         self._stop_start_timer()
-        for entity in self._entities:
-            if isinstance(entity, Timer):
-                self.destroy_timer(entity)
-            elif isinstance(entity, Subscription):
-                self.destroy_subscription(entity)
-            else:
-                self.destroy_publisher(entity)
+        self.release_entities(self._entities)
         self._entities = []
         self.js_sub = self.ap_sub = self.vs_sub = self.applied_sub = self.run_sub = self.ref_sub = None
         self.cmd_pub = self.sig_pub = self.diag_pub = None
@@ -406,28 +399,23 @@ class ControllerNode(ManagedHydroNode):
         """A raw subscription whose messages go to ``handle`` if the node ``source`` published them
         (hydro_ros.source; empty ``source``: any publisher's)."""
         return self._sources.create(msg_type, topic, handle, profile, source,
-                                    lambda name: self._foreign(topic, source, name))
+                                    lambda name: self._drop(topic, "foreign_publisher",
+                                                            f"from {name}; only /{source}'s are read"))
 
-    def _foreign(self, topic: str, source: str, sender: str) -> None:
-        """Count a message on a loop topic from a node other than its source."""
+    def _drop(self, topic: str, reason: str, message: str) -> None:
+        """Count a dropped message of ``topic`` (its counter made on the first)."""
         counter = self.drops.get(topic)
         if counter is None:
             counter = self.drops[topic] = DropCounter(self.get_logger().warning, topic)
-        counter.drop("foreign_publisher", f"from {sender}; only /{source}'s are read")
+        counter.drop(reason, message)
 
     def _on_run_bytes(self, msg: bytes) -> None:
         try:
             run = decode_run(msg)
         except MessageError as exc:
-            self._foreign_or_bad(TIME_REFERENCE, exc.message)
+            self._drop(TIME_REFERENCE, exc.reason, exc.message)
             return
         self._on_run(run)
-
-    def _foreign_or_bad(self, topic: str, message: str) -> None:
-        counter = self.drops.get(topic)
-        if counter is None:
-            counter = self.drops[topic] = DropCounter(self.get_logger().warning, topic)
-        counter.drop("encoding", message)
 
     def _on_joint_states(self, msg: bytes) -> None:
         self._accept_sample(JOINT_STATES, self._js_codec, self._states, msg, lambda q, v, tau: (q, v, tau),

@@ -62,7 +62,6 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
@@ -317,16 +316,10 @@ class ArmNode(ManagedHydroNode):
             self.state = "idle"
 
     def cleanup(self) -> None:
-        """Release every entity and reset the simulation to its initial state."""
+        """Release every entity and reset the arm (a simulator: to its initial state)."""
         self._stop_start_timer()
         self.clock.stop()
-        for entity in self._entities:
-            if isinstance(entity, Timer):
-                self.destroy_timer(entity)
-            elif isinstance(entity, Subscription):
-                self.destroy_subscription(entity)
-            else:
-                self.destroy_publisher(entity)
+        self.release_entities(self._entities)
         self._entities = []
         self.js_pub = self.ap_pub = self.clock_pub = self.diag_pub = self.cmd_sub = None
         self.valve_pub = self.truth_pub = self.run_pub = self.owner = None

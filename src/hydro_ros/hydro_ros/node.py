@@ -33,7 +33,9 @@ from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallba
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rclpy.task import Future
+from rclpy.timer import Timer
 
 from hydro_common.errors import HydroError, StackError
 from hydro_common.params import ParamSpec
@@ -297,6 +299,16 @@ class ManagedHydroNode(LifecycleNodeMixin, HydroNode):
         self._active = False  # kept here: the hot paths ask on every message
         service = self._service_change_state
         service.callback = self._guarded_change_state(service.callback)
+
+    def release_entities(self, entities: Sequence[Any]) -> None:
+        """Destroy the timers, subscriptions and publishers that ``configure`` made (for ``cleanup``)."""
+        for entity in entities:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            else:
+                self.destroy_publisher(entity)
 
     def _guarded_change_state(self, callback: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
         """``change_state`` that answers ``success = False`` to a transition the current state does not

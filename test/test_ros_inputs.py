@@ -330,13 +330,19 @@ def test_the_trajectory_takes_its_time_only_from_the_plant() -> None:
                 node.destroy_node()
 
 
-def test_a_burst_of_lifecycle_requests_that_overflows_the_queue_is_reported() -> None:
-    """40 get_state requests at once: the service's queue (keep-last 10) keeps 10 and the middleware drops
-    the rest unanswered; the node answers every request it got and says on /diagnostics that the queue
-    overflowed. Five at once are all answered, and nothing is reported."""
-    from lifecycle_msgs.srv import GetState
+def test_a_burst_of_lifecycle_requests_is_answered_whole() -> None:
+    """40 get_state requests at once, then 40 change_state requests at once: every one is answered
+    (the node's lifecycle services queue LIFECYCLE_QUEUE_DEPTH requests; rcl_lifecycle's own kept 10
+    and lost the rest unanswered), the transitions refused with ``success = False``, each state change
+    announced on ``~/transition_event``. A burst beyond the queue is reported on /diagnostics. (The client's
+    own request writer keeps its QoS depth of requests unacknowledged: rclpy's default of 10 loses the
+    rest of a larger burst before it reaches any node.)"""
+    from lifecycle_msgs.msg import Transition, TransitionEvent
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.qos import QoSProfile
 
     from hydro_plant.plant_node import PlantNode
+    from hydro_ros.node import LIFECYCLE_QUEUE_DEPTH
 
     with ros_context(ros_domain(), ["--params-file", str(CONFIG)]) as ctx:
         executor = LeanExecutor(ctx)
@@ -344,20 +350,32 @@ def test_a_burst_of_lifecycle_requests_that_overflows_the_queue_is_reported() ->
         client = Node("burster", context=ctx)
         for node in (plant, client):
             executor.add_node(node)
+        events: list[TransitionEvent] = []
+        client.create_subscription(TransitionEvent, "/plant/transition_event", events.append, 100)
         try:
-            get = client.create_client(GetState, "/plant/get_state")
-            spin_until(executor, get.service_is_ready, 20.0, "the service")
+            deep = QoSProfile(depth=LIFECYCLE_QUEUE_DEPTH * 2)
+            get = client.create_client(GetState, "/plant/get_state", qos_profile=deep)
+            change = client.create_client(ChangeState, "/plant/change_state", qos_profile=deep)
+            spin_until(executor, lambda: get.service_is_ready() and change.service_is_ready(), 20.0, "the services")
             def status() -> dict[str, str]:
                 msg = diagnostics(plant, 0, "test", {})
                 return {kv.key: kv.value for kv in msg.status[0].values}
 
-            few = [get.call_async(GetState.Request()) for _ in range(5)]
-            spin_until(executor, lambda: all(f.done() for f in few), 20.0, "five answers")
-            assert "service_queues_overflowed" not in status()
             burst = [get.call_async(GetState.Request()) for _ in range(40)]
-            spin_until(executor, lambda: sum(f.done() for f in burst) >= 10, 20.0, "the queue's answers")
+            spin_until(executor, lambda: all(f.done() for f in burst), 20.0, "40 answers")
+            assert {f.result().current_state.label for f in burst} == {"unconfigured"}
+            configure = ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE))
+            changes = [change.call_async(configure) for _ in range(40)]
+            spin_until(executor, lambda: all(f.done() for f in changes), 60.0, "40 transition answers")
+            assert [f.result().success for f in changes] == [True] + [False] * 39
+            spin_until(executor, lambda: len(events) >= 2, 20.0, "the transition events")
+            assert [(e.start_state.label, e.goal_state.label) for e in events] == [
+                ("unconfigured", "configuring"), ("configuring", "inactive")]
+            assert "service_queues_overflowed" not in status()
+            flood = [get.call_async(GetState.Request()) for _ in range(LIFECYCLE_QUEUE_DEPTH + 50)]
+            spin_until(executor, lambda: sum(f.done() for f in flood) >= LIFECYCLE_QUEUE_DEPTH, 30.0,
+                       "the queue's answers")
             executor.spin_until(lambda: False, timeout_sec=0.3)
-            assert sum(f.done() for f in burst) < 40
             assert status()["service_queues_overflowed"] == "/plant/get_state=1"
         finally:
             executor.shutdown()

@@ -113,6 +113,8 @@ class BacksteppingController:
             if key not in specs:
                 raise ConfigError(key, f"not a run-time gain of {self.name}; one of {', '.join(sorted(specs))}")
             current[key] = check_value(specs[key], value, self.n)
+        if self.clock.previous is not None and self._retuned_from is None:
+            self._retuned_from = self.gains.copy()  # the next update hands over from these (_hand_over)
         self._apply_gains(current)
 
     def reset(self) -> None:
@@ -136,6 +138,7 @@ class BacksteppingController:
                                     self.w2.rate_bound)
         # copies of the state advanced in place, taken before each update (put back if it is rejected)
         self._kept = (self.integrals.copy(), self.w1.W.copy(), self.w2.W.copy(), self._signals.copy())
+        self._retuned_from: np.ndarray | None = None  # the gains before a run-time change not yet handed over
         self.clock.reset()
 
     @property
@@ -200,7 +203,10 @@ class BacksteppingController:
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
         xs, S, dS = hyd.linkage.kinematics(q)
         y_ddot = self._acceleration(q, v, S, p1, p2, dt, state.acceleration)
-        u = self._law(state, reference, xs, S, dS, y_ddot)
+        if self._retuned_from is None:
+            u = self._law(state, reference, xs, S, dS, y_ddot)
+        else:
+            u = self._hand_over(state, reference, xs, S, dS, y_ddot)
         if held.any():  # the plant holds these valves at null: nothing integrates, nothing winds up
             self.integrals[:, held], self.w1.W[held], self.w2.W[held] = frozen
         # the differentiator keeps this sample's velocity: an absurd one must not stay for the next (with the
@@ -213,8 +219,36 @@ class BacksteppingController:
             self._put_back(replaced)
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: "
                                  + (f"non-finite or absurd {bad}" if bad else f"non-finite command {u.tolist()}"))
+        self._retuned_from = None  # handed over (a rejected update hands over at the next)
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command
+
+    def _hand_over(self, state: Measurement, reference: ReferenceSample, xs: np.ndarray, S: np.ndarray,
+                   dS: np.ndarray, y_ddot: np.ndarray) -> np.ndarray:
+        """The update on the gains before a run-time change, then the integrals shifted so that the new
+        gains ask for the same force (``alpha2``, eq. 30) and the same command (eq. 33) on this sample:
+        the change acts from the next update without a step, as :meth:`start_bumpless` starts."""
+        assert self._retuned_from is not None
+        new = self.gains.copy()
+        np.copyto(self.gains, self._retuned_from)
+        u = self._law(state, reference, xs, S, dS, y_ddot)
+        np.copyto(self.gains, new)
+        if not self.use_rise:
+            return u
+        hyd = self.hyd
+        q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
+        signals, d1_hat, step = self._signals.copy(), self.delta_t1_hat, self._scalars[3]
+        alpha2 = SIGNAL_NAMES.index("alpha2")
+        self._scalars[3] = 0.0  # probes: nothing integrates
+        self._law(state, reference, xs, S, dS, y_ddot)
+        self.integrals[0] += S * (signals[alpha2] - self._signals[alpha2])  # eq. (30): the same alpha2
+        probe = self._law(state, reference, xs, S, dS, y_ddot)
+        # eq. (33): u = total / f1, f1 by the sign of total; u_s2 shifts the new total onto the old
+        self.integrals[1] += (u * hyd.force_dynamics_terms(np.where(u == 0.0, 1.0, u), q, v, p1, p2)[0]
+                              - probe * hyd.force_dynamics_terms(np.where(probe == 0.0, 1.0, probe), q, v, p1, p2)[0])
+        np.copyto(self._signals, signals)
+        self.delta_t1_hat, self._scalars[3] = d1_hat, step
+        return u
 
     def _put_back(self, replaced: tuple[Any, ...]) -> None:
         """The state as it was before the update (the copies of ``_kept``, the replaced references)."""

@@ -39,6 +39,7 @@ class PidController:
 
     def reset(self) -> None:
         self.integral = np.zeros(self.n)
+        self._retuned_from: tuple[np.ndarray, ...] | None = None  # gains before a change not handed over yet
         self.clock.reset()
         self.signals: dict[str, np.ndarray] = {"z1": np.zeros(self.n), "integral": np.zeros(self.n)}
 
@@ -51,6 +52,8 @@ class PidController:
             if key not in specs:
                 raise ConfigError(key, f"not a run-time gain of pid; one of {', '.join(sorted(specs))}")
             current[key] = check_value(specs[key], value, self.n)
+        if self.clock.previous is not None and self._retuned_from is None:
+            self._retuned_from = (self.kp, self.ki, self.kd, self.kv)  # the next update hands over from these
         self._apply(current)
 
     def update(self, t: float, state: Measurement, reference: ReferenceSample,
@@ -62,17 +65,29 @@ class PidController:
         before = (self.integral, self.clock.previous, self.clock.gap)  # put back if the update is rejected
         dt = self.clock.step(t)
         integral = self.integral + np.where(held_joints(valves, self.n), 0.0, dt) * e
-        limit = np.where(self.ki > 0.0, self.integral_limit / np.where(self.ki > 0.0, self.ki, 1.0), 0.0)
+        kp, ki, kd, kv = self._retuned_from or (self.kp, self.ki, self.kd, self.kv)
+        limit = self._clamp(ki)
         integral = np.clip(integral, -limit, limit)
-        u = self.kp * e + self.ki * integral + self.kd * e_dot + self.kv * reference.velocity
+        u = kp * e + ki * integral + kd * e_dot + kv * reference.velocity
         if not (sane(integral) and finite(u)):
             self.integral, self.clock.previous, self.clock.gap = before
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: integral {integral.tolist()}, "
                                  f"command {u.tolist()}")
+        if self._retuned_from is not None:  # a run-time change: the new gains command u on this sample
+            self._retuned_from = None
+            has_ki = self.ki > 0.0
+            rest = u - self.kp * e - self.kd * e_dot - self.kv * reference.velocity
+            limit = self._clamp(self.ki)
+            integral = np.clip(np.where(has_ki, rest / np.where(has_ki, self.ki, 1.0), 0.0), -limit, limit)
         self.integral = integral
         self.signals = {"z1": -e, "integral": self.integral.copy()}
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command
+
+    def _clamp(self, ki: np.ndarray) -> np.ndarray:
+        """The integral's anti-windup bound [rad*s] for integral gains ``ki``: ``ki * bound <= integral_limit``."""
+        bound: np.ndarray = np.where(ki > 0.0, self.integral_limit / np.where(ki > 0.0, ki, 1.0), 0.0)
+        return bound
 
     def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
                        valves: ValveState | None, command: np.ndarray) -> None:
@@ -84,5 +99,5 @@ class PidController:
         rest = np.asarray(command, dtype=float) - self.kp * e - self.kd * e_dot - self.kv * reference.velocity
         has_ki = self.ki > 0.0
         wanted = np.where(has_ki, rest / np.where(has_ki, self.ki, 1.0), 0.0) - self.dt * e  # update adds dt e
-        limit = np.where(has_ki, self.integral_limit / np.where(has_ki, self.ki, 1.0), 0.0)
+        limit = self._clamp(self.ki)
         self.integral = np.clip(wanted, -limit, limit)

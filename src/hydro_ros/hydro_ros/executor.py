@@ -69,11 +69,15 @@ PASSIVE_DRAIN_LIMIT = 10_000
 SLOW_PERIOD = 0.05
 
 
-def _note_full_queue(service: Any, taken: int) -> None:
+def _queue_depth(service: Any) -> int:
+    """The requests ``service`` queues (its QoS depth)."""
+    profile = getattr(service, "qos_profile", None)
+    return int(getattr(profile, "depth", SERVICE_QUEUE_DEPTH) or SERVICE_QUEUE_DEPTH)
+
+
+def _note_full_queue(service: Any, taken: int, depth: int) -> None:
     """A service whose queue was full at a look (keep-last: a burst's later requests were lost, and the
     middleware says nothing): counted on the service (``hydro_full_queue``) and warned about."""
-    profile = getattr(service, "qos_profile", None)
-    depth = getattr(profile, "depth", SERVICE_QUEUE_DEPTH) or SERVICE_QUEUE_DEPTH
     if taken < depth:
         return
     service.hydro_full_queue = getattr(service, "hydro_full_queue", 0) + 1
@@ -291,15 +295,15 @@ class LeanExecutor:
             ready = set(services_ready)
             for srv in self._services:
                 if srv.handle.pointer in ready:
-                    taken = 0
-                    for _ in range(DRAIN_LIMIT):  # every request queued since the last look
+                    taken, depth = 0, _queue_depth(srv)
+                    for _ in range(depth):  # every request queued since the last look
                         request, header = srv.handle.service_take_request(srv.srv_type.Request)
                         if header is None:
                             break
                         taken += 1
                         response = _finish(srv.callback(request, srv.srv_type.Response()))
                         srv.send_response(response, header)
-                    _note_full_queue(srv, taken)
+                    _note_full_queue(srv, taken, depth)
         if clients_ready:
             ready = set(clients_ready)
             for cli in self._clients:

@@ -25,6 +25,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from lifecycle_msgs.srv import ChangeState, GetAvailableStates, GetAvailableTransitions, GetState
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -277,6 +278,8 @@ LOCKSTEP_SPECS: tuple[ParamSpec, ...] = (
               "keep_all); false: keep-last as in realtime", default=True),
 )
 
+#: Requests each lifecycle service queues: a burst of this many is answered whole.
+LIFECYCLE_QUEUE_DEPTH = 100
 SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE
 
@@ -295,10 +298,26 @@ class ManagedHydroNode(LifecycleNodeMixin, HydroNode):
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         HydroNode.__init__(self, name, **kwargs)
-        LifecycleNodeMixin.__init__(self)
+        # the services are made here, not by rcl_lifecycle, whose request queues (keep-last 10) lose a
+        # burst's later requests unanswered
+        LifecycleNodeMixin.__init__(self, enable_communication_interface=False)
         self._active = False  # kept here: the hot paths ask on every message
-        service = self._service_change_state
-        service.callback = self._guarded_change_state(service.callback)
+        self._serve_lifecycle()
+
+    def _serve_lifecycle(self) -> None:
+        """The standard lifecycle services, each queueing ``LIFECYCLE_QUEUE_DEPTH`` requests, on rclpy's
+        handlers (``~/transition_event`` stays rcl_lifecycle's)."""
+        mixin = "_LifecycleNodeMixin__"  # rclpy's handlers (private: rclpy binds them to rcl_lifecycle's services)
+        depth = QoSProfile(depth=LIFECYCLE_QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+        for srv_type, service, handler in (
+                (ChangeState, "change_state", self._guarded_change_state(getattr(self, mixin + "on_change_state"))),
+                (GetState, "get_state", getattr(self, mixin + "on_get_state")),
+                (GetAvailableStates, "get_available_states", getattr(self, mixin + "on_get_available_states")),
+                (GetAvailableTransitions, "get_available_transitions",
+                 getattr(self, mixin + "on_get_available_transitions")),
+                (GetAvailableTransitions, "get_transition_graph", getattr(self, mixin + "on_get_transition_graph"))):
+            self.create_service(srv_type, f"{self.get_fully_qualified_name()}/{service}", handler, qos_profile=depth)
 
     def release_entities(self, entities: Sequence[Any]) -> None:
         """Destroy the timers, subscriptions and publishers that ``configure`` made (for ``cleanup``)."""

@@ -173,3 +173,28 @@ def test_replay_of_a_missing_bag_fails_clearly(tmp_path: Path) -> None:
                        tmp_path / "replay.log")
     assert proc.wait(30) == 2
     assert "does not exist" in proc.output() and "Traceback" not in proc.output()
+
+
+def test_replay_skips_an_oversized_message(tmp_path: Path) -> None:
+    """A bag with 8 MiB messages between valid ones (a flood recorded without the recorder's bound):
+    replay publishes the valid ones and skips, counts and names the rest (max_message_bytes)."""
+    written = make_bag(tmp_path / "bag", 10)
+    store = default_typestore()
+    t = store.types
+    huge = bytes(store.serialize_cdr(t[CMD](layout=t["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
+                                            data=np.zeros(1 << 20)), CMD))
+    with BagRecorder(tmp_path / "flooded", flush_interval=None) as rec:
+        rec.add_topic("/joint_states", JS)
+        rec.add_topic("/valve_command", CMD)
+        for k in range(10):
+            ns = 5_000_000_000 + k * STEP_NS
+            rec.write("/joint_states", ns, written["/joint_states"][k])
+            rec.write("/valve_command", ns, written["/valve_command"][k])
+            rec.write("/valve_command", ns + 1, huge)
+    got, proc = replay_into_subscriber(tmp_path, tmp_path / "flooded",
+                                       {"/joint_states": JointState, "/valve_command": Float64MultiArray}, 20,
+                                       "fast:=true")
+    assert [d for _, d in got["/valve_command"]] == written["/valve_command"]
+    assert ("replay: done: 20 messages published, 10 skipped for their size {'/valve_command': 10}"
+            in proc.output()), proc.output()
+    assert "max_message_bytes" in proc.output()

@@ -167,3 +167,56 @@ def test_8_mib_flood_is_dropped_and_not_kept(tmp_path: Path) -> None:
         c.node.destroy_node()
     assert plant.proc.returncode == 0, plant.output()[-2000:]
     assert controller.proc.returncode == 0, controller.output()[-2000:]
+
+
+def test_the_recorder_drops_an_oversized_message_and_keeps_nothing_of_it(tmp_path: Path) -> None:
+    """The recorder (keep-all readers) gets the 8 MiB flood on two contract topics between valid
+    messages: it writes every valid one and none of the flood, counts the flood per topic on its
+    ``~/status`` (``oversized``), and its resident memory grows by at most 20 MB (before the bound,
+    hydro-stack's 60 s realtime run under the flood wrote a 260 MB bag)."""
+    import json
+
+    from rosbags.rosbag2 import Reader
+    from std_msgs.msg import String
+
+    from hydro_ros.node import qos as node_qos
+
+    domain = ros_domain()
+    bag = tmp_path / "bag"
+    recorder = NodeProcess([PYTHON, "-m", "hydro_bag.recorder_node", "--ros-args", "-p", f"bag:={bag}",
+                            "-p", "status_period:=0.1"], ros_env(domain), tmp_path / "recorder.log")
+    big = big_messages()
+    with processes(recorder), ros_context(domain) as ctx:
+        executor = LeanExecutor(context=ctx)
+        node = Node("flooder", context=ctx)
+        executor.add_node(node)
+        js = node.create_publisher(JointState, "joint_states", node_qos(100))
+        ref = node.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
+        statuses: list[dict[str, Any]] = []
+        node.create_subscription(String, "/recorder/status", lambda m: statuses.append(json.loads(m.data)),
+                                 STATE_QOS)
+        spin_until(executor, lambda: js.get_subscription_count() >= 1 and ref.get_subscription_count() >= 1
+                   and bool(statuses), 120.0, "the recorder's subscriptions")
+        codec, points = JointStateCodec(NAMES), ReferenceCodec(NAMES)
+        zero = np.zeros(N)
+        before = rss_mb(recorder.proc.pid)
+        for k in range(COUNT):
+            js.publish(codec.encode(k * DT_NS, zero, zero, zero))
+            ref.publish(points.encode(k * DT_NS, zero, zero, zero, zero))
+            js.publish(big["js"])
+            ref.publish(big["ref"])
+            executor.spin_once(0.0)
+        for pub in (js, ref):
+            assert pub.wait_for_all_acked(Duration(seconds=180)), f"{pub.topic_name}: not acknowledged in 180 s"
+        spin_until(executor, lambda: statuses[-1].get("oversized") == {"/joint_states": COUNT, "/reference": COUNT},
+                   60.0, "the flood counted as oversized")
+        growth = rss_mb(recorder.proc.pid) - before
+        print(f"recorder RSS growth after {COUNT} x 8 MiB on two topics: {growth:+.1f} MB")
+        assert growth <= MAX_GROWTH_MB, growth
+        executor.shutdown()
+        node.destroy_node()
+        assert recorder.stop() == 0, recorder.output()[-2000:]
+    with Reader(bag) as reader:
+        sizes = {c.topic: [len(d) for _, _, d in reader.messages(connections=[c])] for c in reader.connections}
+    assert len(sizes["/joint_states"]) == COUNT and len(sizes["/reference"]) == COUNT, sizes
+    assert max(max(s) for s in sizes.values() if s) < 1 << 20, "an oversized message was written"

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 from hydro_ros.topics import CONTRACT_TOPICS
 
-__all__ = ["CONTRACT_TOPICS", "REPORT_REQUIRED_TOPICS", "TRANSIENT_LOCAL_TOPICS", "contract_latched",
-           "contract_type"]
+__all__ = ["CONTRACT_TOPICS", "MAX_MESSAGE_BYTES", "REPORT_REQUIRED_TOPICS", "TRANSIENT_LOCAL_TOPICS",
+           "contract_latched", "contract_type"]
+
+#: The recorder's and replay's ``max_message_bytes`` by default: 1 MiB, hundreds of times the
+#: contract's messages (a few kB, /diagnostics the largest) and far below a flood's 8 MiB.
+MAX_MESSAGE_BYTES = 1 << 20
 
 #: Topics whose publishers are transient-local (docs/ros_stack.md): ``reference`` is published ahead
 #: of time, so a late subscriber gets its history.

@@ -8,9 +8,9 @@ which writes them unchanged, stamped with their reception time (the middleware's
 Parameters: ``bag`` (output folder, required), ``topics`` (default: every topic of
 docs/interfaces.md; relative names resolve in the node's namespace; a topic outside the contract
 is subscribed once a publisher shows its type), ``storage`` (``mcap`` | ``sqlite3``), ``overwrite``,
-``flush_interval`` [s], ``queue_depth``, ``custom_data`` (``key=value`` strings for metadata.yaml),
-``status_period`` [s], ``nice``. The controller's ``controller_type`` (from ``/diagnostics``) goes
-into the bag's ``custom_data`` too.
+``flush_interval`` [s], ``queue_depth``, ``max_message_bytes``, ``custom_data`` (``key=value``
+strings for metadata.yaml), ``status_period`` [s], ``nice``. The controller's ``controller_type``
+(from ``/diagnostics``) goes into the bag's ``custom_data`` too.
 
 QoS: subscriptions are reliable, volatile and keep-all (``queue_depth`` 0): a reliable publisher's
 messages wait in the recorder's queue instead of being dropped when it falls behind, and it empties
@@ -82,7 +82,7 @@ from rosbags.interfaces import (
 from std_msgs.msg import String
 
 from hydro_bag.bagtime import SimTimeline, clock_ns
-from hydro_bag.bagtopics import CONTRACT_TOPICS, contract_latched, contract_type
+from hydro_bag.bagtopics import CONTRACT_TOPICS, MAX_MESSAGE_BYTES, contract_latched, contract_type
 from hydro_bag.msgtypes import message_class
 from hydro_bag.recorder import STORAGES, BagRecorder
 from hydro_common.errors import ConfigError, HydroError
@@ -102,6 +102,9 @@ RECORDER_SPECS: tuple[ParamSpec, ...] = (
               "the recorder catches up)", low=0, default=0),
     ParamSpec("status_period", float, "period of the ~/status messages", "s", low=0.0, low_open=True,
               default=1.0),
+    ParamSpec("max_message_bytes", int, "a message larger than this is dropped, counted (~/status ``oversized``) "
+              "and never written (a flood kept nothing); 0: no bound. Raise it to record large messages, "
+              "e.g. point clouds", "bytes", low=0, default=MAX_MESSAGE_BYTES),
     ParamSpec("nice", int, "raise the process's niceness by this much (the stack gets the CPU first; but a "
               "starved recorder loses what shallow publisher queues drop)", low=0, high=19, default=0),
 )
@@ -175,6 +178,8 @@ class RecorderNode(Node):
             custom[key] = value
 
         self.queue_depth: int = p["queue_depth"]
+        self.max_message_bytes: int = p["max_message_bytes"]
+        self.oversized: dict[str, int] = {}  # messages dropped per topic for their size
         if p["nice"]:
             os.nice(p["nice"])
         self.recorder = BagRecorder(p["bag"], storage=p["storage"], overwrite=p["overwrite"],
@@ -290,6 +295,12 @@ class RecorderNode(Node):
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         if self.closed:
             return
+        if self.max_message_bytes and len(data) > self.max_message_bytes:
+            dropped = self.oversized[topic] = self.oversized.get(topic, 0) + 1
+            self.get_logger().warning(f"{topic}: a message of {len(data)} bytes dropped, larger than "
+                                      f"max_message_bytes ({self.max_message_bytes}); dropped so far: {dropped}",
+                                      throttle_duration_sec=2.0)
+            return
         received = int(info.get("received_timestamp", 0))
         if topic == self._clock_topic and self.sim_time and received:
             sim = clock_ns(data)
@@ -388,7 +399,8 @@ class RecorderNode(Node):
         """
         return {"state": state, "bag": self.bag_path, "storage": self.recorder.storage,
                 "topics": list(self.wanted), "counts": self.counts(),
-                "lost": {t: n for t, n in self.lost.items() if n}, "matched": dict(self._matched)}
+                "lost": {t: n for t, n in self.lost.items() if n}, "oversized": dict(self.oversized),
+                "matched": dict(self._matched)}
 
     def counts(self) -> dict[str, int]:
         """Messages taken per requested topic (written, or held to be written in bag-time order)."""
@@ -412,6 +424,9 @@ class RecorderNode(Node):
         lost = {t: n for t, n in self.lost.items() if n}
         if lost:
             self.get_logger().warning(f"messages lost before reaching the recorder: {lost}")
+        if self.oversized:
+            self.get_logger().warning(f"messages dropped for their size (max_message_bytes "
+                                      f"{self.max_message_bytes}): {self.oversized}")
         if self.recorder.late:
             self.get_logger().warning(f"{self.recorder.late} messages came after later ones were written "
                                       "(written out of bag-time order)")

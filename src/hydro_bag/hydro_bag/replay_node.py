@@ -43,6 +43,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
 from hydro_bag.bagio import Bag, BagTopic, open_bag
+from hydro_bag.bagtopics import MAX_MESSAGE_BYTES
 from hydro_bag.msgtypes import message_class
 from hydro_bag.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, replay_plan, schedule
 from hydro_common.errors import BagError, ConfigError, HydroError, UnknownMessageTypeError
@@ -65,6 +66,9 @@ REPLAY_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ack_timeout", float, "at the end, wait this long for the subscribers' acknowledgements", "s",
               low=0.0, default=10.0),
     ParamSpec("queue_depth", int, "keep-last depth of every publisher (fast: keep all)", low=1, default=1000),
+    ParamSpec("max_message_bytes", int, "a recorded message larger than this is skipped and counted, never "
+              "published (a publisher's queue would keep it); 0: no bound. Raise it to replay large messages, "
+              "e.g. point clouds", "bytes", low=0, default=MAX_MESSAGE_BYTES),
 )
 
 _PARAM_TYPES = {str: Parameter.Type.STRING, float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER,
@@ -135,6 +139,7 @@ class ReplayNode(Node):
             self.bag.close()
             raise
         self.published = 0
+        self.oversized: dict[str, int] = {}  # messages skipped per topic for their size
 
     def _all_publishers(self) -> list[Publisher]:
         return list(self.pubs.values()) + ([self.clock_pub] if self.clock_pub is not None else [])
@@ -171,6 +176,13 @@ class ReplayNode(Node):
                 clock.clock.sec, clock.clock.nanosec = sec, nanosec
                 self.clock_pub.publish(clock)
                 last_clock = msg.timestamp
+            bound = self.p["max_message_bytes"]
+            if bound and len(msg.data) > bound:
+                skipped = self.oversized[msg.topic] = self.oversized.get(msg.topic, 0) + 1
+                self.get_logger().warning(f"{msg.topic}: a message of {len(msg.data)} bytes skipped, larger than "
+                                          f"max_message_bytes ({bound}); skipped so far: {skipped}",
+                                          throttle_duration_sec=2.0)
+                continue
             self.pubs[msg.topic].publish(msg.data)
             self.published += 1
             if stop():
@@ -222,7 +234,8 @@ def main(args: list[str] | None = None) -> int:
         except HydroError as exc:
             print(f"replay_node: {exc}", file=sys.stderr, flush=True)
             return 2
-        print(f"replay: {'done' if done else 'stopped'}: {node.published} messages published", flush=True)
+        skipped = f", {sum(node.oversized.values())} skipped for their size {node.oversized}" if node.oversized else ""
+        print(f"replay: {'done' if done else 'stopped'}: {node.published} messages published{skipped}", flush=True)
         return 0 if done else 130
     finally:
         if node is not None:

@@ -67,7 +67,7 @@ from hydro_ros.msgs import (
     TRUE_JOINT_STATES,
     SampleGrid,
 )
-from hydro_ros.node import DIAGNOSTICS_QOS, keep_all, qos
+from hydro_ros.node import DIAGNOSTICS_QOS, STATE_DEPTH, keep_all, qos
 from hydro_ros.source import PublisherCheck, SourceFilter, attach
 from hydro_ros.topics import CONTRACT_TOPICS
 
@@ -323,12 +323,14 @@ class Monitor(Node):
         self._filters: list[SourceFilter] = []
         self.sources_checked = True
         if measure:
-            # lockstep: keep-all, as the plant's writers, so a monitor that falls behind loses nothing
-            state_qos = keep_all(qos(5000)) if lockstep else qos(5000)
+            # lockstep: keep-all, as the plant's writers, so a monitor that falls behind loses nothing;
+            # realtime: the nodes' depth (a reader 5000 deep kept 86 MB of an 8 MiB flood, one 100 deep
+            # nothing, and lost no sample of a run)
+            state_qos = keep_all(qos(5000)) if lockstep else qos(STATE_DEPTH)
             self.js_sub = self._sourced(JointState, JOINT_STATES, self._on_state, state_qos, "plant")
             self.ref_sub = self._sourced(JointTrajectory, REFERENCE, self._on_reference,
                                          keep_all(qos(5000, transient_local=True)) if lockstep
-                                         else qos(5000, transient_local=True), "trajectory")
+                                         else qos(STATE_DEPTH, transient_local=True), "trajectory")
             if expect_truth:
                 self.truth_sub = self._sourced(JointState, TRUE_JOINT_STATES, self._on_truth, state_qos, "plant")
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)

@@ -66,6 +66,8 @@ class BacksteppingController:
     """Eqs. (29)-(33) on the nominal model; see the module docstring for the options."""
 
     uses_valve_states = False
+    #: The gains before a run-time change, until the next update hands over from them (:meth:`_hand_over`).
+    _retuned_from: np.ndarray | None = None
 
     def __init__(self, name: str, params: dict[str, Any], rigid_body: RigidBodyModel, hydraulics: HydraulicModel,
                  dt: float, use_nn: bool, use_rise: bool) -> None:
@@ -138,7 +140,7 @@ class BacksteppingController:
                                     self.w2.rate_bound)
         # copies of the state advanced in place, taken before each update (put back if it is rejected)
         self._kept = (self.integrals.copy(), self.w1.W.copy(), self.w2.W.copy(), self._signals.copy())
-        self._retuned_from: np.ndarray | None = None  # the gains before a run-time change not yet handed over
+        self._retuned_from = None
         self.clock.reset()
 
     @property

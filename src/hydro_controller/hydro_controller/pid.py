@@ -25,6 +25,8 @@ class PidController:
 
     name = "pid"
     uses_valve_states = False
+    #: The gains (kp, ki, kd, kv) before a run-time change, until the next update hands over from them.
+    _retuned_from: tuple[np.ndarray, ...] | None = None
 
     def __init__(self, params: dict[str, Any], n: int, dt: float) -> None:
         self.n = n
@@ -39,7 +41,7 @@ class PidController:
 
     def reset(self) -> None:
         self.integral = np.zeros(self.n)
-        self._retuned_from: tuple[np.ndarray, ...] | None = None  # gains before a change not handed over yet
+        self._retuned_from = None
         self.clock.reset()
         self.signals: dict[str, np.ndarray] = {"z1": np.zeros(self.n), "integral": np.zeros(self.n)}
 

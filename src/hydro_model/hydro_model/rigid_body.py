@@ -22,19 +22,28 @@ from hydro_common.errors import ConfigError
 from hydro_model.urdf import UnsupportedURDFError, URDFChain, read_chain
 
 
+class LazyModule:
+    """A module imported at its first attribute access; each attribute, once read, is kept here.
+
+    Not a ``LazyLoader`` module in ``sys.modules``: ``inspect.getmodule``, which rclpy's logger calls
+    on a process's first warning, touches every module there, and would import it then (pinocchio:
+    0.2 s of CPU and 50 MB, inside a node's loop).
+    """
+
+    def __init__(self, name: str) -> None:
+        self.__dict__["_name"] = name
+
+    def __getattr__(self, attr: str) -> Any:
+        value = getattr(importlib.import_module(self.__dict__["_name"]), attr)
+        self.__dict__[attr] = value
+        return value
+
+
 def lazy_pinocchio() -> Any:
-    """The ``pinocchio`` module, loaded at its first attribute access (importing it costs 0.1 s)."""
-    if "pinocchio" in sys.modules:
-        return sys.modules["pinocchio"]
-    spec = importlib.util.find_spec("pinocchio")
-    if spec is None or spec.loader is None:
+    """The ``pinocchio`` module, imported at its first use (importing it costs 0.1 s)."""
+    if importlib.util.find_spec("pinocchio") is None:
         raise ImportError("pinocchio is not installed")
-    loader = importlib.util.LazyLoader(spec.loader)
-    spec.loader = loader
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["pinocchio"] = module
-    loader.exec_module(module)
-    return module
+    return sys.modules.get("pinocchio") or LazyModule("pinocchio")
 
 
 pin = lazy_pinocchio()

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -165,6 +166,9 @@ def test_the_controller_reads_only_its_plant_and_trajectory(loop: dict[str, Any]
             assert np.array_equal(u, clean.update(k * 1e-3, Measurement(q, v, tau, P1, P2), _ref(k))), k
         stats = controller.stats()
         assert stats["dropped_joint_states_by_reason"] == {"foreign_publisher": 1}, stats
+        level, message = controller.status()  # the intruder is named, at ERROR
+        assert level == DiagnosticStatus.ERROR and "joint_states from /stray (1 refused)" in message, message
+        assert "reference from /stray" in stats["foreign_publishers"], stats
     finally:
         ex.remove_node(stray)
         stray.destroy_node()
@@ -321,6 +325,8 @@ def test_the_trajectory_takes_its_time_only_from_the_plant() -> None:
             spin_until(executor, lambda: trajectory.drops.counts.get("foreign_publisher", 0) == 1, 20.0,
                        "the stray time reference to be dropped")
             assert trajectory.runs == 0 and not trajectory.origin_known
+            level, message = trajectory.status()
+            assert level == DiagnosticStatus.ERROR and "plant/time_reference from /stray" in message, message
             pubs[1].publish(run_reference(now, now))
             spin_until(executor, lambda: trajectory.runs == 1, 20.0, "the plant's own")
             assert trajectory.grid.origin_ns == now

@@ -111,7 +111,7 @@ from hydro_ros.node import (
     steady_clock,
 )
 from hydro_ros.params import declare_and_read, parameters_to_dict, set_result
-from hydro_ros.source import PLANT_SOURCE, TRAJECTORY_SOURCE, SourcedSubscriptions
+from hydro_ros.source import PLANT_SOURCE, TRAJECTORY_SOURCE, SourcedSubscriptions, describe_intruders
 
 NODE_NAME = "controller"
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
@@ -761,6 +761,7 @@ class ControllerNode(ManagedHydroNode):
         values.update(self.profile.summary())
         values.update(self.gc_pauses.summary())
         values.update({"gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections})
+        values["foreign_publishers"] = describe_intruders(self._sources.intruders())
         for topic, counter in self.drops.items():
             values[f"dropped_{topic}"] = counter.total
             if counter.counts:
@@ -772,9 +773,18 @@ class ControllerNode(ManagedHydroNode):
         if self.diag_pub is None:  # not configured
             return
         self.look_at_loop_load()
+        level, message = self.status()
+        self.diag_pub.publish(diagnostics(self, level, message, self.stats()))
+
+    def status(self) -> tuple[bytes, str]:
+        """The diagnostic level and message: ERROR for a failure or while another node's messages on a
+        loop topic are refused (naming it), WARN for drops, else OK."""
         dropped = sum(c.total for c in self.drops.values())
+        intruders = self._sources.intruders()
         if self.failure is not None:
             level, message = ERROR, self.failure
+        elif intruders:
+            level, message = ERROR, f"refused messages of other nodes: {describe_intruders(intruders)}"
         elif not self.started:
             level, message = OK, f"{self.lifecycle_state}: not commanding"
         elif self.updates == 0:
@@ -784,7 +794,7 @@ class ControllerNode(ManagedHydroNode):
                                     f"{self.rejected_updates} updates rejected (state kept)")
         else:
             level, message = OK, "running"
-        self.diag_pub.publish(diagnostics(self, level, message, self.stats()))
+        return level, message
 
 
 def main(args: list[str] | None = None) -> int:

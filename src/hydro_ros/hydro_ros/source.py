@@ -164,6 +164,7 @@ class PublisherCheck:
         self._first_seen: dict[bytes, float] = {}
         self._looked = -1.0
         self.strangers: dict[str, int] = {}  # refused messages by the sender's node name
+        self.last_refused: dict[str, float] = {}  # when each sender was last refused (the clock's seconds)
 
     def _look(self) -> None:
         self._looked = self._clock()
@@ -202,7 +203,16 @@ class PublisherCheck:
         """Count one refused message of ``gid``."""
         name = self.name_of(gid)
         self.strangers[name] = self.strangers.get(name, 0) + 1
+        self.last_refused[name] = self._clock()
 
+    def recent_strangers(self) -> dict[str, int]:
+        """The senders refused within the last :data:`INTRUDER_MEMORY` seconds, with their refused counts."""
+        now = self._clock()
+        return {name: n for name, n in self.strangers.items() if now - self.last_refused[name] < INTRUDER_MEMORY}
+
+
+#: Seconds a refused sender stays named in the node's diagnostics (at ERROR) after its last message.
+INTRUDER_MEMORY = 2.0
 
 #: Messages kept per publisher the graph does not name yet (the oldest go first).
 MAX_HELD = 1000
@@ -214,7 +224,8 @@ class SourceFilter:
     ``handle`` gets the CDR bytes of each message a publisher of ``nodes`` sent; a stranger's are
     counted (:attr:`PublisherCheck.strangers`), passed to ``refuse`` by the sender's name, and never
     handled. A publisher the graph does not name yet has its messages held (up to
-    :data:`MAX_HELD`) until it is named: :meth:`release_held`, called with the next message and by
+    :data:`MAX_HELD`, none over :data:`KEEP_BUFFER` bytes: those go to ``handle``, whose size bound
+    drops them) until it is named: :meth:`release_held`, called with the next message and by
     the node's timer. Without a GID (rcl not reachable) every message is handled.
     """
 
@@ -231,6 +242,9 @@ class SourceFilter:
             return
         verdict = self.check.admit(source)
         if verdict is None:  # the graph does not name the sender yet: held until it does
+            if len(msg) > KEEP_BUFFER:  # no loop message is this large: the handler drops it for its size
+                self._handle(msg)
+                return
             held = self.held.setdefault(source, [])
             held.append(msg)
             if len(held) > MAX_HELD:
@@ -292,8 +306,20 @@ class SourcedSubscriptions:
         self.filters.append(check)
         return sub
 
+    def intruders(self) -> dict[str, dict[str, int]]:
+        """Per topic, the other nodes refused within the last :data:`INTRUDER_MEMORY` seconds, with the
+        messages refused from each."""
+        found = {check.check.topic: check.check.recent_strangers() for check in self.filters}
+        return {topic: senders for topic, senders in found.items() if senders}
+
     def release_held(self) -> None:
         """Take the messages held while the graph did not name their publisher yet."""
         for source in self.filters:
             if source.held:
                 source.release_held()
+
+
+def describe_intruders(intruders: dict[str, dict[str, int]]) -> str:
+    """``topic from /node (N refused); ...`` for a node's ERROR status and its ``foreign_publishers``."""
+    return "; ".join(f"{topic} from {', '.join(f'{name} ({n} refused)' for name, n in sorted(senders.items()))}"
+                     for topic, senders in sorted(intruders.items()))

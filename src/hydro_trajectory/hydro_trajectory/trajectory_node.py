@@ -48,6 +48,7 @@ from hydro_ros.msgs import (
 )
 from hydro_ros.node import (
     DIAGNOSTICS_QOS,
+    ERROR,
     LOCKSTEP_SPECS,
     OK,
     REFERENCE_DEPTH,
@@ -65,7 +66,7 @@ from hydro_ros.node import (
     steady_clock,
 )
 from hydro_ros.params import declare_and_read
-from hydro_ros.source import PLANT_SOURCE, SourcedSubscriptions
+from hydro_ros.source import PLANT_SOURCE, SourcedSubscriptions, describe_intruders
 
 NODE_NAME = "trajectory"
 #: Wall time: a first joint_states stamp farther than this from the node's clock is not taken as the origin.
@@ -241,18 +242,27 @@ class TrajectoryNode(HydroNode):
                       f"subscriber has not taken the last points (lockstep_keep_all waits up to max_blocking_time)")
 
     def publish_diagnostics(self) -> None:
+        level, message = self.status()
+        values = {"points": self.next_k, "last_time": self.grid.time(max(self.next_k - 1, 0)),
+                  "scheduler": self.realtime_setup.scheduler,
+                  "horizon": self.horizon_ns * 1e-9, "sim_time": self.sim_time,
+                  "dropped_joint_states": self.drops.total, "plant_runs": self.runs, "clock_jumps": self.jumps,
+                  "origin_ns": self.grid.origin_ns, "foreign_publishers": describe_intruders(self._sources.intruders())}
+        self.diag_pub.publish(diagnostics(self, level, message, values))
+
+    def status(self) -> tuple[bytes, str]:
+        """The diagnostic level and message: ERROR while another node's time reference is refused
+        (naming it), else OK."""
+        intruders = self._sources.intruders()
+        if intruders:
+            return ERROR, f"refused messages of other nodes: {describe_intruders(intruders)}"
         if not self.origin_known:
             message = "waiting for the first joint_states sample"
         elif not self.started:
             message = "waiting for reference subscribers"
         else:
             message = "publishing"
-        values = {"points": self.next_k, "last_time": self.grid.time(max(self.next_k - 1, 0)),
-                  "scheduler": self.realtime_setup.scheduler,
-                  "horizon": self.horizon_ns * 1e-9, "sim_time": self.sim_time,
-                  "dropped_joint_states": self.drops.total, "plant_runs": self.runs, "clock_jumps": self.jumps,
-                  "origin_ns": self.grid.origin_ns}
-        self.diag_pub.publish(diagnostics(self, OK, message, values))
+        return OK, message
 
 
 def main(args: list[str] | None = None) -> int:

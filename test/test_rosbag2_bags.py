@@ -16,6 +16,8 @@ import pytest
 import yaml
 import zstandard
 from mcap.reader import make_reader
+from mcap.records import Chunk as McapChunk
+from mcap.stream_reader import StreamReader
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbag2_layouts import NOT_INSTALLED, TOPICS, layouts, make_all
@@ -183,6 +185,9 @@ def test_broken_bags_give_one_line_and_exit_2(rosbag2_bags: tuple[dict[str, Path
     b = broken("not_yaml", "v9_mcap")
     (b / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
     cases["unreadable metadata.yaml"] = b
+    b = broken("binary_yaml", "v9_mcap")
+    (b / "metadata.yaml").write_bytes(bytes(range(256)) * 4)
+    cases["metadata.yaml is not text"] = b
     b = broken("no_version", "v9_mcap")
     doc = yaml.safe_load((b / "metadata.yaml").read_text())
     del doc["rosbag2_bagfile_information"]["version"]
@@ -293,3 +298,33 @@ def test_round_trip_replay_into_the_recorder_keeps_every_byte(
             assert [m.data for m in bag.messages([topic])] == [d for _, t, d in msgs if t == topic], topic
         stamps = [m.timestamp for m in bag.messages()]
     assert stamps == sorted(stamps)
+
+
+def test_info_verifies_checksums(rosbag2_bags: tuple[dict[str, Path], list[Any]], tmp_path: Path,
+                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """``hydro-bag info`` reads every storage file through: MCAP chunk CRCs, sqlite3's quick_check. A
+    flipped byte in a chunk gives FAILED with where, a line on stderr and exit 1; ``--no-verify``
+    says it did not look."""
+    bags, _ = rosbag2_bags
+    for name in ("v9_mcap", "v9_sqlite3"):
+        assert info_main(["info", str(bags[name])]) == 0
+        out = capsys.readouterr().out
+        assert "Checksums:" in out and ": ok: " in out, out
+    damaged = tmp_path / "damaged"
+    shutil.copytree(bags["v9_mcap"], damaged)
+    mcap_file = next(damaged.glob("*.mcap"))
+    with Reader(damaged) as reader:
+        assert reader.message_count > 0
+    raw = bytearray(mcap_file.read_bytes())
+    with mcap_file.open("rb") as f:
+        chunk = next(r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, McapChunk))
+    at = raw.find(chunk.data)
+    assert at > 0
+    raw[at + len(chunk.data) // 2] ^= 0xFF
+    mcap_file.write_bytes(bytes(raw))
+    assert info_main(["info", str(damaged)]) == 1
+    captured = capsys.readouterr()
+    assert "FAILED" in captured.out and "crc validation failed in Chunk" in captured.out, captured.out
+    assert captured.err.count("\n") == 1 and "the file is damaged" in captured.err, captured.err
+    assert info_main(["info", "--no-verify", str(damaged)]) == 0
+    assert "Checksums:        not verified (--no-verify)" in capsys.readouterr().out

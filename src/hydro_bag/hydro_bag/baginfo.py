@@ -4,8 +4,10 @@ Storage, metadata version, ROS distro, compression, files and size, duration, st
 (UTC, and nanoseconds since the epoch), message count and, per topic, its type, message count,
 serialization format, type hash and offered QoS profiles. Counts are what can be read from the
 storage files (for a bag cut short, up to where it was cut, which the output says). ``--json``
-prints the same as one JSON object. Exit status 0, or 2 with a one-line message for a path that
-is not a readable bag.
+prints the same as one JSON object. Every storage file's checksums are verified
+(:mod:`hydro_bag.bagcheck`: MCAP chunk and data-section CRCs, sqlite3's ``quick_check``) unless
+``--no-verify``, and the output says which. Exit status 0; 1 when a checksum fails (the rest is
+still printed); 2 with a one-line message for a path that is not a readable bag.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from hydro_bag.bagcheck import FileCheck, verify
 from hydro_bag.bagio import Bag, open_bag
 from hydro_bag.bagqos import describe, profile_dicts
 from hydro_common.errors import HydroError
@@ -59,6 +62,23 @@ def bag_info(bag: Bag) -> dict[str, Any]:
     }
 
 
+def check_info(checks: list[FileCheck] | None) -> list[dict[str, Any]] | None:
+    """The checks of :func:`~hydro_bag.bagcheck.verify` as JSON (None: not verified)."""
+    if checks is None:
+        return None
+    return [{"path": c.path, "ok": c.ok, "detail": c.detail} for c in checks]
+
+
+def _checksums(checks: list[dict[str, Any]] | None) -> list[tuple[str, str]]:
+    if checks is None:
+        return [("Checksums", "not verified (--no-verify)")]
+    rows = []
+    for c in checks:
+        verdict = {True: "ok", False: "FAILED", None: "-"}[c["ok"]]
+        rows.append(("Checksums", f"{c['path']}: {verdict}: {c['detail']}"))
+    return rows
+
+
 def format_info(info: dict[str, Any], bag: Bag) -> str:
     """``info`` (from :func:`bag_info`) as the aligned text ``ros2 bag info`` prints."""
     rows = [("Files", ", ".join(f["path"] for f in info["files"])),
@@ -74,6 +94,8 @@ def format_info(info: dict[str, Any], bag: Bag) -> str:
             ("Messages", str(info["message_count"]))]
     if info["cut_short"]:
         rows.append(("Cut short", info["cut_short"]))
+    if "checksums" in info:
+        rows += _checksums(info["checksums"])
     for key, value in info["custom_data"].items():
         rows.append(("Custom data", f"{key}={value}"))
     width = max(len(k) for k, _ in rows) + 2
@@ -94,16 +116,22 @@ def main(argv: list[str] | None = None) -> int:
                                               "count and QoS")
     info_parser.add_argument("bag", type=Path, help="bag folder, or one storage file (.mcap, .db3, .zstd)")
     info_parser.add_argument("--json", action="store_true", help="print one JSON object")
+    info_parser.add_argument("--no-verify", action="store_true",
+                             help="do not read the storage files through to verify their checksums")
     args = parser.parse_args(argv)
     try:
         with open_bag(args.bag, warn=False) as bag:
             info = bag_info(bag)
+            info["checksums"] = None if args.no_verify else check_info(verify(bag))
             text = json.dumps(info, indent=2) if args.json else format_info(info, bag)
     except HydroError as exc:
         print(f"hydro-bag: {exc}", file=sys.stderr)
         return 2
     print(text)
-    return 0
+    failed = [c for c in info["checksums"] or [] if c["ok"] is False]
+    for c in failed:
+        print(f"hydro-bag: {c['path']}: {c['detail']}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

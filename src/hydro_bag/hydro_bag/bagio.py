@@ -524,7 +524,11 @@ def read_metadata(folder: Path) -> BagInfo | None:
         return None
     try:
         doc = yaml.safe_load(path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+    except UnicodeDecodeError as exc:
+        raise CorruptBagError(label, f"metadata.yaml is not text (byte {exc.start} is not UTF-8): it is damaged or "
+                              "not a rosbag2 metadata file; move it aside and the storage files are read "
+                              "without it") from exc
+    except (OSError, yaml.YAMLError) as exc:
         raise CorruptBagError(label, f"unreadable metadata.yaml: {_reason(exc)}") from exc
     info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
     if not isinstance(info, dict):

@@ -486,6 +486,7 @@ class ArmNode(ManagedHydroNode):
             "dropped_by_reason": self.drops.counts,
             "command_publishers": self.cmd_sub.get_publisher_count() if self.cmd_sub is not None else 0,
             "command_owner": self.owner.owner if self.owner is not None else "",
+            "command_successions": self.owner.successions if self.owner is not None else 0,
             "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
             "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
             "safety_reason": self.safety_reason or "none", "safe_holds": self.supervisor.holds,

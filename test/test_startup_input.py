@@ -49,6 +49,8 @@ CASES = [
     ("no_joint_names", _replace("    joint_names: [joint1, joint2, joint3]\n", ""), "joint_names: missing", ALL),
     ("two_joint_names", _replace("joint_names: [joint1, joint2, joint3]", "joint_names: [joint1, joint2]"),
      "joint_names: 2 joint names", ALL),
+    ("joint_names_not_the_urdfs", _replace("joint_names: [joint1, joint2, joint3]", "joint_names: [a, b, c]"),
+     "joint_names: must equal the URDF's movable joints in order", ALL),
     ("no_rate", _replace("    control_rate_hz: 1000.0\n", ""), "control_rate_hz: missing required", ALL),
     ("rate_not_a_number", _replace("control_rate_hz: 1000.0", "control_rate_hz: fast"), "control_rate_hz", ALL),
     ("one_list_short", _replace("viscous: [200.0, 150.0, 100.0]", "viscous: [200.0, 150.0]"),

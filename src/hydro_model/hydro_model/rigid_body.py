@@ -69,6 +69,25 @@ def resolve_urdf(path: str) -> Path:
     return p
 
 
+def check_joint_names(urdf_joints: list[str], joint_names: list[str]) -> None:
+    """Raise :class:`ConfigError` naming ``joint_names`` unless it lists the URDF's movable joints in order."""
+    if list(urdf_joints) != list(joint_names):
+        raise ConfigError("joint_names", f"must equal the URDF's movable joints in order, {list(urdf_joints)}; "
+                          f"got {list(joint_names)}")
+
+
+def urdf_joint_names(urdf_path: str | Path) -> list[str]:
+    """The movable joints of a URDF, in order (without pinocchio where :mod:`hydro_model.urdf` reads it)."""
+    try:
+        return list(read_chain(urdf_path).joint_names)
+    except Exception:  # not a chain hydro_model.urdf reads: pinocchio's model says
+        try:
+            model = pin.buildModelFromUrdf(str(urdf_path))
+        except (RuntimeError, ValueError) as exc:
+            raise ConfigError("robot_description_file", f"cannot load URDF {urdf_path}: {exc}") from exc
+        return [str(name) for name in model.names[1:]]
+
+
 class RigidBodyModel:
     """Joint-space dynamics of a serial arm, with one revolute joint per named joint [rad, N*m]."""
 
@@ -95,9 +114,7 @@ class RigidBodyModel:
             lower, upper = model.lowerPositionLimit, model.upperPositionLimit
         else:
             urdf_joints, lower, upper = chain.joint_names, chain.lower, chain.upper
-        if urdf_joints != list(joint_names):
-            raise ConfigError("joint_names", f"must equal the URDF's movable joints in order, {urdf_joints}; "
-                              f"got {list(joint_names)}")
+        check_joint_names(urdf_joints, joint_names)
         if chain is not None and payload_mass > 0.0:
             if payload_frame not in chain.frames:
                 raise ConfigError("payload.frame", f"no frame {payload_frame!r} in the URDF")

@@ -33,7 +33,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
-from hydro_model.common import LOOP_SPECS
+from hydro_model.common import COMMON_SPECS
+from hydro_model.rigid_body import check_joint_names, resolve_urdf, urdf_joint_names
 from hydro_model.trajectories import REFERENCE_SPECS, trajectory_from_params
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.msgs import (
@@ -96,7 +97,7 @@ class TrajectoryNode(HydroNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        specs = LOOP_SPECS + REFERENCE_SPECS + TRAJECTORY_NODE_SPECS
+        specs = COMMON_SPECS + REFERENCE_SPECS + TRAJECTORY_NODE_SPECS
         # not strict: the /** section also holds the model parameters the other nodes read
         values = declare_and_read(self, specs, NODE_NAME, strict=False)
         names = values.get("joint_names")
@@ -105,6 +106,10 @@ class TrajectoryNode(HydroNode):
         if not n:
             raise ConfigError(f"{NODE_NAME}.joint_names", "expected a non-empty list of joint names")
         self.names: list[str] = list(p["joint_names"])
+        try:  # the reference is for the arm's joints: the same names as the URDF, in its order
+            check_joint_names(urdf_joint_names(resolve_urdf(p["robot_description_file"])), self.names)
+        except ConfigError as exc:
+            raise ConfigError(f"{NODE_NAME}.{exc.key}", exc.message) from exc
         self.trajectory = trajectory_from_params(values, len(self.names))
         self.grid = SampleGrid(p["control_rate_hz"])
         self.horizon_ns = int(p["horizon"] * 1e9)

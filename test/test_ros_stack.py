@@ -61,6 +61,7 @@ def test_lockstep_equals_hydro_sim(lockstep_runs: dict[str, Path], run_name: str
     assert info["diagnostics"]["controller"]["controller_type"] == controller
     assert info["diagnostics"]["plant"]["state"] == "finished"
     assert info["samples_published"] == info["samples_received"]  # lockstep: the monitor takes every sample
+    assert info["reference_off_trajectory_rad"] == 0.0  # the reference is the trajectory at the plant's time
 
 
 def test_two_lockstep_runs_give_identical_joint_states(lockstep_runs: dict[str, Path]) -> None:
@@ -93,6 +94,7 @@ def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
     assert int(plant["timeouts"]) <= 1, plant
     assert info["scheduler"]["plant"] and info["scheduler"]["controller"], info["scheduler"]
     assert float(controller["latency_p50_us"]) < 10000.0, controller
+    assert info["reference_off_trajectory_rad"] == 0.0  # the trajectory on the plant's run, to the bit
     # the per-period instrumentation (hydro_ros.looptime): one profile sample per published tick and
     # per command sent, each phase no longer than its period's total, the collector's pauses counted
     ticks = int(plant["tick_lateness_count"])
@@ -313,3 +315,23 @@ def test_a_monitor_that_fell_behind_is_reported() -> None:
     assert stack.monitor_loss_warning({**run, "samples_received": 13404}) is None
     assert stack.monitor_loss_warning({**run, "samples_published": None}) is None  # the plant's status missed
     assert stack.monitor_loss_warning({**run, "measured": False}) is None  # the plant's host measures
+
+
+def test_a_shifted_reference_is_scored_against_the_plants_trajectory(capsys: pytest.CaptureFixture[str]) -> None:
+    """A reference that followed another time origin (here 5 s ahead) is what the arm tracked; the run
+    scores it against the trajectory at the plant's time instead, says by how much it was off, and
+    keeps what was received. One on the trajectory changes nothing."""
+    run = stack.StackRun(stack.StackOptions(config=CONFIG, mode="lockstep", duration=1.0, progress=False))
+    t = np.arange(1000) * 1e-3
+    own = run.trajectory.samples(t)
+    have = np.ones(1000, dtype=bool)
+    series = {"reference": own[0].copy(), "reference_velocity": own[1].copy(), "reference_acceleration": own[2].copy()}
+    assert run._score_on_the_trajectory(t, series, have) == 0.0
+    assert np.array_equal(series["reference"], own[0]) and "received_reference" not in series
+    ahead = run.trajectory.samples(t + 5.0)
+    shifted = {"reference": ahead[0].copy(), "reference_velocity": ahead[1].copy(),
+               "reference_acceleration": ahead[2].copy()}
+    off = run._score_on_the_trajectory(t, shifted, have)
+    assert off == pytest.approx(np.abs(ahead[0] - own[0]).max()) and off > 0.1
+    assert np.array_equal(shifted["reference"], own[0]) and np.array_equal(shifted["received_reference"], ahead[0])
+    assert "off the trajectory at the plant's time" in capsys.readouterr().err

@@ -51,7 +51,7 @@ from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.params import CONTROLLER_TYPES, controller_specs
 from hydro_controller.setup_check import setup_warnings
 from hydro_model.common import LOOP_SPECS
-from hydro_model.trajectories import REFERENCE_SPECS
+from hydro_model.trajectories import REFERENCE_SPECS, trajectory_from_params
 from hydro_plant.plant import plant_specs
 from hydro_plant.sensors import sensors_ideal
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
@@ -656,6 +656,11 @@ class StackResult:
         (out / "run.json").write_text(json.dumps(self.run, indent=2, default=str) + "\n")
 
 
+#: Largest difference [rad] between a reference point received and the trajectory at the plant's time
+#: that is not a shifted reference (the two are the same function of the same time).
+REFERENCE_TOLERANCE_RAD = 1e-9
+
+
 class StackRun:
     """One run of the stack; :meth:`run` returns a :class:`StackResult` (exit codes included)."""
 
@@ -674,6 +679,8 @@ class StackRun:
             self.expect_truth = False  # the plant node refuses the value itself, with its one line
         self.controller_name = opts.controller or str(
             node_params(sections, "controller").get("controller_type", CONTROLLER_TYPES[0]))
+        #: the reference of the plant's run: the params file's trajectory at each sample's time
+        self.trajectory = trajectory_from_params(node_params(sections, "trajectory"), len(self.names))
         self.steps = round(opts.duration * self.rate)
         if self.steps < 1:
             raise StackError(f"--duration {opts.duration} s is shorter than one control period "
@@ -897,10 +904,29 @@ class StackRun:
             spin(0.05)
             self._check(processes, nodes)
 
+    def _score_on_the_trajectory(self, t: np.ndarray, series: dict[str, np.ndarray], have: np.ndarray) -> float:
+        """The largest difference [rad] between the reference received and the params file's trajectory at
+        each sample's time. Beyond :data:`REFERENCE_TOLERANCE_RAD` (a reference shifted in time or
+        space, e.g. a trajectory on another run's origin) the series are replaced by the trajectory, so
+        the metrics score the arm against the reference the plant's run defines, with a warning."""
+        if not have.any():
+            return 0.0
+        expected = self.trajectory.samples(t)
+        off = float(np.abs(series["reference"][have] - expected[0][have]).max())
+        if off > REFERENCE_TOLERANCE_RAD:
+            print(f"hydro-stack: warning: the reference received is up to {off:.3g} rad off the trajectory at the "
+                  "plant's time (a trajectory node on another params file or run?); the metrics score the arm "
+                  "against the trajectory at the plant's time", file=sys.stderr, flush=True)
+            series["received_reference"] = series["reference"]  # what the controller followed, for the record
+            for row, key in enumerate(("reference", "reference_velocity", "reference_acceleration")):
+                series[key] = expected[row]
+        return off
+
     def _result(self, monitor: Monitor, exit_codes: dict[str, int], error: str | None, wall: float) -> StackResult:
         t = np.arange(self.steps) * (1.0 / self.rate)
         series, have_state = monitor.scored_series()
         valid = have_state & monitor.have_reference
+        off = self._score_on_the_trajectory(t, series, monitor.have_reference)
         arrivals = monitor.arrival[monitor.have_state]
         span = float(arrivals.max() - arrivals.min()) if arrivals.size > 1 else float("nan")
         run = {
@@ -916,6 +942,7 @@ class StackRun:
             "nodes": list(self.opts.nodes), "measured": monitor.measure,
             "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
             "samples_published": published_samples(monitor),
+            "reference_off_trajectory_rad": off,
             # the real-time set-up each loop node put in force (hydro_ros.realtime)
             "scheduler": {name: monitor.diagnostics.get(name, {}).get("scheduler") for name in LOOP_NODES},
         }

@@ -246,6 +246,7 @@ class ControllerNode(ManagedHydroNode):
         """Buffers and counters as at construction (and after ``cleanup``)."""
         self.grid: SampleGrid | None = SampleGrid(self._rate) if self.sim_time else None
         self._states: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._sent_stamps: dict[int, int] = {}  # grid stamp -> the joint_states stamp as sent, where they differ
         self._cpu_start: int | None = None  # process CPU time at the first update
         self._pressures: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._valves: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -511,7 +512,7 @@ class ControllerNode(ManagedHydroNode):
         received = time.time_ns()  # the stamps' clock (system time), without an rclpy Time object
         try:
             stamp, a, b, c = codec.decode(msg)
-            stamp = self._check_stamp(stamp)
+            sent, stamp = stamp, self._check_stamp(stamp)
             if topic == JOINT_STATES:  # nothing absurd may reach the law's state (integrals, weights, filters)
                 self.bounds.check_state(a, b)
             else:
@@ -537,6 +538,10 @@ class ControllerNode(ManagedHydroNode):
             self.drops[topic].drop("stale", f"stamp {stamp} ns is not after the last answered one")
             return
         store[stamp] = keep(a, b, c)
+        if topic == JOINT_STATES and sent != stamp:  # near the grid: the answer names the stamp as sent
+            self._sent_stamps[stamp] = sent
+            if len(self._sent_stamps) > MAX_PENDING:
+                del self._sent_stamps[next(iter(self._sent_stamps))]
         self._trim(store, stamp)
         self._try(stamp)
         self._replay_if_due()
@@ -642,7 +647,7 @@ class ControllerNode(ManagedHydroNode):
             self.get_logger().warning(f"non-finite valve command at t = {t:.4f} s not published: {u.tolist()}",
                                       throttle_duration_sec=2.0)
             return
-        command = self._cmd_codec.encode(stamp, u)  # it names the sample it answers
+        command = self._cmd_codec.encode(self._sent_stamps.pop(stamp, stamp), u)  # it names the sample it answers
         if not self.publish_or_fail(self.cmd_pub, command, f"the command for sample {stamp}"):
             return
         self._last_command = command
@@ -666,7 +671,7 @@ class ControllerNode(ManagedHydroNode):
         again. The plant takes the null as the end of a command timeout, or (re-activated) as its
         first command: either way its valves do not step."""
         self._forget(stamp)
-        self._last_command = self._cmd_codec.encode(stamp, np.zeros(self.n))
+        self._last_command = self._cmd_codec.encode(self._sent_stamps.pop(stamp, stamp), np.zeros(self.n))
         if not self.publish_or_fail(self.cmd_pub, self._last_command, f"the held null for sample {stamp}"):
             return
         self.hold_commands += 1

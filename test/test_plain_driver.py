@@ -37,8 +37,9 @@ def reliable(depth: int, transient_local: bool = False) -> QoSProfile:
 class Driver:
     """The plant's side of the contract for a toy arm: samples out, commands in."""
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, clock_offset_ns: int = 0) -> None:
         self.node = Node("arm_driver", context=context)
+        self.offset = clock_offset_ns  # this host's clock minus the controller's
         self.names = list(reversed(URDF_ORDER))  # any order: joints are matched by name
         self.q = np.array([0.0, 0.05, -0.05])  # in self.names order
         self.v = np.zeros(3)
@@ -49,6 +50,7 @@ class Driver:
         self.answers: dict[int, np.ndarray] = {}  # sample stamp -> command, in self.names order
         self.node.create_subscription(JointState, "valve_command", self.on_command, reliable(10))
         self.status: dict[str, str] = {}
+        self.level, self.message = "", ""
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 10)
         self.epoch = 0
         self.k = 0
@@ -63,11 +65,12 @@ class Driver:
         for s in msg.status:
             if s.hardware_id == "controller":
                 self.status = {kv.key: kv.value for kv in s.values}
-                self.status["level"] = str(s.level[0] if isinstance(s.level, bytes) else s.level)
+                self.level = str(s.level[0] if isinstance(s.level, bytes) else s.level)
+                self.message = s.message
 
     def start(self) -> None:
         """The run: sample 0 on the next whole period of the wall clock (docs: plant/time_reference)."""
-        now = time.time_ns()
+        now = time.time_ns() + self.offset
         self.epoch = (now // PERIOD_NS + 20) * PERIOD_NS
         msg = TimeReference(source="arm_driver")
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.epoch, 1_000_000_000)
@@ -96,7 +99,8 @@ class Driver:
         self.q = self.q + self.v / RATE_HZ
 
 
-def test_a_plain_rclpy_driver_drives_the_controller(tmp_path: Path) -> None:
+def drive(tmp_path: Path, clock_offset_ns: int = 0) -> Driver:
+    """Run the driver for SAMPLES periods against the controller and trajectory processes."""
     domain = ros_domain()
     env = ros_env(domain)
     rate = ["-p", f"control_rate_hz:={RATE_HZ}"]
@@ -110,14 +114,14 @@ def test_a_plain_rclpy_driver_drives_the_controller(tmp_path: Path) -> None:
         from hydro_ros.executor import LeanExecutor
 
         executor = LeanExecutor(ctx)
-        driver = Driver(ctx)
+        driver = Driver(ctx, clock_offset_ns)
         executor.add_node(driver.node)
         spin_until(executor, lambda: driver.js.get_subscription_count() >= 2 and driver.ap.get_subscription_count()
                    >= 1 and driver.run.get_subscription_count() >= 2, 120.0, "the controller and the trajectory")
         driver.start()
         deadline = time.monotonic() + 60.0
         while driver.k < SAMPLES and time.monotonic() < deadline:
-            due = driver.grid(driver.k) * 1e-9
+            due = (driver.grid(driver.k) - driver.offset) * 1e-9  # on this host's clock
             wait = due - time.time()
             if wait > 0:
                 executor.spin_once(min(wait, 0.05))
@@ -125,11 +129,16 @@ def test_a_plain_rclpy_driver_drives_the_controller(tmp_path: Path) -> None:
             driver.sample()
             executor.spin_once(0.0)
             driver.advance()
-        spin_until(executor, lambda: bool(driver.status) and int(driver.status.get("updates", 0)) > 0, 20.0,
+        spin_until(executor, lambda: bool(driver.status) and "clock_refused" in driver.status, 20.0,
                    f"the controller's status ({driver.status})")
         executor.spin_until(lambda: False, timeout_sec=0.5)
         executor.shutdown()
         driver.node.destroy_node()
+    return driver
+
+
+def test_a_plain_rclpy_driver_drives_the_controller(tmp_path: Path) -> None:
+    driver = drive(tmp_path)
     stamps = {driver.grid(k) + 100_000 for k in range(SAMPLES)}
     answered = [s for s in driver.answers if s in stamps]
     assert all(s in stamps for s in driver.answers), "a command named a stamp the driver never sent"
@@ -138,4 +147,26 @@ def test_a_plain_rclpy_driver_drives_the_controller(tmp_path: Path) -> None:
     assert all(np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0) for u in driver.answers.values())
     assert driver.status.get("dropped_joint_states", "0") == "0", driver.status
     assert driver.status["foreign_publishers"] == "", driver.status  # its samples are its source's
-    print(f"{len(answered)} of {SAMPLES} samples answered; controller: updates {driver.status['updates']}")
+    assert driver.status["clock_refused"] == "False" and 0.0 < float(driver.status["sample_age_min_us"]) < 5000.0
+    print(f"{len(answered)} of {SAMPLES} samples answered; controller: updates {driver.status['updates']}; "
+          f"freshest sample age {driver.status['sample_age_min_us']} us")
+
+
+def test_a_driver_clock_300_ms_ahead_is_refused(tmp_path: Path) -> None:
+    """The plant's host clock 300 ms ahead (it broke the loop): no command at all, ERROR naming
+    max_clock_offset, the samples counted as dropped for the clock."""
+    driver = drive(tmp_path, 300_000_000)
+    assert not driver.answers, len(driver.answers)
+    assert driver.status["clock_refused"] == "True", driver.status
+    assert "clock=" in driver.status["dropped_joint_states_by_reason"], driver.status
+    assert driver.level == "2" and "max_clock_offset" in driver.message, (driver.level, driver.message)
+
+
+def test_a_driver_clock_50_ms_behind_is_refused_within_a_second(tmp_path: Path) -> None:
+    """50 ms behind: every sample arrives at least 50 ms old; the commands stop after at most the
+    first second's window, with the freshest age reported."""
+    driver = drive(tmp_path, -50_000_000)
+    assert driver.status["clock_refused"] == "True", driver.status
+    assert float(driver.status["sample_age_min_us"]) >= 50_000.0, driver.status
+    assert len(driver.answers) <= 1.3 * RATE_HZ, len(driver.answers)  # only within the first window
+    assert "max_clock_offset" in driver.message, driver.message

@@ -139,6 +139,10 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "dropped (reason stamp); sim time: exact", "s", low=0.0, default=0.00025),
     ParamSpec("max_stamp_lead", float, "a message stamped further ahead of this node's clock is dropped (it would "
               "silence the controller until its time); 0: no limit", "s", low=0.0, default=1.0),
+    ParamSpec("max_clock_offset", float, "wall time: the plant's clock may be this far from this node's. A sample "
+              "stamped further ahead of its arrival, or a second in which even the freshest sample arrived older, "
+              "stops the commands (samples dropped, reason clock; ERROR) until the clocks agree again; 0: not "
+              "checked", "s", low=0.0, default=0.005),
     ParamSpec("passive_hold_tracking", bool, "wall time, without valve_states.use: take valve_states (the plant's "
               "hold, for the recovery) whenever a sample wakes the node instead of waking for it, one wake per "
               "period fewer (hydro_ros.executor.make_passive)", default=True),
@@ -177,6 +181,7 @@ class ControllerNode(ManagedHydroNode):
         self.keep_all = self.sim_time and bool(own["lockstep_keep_all"])  # lockstep: see hydro_ros.node.keep_all
         self._rate = values["control_rate_hz"]
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
+        self._clock_check = ClockCheck(int(own["max_clock_offset"] * 1e9))
         self._stamp_tolerance_ns = int(own["stamp_tolerance"] * 1e9)
         self._passive_hold_tracking: bool = own["passive_hold_tracking"]
         self._plant_source: str = own["sources.plant"]
@@ -524,6 +529,9 @@ class ControllerNode(ManagedHydroNode):
             return
         if not self.sim_time:
             self.arrival[topic].add((received - stamp) * 1e-3)
+            if topic == JOINT_STATES and (refusal := self._clock_check.check(received, received - sent)) is not None:
+                self.drops[topic].drop("clock", refusal)
+                return
         if self._stale(stamp):
             if (self.sim_time and topic == JOINT_STATES and stamp == self.last_stamp
                     and self._last_command is not None):
@@ -767,6 +775,8 @@ class ControllerNode(ManagedHydroNode):
         values.update(self.gc_pauses.summary())
         values.update({"gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections})
         values["foreign_publishers"] = describe_intruders(self._sources.intruders())
+        values["sample_age_min_us"] = self._clock_check.min_age_us  # a second's freshest sample: delay + clock offset
+        values["clock_refused"] = self._clock_check.refusal is not None
         for topic, counter in self.drops.items():
             values[f"dropped_{topic}"] = counter.total
             if counter.counts:
@@ -790,6 +800,8 @@ class ControllerNode(ManagedHydroNode):
             level, message = ERROR, self.failure
         elif intruders:
             level, message = ERROR, f"refused messages of other nodes: {describe_intruders(intruders)}"
+        elif self._clock_check.refusal is not None:
+            level, message = ERROR, self._clock_check.refusal
         elif not self.started:
             level, message = OK, f"{self.lifecycle_state}: not commanding"
         elif self.updates == 0:
@@ -800,6 +812,49 @@ class ControllerNode(ManagedHydroNode):
         else:
             level, message = OK, "running"
         return level, message
+
+
+class ClockCheck:
+    """Whether the plant's clock agrees with this node's, from each sample's age at arrival [ns].
+
+    A negative age is a clock offset (no transport makes a sample arrive before its stamp); the
+    freshest sample of a second, its age at least the offset plus the transport's delay, bounds it
+    from the other side. Beyond ``bound_ns`` (0: not checked) :attr:`refusal` says why, until a
+    second's ages are back within it.
+    """
+
+    WINDOW_NS = 1_000_000_000
+
+    def __init__(self, bound_ns: int) -> None:
+        self.bound_ns = bound_ns
+        self.refusal: str | None = None
+        self.min_age_us = float("nan")  # the freshest sample of the last whole second
+        self._freshest: int | None = None
+        self._window_end = 0
+
+    def check(self, now_ns: int, age_ns: int) -> str | None:
+        """Note one sample's age; the refusal in force (None: the clocks agree)."""
+        if not self.bound_ns:
+            return None
+        if not self._window_end:  # the first window is a whole second (a start-up backlog is old)
+            self._window_end = now_ns + self.WINDOW_NS
+        self._freshest = age_ns if self._freshest is None else min(self._freshest, age_ns)
+        if age_ns < -self.bound_ns:
+            self._refuse(f"the plant's clock is {-age_ns * 1e-6:.1f} ms ahead of this node's")
+        if now_ns >= self._window_end:
+            freshest, self._freshest = self._freshest, None
+            self._window_end = now_ns + self.WINDOW_NS
+            self.min_age_us = freshest * 1e-3
+            if freshest > self.bound_ns:
+                self._refuse(f"even the freshest sample of a second arrived {freshest * 1e-6:.1f} ms old (the "
+                             "plant's clock behind this node's, or a slow link)")
+            elif freshest >= -self.bound_ns:
+                self.refusal = None
+        return self.refusal
+
+    def _refuse(self, why: str) -> None:
+        self.refusal = (f"no commands: {why}, beyond max_clock_offset ({self.bound_ns * 1e-6:g} ms); synchronise the "
+                        "hosts' clocks (PTP, chrony) or raise max_clock_offset")
 
 
 def main(args: list[str] | None = None) -> int:

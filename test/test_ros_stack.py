@@ -16,6 +16,7 @@ import yaml
 
 from domains import taint
 from hydro_analysis.sim import simulate
+from hydro_bringup import plan as launch_plan
 from hydro_bringup import stack
 from hydro_common.errors import StackError
 from ros_helpers import CONFIG, PYTHON, ros_domain, ros_env, run
@@ -172,7 +173,7 @@ def test_node_parameters_are_qualified_and_the_barriers_sized(tmp_path: Path) ->
 
 def test_bag_adds_the_recorder_process(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     opts = stack.StackOptions(config=CONFIG, mode="lockstep", duration=1.0, bag=tmp_path / "bag")
-    monkeypatch.setattr(stack, "recorder_available", lambda: True)
+    monkeypatch.setattr(launch_plan, "recorder_available", lambda: True)
     launches = {launch.name: launch for launch in stack.plan(opts)}
     recorder = launches["recorder"]
     assert recorder.module == "hydro_bag.recorder_node" and not recorder.params_file
@@ -183,7 +184,7 @@ def test_bag_adds_the_recorder_process(tmp_path: Path, monkeypatch: pytest.Monke
     assert launches["plant"].params["start.clock_subscribers"] == 3
     assert launches["trajectory"].params["start.reference_subscribers"] == 3
     assert launches["controller"].params["start.command_subscribers"] == 2  # the plant, the recorder
-    monkeypatch.setattr(stack, "recorder_available", lambda: False)
+    monkeypatch.setattr(launch_plan, "recorder_available", lambda: False)
     with pytest.raises(StackError, match="--bag needs the recorder node"):
         stack.plan(opts)
 

@@ -336,3 +336,25 @@ def test_a_shifted_reference_is_scored_against_the_plants_trajectory(capsys: pyt
     assert off == pytest.approx(np.abs(ahead[0] - own[0]).max()) and off > 0.1
     assert np.array_equal(shifted["reference"], own[0]) and np.array_equal(shifted["received_reference"], ahead[0])
     assert "off the trajectory at the plant's time" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("mode", "bag", "expected"), [
+    # joint_states, actuator_pressures, clock, reference, valve_command, signals
+    ("lockstep", False, (2, 1, 2, 2, 1, 0)),
+    ("lockstep", True, (3, 2, 3, 3, 2, 1)),
+    ("realtime", False, (3, 1, 0, 0, 1, 0)),
+    ("realtime", True, (4, 2, 0, 3, 2, 1)),
+])
+def test_start_barriers_come_from_the_declared_readers(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, mode: str,
+                                                       bag: bool, expected: tuple[int, ...]) -> None:
+    """Each barrier counts the subscriptions hydro_ros.topics.STACK_READERS declares for the run: the
+    monitor and the controller always, the trajectory on joint_states in realtime (its time origin),
+    /clock only in lockstep, reference in realtime only for a volatile recorder, the recorder on all."""
+    monkeypatch.setattr(launch_plan, "recorder_available", lambda: True)
+    opts = stack.StackOptions(config=CONFIG, mode=mode, duration=1.0, bag=tmp_path / "bag" if bag else None)
+    launches = {launch.name: launch.params for launch in stack.plan(opts)}
+    plant, trajectory, controller = launches["plant"], launches["trajectory"], launches["controller"]
+    got = (plant["start.joint_states_subscribers"], plant["start.actuator_pressures_subscribers"],
+           plant["start.clock_subscribers"], trajectory["start.reference_subscribers"],
+           controller["start.command_subscribers"], controller["start.signals_subscribers"])
+    assert got == expected, (mode, bag, got)

@@ -18,7 +18,18 @@ from hydro_controller.params import controller_specs
 from hydro_model.common import LOOP_SPECS
 from hydro_model.trajectories import REFERENCE_SPECS
 from hydro_plant.plant import plant_specs
-from hydro_ros.topics import CONTRACT_TOPICS
+from hydro_ros.topics import (
+    ACTUATOR_PRESSURES,
+    CLOCK,
+    CONTRACT_TOPICS,
+    CONTROLLER_SIGNALS,
+    JOINT_STATES,
+    REFERENCE,
+    TRUE_JOINT_STATES,
+    VALVE_COMMAND,
+    VALVE_STATES,
+    stack_readers,
+)
 
 MODES = ("lockstep", "realtime")
 NODE_NAMES = ("plant", "trajectory", "controller")
@@ -126,26 +137,26 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
     lockstep = opts.mode == "lockstep"
     recorder = opts.bag is not None
     sim = {"use_sim_time": lockstep}
-    joint_states_subscribers = 2 + (0 if lockstep else 1) + recorder
     # a controller with valve_states.use waits for each sample's valve_states: the plant must too
     valve_reader = bool(node_params(read_params_file(opts.config), "controller").get("valve_states.use", False))
+
+    def readers(topic: str) -> int:  # the start barrier of topic: its subscriptions in this run (hydro_ros.topics)
+        return stack_readers(topic, lockstep, recorder, valve_reader)
+
     # the plant is the clock source: it stamps with sample times and needs no /clock subscription
     plant = NodeLaunch("plant", "hydro_plant.plant_node", {
         "autostart": False, "mode": opts.mode, "duration": float(opts.duration),
-        "start.joint_states_subscribers": joint_states_subscribers,
-        "start.actuator_pressures_subscribers": 1 + recorder, "start.command_publishers": 1,
+        "start.joint_states_subscribers": readers(JOINT_STATES),
+        "start.actuator_pressures_subscribers": readers(ACTUATOR_PRESSURES), "start.command_publishers": 1,
         # plant/true_joint_states exists with non-ideal sensors only; the plant ignores this count otherwise
-        "start.true_joint_states_subscribers": 1 + recorder,
-        "start.valve_states_subscribers": int(recorder) + valve_reader,
-        "start.clock_subscribers": 2 + recorder if lockstep else 0})  # trajectory, controller, recorder
-    # realtime does not wait for the reference subscribers: the plant is already running, and the
-    # controller and this monitor read transient-local history (a volatile recorder still needs the wait)
-    reference_subscribers = 2 + recorder if lockstep or recorder else 0
+        "start.true_joint_states_subscribers": readers(TRUE_JOINT_STATES),
+        "start.valve_states_subscribers": readers(VALVE_STATES),
+        "start.clock_subscribers": readers(CLOCK)})
     trajectory = NodeLaunch("trajectory", "hydro_trajectory.trajectory_node",
-                            {**sim, "start.reference_subscribers": reference_subscribers})
+                            {**sim, "start.reference_subscribers": readers(REFERENCE)})
     controller = NodeLaunch("controller", "hydro_controller.controller_node", {
-        **sim, "autostart": False, "start.command_subscribers": 1 + recorder,
-        "start.signals_subscribers": int(recorder),
+        **sim, "autostart": False, "start.command_subscribers": readers(VALVE_COMMAND),
+        "start.signals_subscribers": readers(CONTROLLER_SIGNALS),
         **({"controller_type": opts.controller} if opts.controller else {})})
     launches = [plant, trajectory, controller]
     if not lockstep:  # on 2 cores the loop's two nodes get the CPU first, the monitor (this process) last

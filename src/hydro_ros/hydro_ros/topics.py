@@ -33,3 +33,36 @@ CONTRACT_TOPICS: dict[str, str] = {
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
+
+
+# -- who reads what, in a hydro-stack run ---------------------------------------------------------------
+
+#: When a reader of :data:`STACK_READERS` counts for a start barrier, by the run's set-up.
+ALWAYS = "always"
+LOCKSTEP = "lockstep"  # on sim time only
+REALTIME = "realtime"  # on the wall clock only
+RECORDING = "recording"  # with ``--bag``
+RECORDING_LOCKSTEP = "recording lockstep"
+LOCKSTEP_OR_RECORDING = "lockstep or recording"  # realtime readers of transient-local history need no wait
+VALVE_READER = "valve reader"  # a controller with ``valve_states.use``
+
+#: The stack's subscriptions that a publisher waits for before its first message (its start barrier),
+#: per topic: (reading node, when it counts). ``monitor`` is hydro-stack's own, ``recorder`` the bag's.
+STACK_READERS: dict[str, tuple[tuple[str, str], ...]] = {
+    JOINT_STATES: (("controller", ALWAYS), ("monitor", ALWAYS), ("trajectory", REALTIME), ("recorder", RECORDING)),
+    ACTUATOR_PRESSURES: (("controller", ALWAYS), ("recorder", RECORDING)),
+    TRUE_JOINT_STATES: (("monitor", ALWAYS), ("recorder", RECORDING)),
+    VALVE_STATES: (("controller", VALVE_READER), ("recorder", RECORDING)),
+    CLOCK: (("trajectory", LOCKSTEP), ("controller", LOCKSTEP), ("recorder", RECORDING_LOCKSTEP)),
+    REFERENCE: (("controller", LOCKSTEP_OR_RECORDING), ("monitor", LOCKSTEP_OR_RECORDING), ("recorder", RECORDING)),
+    VALVE_COMMAND: (("plant", ALWAYS), ("recorder", RECORDING)),
+    CONTROLLER_SIGNALS: (("recorder", RECORDING),),
+}
+
+
+def stack_readers(topic: str, lockstep: bool, recording: bool, valve_reader: bool) -> int:
+    """How many of :data:`STACK_READERS`' subscriptions of ``topic`` a run of this set-up has."""
+    holds = {ALWAYS: True, LOCKSTEP: lockstep, REALTIME: not lockstep, RECORDING: recording,
+             RECORDING_LOCKSTEP: recording and lockstep, LOCKSTEP_OR_RECORDING: lockstep or recording,
+             VALVE_READER: valve_reader}
+    return sum(holds[when] for _, when in STACK_READERS[topic])

@@ -285,13 +285,6 @@ def instrumentation_cost(periods: int = 20000) -> float:
 
 #: A/B candidates: name -> (what B changes, A's and B's stack options: in_process, params by node)
 CANDIDATES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
-    "gc_when_idle": ("garbage collection at the loop's idle points (B) instead of CPython's automatic (A)",
-                     {"params": {"plant": {"gc_when_idle": False}, "controller": {"gc_when_idle": False}}},
-                     {"params": {"plant": {"gc_when_idle": True}, "controller": {"gc_when_idle": True}}}),
-    "loop_nice": ("the loop's processes at niceness -5, their session groups too, the monitor at +5 (B) "
-                  "against every process at the inherited niceness (A)", {"loop_nice": False}, {"loop_nice": True}),
-    "affinity": ("the plant pinned to CPU 0 and the controller to CPU 1 (B) against no affinity (A)",
-                 {}, {"affinity": {"plant": (0,), "controller": (1,)}}),
     "timer_slack": ("the loop threads' kernel timer slack at 1 ns (B, the nodes' default timer_slack_ns) "
                     "against the system's 50 us (A)",
                     {"params": {"plant": {"timer_slack_ns": 0}, "controller": {"timer_slack_ns": 0}}},

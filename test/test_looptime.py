@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 import time
 
-from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
+from hydro_ros.looptime import GcPauses, PeriodProfile
 from hydro_ros.node import freeze_heap
 
 
@@ -72,35 +72,6 @@ def test_freezing_the_heap_leaves_the_start_up_collections_out_of_the_pauses() -
         assert pauses.by_generation[0] == 1 and pauses.pauses.count == 1
     finally:
         gc.unfreeze()
-
-
-def test_idle_collector_moves_collections_out_of_the_profiled_periods() -> None:
-    GcPauses.install()
-    threshold = gc.get_threshold()
-    gc.set_threshold(100, 10, 10)
-    try:
-        for hold, inside in ((False, True), (True, False)):
-            if hold:
-                IdleCollector.hold()
-            profile = PeriodProfile("p", ("work",))
-            garbage: list[object] = []
-            try:
-                for _ in range(200):
-                    profile.begin()
-                    garbage.append([[] for _ in range(20)])  # crosses generation 0's threshold every few periods
-                    if len(garbage) > 20:
-                        garbage.pop(0)
-                    profile.lap("work")
-                    profile.end()
-                    IdleCollector.collect_if_due()  # the idle point, outside the period
-                assert (profile.collected_in > 0) == inside, (hold, profile.collected_in)
-            finally:
-                if hold:
-                    before = IdleCollector.collections
-                    IdleCollector.release()
-                    assert before > 0 and gc.isenabled()
-    finally:
-        gc.set_threshold(*threshold)
 
 
 def test_overload_monitor_trips_above_the_late_share_and_clears_after_a_clean_window() -> None:

@@ -71,7 +71,7 @@ from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CDR_LE, CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
 from hydro_ros.executor import make_passive
-from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile, set_timer_slack
+from hydro_ros.looptime import GcPauses, PeriodProfile, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     COMPUTE_TIME,
@@ -132,8 +132,6 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "command (the plant; a recorder)", low=0, default=1),
     ParamSpec("start.signals_subscribers", int, "matched controller/signals subscriptions awaited before the "
               "first command", low=0, default=0),
-    ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
-              "(hydro_ros.looptime.IdleCollector)", default=False),
     ParamSpec("stamp_tolerance", float, "wall time: a sample or reference stamp this close to the plant's sample "
               "grid is taken as that grid point (a driver's sensor stamp near its sample instant); further off it is "
               "dropped (reason stamp); sim time: exact", "s", low=0.0, default=0.00025),
@@ -242,8 +240,6 @@ class ControllerNode(ManagedHydroNode):
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         set_timer_slack(own["timer_slack_ns"])
         self._thread_priority: int = 0 if self.sim_time else own["thread_priority"]
-        if own["gc_when_idle"]:
-            self.collect_when_idle()
         if own["autostart"]:
             self.start_by_itself()
 
@@ -671,7 +667,6 @@ class ControllerNode(ManagedHydroNode):
             self._publish_signals(compute)
         self.profile.lap("signals")
         self.profile.end()
-        IdleCollector.collect_if_due()  # the command is out: nothing is due before the next sample
 
     def _hold(self, stamp: int) -> None:
         """The plant has held (valves null, locked) for ``recovery.gap`` or more: send the null it holds,
@@ -773,7 +768,6 @@ class ControllerNode(ManagedHydroNode):
                 values.update(hist.summary(f"arrival_{topic}"))
         values.update(self.profile.summary())
         values.update(self.gc_pauses.summary())
-        values.update({"gc_when_idle": self._holds_collector, "gc_idle_collections": IdleCollector.collections})
         values["foreign_publishers"] = describe_intruders(self._sources.intruders())
         values["sample_age_min_us"] = self._clock_check.min_age_us  # a second's freshest sample: delay + clock offset
         values["clock_refused"] = self._clock_check.refusal is not None
@@ -784,7 +778,6 @@ class ControllerNode(ManagedHydroNode):
         return values
 
     def publish_diagnostics(self) -> None:
-        IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
         if self.diag_pub is None:  # not configured
             return
         self.look_at_loop_load()

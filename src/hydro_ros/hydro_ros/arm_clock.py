@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from rclpy.timer import Timer
 
-from hydro_ros.looptime import GcPauses, IdleCollector, PeriodProfile
+from hydro_ros.looptime import GcPauses, PeriodProfile
 from hydro_ros.msgs import run_reference
 from hydro_ros.node import Histogram
 
@@ -348,7 +348,6 @@ class RealtimeClock:
             "timeouts": node.timeouts, "null_periods": node.null_periods,
             **self.lateness.summary("tick_lateness"), **self.round_trip.summary("command_round_trip"),
             **self.arrival.summary("command_arrival"), **self.profile.summary(), **self.gc_pauses.summary(),
-            "gc_when_idle": node._holds_collector, "gc_idle_collections": IdleCollector.collections,
             **self.command_cost.summary("command_handling"), **self.command_age.summary("command_age"),
             "late_answers": self.late_answers, **self.write_cost.summary("arm_write"),
             "command_arrival_p90_us": self.arrival.percentile(90.0),

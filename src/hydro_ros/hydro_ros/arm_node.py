@@ -71,7 +71,7 @@ from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_ros.arm_clock import LockstepClock, RealtimeClock
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_ros.looptime import IdleCollector, OverloadMonitor, set_timer_slack
+from hydro_ros.looptime import OverloadMonitor, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -152,8 +152,6 @@ ARM_NODE_SPECS: tuple[ParamSpec, ...] = (
               "keeps up: the hysteresis)", low=0.0, high=1.0, default=0.5),
     ParamSpec("overload.auto_resume", bool, "realtime: resume after an overload trip by itself (false: stay in "
               "the safe hold until the node is deactivated and activated again)", default=True),
-    ParamSpec("gc_when_idle", bool, "garbage collection at the loop's idle points instead of inside it "
-              "(hydro_ros.looptime.IdleCollector)", default=False),
     *MANAGED_NODE_SPECS,
     *LOOP_NODE_SPECS,
     *LOCKSTEP_SPECS,
@@ -237,8 +235,6 @@ class ArmNode(ManagedHydroNode):
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         set_timer_slack(own["timer_slack_ns"])
         self._thread_priority: int = 0 if self._clock_type.sim_time else own["thread_priority"]
-        if own["gc_when_idle"]:
-            self.collect_when_idle()
         if own["autostart"]:
             self.start_by_itself()
 
@@ -471,7 +467,6 @@ class ArmNode(ManagedHydroNode):
             self._release()
         self._last_answered = j
         self.clock.apply(j, u, stamp, received_ns, t0)
-        IdleCollector.collect_if_due()  # the period's command is in: nothing is due before the next tick
 
     def _watchdog(self) -> None:
         self.clock.watchdog()
@@ -496,7 +491,6 @@ class ArmNode(ManagedHydroNode):
         return values
 
     def publish_diagnostics(self) -> None:
-        IdleCollector.collect_if_due()  # a backstop, should the loop's idle points not come (no commands)
         if self.diag_pub is None:  # not configured
             return
         self.look_at_loop_load()

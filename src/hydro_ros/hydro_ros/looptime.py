@@ -15,9 +15,6 @@ and the controller report the :meth:`PeriodProfile.summary` of their hot path in
   would count every block but walks the allocator's arenas: 16 us per call with the nodes' heap.
 - :class:`GcPauses`: every collection of the process (``gc.callbacks``): its duration [us] by
   generation. A pause falls on whatever callback runs when a generation's threshold is crossed.
-- :class:`IdleCollector`: the collector moved out of the loop: automatic collection off while a
-  node holds it, the same collections (same thresholds, same generations) run at the hot path's
-  idle points instead, after a period's command is out.
 - :func:`set_timer_slack`: the kernel's timer slack of the calling thread (Linux lets a timed wait
   end up to 50 us late by default, to batch wake-ups; the loop's timed waits want none).
 """
@@ -232,49 +229,6 @@ class GcPauses:
         values.update(self.pauses.summary("gc_pause"))
         values["gc_pause_total_ms"] = self.total_us * 1e-3
         return values
-
-
-class IdleCollector:
-    """Automatic garbage collection off while a node holds it; collections at idle points instead.
-
-    CPython collects when an allocation crosses generation 0's threshold, so a pause lands inside
-    whatever runs then: a law update, a publish. Held, :meth:`collect_if_due` makes the same
-    decision (a young generation over its threshold; the older generations by their counts, as
-    CPython does) at a moment the caller chooses: the plant once a period's command is in, the
-    controller once its command is out, and each node's diagnostics timer as a backstop. Holders
-    are counted per process (the in-process stack's nodes share the collector); the last
-    :meth:`release` turns automatic collection back on.
-    """
-
-    holders = 0
-    collections = 0
-
-    @classmethod
-    def hold(cls) -> None:
-        """Turn automatic collection off (until every holder has released it)."""
-        if cls.holders == 0:
-            gc.disable()
-        cls.holders += 1
-
-    @classmethod
-    def release(cls) -> None:
-        """One holder fewer; automatic collection back on when none is left."""
-        if cls.holders > 0:
-            cls.holders -= 1
-            if cls.holders == 0:
-                gc.enable()
-
-    @classmethod
-    def collect_if_due(cls) -> None:
-        """Collect the generation CPython would collect now, if any (a few hundred ns when none)."""
-        if cls.holders == 0:
-            return
-        c0, c1, c2 = gc.get_count()
-        t0, t1, t2 = gc.get_threshold()
-        if c0 < t0:
-            return
-        cls.collections += 1
-        gc.collect(2 if c1 >= t1 and c2 >= t2 else 1 if c1 >= t1 else 0)
 
 
 #: ``prctl`` option of Linux: the calling thread's timer slack [ns] (``<linux/prctl.h>``).

@@ -43,7 +43,7 @@ from hydro_common.params import ParamSpec
 from hydro_common.params_file import read_params_file
 from hydro_ros import realtime
 from hydro_ros.executor import LeanExecutor
-from hydro_ros.looptime import GcPauses, IdleCollector
+from hydro_ros.looptime import GcPauses
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
 from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
 from hydro_ros.params import describe_error
@@ -166,7 +166,6 @@ class HydroNode(Node):
         super().__init__(name, **kwargs)
         self.done: Future = Future()
         self.failure: str | None = None
-        self._holds_collector = False
         self.realtime_setup = realtime.RealtimeSetup(priority=0)
         self._loop_load: realtime.ThreadLoad | None = None  # from the first look on, in the loop's thread
         self._throttle_warned = False
@@ -199,20 +198,10 @@ class HydroNode(Node):
         else:
             self.get_logger().info(f"real-time set-up: {setup.scheduler}")
 
-    def collect_when_idle(self) -> None:
-        """Garbage collection off the hot path from now on (:class:`~hydro_ros.looptime.IdleCollector`):
-        the node calls ``IdleCollector.collect_if_due()`` at its idle points; destroying it releases."""
-        if not self._holds_collector:
-            self._holds_collector = True
-            IdleCollector.hold()
-
     def destroy_node(self) -> None:
         if self.realtime_setup.priority:
             realtime.release()
             self.realtime_setup = realtime.RealtimeSetup(priority=0)
-        if self._holds_collector:
-            self._holds_collector = False
-            IdleCollector.release()
         super().destroy_node()
 
     def fail(self, message: str) -> None:

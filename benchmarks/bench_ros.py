@@ -296,10 +296,6 @@ CANDIDATES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
     "compiled_plant": ("the realtime plant's RK4 step compiled (B, the default) against pinocchio's ABA from "
                        "Python (A)", {"params": {"plant": {"realtime_engine": "reference"}}},
                        {"params": {"plant": {"realtime_engine": "compiled"}}}),
-    "passive_hold_tracking": ("the controller takes valve_states when a sample wakes it (B, the default) "
-                              "against waking for it (A)",
-                              {"params": {"controller": {"passive_hold_tracking": False}}},
-                              {"params": {"controller": {"passive_hold_tracking": True}}}),
     "in_process": ("the three nodes in one process (B) against three processes (A)",
                    {"in_process": False}, {"in_process": True}),
 }

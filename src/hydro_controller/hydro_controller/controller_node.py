@@ -141,9 +141,6 @@ CONTROLLER_NODE_SPECS: tuple[ParamSpec, ...] = (
               "stamped further ahead of its arrival, or a second in which even the freshest sample arrived older, "
               "stops the commands (samples dropped, reason clock; ERROR) until the clocks agree again; 0: not "
               "checked", "s", low=0.0, default=0.005),
-    ParamSpec("passive_hold_tracking", bool, "wall time, without valve_states.use: take valve_states (the plant's "
-              "hold, for the recovery) whenever a sample wakes the node instead of waking for it, one wake per "
-              "period fewer (hydro_ros.executor.make_passive)", default=True),
     PLANT_SOURCE,
     TRAJECTORY_SOURCE,
     *LIMIT_SPECS,
@@ -181,7 +178,6 @@ class ControllerNode(ManagedHydroNode):
         self._max_lead_ns = int(own["max_stamp_lead"] * 1e9)
         self._clock_check = ClockCheck(int(own["max_clock_offset"] * 1e9))
         self._stamp_tolerance_ns = int(own["stamp_tolerance"] * 1e9)
-        self._passive_hold_tracking: bool = own["passive_hold_tracking"]
         self._plant_source: str = own["sources.plant"]
         self._trajectory_source: str = own["sources.trajectory"]
         self._sources = SourcedSubscriptions(self, f"{NODE_NAME}.sources.plant")  # remade by configure
@@ -299,8 +295,10 @@ class ControllerNode(ManagedHydroNode):
         # the plant's safe hold and the command it applies (a bumpless start needs it), from valve_states
         self.applied_sub = (None if self.use_valves else
                             self._subscribe(JointState, VALVE_STATES, self._on_applied, qos(1), plant))
-        if self.applied_sub is not None and not self.sim_time and self._passive_hold_tracking:
-            make_passive(self.applied_sub)  # realtime: taken when a sample wakes the node, a wake per period saved
+        if self.applied_sub is not None and not self.sim_time:
+            # realtime: taken when a sample wakes the node, a wake per period saved (latency p50 x0.91 in
+            # interleaved rounds, docs/journal/2026-12-realtime-rounds.md)
+            make_passive(self.applied_sub)
         self.run_sub = self._subscribe(TimeReference, TIME_REFERENCE, self._on_run_bytes, TIME_REFERENCE_QOS, plant)
         self.ref_sub = self._subscribe(JointTrajectory, REFERENCE, self._on_reference, ref_qos, trajectory)
         self.cmd_pub = self.create_publisher(JointState, VALVE_COMMAND,

@@ -289,13 +289,6 @@ CANDIDATES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
                     "against the system's 50 us (A)",
                     {"params": {"plant": {"timer_slack_ns": 0}, "controller": {"timer_slack_ns": 0}}},
                     {"params": {"plant": {"timer_slack_ns": 1}, "controller": {"timer_slack_ns": 1}}}),
-    "early_integration": ("the plant integrates a period as soon as its command is in, the tick only publishes "
-                          "(B, the default) against the tick integrating the period that ended (A)",
-                          {"params": {"plant": {"early_integration": False}}},
-                          {"params": {"plant": {"early_integration": True}}}),
-    "compiled_plant": ("the realtime plant's RK4 step compiled (B, the default) against pinocchio's ABA from "
-                       "Python (A)", {"params": {"plant": {"realtime_engine": "reference"}}},
-                       {"params": {"plant": {"realtime_engine": "compiled"}}}),
     "in_process": ("the three nodes in one process (B) against three processes (A)",
                    {"in_process": False}, {"in_process": True}),
 }

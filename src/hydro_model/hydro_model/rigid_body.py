@@ -69,7 +69,7 @@ def resolve_urdf(path: str) -> Path:
     return p
 
 
-def check_joint_names(urdf_joints: list[str], joint_names: list[str]) -> None:
+def check_urdf_joints(urdf_joints: list[str], joint_names: list[str]) -> None:
     """Raise :class:`ConfigError` naming ``joint_names`` unless it lists the URDF's movable joints in order."""
     if list(urdf_joints) != list(joint_names):
         raise ConfigError("joint_names", f"must equal the URDF's movable joints in order, {list(urdf_joints)}; "
@@ -114,7 +114,7 @@ class RigidBodyModel:
             lower, upper = model.lowerPositionLimit, model.upperPositionLimit
         else:
             urdf_joints, lower, upper = chain.joint_names, chain.lower, chain.upper
-        check_joint_names(urdf_joints, joint_names)
+        check_urdf_joints(urdf_joints, joint_names)
         if chain is not None and payload_mass > 0.0:
             if payload_frame not in chain.frames:
                 raise ConfigError("payload.frame", f"no frame {payload_frame!r} in the URDF")

@@ -34,7 +34,7 @@ from trajectory_msgs.msg import JointTrajectory
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_model.common import COMMON_SPECS
-from hydro_model.rigid_body import check_joint_names, resolve_urdf, urdf_joint_names
+from hydro_model.rigid_body import check_urdf_joints, resolve_urdf, urdf_joint_names
 from hydro_model.trajectories import REFERENCE_SPECS, trajectory_from_params
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.msgs import (
@@ -107,7 +107,7 @@ class TrajectoryNode(HydroNode):
             raise ConfigError(f"{NODE_NAME}.joint_names", "expected a non-empty list of joint names")
         self.names: list[str] = list(p["joint_names"])
         try:  # the reference is for the arm's joints: the same names as the URDF, in its order
-            check_joint_names(urdf_joint_names(resolve_urdf(p["robot_description_file"])), self.names)
+            check_urdf_joints(urdf_joint_names(resolve_urdf(p["robot_description_file"])), self.names)
         except ConfigError as exc:
             raise ConfigError(f"{NODE_NAME}.{exc.key}", exc.message) from exc
         self.trajectory = trajectory_from_params(values, len(self.names))

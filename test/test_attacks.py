@@ -104,3 +104,38 @@ def test_a_lockstep_run_under_attack_equals_hydro_sim(tmp_path: Path) -> None:
     assert "foreign_publisher" in controller["dropped_plant/time_reference_by_reason"], controller
     assert trajectory["plant_runs"] == "1", trajectory
     assert info["foreign_messages"]["joint_states"]["/stray"] > 0, info["foreign_messages"]
+
+
+def test_an_in_process_realtime_loop_takes_nothing_from_outside(tmp_path: Path) -> None:
+    """In one process, in realtime, the sample and the command go by hand-off (hydro_ros.handoff): the
+    same attacker's commands, samples and points from another process reach neither the plant nor the
+    controller's loop inputs, and the arm tracks as in a clean run."""
+    env = ros_env(ros_domain())
+    duration = 3.0
+    hydro_stack = Path(sys.executable).parent / "hydro-stack"
+    cmd = [str(hydro_stack)] if hydro_stack.exists() else [PYTHON, "-m", "hydro_bringup.stack"]
+    attacker = subprocess.Popen([PYTHON, "-c", ATTACKER], env=env, start_new_session=True,
+                                stderr=subprocess.PIPE, text=True)
+    try:
+        proc = run([*cmd, "--config", str(CONFIG), "--mode", "realtime", "--in-process", "--duration",
+                    str(duration), "--quiet", "--out", str(tmp_path)], env, 600.0)
+        assert attacker.poll() is None, attacker.communicate()[1][-3000:]
+    finally:
+        attacker.kill()
+        attacker.wait()
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    info = json.loads((tmp_path / "run.json").read_text())
+    plant, controller = info["diagnostics"]["plant"], info["diagnostics"]["controller"]
+    assert plant["loop_handoff"] == "True" and controller["loop_handoff"] == "True", (plant, controller)
+    steps = round(duration * 1000)
+    # the loop ran on the in-process controller's commands alone (a loaded machine may miss ticks)
+    assert int(plant["commands"]) >= 0.3 * steps and plant["command_publishers"] == "1", plant
+    assert plant["dropped_commands"] == "0" and plant["foreign_publishers"] == "", plant
+    assert plant["safety_state"] == "running" and int(plant["overload_trips"]) == 0, plant
+    for topic in ("joint_states", "actuator_pressures"):
+        assert controller[f"dropped_{topic}"] == "0", controller  # the stray's never reached it
+    # the monitor (hydro-stack's, through the middleware) saw the stray; the arm did not follow it
+    assert info["foreign_messages"]["joint_states"]["/stray"] > 0, info["foreign_messages"]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for joint in metrics["joints"]:
+        assert joint["max_abs"] < 0.1, joint

@@ -163,6 +163,9 @@ def plan(opts: StackOptions) -> list[NodeLaunch]:
         launches = [NodeLaunch(**{**launch.__dict__, "nice": REALTIME_NICE[launch.name] if opts.loop_nice else None,
                                   "params": {**launch.params, **thread_priority(launch.name, opts.fifo_priority)}})
                     for launch in launches]
+    if not lockstep and opts.in_process:  # the sample and the command go from node to node (hydro_ros.handoff)
+        launches = [NodeLaunch(**{**launch.__dict__, "params": {**launch.params, "loop_handoff": True}})
+                    if launch.name in LOOP_NODES else launch for launch in launches]
     launches = [NodeLaunch(**{**launch.__dict__, "params": {**launch.params, **opts.params.get(launch.name, {})},
                               "cpus": opts.affinity.get(launch.name, ())}) for launch in launches]
     # a subset (--nodes): the barriers stay those of the whole stack, whose other nodes run elsewhere

@@ -71,6 +71,7 @@ from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import CDR_LE, CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec
 from hydro_ros.executor import make_passive
+from hydro_ros.handoff import LocalReader, LoopPublisher, local_topics
 from hydro_ros.looptime import GcPauses, PeriodProfile, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
@@ -179,6 +180,11 @@ class ControllerNode(ManagedHydroNode):
         self._clock_check = ClockCheck(int(own["max_clock_offset"] * 1e9))
         self._stamp_tolerance_ns = int(own["stamp_tolerance"] * 1e9)
         self._plant_source: str = own["sources.plant"]
+        self._handoff: bool = own["loop_handoff"]
+        if self._handoff and self.sim_time:
+            raise ConfigError(f"{NODE_NAME}.loop_handoff", "true needs the wall clock (use_sim_time false): "
+                              "lockstep's pairing and restarts go through the middleware")
+        self._local_readers: list[LocalReader] = []
         self._trajectory_source: str = own["sources.trajectory"]
         self._sources = SourcedSubscriptions(self, f"{NODE_NAME}.sources.plant")  # remade by configure
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), self.names).model
@@ -288,13 +294,20 @@ class ControllerNode(ManagedHydroNode):
         ref_qos = keep_all(REFERENCE_QOS) if self.keep_all else REFERENCE_QOS
         self._sources = SourcedSubscriptions(self, f"{NODE_NAME}.sources.plant")
         plant, trajectory = self._plant_source, self._trajectory_source
-        self.js_sub = self._subscribe(JointState, JOINT_STATES, self._on_joint_states, state_qos, plant)
-        self.ap_sub = self._subscribe(JointState, ACTUATOR_PRESSURES, self._on_pressures, state_qos, plant)
-        self.vs_sub = (self._subscribe(JointState, VALVE_STATES, self._on_valve_states, state_qos, plant)
-                       if self.use_valves else None)
-        # the plant's safe hold and the command it applies (a bumpless start needs it), from valve_states
-        self.applied_sub = (None if self.use_valves else
-                            self._subscribe(JointState, VALVE_STATES, self._on_applied, qos(1), plant))
+        if self._handoff:  # the in-process plant's sample, without the middleware (valve_states first: a hold
+            # is known before the sample it applies to is answered)
+            self._local_readers = [
+                self._read_local(VALVE_STATES, self._on_valve_states if self.use_valves else self._on_applied, depth),
+                self._read_local(JOINT_STATES, self._on_joint_states, depth),
+                self._read_local(ACTUATOR_PRESSURES, self._on_pressures, depth)]
+        else:
+            self.js_sub = self._subscribe(JointState, JOINT_STATES, self._on_joint_states, state_qos, plant)
+            self.ap_sub = self._subscribe(JointState, ACTUATOR_PRESSURES, self._on_pressures, state_qos, plant)
+            self.vs_sub = (self._subscribe(JointState, VALVE_STATES, self._on_valve_states, state_qos, plant)
+                           if self.use_valves else None)
+            # the plant's safe hold and the command it applies (a bumpless start needs it), from valve_states
+            self.applied_sub = (None if self.use_valves else
+                                self._subscribe(JointState, VALVE_STATES, self._on_applied, qos(1), plant))
         if self.applied_sub is not None and not self.sim_time:
             # realtime: taken when a sample wakes the node, a wake per period saved (latency p50 x0.91 in
             # interleaved rounds, docs/journal/2026-12-realtime-rounds.md)
@@ -308,6 +321,8 @@ class ControllerNode(ManagedHydroNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._entities = [e for e in (self.js_sub, self.ap_sub, self.vs_sub, self.applied_sub, self.run_sub,
                                       self.ref_sub, self.cmd_pub, self.sig_pub, self.diag_pub) if e is not None]
+        if self._handoff:
+            self.cmd_pub = LoopPublisher(self, self.cmd_pub)
         self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
                                                 clock=steady_clock()))
         if self._sources.filters:  # the messages of a publisher the graph named late
@@ -341,6 +356,11 @@ class ControllerNode(ManagedHydroNode):
         self._stop_start_timer()
         self.release_entities(self._entities)
         self._entities = []
+        if isinstance(self.cmd_pub, LoopPublisher):
+            self.cmd_pub.close()
+        for reader in self._local_readers:
+            local_topics(self).unread(reader)
+        self._local_readers = []
         self.js_sub = self.ap_sub = self.vs_sub = self.applied_sub = self.run_sub = self.ref_sub = None
         self.cmd_pub = self.sig_pub = self.diag_pub = None
         self.controller.reset()
@@ -401,6 +421,19 @@ class ControllerNode(ManagedHydroNode):
         return self._sources.create(msg_type, topic, handle, profile, source,
                                     lambda name: self._drop(topic, "foreign_publisher",
                                                             f"from {name}; only /{source}'s are read"))
+
+    def _read_local(self, topic: str, handle: Callable[[bytes], None], depth: int) -> LocalReader:
+        """``topic`` by hand-off from the in-process plant (``loop_handoff``): another node's is dropped."""
+        source = self._plant_source
+        wanted = ("/" + source.lstrip("/")) if source else ""
+
+        def on_local(msg: bytes, sender: str) -> None:
+            if wanted and sender != wanted:
+                self._drop(topic, "foreign_publisher", f"from {sender}; only {wanted}'s are read")
+                return
+            handle(msg)
+
+        return local_topics(self).read(self, topic, on_local, depth)
 
     def _drop(self, topic: str, reason: str, message: str) -> None:
         """Count a dropped message of ``topic`` (its counter made on the first)."""
@@ -769,6 +802,8 @@ class ControllerNode(ManagedHydroNode):
         values["foreign_publishers"] = describe_intruders(self._sources.intruders())
         values["sample_age_min_us"] = self._clock_check.min_age_us  # a second's freshest sample: delay + clock offset
         values["clock_refused"] = self._clock_check.refusal is not None
+        values["loop_handoff"] = self._handoff
+        values["handoff_overflows"] = sum(reader.overflows for reader in self._local_readers)
         for topic, counter in self.drops.items():
             values[f"dropped_{topic}"] = counter.total
             if counter.counts:

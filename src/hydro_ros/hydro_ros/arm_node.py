@@ -56,7 +56,7 @@ until it is stopped). No mathematics here beyond ``x3 = A1 p1 - A2 p2`` for the
 from __future__ import annotations
 
 from collections.abc import Callable
-from time import perf_counter_ns
+from time import perf_counter_ns, time_ns
 from typing import Any
 
 import numpy as np
@@ -71,6 +71,7 @@ from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_ros.arm_clock import LockstepClock, RealtimeClock
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
+from hydro_ros.handoff import LocalReader, LoopPublisher, local_topics
 from hydro_ros.looptime import OverloadMonitor, set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
@@ -104,7 +105,7 @@ from hydro_ros.node import (
     keep_all,
     steady_clock,
 )
-from hydro_ros.owner import CommandOwner
+from hydro_ros.owner import CommandOwner, LocalOwner
 from hydro_ros.params import declare_and_read
 from hydro_ros.source import attach
 from hydro_ros.supervisor import SafetySupervisor
@@ -215,6 +216,12 @@ class ArmNode(ManagedHydroNode):
         self._truth_codec = JointStateCodec(self.names, TRUE_JOINT_STATES)
         self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
         self._command_owner: str = own["command_owner"]
+        self._handoff: bool = own["loop_handoff"]
+        if self._handoff and self._clock_type.sim_time:
+            raise ConfigError(f"{node_name}.loop_handoff", "true needs mode realtime (lockstep's pairing and restarts "
+                              "go through the middleware)")
+        self._local_cmd: LocalReader | None = None
+        self._loop_pubs: list[LoopPublisher] = []
         self.owner: Any = None  # CommandOwner of the valve_command subscription, made by configure
         self._steady = steady_clock()
         self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
@@ -274,16 +281,23 @@ class ArmNode(ManagedHydroNode):
         self.run_pub = self.create_publisher(TimeReference, TIME_REFERENCE, TIME_REFERENCE_QOS)
         self.truth_pub = (self.create_publisher(JointState, TRUE_JOINT_STATES, state_qos) if self._has_truth
                           else None)
-        # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
-        on_command: Any = self._on_command
-        self.cmd_sub = self.create_subscription(JointState, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
-        # each command with its publisher's GID (the owner is a publisher, not a name) and reception time
-        if not attach(self.cmd_sub, received=True):
-            raise ConfigError(f"{self.node_name}.command_owner", "rcl is not reachable through ctypes: the node "
-                              "cannot tell which publisher sent a command, and obeys none")
-        self.owner = CommandOwner(self, self.cmd_sub, self._command_owner)
         self._entities = [e for e in (self.js_pub, self.ap_pub, self.clock_pub, self.diag_pub, self.valve_pub,
-                                      self.truth_pub, self.run_pub, self.cmd_sub) if e is not None]
+                                      self.truth_pub, self.run_pub) if e is not None]
+        if self._handoff:  # the in-process controller's commands, and the sample to it, without the middleware
+            self._loop_pubs = [LoopPublisher(self, pub) for pub in (self.js_pub, self.ap_pub, self.valve_pub)]
+            self.js_pub, self.ap_pub, self.valve_pub = self._loop_pubs
+            self._local_cmd = local_topics(self).read(self, VALVE_COMMAND, self._on_local_command, COMMAND_QOS.depth)
+            self.owner = LocalOwner(self._command_owner)
+        else:
+            # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
+            on_command: Any = self._on_command
+            self.cmd_sub = self.create_subscription(JointState, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
+            # each command with its publisher's GID (the owner is a publisher, not a name) and reception time
+            if not attach(self.cmd_sub, received=True):
+                raise ConfigError(f"{self.node_name}.command_owner", "rcl is not reachable through ctypes: the node "
+                                  "cannot tell which publisher sent a command, and obeys none")
+            self.owner = CommandOwner(self, self.cmd_sub, self._command_owner)
+            self._entities.append(self.cmd_sub)
         self._entities.append(self.create_timer(0.1, self._watchdog, clock=self._steady))
         self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
                                                 clock=self._steady))
@@ -317,6 +331,12 @@ class ArmNode(ManagedHydroNode):
         self.clock.stop()
         self.release_entities(self._entities)
         self._entities = []
+        for pub in self._loop_pubs:
+            pub.close()
+        self._loop_pubs = []
+        if self._local_cmd is not None:
+            local_topics(self).unread(self._local_cmd)
+            self._local_cmd = None
         self.js_pub = self.ap_pub = self.clock_pub = self.diag_pub = self.cmd_sub = None
         self.valve_pub = self.truth_pub = self.run_pub = self.owner = None
         self.arm.reset()
@@ -365,7 +385,7 @@ class ArmNode(ManagedHydroNode):
         """True once the ``start.*`` subscribers and publishers have matched."""
         js, ap, cmd, clock = self.start_counts
         return (self.js_pub.get_subscription_count() >= js and self.ap_pub.get_subscription_count() >= ap
-                and self.cmd_sub.get_publisher_count() >= cmd
+                and self.command_publishers() >= cmd
                 and (self.clock_pub is None or self.clock_pub.get_subscription_count() >= clock)
                 and self.valve_pub.get_subscription_count() >= self.valve_start
                 and (self.truth_pub is None or self.truth_pub.get_subscription_count() >= self.truth_start))
@@ -443,6 +463,16 @@ class ArmNode(ManagedHydroNode):
                                         f"published is {self.k})")
         return int(j)
 
+    def command_publishers(self) -> int:
+        """The ``valve_command`` publishers matched (with ``loop_handoff``: those in this process)."""
+        if self._local_cmd is not None:
+            return local_topics(self).publisher_count(self._local_cmd.topic)
+        return self.cmd_sub.get_publisher_count() if self.cmd_sub is not None else 0
+
+    def _on_local_command(self, msg: bytes, sender: str) -> None:
+        """A command handed over in this process (``loop_handoff``): its sender's name stands for the GID."""
+        self._on_command(msg, sender.encode(), time_ns())
+
     def _on_command(self, msg: bytes, gid: bytes, received_ns: int = 0) -> None:
         t0 = perf_counter_ns()
         try:
@@ -479,13 +509,15 @@ class ArmNode(ManagedHydroNode):
             "sim_time": self.grid.time(max(self.published - 1, 0)),
             "commands": self.commands, "dropped_commands": self.drops.total,
             "dropped_by_reason": self.drops.counts,
-            "command_publishers": self.cmd_sub.get_publisher_count() if self.cmd_sub is not None else 0,
+            "command_publishers": self.command_publishers(),
             "command_owner": self.owner.owner if self.owner is not None else "",
             "command_successions": self.owner.successions if self.owner is not None else 0,
             "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
             "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
             "safety_reason": self.safety_reason or "none", "safe_holds": self.supervisor.holds,
             "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
+            "loop_handoff": self._handoff,
+            "handoff_overflows": self._local_cmd.overflows if self._local_cmd is not None else 0,
         }
         values.update(self.clock.stats())
         return values

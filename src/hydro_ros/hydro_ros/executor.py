@@ -58,6 +58,8 @@ from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_default_context
 
+from hydro_ros.handoff import context_topics
+
 #: Messages taken from one ready subscription per wake before the others get their turn.
 DRAIN_LIMIT = 64
 #: The request queue of a service (rmw's services default, keep-last 10), where its QoS does not say.
@@ -132,6 +134,9 @@ class LeanExecutor:
         self._is_shutdown = False
         self._dirty = True
         self._next_slow = 0.0
+        # the in-process hand-offs (hydro_ros.handoff), run after each wake's callbacks without a wake of their own
+        self._local = context_topics(self._context)
+        self._local.drained_by_executor = True
 
     # -- nodes -------------------------------------------------------------------------------
     @property
@@ -291,6 +296,7 @@ class LeanExecutor:
                 if tmr.handle.pointer in ready and tmr.handle.is_timer_ready():
                     tmr.handle.call_timer()
                     _finish(tmr.callback())
+                    self._local.drain()  # a tick's sample answered before the next timer's work
         if services_ready:
             ready = set(services_ready)
             for srv in self._services:
@@ -322,6 +328,7 @@ class LeanExecutor:
                     _finish(gc.callback())
         for waitable in ready_waitables:
             _finish(waitable.execute(waitable.take_data()))
+        self._local.drain()
 
     @staticmethod
     def _take_subscription(sub: Subscription, limit: int = DRAIN_LIMIT) -> None:

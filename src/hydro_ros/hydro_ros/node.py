@@ -252,11 +252,19 @@ THREAD_PRIORITY_SPEC = ParamSpec(
     "the kernel's real-time budget, docs/realtime.md): the default scheduler", low=0, high=99, default=0)
 
 #: Parameters of the nodes on the realtime loop (the plant and the controller).
+#: The plant's and the controller's transport of the loop's topics inside one process (hydro_ros.handoff).
+LOOP_HANDOFF_SPEC = ParamSpec(
+    "loop_handoff", bool, "realtime, plant and controller in one process: pass the sample (joint_states, "
+    "actuator_pressures, valve_states) and valve_command between them directly instead of through the "
+    "middleware, which still carries them to every other reader (hydro-stack --in-process sets it)",
+    default=False)
+
 LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timer_slack_ns", int, "the loop thread's kernel timer slack (Linux prctl; the default 50 us "
               "lets the period's timed wait end that late); 0 keeps the system's", "ns", low=0,
               high=50_000_000, default=1),
     THREAD_PRIORITY_SPEC,
+    LOOP_HANDOFF_SPEC,
 )
 
 #: The parameter of the lockstep nodes' backpressure (the plant's samples and /clock, the controller's commands

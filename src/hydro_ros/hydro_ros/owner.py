@@ -162,3 +162,30 @@ class CommandOwner:
 
 def _qualified(name: str) -> str:
     return name if name.startswith("/") else "/" + name
+
+
+class LocalOwner:
+    """:class:`CommandOwner` for commands handed over inside one process (:mod:`hydro_ros.handoff`):
+    the sender is a node of this process, named by the hand-off, so the name is the identity."""
+
+    def __init__(self, owner: str = "controller") -> None:
+        self.owner = _qualified(owner) if owner else ""
+        self.gid: bytes | None = None
+        self.intruders: list[str] = []
+        self.refused = 0
+        self.successions = 0
+
+    def look(self) -> None:
+        """Nothing to look up: the hand-off names every sender."""
+
+    def admit(self, sender: bytes) -> str | None:
+        """None if a command from the in-process node named ``sender`` (UTF-8) may be applied, else why not."""
+        name = sender.decode()
+        if not self.owner:
+            self.owner = name  # the first sender
+        if name == self.owner:
+            return None
+        self.refused += 1
+        if name not in self.intruders:
+            self.intruders.append(name)
+        return f"commands from {name}; only {self.owner}'s are obeyed"

@@ -134,8 +134,10 @@ def test_an_in_process_realtime_loop_takes_nothing_from_outside(tmp_path: Path) 
     assert plant["safety_state"] == "running" and int(plant["overload_trips"]) == 0, plant
     for topic in ("joint_states", "actuator_pressures"):
         assert controller[f"dropped_{topic}"] == "0", controller  # the stray's never reached it
-    # the monitor (hydro-stack's, through the middleware) saw the stray; the arm did not follow it
-    assert info["foreign_messages"]["joint_states"]["/stray"] > 0, info["foreign_messages"]
+    # the stray attacked through the run (the monitor takes the reference through the middleware and
+    # refused its points), and no sample of it reached the monitor either
+    assert info["foreign_messages"]["reference"]["/stray"] > 0, info["foreign_messages"]
+    assert "joint_states" not in info["foreign_messages"], info["foreign_messages"]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     for joint in metrics["joints"]:
         assert joint["max_abs"] < 0.1, joint

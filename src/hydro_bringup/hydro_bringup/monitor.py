@@ -18,6 +18,7 @@ from trajectory_msgs.msg import JointTrajectory
 from hydro_bringup.plan import MONITOR_NAME, NODE_NAMES, RECORDER_STATUS
 from hydro_common.errors import MessageError
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
+from hydro_ros.handoff import LocalReader, local_topics
 from hydro_ros.msgs import (
     DIAGNOSTICS,
     JOINT_STATES,
@@ -27,6 +28,11 @@ from hydro_ros.msgs import (
 )
 from hydro_ros.node import DIAGNOSTICS_QOS, STATE_DEPTH, keep_all, qos
 from hydro_ros.source import PublisherCheck, SourceFilter, attach
+
+#: The plant's qualified name: the samples' one sender.
+PLANT = "/plant"
+#: Samples a hand-off queue holds between two drains (the executor drains after each callback).
+HANDOFF_DEPTH = 1000
 
 
 def published_samples(monitor: Monitor) -> int:
@@ -47,7 +53,7 @@ class Monitor(Node):
     """
 
     def __init__(self, names: Sequence[str], rate_hz: float, steps: int, lockstep: bool, measure: bool = True,
-                 expect_truth: bool = False, **kwargs: Any) -> None:
+                 expect_truth: bool = False, handoff: bool = False, **kwargs: Any) -> None:
         super().__init__(MONITOR_NAME, **kwargs)
         #: False where the plant runs on another host: this monitor then only follows the plant's
         #: status, and the barriers count the one monitor that measures (the plant's host's)
@@ -62,6 +68,7 @@ class Monitor(Node):
         self.series = {key: np.full((steps, n), np.nan) for key in (
             "position", "velocity", "effort", "reference", "reference_velocity", "reference_acceleration")}
         self.have_state = np.zeros(steps, dtype=bool)
+        self.state_count = 0  # have_state's true entries (read at every wake: not summed each time)
         self.expect_truth = expect_truth
         self.truth = {key: np.full((steps, n), np.nan) for key in ("position", "velocity", "effort")}
         self.have_truth = np.zeros(steps, dtype=bool)
@@ -84,7 +91,20 @@ class Monitor(Node):
         self.checks: dict[str, PublisherCheck] = {}
         self._filters: list[SourceFilter] = []
         self.sources_checked = True
-        if measure:
+        #: ``handoff``: the in-process plant's samples by hand-off (hydro_ros.handoff), kept as they come
+        #: (bytes, sender, reception) and decoded by :meth:`take_handed_over`, off the loop's chain
+        self._local: list[LocalReader] = []
+        self._handed: list[tuple[Callable[[bytes], None], bytes, str, float]] = []
+        self._local_foreign: dict[str, dict[str, int]] = {}
+        self._received: float | None = None
+        if measure and handoff:
+            table = local_topics(self)
+            self._local.append(table.read(self, JOINT_STATES, self._keep(self._on_state), HANDOFF_DEPTH))
+            if expect_truth:
+                self._local.append(table.read(self, TRUE_JOINT_STATES, self._keep(self._on_truth), HANDOFF_DEPTH))
+            self.ref_sub = self._sourced(JointTrajectory, REFERENCE, self._on_reference,
+                                         qos(STATE_DEPTH, transient_local=True), "trajectory")
+        elif measure:
             # lockstep: keep-all, as the plant's writers, so a monitor that falls behind loses nothing;
             # realtime: the nodes' depth (a reader 5000 deep kept 86 MB of an 8 MiB flood, one 100 deep
             # nothing, and lost no sample of a run)
@@ -113,6 +133,24 @@ class Monitor(Node):
         self.sources_checked = attach(sub) and self.sources_checked
         return sub
 
+    def _keep(self, handle: Callable[[bytes], None]) -> Callable[[bytes, str], None]:
+        def keep(msg: bytes, sender: str) -> None:
+            self._handed.append((handle, msg, sender, time.perf_counter()))
+        return keep
+
+    def take_handed_over(self) -> None:
+        """Decode and store the samples handed over since the last call (another node's are counted)."""
+        handed, self._handed = self._handed, []
+        for handle, msg, sender, received in handed:
+            if sender != PLANT:
+                topic = JOINT_STATES if handle == self._on_state else TRUE_JOINT_STATES
+                strangers = self._local_foreign.setdefault(topic, {})
+                strangers[sender] = strangers.get(sender, 0) + 1
+                continue
+            self._received = received
+            handle(msg)
+        self._received = None
+
     def release_held(self) -> None:
         """Handle or refuse the messages held while their sender was not named yet, as far as it is now."""
         for source in self._filters:
@@ -121,7 +159,8 @@ class Monitor(Node):
     @property
     def foreign(self) -> dict[str, dict[str, int]]:
         """Messages refused per topic and sender (a node other than the topic's publisher)."""
-        return {topic: dict(check.strangers) for topic, check in self.checks.items() if check.strangers}
+        foreign = {topic: dict(check.strangers) for topic, check in self.checks.items() if check.strangers}
+        return {**foreign, **self._local_foreign}
 
     def _on_recorder_status(self, msg: String) -> None:
         try:
@@ -162,9 +201,10 @@ class Monitor(Node):
             else:
                 self.duplicates += 1
             return
-        self.arrival[k] = time.perf_counter()
+        self.arrival[k] = time.perf_counter() if self._received is None else self._received
         self.series["position"][k], self.series["velocity"][k], self.series["effort"][k] = q, v, tau
         self.have_state[k] = True
+        self.state_count += 1
         self.last_index = max(self.last_index, k)
 
     def _on_truth(self, msg: bytes) -> None:
@@ -185,6 +225,7 @@ class Monitor(Node):
     def scored_series(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """The run's series (the truth in ``position``, ``velocity``, ``effort`` when the plant
         published it, ``measured_*`` the sensors' readings) and the samples that carry the state."""
+        self.take_handed_over()
         if not self.expect_truth:
             return dict(self.series), self.have_state
         series = {key: value for key, value in self.series.items() if key not in self.truth}
@@ -221,6 +262,8 @@ class Monitor(Node):
         names = {name for name, _ in self.get_node_names_and_namespaces()}
         if not all(n in names for n in NODE_NAMES):
             return False
+        if self._local:  # the plant in this process: its samples come by hand-off
+            return self.ref_sub is None or self.ref_sub.get_publisher_count() >= 1
         return self.js_sub is None or self.ref_sub is None or (
             self.js_sub.get_publisher_count() >= 1 and self.ref_sub.get_publisher_count() >= 1
             and (self.truth_sub is None or self.truth_sub.get_publisher_count() >= 1))
@@ -231,8 +274,9 @@ class Monitor(Node):
     def progress(self) -> int:
         """Samples so far: received here, or (not measuring) as the plant's status counts them."""
         if self.measure:
+            self.take_handed_over()
             self.release_held()
-            return int(self.have_state.sum())
+            return self.state_count
         try:
             return int(self.diagnostics.get("plant", {}).get("samples", "0"))
         except ValueError:
@@ -245,6 +289,7 @@ class Monitor(Node):
         final status can be missed: /diagnostics is volatile, and over a network link a subscription
         made here may match the remote plant's writer only after the run is over; the run is measured,
         and a failure reported, by the stack on the plant's host)."""
+        self.take_handed_over()
         if not self.measure:
             if self.plant_finished():
                 return True

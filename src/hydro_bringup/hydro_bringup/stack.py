@@ -193,7 +193,8 @@ class StackRun:
         start_error: HydroError | None = None
         try:
             monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
-                              measure="plant" in self.opts.nodes, expect_truth=self.expect_truth, context=context)
+                              measure="plant" in self.opts.nodes, expect_truth=self.expect_truth,
+                              handoff=self.opts.in_process and self.opts.mode == "realtime", context=context)
         finally:
             dead_ids.release()  # before the nodes start: they choose their own ids
         executor.add_node(monitor)

@@ -694,7 +694,7 @@ class ControllerNode(ManagedHydroNode):
         if self._cpu_start is None:
             self._cpu_start = time.process_time_ns()
         self.compute.add(compute * 1e6)
-        if self.publish_signals:
+        if self.publish_signals and self.sig_pub.get_subscription_count() > 0:  # nobody reads: nothing to build
             self._publish_signals(compute)
         self.profile.lap("signals")
         self.profile.end()

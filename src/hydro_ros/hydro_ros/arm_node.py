@@ -286,6 +286,9 @@ class ArmNode(ManagedHydroNode):
         if self._handoff:  # the in-process controller's commands, and the sample to it, without the middleware
             self._loop_pubs = [LoopPublisher(self, pub) for pub in (self.js_pub, self.ap_pub, self.valve_pub)]
             self.js_pub, self.ap_pub, self.valve_pub = self._loop_pubs
+            if self.truth_pub is not None:
+                self.truth_pub = LoopPublisher(self, self.truth_pub)
+                self._loop_pubs.append(self.truth_pub)
             self._local_cmd = local_topics(self).read(self, VALVE_COMMAND, self._on_local_command, COMMAND_QOS.depth)
             self.owner = LocalOwner(self._command_owner)
         else:

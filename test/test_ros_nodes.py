@@ -752,6 +752,11 @@ def test_bad_parameters_stop_the_node_processes_with_a_message() -> None:
         ("hydro_controller.controller_node", ["-p", "controller:controller_type:=mpc"], "controller.controller_type"),
         ("hydro_trajectory.trajectory_node", ["-p", "trajectory:reference.frequency:=-1.0"],
          "trajectory.reference.frequency"),
+        # the hand-off is realtime only: refused before the node starts in lockstep
+        ("hydro_plant.plant_node", ["-p", "plant:mode:=lockstep", "-p", "plant:loop_handoff:=true"],
+         "plant.loop_handoff"),
+        ("hydro_controller.controller_node", ["-p", "controller:use_sim_time:=true", "-p",
+                                              "controller:loop_handoff:=true"], "controller.loop_handoff"),
     ]
     procs = [subprocess.Popen([PYTHON, "-m", module, "--ros-args", "--params-file", str(CONFIG), *extra],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -194,7 +194,7 @@ class StackRun:
         try:
             monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
                               measure="plant" in self.opts.nodes, expect_truth=self.expect_truth,
-                              handoff=self.opts.in_process and self.opts.mode == "realtime", context=context)
+                              handoff=self.opts.in_process and self._handoff(), context=context)
         finally:
             dead_ids.release()  # before the nodes start: they choose their own ids
         executor.add_node(monitor)
@@ -232,6 +232,10 @@ class StackRun:
         if start_error is not None:
             raise start_error
         return result
+
+    def _handoff(self) -> bool:
+        """Whether the plant hands its samples over (``loop_handoff``, set by the plan in realtime)."""
+        return any(launch.name == "plant" and bool(launch.params.get("loop_handoff")) for launch in self.launches)
 
     def _make_nodes(self, context: Context) -> list[Node]:
         """The three nodes in this process (the in-process stack and its test)."""

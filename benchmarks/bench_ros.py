@@ -293,7 +293,8 @@ CANDIDATES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
                    {"in_process": False}, {"in_process": True}),
     "handoff": ("in one process, the sample and the command handed over directly (B, hydro_ros.handoff) "
                 "against through the middleware (A)",
-                {"in_process": True, "params": {"plant": {"loop_handoff": False}, "controller": {"loop_handoff": False}}},
+                {"in_process": True,
+                 "params": {"plant": {"loop_handoff": False}, "controller": {"loop_handoff": False}}},
                 {"in_process": True}),
 }
 

@@ -13,7 +13,7 @@ from ros_helpers import ros_tester
 
 
 def test_a_handed_over_message_is_read_in_the_same_spin_named_by_its_sender() -> None:
-    with ros_tester() as (ctx, executor, tester):
+    with ros_tester() as (ctx, executor, _tester):
         plant, reader = Node("plant", context=ctx), Node("reader", context=ctx)
         executor.add_node(plant)
         executor.add_node(reader)

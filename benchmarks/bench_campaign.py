@@ -14,6 +14,9 @@ Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--repeats 
    real time on one core. A first run of each fills numba's cache (not counted). The byte-code of
    both trees is written first (``compileall``, as ``make setup`` does), so neither compiles its
    sources at each start.
+1b. The compensated rows, the same way (new process each, files included; ``--compensated-only``
+   runs just this): 1 ms of actuation delay compensated, and the delay with 5 ms first-order valves
+   inverted on the measured spool (``valve_states.use``), compiled against the reference engine.
 2. The same run inside one process after a warm-up (the loop alone), both engines; then each
    kernel of a compiled period alone (``--kernels-only`` runs just that): where a period goes.
 3. Campaign throughput: ``hydro-campaign`` on a local cluster of ``--workers`` processes, C1 and C2
@@ -136,6 +139,38 @@ def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> 
           f"{duration / min(cpu['new']):.1f}x real time per core against the 50x target  (load {_load()})")
     return {"compiled": (duration / min(wall["new"]), duration / min(cpu["new"])),
             "reference": (duration / min(wall["reference"]), duration / min(cpu["reference"]))}
+
+
+#: ``hydro-sim --set`` of the compensated rows: name -> settings.
+COMPENSATED = {
+    "delay 1 ms": ("plant.actuation.delay=0.001", "controller.timing.actuation_delay=0.001"),
+    "delay 1 ms, valves 5 ms": ("plant.actuation.delay=0.001", "controller.timing.actuation_delay=0.001",
+                                "plant.valve.time_constant=[0.005,0.005,0.005]",
+                                "controller.valve.time_constant=[0.005,0.005,0.005]",
+                                "controller.valve_states.use=true"),
+}
+
+
+def bench_compensated(duration: float, tmp: Path, repeats: int) -> None:
+    """Real-time factors per core of the compensated rows, compiled (best of ``repeats``) and reference."""
+    print(f"== hydro-sim, compensated rows, C1, {duration:g} s, new process each, files included (load {_load()})")
+    tree = Tree(tmp)
+    for name, settings in COMPENSATED.items():
+        extra = [arg for setting in settings for arg in ("--set", setting)]
+        cpus: dict[str, list[float]] = {"compiled": [], "reference": []}
+        for engine, runs in (("compiled", repeats), ("reference", 1)):
+            if engine == "compiled":
+                _run_timed([*tree.command, "--config", str(CONFIG), "--quiet", "--duration", "0.01", "--engine",
+                            engine, "--out", str(tmp / "warm"), *extra], tree.env)
+            for _ in range(runs):
+                _, cpu, _ = _run_timed([*tree.command, "--config", str(CONFIG), "--controller", "mrbfnn_rise",
+                                          "--quiet", "--duration", str(duration), "--engine", engine, "--out",
+                                          str(tmp / "comp"), *extra], tree.env)
+                cpus[engine].append(cpu)
+        ratio = min(cpus["reference"]) / min(cpus["compiled"])
+        print(f"   {name:24s} compiled: {_factors(duration, cpus['compiled'])}; reference: "
+              f"{duration / min(cpus['reference']):5.1f}x; compiled / reference {ratio:.1f}x faster")
+    print(f"   (load {_load()})")
 
 
 def bench_in_process(duration: float) -> None:
@@ -317,13 +352,19 @@ def main() -> None:
     parser.add_argument("--run-duration", type=float, default=20.0, help="campaign run [s] (default 20)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--kernels-only", action="store_true", help="only the per-kernel part (part 2's breakdown)")
+    parser.add_argument("--compensated-only", action="store_true", help="only the compensated rows (part 1b)")
     args = parser.parse_args()
     if args.kernels_only:
         bench_kernels()
         return
+    if args.compensated_only:
+        with tempfile.TemporaryDirectory() as d:
+            bench_compensated(args.duration, Path(d), args.repeats)
+        return
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         serial = bench_hydro_sim(args.duration, tmp, args.repeats, args.baseline)
+        bench_compensated(args.duration, tmp, args.repeats)
         bench_in_process(args.duration)
         bench_kernels()
         bench_campaign(args.runs, args.run_duration, args.workers, tmp, serial)

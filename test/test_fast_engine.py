@@ -82,10 +82,74 @@ def test_compiled_engine_runs_whole_period_delays_and_valve_lags_as_the_referenc
     assert not np.array_equal(fast.series["spool"][1:], fast.series["command"][1:])  # the lag is there
 
 
+#: Compensated set-ups: the delay alone; the delay, 5 ms valves on the measured spool and the observer;
+#: C2 with the valves on the nominal spool estimate, no observer, no estimates in the prediction.
+COMPENSATED = [
+    ("mrbfnn_rise", {"plant": {"actuation.delay": 0.001}, "controller": {"timing.actuation_delay": 0.001}}),
+    ("mrbfnn_rise", {"plant": {"actuation.delay": 0.001, "valve.time_constant": [0.005] * 3},
+                     "controller": {"timing.actuation_delay": 0.001, "valve.time_constant": [0.005] * 3,
+                                    "valve_states.use": True, "timing.observer_time_constant": 0.02}}),
+    ("feedback_linearization", {"plant": {"valve.time_constant": [0.004] * 3},
+                                "controller": {"timing.actuation_delay": 0.0005, "valve.time_constant": [0.004] * 3,
+                                               "timing.observer_time_constant": 0.0,
+                                               "timing.prediction_estimates": False}}),
+]
+
+
+@pytest.mark.parametrize("controller,over", COMPENSATED, ids=["delay", "delay_valves_spool_observer", "c2_valves"])
+def test_compiled_engine_runs_the_compensated_laws_as_the_reference(controller, over) -> None:
+    """The delay prediction, the spool-lag inversion and the observer compiled
+    (hydro_controller.fast_compensation): every series to rounding over 2 s (these set-ups track, the
+    loop is not chaotic), and the controller left in the reference path's final state."""
+    fast = simulate(PAPER_CONFIG, controller, 2.0, overrides=over, engine="auto")
+    ref = simulate(PAPER_CONFIG, controller, 2.0, overrides=over, engine="reference")
+    assert fast.engine == "compiled", fast.engine
+    for name, values in ref.series.items():
+        scale = max(float(np.max(np.abs(values))), 1e-300)
+        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+
+
+def test_the_compiled_compensation_hands_its_state_back() -> None:
+    """A compiled run leaves the predictor and the law where the reference path leaves them: the next
+    update of either, on the same sample, gives the same command."""
+    from hydro_analysis.fastsim import run_compiled
+    from hydro_analysis.sim import measure, node_params, valve_state
+    from hydro_common.params_file import read_params_file
+    from hydro_controller.factory import make_controller
+    from hydro_model.common import joint_count
+    from hydro_model.trajectories import trajectory_from_params
+    from hydro_plant.plant import HydraulicManipulatorPlant
+
+    _, over = COMPENSATED[1]
+    sections = read_params_file(PAPER_CONFIG)
+    for node, values in over.items():
+        sections[node].update(values)
+    plant_values, ctrl_values = node_params(sections, "plant"), node_params(sections, "controller")
+    trajectory = trajectory_from_params(node_params(sections, "trajectory"), joint_count(plant_values))
+    steps, dt = 200, 1e-3
+    plant, ref_ctrl = HydraulicManipulatorPlant(plant_values), make_controller(ctrl_values)
+    for k in range(steps):
+        plant.step(ref_ctrl.update(k * dt, measure(plant), trajectory.sample(k * dt), valve_state(plant)))
+    fast_ctrl = make_controller(ctrl_values)
+    run_compiled(HydraulicManipulatorPlant(plant_values), fast_ctrl, trajectory, steps)
+    a, b = ref_ctrl.predictor, fast_ctrl.predictor
+    assert len(a.commands) == len(b.commands) and a.spool_time == b.spool_time
+    for (ta, ua), (tb, ub) in zip(a.commands, b.commands, strict=True):
+        assert ta == tb and np.allclose(ua, ub, rtol=1e-9, atol=1e-12)
+    for x, y in ((a.spool, b.spool), (a.ahead, b.ahead), (a.residual_torque, b.residual_torque),
+                 (ref_ctrl.inner.integrals, fast_ctrl.inner.integrals), (ref_ctrl.spool_hat, fast_ctrl.spool_hat)):
+        assert np.allclose(x, y, rtol=1e-9, atol=1e-9)
+    t = steps * dt
+    sample, point, valves = measure(plant), trajectory.sample(t), valve_state(plant)
+    assert np.max(np.abs(ref_ctrl.update(t, sample, point, valves) - fast_ctrl.update(t, sample, point, valves))) < 1e-9
+
+
 @pytest.mark.parametrize("controller,over,reason", [
     ("pid", {}, "the pid controller"),
     ("mrbfnn_rise", {"plant": {"actuation.delay": 0.0015}}, "actuation.delay"),
     ("mrbfnn_rise", {"plant": {"sensors.position_noise": [1e-5, 1e-5, 1e-5]}}, "sensor noise"),
+    ("mrbfnn_rise", {"controller": {"timing.actuation_delay": 0.001, "state_filter.position_noise": [1e-5] * 3}},
+     "the state filter"),
 ])
 def test_what_the_compiled_engine_refuses_runs_on_the_reference_path(controller, over, reason) -> None:
     with pytest.raises(HydroError, match="the compiled engine does not support .*" + reason):

@@ -1,7 +1,7 @@
 """Build the compiled engine's kernels ahead of time (``make setup`` runs this once per checkout).
 
 ``python -m hydro_analysis.aot`` runs short ``hydro-sim`` compiled-engine runs in this process
-(C1 and C2 on the paper scenario) while :mod:`hydro_model.jit` records the argument types of every
+(C1 and C2 on the paper scenario, and C1 compensated) while :mod:`hydro_model.jit` records the argument types of every
 kernel called from Python, then compiles exactly those calls with numba's ``pycc`` into one C
 extension (:data:`hydro_model.jit.AOT_DIR`), from the same source the JIT compiles. A later
 process calls that build without importing numba; it checks that no kernel source changed since
@@ -30,6 +30,10 @@ from hydro_model import jit
 #: The runs whose Python-level kernel calls the build holds: what ``hydro-sim`` and ``hydro-campaign``
 #: do on the paper scenario with either backstepping controller.
 CONTROLLERS = ("mrbfnn_rise", "feedback_linearization")
+#: A compensated run's overrides (its compiled loop takes other argument types than the plain law's).
+COMPENSATED = {"plant": {"actuation.delay": 0.001, "valve.time_constant": [0.005] * 3},
+               "controller": {"timing.actuation_delay": 0.001, "valve.time_constant": [0.005] * 3,
+                              "valve_states.use": True}}
 
 
 def _paper_config() -> Path:
@@ -51,6 +55,8 @@ def record(config: Path, tmp: Path) -> dict[str, dict[Any, Any]]:
                              "compiled", "--quiet", "--out", str(tmp / controller)])
         if code != 0:
             raise RuntimeError(f"hydro-sim --controller {controller} failed ({code})")
+    # the compensated laws' loop (hydro_controller.fast_compensation): the delay and valves compensated
+    sim.simulate(config, "mrbfnn_rise", 0.01, overrides=COMPENSATED, engine="compiled")
     return jit.recorded()
 
 

@@ -48,7 +48,7 @@ import numpy as np
 
 from hydro_analysis.campaign import params_file_text
 from hydro_analysis.metrics import STARTUP_END_S
-from hydro_analysis.sim import simulate
+from hydro_analysis.sim import ENGINES, simulate
 from hydro_common.errors import HydroError
 from hydro_common.params_file import add_override_argument, read_params_file, read_with_overrides
 
@@ -116,10 +116,10 @@ def chatter(t: np.ndarray, command: np.ndarray, cutoff_hz: float = CHATTER_HZ) -
     return high
 
 
-def _cell(job: tuple[Config, str, str, dict[str, Any], dict[str, Any], float]) -> dict[str, Any]:
-    config, row, kind, plant, controller, duration = job
+def _cell(job: tuple[Config, str, str, dict[str, Any], dict[str, Any], float, str]) -> dict[str, Any]:
+    config, row, kind, plant, controller, duration, engine = job
     try:
-        run = simulate(config, kind, duration, overrides={"plant": plant, "controller": controller})
+        run = simulate(config, kind, duration, overrides={"plant": plant, "controller": controller}, engine=engine)
     except HydroError as exc:
         return {"row": row, "controller": kind, "error": str(exc)}
     return {"row": row, "controller": kind,
@@ -224,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, type=Path, help="folder: table.md, all.json, realtime/")
     parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS))
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    parser.add_argument("--engine", choices=ENGINES, default="auto",
+                        help="auto (default): the compiled engine for every row it covers, else the reference path")
     parser.add_argument("--uncompensated", action="store_true", help="also every row without the compensation")
     parser.add_argument("--no-realtime", action="store_true", help="skip the realtime row (needs ROS 2)")
     parser.add_argument("--rows", nargs="+", default=None, help="only these rows (names as in the table)")
@@ -263,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
             variants.append((f"{name}, uncompensated", {}))
         for label, ctrl in variants:
             names.append(label)
-            jobs += [(config, label, kind, plant, ctrl, args.duration) for kind in controllers]
+            jobs += [(config, label, kind, plant, ctrl, args.duration, args.engine) for kind in controllers]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = list(pool.map(_cell, jobs))
     if not args.no_realtime and "realtime" in spec:

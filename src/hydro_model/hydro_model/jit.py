@@ -42,6 +42,7 @@ AOT_ENV = "HYDRO_AOT"
 #: validity: any change to any of them compiles everything afresh.
 KERNEL_MODULES = ("hydro_model.jit", "hydro_model.kernels", "hydro_model.chain", "hydro_model.period",
                   "hydro_model.trajectories", "hydro_controller.rbfnn", "hydro_controller.law", "hydro_controller.fast",
+                  "hydro_controller.fast_compensation",
                   "hydro_analysis.fastsim")
 
 _kernels: list[Kernel] = []

@@ -1,0 +1,304 @@
+"""The compensated law's update as one compiled function, for the compiled engine.
+
+:meth:`CompensatedController.update <hydro_controller.compensation.CompensatedController.update>`
+is the reference: the delay prediction (:class:`~hydro_controller.compensation.NominalPredictor`,
+the commands in flight applied at the instants they act, the observer of what the nominal model
+misses), the wrapped backstepping law at ``t + D`` on the extrapolated reference, and the inversion
+of the nominal spool lag. :func:`compensated_update` does the same steps with the same kernels
+(:func:`~hydro_model.period.advance_period_into` for the nominal model, :func:`hydro_controller.fast.update`
+for the law), the mass matrix of the observer by the compiled CRBA instead of pinocchio's.
+:class:`CompiledCompensation` packs one controller: the predictor's state as arrays, loaded from
+and stored back into the Python objects around a compiled run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from hydro_controller.backstepping import BacksteppingController
+from hydro_controller.compensation import MAX_STEP_S, CompensatedController
+from hydro_controller.fast import CompiledBackstepping, update
+from hydro_controller.fast import unsupported as law_unsupported
+from hydro_controller.law import SIGNAL_NAMES
+from hydro_model.chain import ROW_Q, WORK_MASS_MATRIX, crba_into, frames_into
+from hydro_model.jit import compiled
+from hydro_model.period import advance_period_into
+
+#: Commands in flight the compiled predictor keeps (a delay of this many periods at most).
+MAX_IN_FLIGHT = 64
+#: ``state`` entries of :class:`CompiledCompensation` (scalars of the predictor).
+STATE_SPOOL_TIME, STATE_HAS_AHEAD, STATE_HAS_UNFINISHED, STATE_FROM, STATE_NEXT, STATE_COMMANDS = range(6)
+_DELTA_T2_HAT = SIGNAL_NAMES.index("delta_t2_hat")
+
+
+def unsupported(controller: Any) -> str | None:
+    """Why :func:`compensated_update` cannot stand in for ``controller.update``, or ``None`` when it can."""
+    if not isinstance(controller, CompensatedController):
+        return f"the {controller.name} controller"
+    inner = controller.inner
+    if type(inner) is not BacksteppingController:
+        return f"the compensated {inner.name} controller"
+    if (reason := law_unsupported(inner)) is not None:
+        return reason
+    if controller.predictor.kalman_design is not None:
+        return "the state filter (controller state_filter.*)"
+    if controller.measures_delay:
+        return "a measured delay (timing.delay_source measured, on the wall clock)"
+    return None
+
+
+@compiled
+def integrate_span(x: np.ndarray, u: np.ndarray, span: float, d1: np.ndarray, d2: np.ndarray, no_lag: np.ndarray,
+                   table: np.ndarray, is_cylinder: np.ndarray, ps: float, pr: float, beta: float,
+                   chain: tuple[np.ndarray], ws: tuple[Any, ...]) -> np.ndarray:  # pragma: no cover - compiled
+    """The nominal model from ``x`` over ``span`` [s] with ``u`` held (a new array), as
+    ``NominalPredictor._integrate``: RK4 steps of at most :data:`MAX_STEP_S`, the lumped terms held."""
+    if span <= 0.0:
+        return x
+    steps = max(1, math.ceil(span / MAX_STEP_S - 1e-9))
+    h = span / steps
+    n = u.size
+    rows1 = np.empty((2 * steps + 1, n))
+    rows2 = np.empty((2 * steps + 1, n))
+    for r in range(2 * steps + 1):
+        for i in range(n):
+            rows1[r, i] = d1[i]
+            rows2[r, i] = d2[i]
+    out = x.copy()
+    advance_period_into(out, u, no_lag, h, steps, rows1, rows2, table, is_cylinder, ps, pr, beta, 1.0, chain, ws)
+    return out
+
+
+@compiled
+def compensated_update(t: float, q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np.ndarray,
+                       x1d_dot: np.ndarray, x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, spool_measured: np.ndarray,
+                       held: np.ndarray, comp: tuple[Any, ...], law: tuple[Any, ...]
+                       ) -> np.ndarray:  # pragma: no cover - compiled
+    """The valve command for the sample at ``t`` [s], as ``CompensatedController.update``.
+
+    ``spool_measured``: the plant's spool positions (``valve_states.use``), or an empty array for the
+    nominal estimate; ``held``: 1.0 where the plant holds the valve (``ValveState.held``), all 0.0
+    without valve states. ``comp`` is :attr:`CompiledCompensation.args`, ``law`` the wrapped law's
+    :attr:`~hydro_controller.fast.CompiledBackstepping.args`.
+    """
+    (delay, period, observer_gain, use_estimates, spool_gain, spool_hat, table, is_cylinder, ps, pr, beta, chain,
+     ws, no_lag, areas, state, cmd_t, cmd_u, spool, ahead, unf_x, unf_d1, unf_d2, residual_torque,
+     residual_force_rate, mass_rows, mass_work) = comp
+    n = q.size
+    integrals, signals, memory = law[8], law[9], law[12]
+    net1, net2 = law[4], law[5]
+    count = int(state[STATE_COMMANDS])
+    any_held = False
+    for i in range(n):
+        if held[i] > 0.0:
+            any_held = True
+    if any_held:  # the plant holds these valves at null: so does the model (NominalPredictor.null)
+        for c in range(count):
+            for i in range(n):
+                if held[i] > 0.0:
+                    cmd_u[c, i] = 0.0
+        for i in range(n):
+            if held[i] > 0.0:
+                spool[i] = 0.0
+    d1 = np.zeros(n)
+    d2 = np.zeros(n)
+    if use_estimates:  # BacksteppingController.lumped_estimates
+        for i in range(n):
+            d1[i] = memory[2, i] - integrals[0, i]
+            d2[i] = signals[_DELTA_T2_HAT, i] - integrals[1, i]
+    # NominalPredictor._learn: the last one-period prediction's error, if it was for t
+    if observer_gain > 0.0 and state[STATE_HAS_AHEAD] > 0.0 and abs(t - state[STATE_SPOOL_TIME]) <= 1e-6 * period:
+        for i in range(n):
+            mass_rows[ROW_Q, i] = q[i]
+        frames_into(mass_rows, chain[0], mass_work)
+        crba_into(chain[0], mass_work)
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += mass_work[i, WORK_MASS_MATRIX + j] * (v[j] - ahead[n + j])
+            residual_torque[i] += observer_gain * acc / period
+            e_x3 = ((areas[0, i] * p1[i] - areas[1, i] * p2[i])
+                    - (areas[0, i] * ahead[2 * n + i] - areas[1, i] * ahead[3 * n + i]))
+            residual_force_rate[i] += observer_gain * e_x3 / period
+    x = np.zeros(6 * n)
+    for i in range(n):
+        x[i], x[n + i], x[2 * n + i], x[3 * n + i] = q[i], v[i], p1[i], p2[i]
+        if spool_measured.size:
+            x[4 * n + i] = spool_measured[i]
+        elif state[STATE_SPOOL_TIME] > -np.inf:
+            x[4 * n + i] = spool[i]
+    for i in range(n):
+        d1[i] += residual_torque[i]
+        d2[i] += residual_force_rate[i]
+    # the command acting at t (NominalPredictor._acting): drop those superseded before t
+    drop = 0
+    while count - drop > 1 and cmd_t[drop + 1] <= t:
+        drop += 1
+    if drop:
+        for c in range(count - drop):
+            cmd_t[c] = cmd_t[c + drop]
+            for i in range(n):
+                cmd_u[c, i] = cmd_u[c + drop, i]
+        count -= drop
+    u = cmd_u[0].copy()
+    t_pred, t_next = t + delay, t + period
+    # the timeline to t_pred: each command in flight from the instant it acts, and the next sample
+    points = np.empty(count + 1)
+    m = 0
+    for c in range(1, count):
+        if cmd_t[c] < t_pred:
+            points[m] = cmd_t[c]
+            m += 1
+    points[m] = t_pred
+    m += 1
+    if t_next <= t_pred:
+        points[m] = t_next
+        m += 1
+    points = np.unique(points[:m])
+    now = t
+    predicted = x
+    for tp in points:
+        x = integrate_span(x, u, tp - now, d1, d2, no_lag, table, is_cylinder, ps, pr, beta, chain, ws)
+        now = tp
+        if tp == t_pred:
+            predicted = x.copy()
+        if tp == t_next:
+            for i in range(n):
+                spool[i] = x[4 * n + i]
+            state[STATE_SPOOL_TIME] = tp
+            ahead[:] = x
+            state[STATE_HAS_AHEAD] = 1.0
+        for c in range(1, count):
+            if cmd_t[c] < t_pred and cmd_t[c] == tp:
+                u = cmd_u[c].copy()
+    if t_next > t_pred:
+        unf_x[:] = predicted
+        unf_d1[:] = d1
+        unf_d2[:] = d2
+        state[STATE_FROM], state[STATE_NEXT], state[STATE_HAS_UNFINISHED] = t_pred, t_next, 1.0
+    # the wrapped law at t + D on the reference extrapolated there (extrapolate_reference); frozen where held
+    hd = delay
+    r0, r1, r2 = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        r0[i] = x1d[i] + hd * (x1d_dot[i] + hd * (x1d_ddot[i] / 2.0 + hd * x1d_jerk[i] / 6.0))
+        r1[i] = x1d_dot[i] + hd * (x1d_ddot[i] + hd * x1d_jerk[i] / 2.0)
+        r2[i] = x1d_ddot[i] + hd * x1d_jerk[i]
+    if hd == 0.0:
+        r0, r1, r2 = x1d, x1d_dot, x1d_ddot
+    if any_held:
+        kept_i, kept_w1, kept_w2 = integrals.copy(), net1[2].copy(), net2[2].copy()
+    u_d = update(predicted[:n].copy(), predicted[n:2 * n].copy(), predicted[2 * n:3 * n].copy(),
+                 predicted[3 * n:4 * n].copy(), r0, r1, r2, x1d_jerk, *law)
+    if any_held:
+        for i in range(n):
+            if held[i] > 0.0:
+                integrals[:, i] = kept_i[:, i]
+                net1[2][i] = kept_w1[i]
+                net2[2][i] = kept_w2[i]
+    # the nominal spool lag inverted over one period, then the command recorded as in flight (push)
+    out = np.empty(n)
+    for i in range(n):
+        s = predicted[4 * n + i]
+        spool_hat[i] = s
+        out[i] = min(max(s + spool_gain[i] * (u_d[i] - s), -1.0), 1.0)
+    if count >= cmd_t.size:  # the oldest in flight goes (a delay longer than MAX_IN_FLIGHT periods)
+        for c in range(count - 1):
+            cmd_t[c] = cmd_t[c + 1]
+            cmd_u[c] = cmd_u[c + 1]
+        count -= 1
+    cmd_t[count] = t_pred
+    cmd_u[count] = out
+    count += 1
+    state[STATE_COMMANDS] = count
+    if state[STATE_HAS_UNFINISHED] > 0.0:
+        state[STATE_HAS_UNFINISHED] = 0.0
+        x = integrate_span(unf_x, out, state[STATE_NEXT] - state[STATE_FROM], unf_d1, unf_d2, no_lag, table,
+                           is_cylinder, ps, pr, beta, chain, ws)
+        for i in range(n):
+            spool[i] = x[4 * n + i]
+        state[STATE_SPOOL_TIME] = state[STATE_NEXT]
+        ahead[:] = x
+        state[STATE_HAS_AHEAD] = 1.0
+    return out
+
+
+class CompiledCompensation:
+    """``args``: what :func:`compensated_update` takes after the sample, for one
+    :class:`~hydro_controller.compensation.CompensatedController` over a backstepping law."""
+
+    def __init__(self, ctrl: CompensatedController) -> None:
+        reason = unsupported(ctrl)
+        if reason is not None:
+            raise ValueError(f"the compiled law does not support {reason}")
+        self.controller = ctrl
+        inner = ctrl.inner
+        assert isinstance(inner, BacksteppingController)
+        self.law = CompiledBackstepping(inner)
+        pred = ctrl.predictor
+        assert pred._compiled is not None
+        chain, ws = pred._compiled
+        n, hyd = pred.n, pred.hyd
+        self.state = np.zeros(6)
+        self.cmd_t = np.zeros(MAX_IN_FLIGHT)
+        self.cmd_u = np.zeros((MAX_IN_FLIGHT, n))
+        self.spool = np.zeros(n)
+        self.ahead = np.zeros(6 * n)
+        self.unfinished = (np.zeros(6 * n), np.zeros(n), np.zeros(n))
+        self.residuals = (np.zeros(n), np.zeros(n))
+        self.spool_hat = np.zeros(n)
+        areas = np.ascontiguousarray(np.vstack([hyd.A1 * np.ones(n), hyd.A2 * np.ones(n)]), dtype=float)
+        self.args: tuple[Any, ...] = (
+            float(pred.delay), float(pred.period), float(pred.observer_gain), bool(ctrl.use_estimates),
+            np.ascontiguousarray(ctrl._spool_gain, dtype=float), self.spool_hat, pred._table,
+            hyd.linkage.is_cylinder, float(hyd.ps), float(hyd.pr), float(hyd.beta), chain, ws, pred._no_lag, areas,
+            self.state, self.cmd_t, self.cmd_u, self.spool, self.ahead, *self.unfinished, *self.residuals,
+            np.zeros((9, n)), np.zeros_like(ws[6]))
+        self.load()
+
+    def load(self) -> None:
+        """Take the predictor's state (and the law's, :meth:`CompiledBackstepping.load`) into the arrays."""
+        pred = self.controller.predictor
+        commands = list(pred.commands)
+        if len(commands) > MAX_IN_FLIGHT:
+            raise ValueError(f"{len(commands)} commands in flight: the compiled law keeps {MAX_IN_FLIGHT}")
+        for c, (t_act, u) in enumerate(commands):
+            self.cmd_t[c], self.cmd_u[c] = t_act, u
+        self.state[:] = (pred.spool_time, pred.ahead is not None, pred._unfinished is not None, 0.0, 0.0,
+                         len(commands))
+        self.spool[:] = pred.spool
+        if pred.ahead is not None:
+            self.ahead[:] = pred.ahead
+        if pred._unfinished is not None:
+            x, t_from, t_next, d1, d2 = pred._unfinished
+            self.unfinished[0][:], self.unfinished[1][:], self.unfinished[2][:] = x, d1, d2
+            self.state[STATE_FROM], self.state[STATE_NEXT] = t_from, t_next
+        self.residuals[0][:], self.residuals[1][:] = pred.residual_torque, pred.residual_force_rate
+        self.spool_hat[:] = self.controller.spool_hat
+        self.law.load()
+
+    def store(self) -> None:
+        """Hand the arrays back to the predictor and the law (after a compiled run)."""
+        pred, count = self.controller.predictor, int(self.state[STATE_COMMANDS])
+        pred.commands = deque((float(self.cmd_t[c]), self.cmd_u[c].copy()) for c in range(count))
+        pred.spool, pred.spool_time = self.spool.copy(), float(self.state[STATE_SPOOL_TIME])
+        pred.ahead = self.ahead.copy() if self.state[STATE_HAS_AHEAD] > 0.0 else None
+        pred._unfinished = ((self.unfinished[0].copy(), float(self.state[STATE_FROM]), float(self.state[STATE_NEXT]),
+                             self.unfinished[1].copy(), self.unfinished[2].copy())
+                            if self.state[STATE_HAS_UNFINISHED] > 0.0 else None)
+        pred.residual_torque, pred.residual_force_rate = self.residuals[0].copy(), self.residuals[1].copy()
+        self.controller.spool_hat = self.spool_hat.copy()
+        self.law.store()
+
+
+def placeholder_args(n: int, table: np.ndarray, is_cylinder: np.ndarray, chain: tuple[np.ndarray],
+                     ws: tuple[Any, ...]) -> tuple[Any, ...]:
+    """Arguments of :func:`compensated_update`'s types for a loop that does not call it (one compiled
+    loop serves both laws)."""
+    z, zz = np.zeros(n), np.zeros((2, n))
+    return (0.0, 0.0, 0.0, False, z, z.copy(), table, is_cylinder, 0.0, 0.0, 0.0, chain, ws, z.copy(), zz,
+            np.zeros(6), np.zeros(1), np.zeros((1, n)), z.copy(), np.zeros(6 * n), np.zeros(6 * n), z.copy(), z.copy(),
+            z.copy(), z.copy(), np.zeros((9, n)), np.zeros_like(ws[6]))

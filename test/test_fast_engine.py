@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from typing import Any
 
 import numpy as np
 import pytest
@@ -291,3 +292,54 @@ def test_the_urdf_reader_gives_pinocchios_model(tmp_path, joints, payload) -> No
     ref_M, ref_G = rb.mass_matrix(q), rb.gravity(q)
     np.testing.assert_allclose(mass_matrix(chain, q), ref_M, rtol=0, atol=1e-12 * np.max(np.abs(ref_M)))
     np.testing.assert_allclose(gravity_torque(chain, q), ref_G, rtol=0, atol=1e-12 * np.max(np.abs(ref_G)))
+
+
+def _wall_clock_loop(compiled: bool, steps: int = 1500, bad_at: int | None = None) -> tuple[np.ndarray, Any]:
+    """A node-like loop on the wall clock: each update's delay measured (jittered around the plant's
+    1 ms), a rejoin at step 600 and a gain change at step 1000; ``bad_at``: a non-finite sample there."""
+    from hydro_analysis.sim import measure, node_params
+    from hydro_common.params_file import read_params_file
+    from hydro_controller.base import RejectedUpdateError
+    from hydro_controller.factory import make_controller
+    from hydro_model.common import joint_count
+    from hydro_model.trajectories import trajectory_from_params
+    from hydro_plant.plant import HydraulicManipulatorPlant
+
+    sections = read_params_file(PAPER_CONFIG)
+    sections["plant"]["actuation.delay"] = 0.001
+    plant_values, ctrl_values = node_params(sections, "plant"), node_params(sections, "controller")
+    trajectory = trajectory_from_params(node_params(sections, "trajectory"), joint_count(plant_values))
+    plant, law = HydraulicManipulatorPlant(plant_values), make_controller(ctrl_values, wall_time=True)
+    law.compiled_updates = compiled
+    ages = 0.001 + 1e-5 * np.random.default_rng(1).standard_normal(steps)
+    commands = []
+    for k in range(steps):
+        t = k * 1e-3
+        sample, point = measure(plant), trajectory.sample(t)
+        report = None
+        if k == bad_at:
+            law.set_sample_age(ages[k])
+            with pytest.raises(RejectedUpdateError):
+                law.update(t, type(sample)(sample.position * np.nan, sample.velocity, sample.effort,
+                                           sample.pressure_1, sample.pressure_2), point, report)
+        law.set_sample_age(ages[k])
+        u = law.update(t, sample, point, report)
+        commands.append(u)
+        plant.step(u)
+        if k == 600:
+            law.start_bumpless(t + 1e-3, measure(plant), trajectory.sample(t + 1e-3), report, u)
+        if k == 1000:
+            law.set_gains({"gains.k1": [60.0, 21.0, 20.0]})
+    return np.array(commands), law
+
+
+def test_the_wall_clock_node_runs_the_compiled_law_as_the_reference_path() -> None:
+    """The controller node's law on the wall clock (compiled_updates: measured delays, a rejoin, a gain
+    change handed over on the reference path) gives the reference path's commands to rounding, and a
+    rejected update leaves no trace."""
+    reference, _ = _wall_clock_loop(False)
+    compiled, law = _wall_clock_loop(True)
+    assert law._fast is not None  # the compiled law ran
+    assert np.max(np.abs(compiled - reference)) < 1e-9
+    rejected, _ = _wall_clock_loop(True, bad_at=300)
+    assert np.max(np.abs(rejected - reference)) < 1e-9

@@ -57,7 +57,32 @@ def record(config: Path, tmp: Path) -> dict[str, dict[Any, Any]]:
             raise RuntimeError(f"hydro-sim --controller {controller} failed ({code})")
     # the compensated laws' loop (hydro_controller.fast_compensation): the delay and valves compensated
     sim.simulate(config, "mrbfnn_rise", 0.01, overrides=COMPENSATED, engine="compiled")
+    _record_wall_clock_law(config)
     return jit.recorded()
+
+
+def _record_wall_clock_law(config: Path) -> None:
+    """A few updates of the controller node's law on the wall clock (its compiled update, called from
+    Python), with and without the measured spool."""
+    from hydro_analysis.sim import valve_state
+    from hydro_common.params_file import node_params, read_params_file
+    from hydro_controller.compensation import CompensatedController
+    from hydro_controller.factory import make_controller
+    from hydro_model.common import joint_count
+    from hydro_model.trajectories import trajectory_from_params
+    from hydro_plant.plant import HydraulicManipulatorPlant, measure
+
+    sections = read_params_file(config)
+    for valves in (False, True):
+        values = {**node_params(sections, "controller"), "valve_states.use": valves}
+        law = make_controller(values, wall_time=True)
+        assert isinstance(law, CompensatedController)  # timing.delay_source measured: compensated
+        plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+        trajectory = trajectory_from_params(node_params(sections, "trajectory"), joint_count(values))
+        for k in range(3):
+            law.set_sample_age(0.001)
+            plant.step(law.update(k * 1e-3, measure(plant), trajectory.sample(k * 1e-3),
+                                  valve_state(plant) if valves else None))
 
 
 def build(out_dir: Path, config: Path, verbose: bool = False) -> int:

@@ -187,5 +187,6 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     clock = getattr(inner, "clock", None)
     if clock is not None and done > 0:
         # the last sample the compiled run answered (the compensated law answers it at t + D)
-        clock.previous = (done - 1) * dt + (compensation.args[0] if compensation is not None else 0.0)
+        clock.previous = (done - 1) * dt + (compensation.controller.predictor.delay if compensation is not None
+                                            else 0.0)
     return {name: series[i] for i, name in enumerate(SERIES)}, signal_table, failed

@@ -58,7 +58,7 @@ GAIN_NAMES = GAIN_ROWS
 #: hat Delta_t2, the weights' norms, the integrals alpha2s2 and u_s2, the filtered y_ddot.
 _STATE_NAMES = ("delta_t1_hat", "delta_t2_hat", "w1_norm", "w2_norm", "alpha2s2", "u_s2", "y_ddot_hat")
 _FIRST = SIGNAL_NAMES.index(_STATE_NAMES[0])
-_STATE_ROWS = slice(_FIRST, _FIRST + len(_STATE_NAMES))
+STATE_ROWS = slice(_FIRST, _FIRST + len(_STATE_NAMES))
 assert SIGNAL_NAMES[_FIRST:_FIRST + len(_STATE_NAMES)] == _STATE_NAMES, "the state rows must be contiguous"
 
 
@@ -213,7 +213,7 @@ class BacksteppingController:
             self.integrals[:, held], self.w1.W[held], self.w2.W[held] = frozen
         # the differentiator keeps this sample's velocity: an absurd one must not stay for the next (with the
         # valves saturated the anti-windup holds the integrals, which would otherwise have shown it)
-        if not (sane(self._signals[_STATE_ROWS]) and finite(u) and (self._v_prev is None or sane(self._v_prev))):
+        if not (sane(self._signals[STATE_ROWS]) and finite(u) and (self._v_prev is None or sane(self._v_prev))):
             bad = {name: self._signals[i].tolist() for i, name in enumerate(SIGNAL_NAMES)
                    if not sane(self._signals[i])}
             if self._v_prev is not None and not sane(self._v_prev):

@@ -307,9 +307,9 @@ class CompensatedController:
 
     def __init__(self, inner: Controller, predictor: NominalPredictor, valve_tau: np.ndarray,
                  compensation_tau: float, use_estimates: bool) -> None:
-        self.inner = inner
+        self._inner = inner
         self.name = inner.name
-        self.predictor = predictor
+        self._predictor = predictor
         self.use_estimates = use_estimates
         n = predictor.n
         tau = np.asarray(valve_tau, dtype=float) * np.ones(n)
@@ -326,36 +326,65 @@ class CompensatedController:
         #: ``timing.delay_source`` measured, on the wall clock: the caller gives each update its
         #: sample's age (:meth:`set_sample_age`); set by :func:`~hydro_controller.factory.make_controller`
         self.measures_delay = False
+        #: the wall-clock node's updates by the compiled law (hydro_controller.fast_compensation) where it
+        #: covers the set-up; lockstep and hydro-sim keep this path, the one they equal bit for bit
+        self.compiled_updates = False
+        self._fast: Any = None  # the CompiledCompensation, made at the first compiled update
+        self._fast_live = False  # its arrays hold the state (the Python objects are behind)
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
         """The wrapped law's signals."""
-        return self.inner.signals
+        return self._inner.signals
+
+    @property
+    def inner(self) -> Controller:
+        """The wrapped law (its state handed back from the compiled law first)."""
+        self._leave_compiled()
+        return self._inner
+
+    @property
+    def predictor(self) -> NominalPredictor:
+        """The delay prediction (its state handed back from the compiled law first)."""
+        self._leave_compiled()
+        return self._predictor
 
     def __getattr__(self, name: str) -> Any:
         # everything else (signal_array, gains, integrals, ...) is the wrapped law's
+        if name.startswith("_"):  # not found on this object (e.g. while it is being built)
+            raise AttributeError(name)
         return getattr(self.inner, name)
+
+    def _leave_compiled(self) -> None:
+        """Hand the compiled law's state back to the Python objects before they are used."""
+        if self._fast_live:
+            self._fast.store()
+            self._fast_live = False
 
     def reset(self) -> None:
         """Reset the wrapped law and forget the commands in flight (and any measured delay)."""
-        self.inner.reset()
-        self.predictor.reset()
-        self.predictor.delay = self.nominal_delay
+        self._leave_compiled()
+        self._fast = None  # the law's arrays are new
+        self._inner.reset()
+        self._predictor.reset()
+        self._predictor.delay = self.nominal_delay
         self._next_age = None
 
     def set_gains(self, values: dict[str, Any]) -> None:
         """The wrapped law's run-time gains."""
-        self.inner.set_gains(values)
+        self._leave_compiled()
+        self._inner.set_gains(values)
 
     def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
                        valves: ValveState | None, command: np.ndarray) -> None:
         """Forget the commands in flight and start the wrapped law bumpless at ``t + D`` on the measured
         state (the prediction from a fresh predictor is close to it; the command is matched to
         within what the prediction and the spool-lag inversion add)."""
-        self.predictor.reset()
-        start = getattr(self.inner, "start_bumpless", None)
+        self._leave_compiled()
+        self._predictor.reset()
+        start = getattr(self._inner, "start_bumpless", None)
         if start is not None:
-            start(t + self.predictor.delay, state, extrapolate_reference(reference, self.predictor.delay), valves,
+            start(t + self._predictor.delay, state, extrapolate_reference(reference, self._predictor.delay), valves,
                   command)
 
     def set_sample_age(self, age: float) -> None:
@@ -377,7 +406,10 @@ class CompensatedController:
         ``valves`` (the plant's ``valve_states``), when given, supplies the measured spool
         position, and its held joints have their commands in flight nulled, as the plant does.
         """
-        pred = self.predictor
+        if self.compiled_updates and (fast := self._compiled_update(t, state, reference, valves)) is not None:
+            return fast
+        self._leave_compiled()
+        pred = self._predictor
         n = pred.n
         if self._next_age is not None:
             # commands act in the order they go out: never before the one sent last
@@ -387,15 +419,82 @@ class CompensatedController:
             held = valves.held()
             if held.any():
                 pred.null(held)
-        if self.use_estimates and hasattr(self.inner, "lumped_estimates"):
-            torque, force_rate = self.inner.lumped_estimates()
+        if self.use_estimates and hasattr(self._inner, "lumped_estimates"):
+            torque, force_rate = self._inner.lumped_estimates()
         else:
             torque, force_rate = np.zeros(n), np.zeros(n)
         measured = None if valves is None else np.asarray(valves.spool, dtype=float)
         predicted, spool = pred.predict(t, state, torque, force_rate, measured)
         t_act = t + pred.delay
-        u_d = self.inner.update(t_act, predicted, extrapolate_reference(reference, pred.delay), valves)
+        u_d = self._inner.update(t_act, predicted, extrapolate_reference(reference, pred.delay), valves)
         u: np.ndarray = np.clip(spool + self._spool_gain * (u_d - spool), -1.0, 1.0)
         self.spool_hat = spool
         pred.push(t_act, u)
         return u
+
+    def _compiled_update(self, t: float, state: Measurement, reference: ReferenceSample,
+                         valves: ValveState | None) -> np.ndarray | None:
+        """:meth:`update` by the compiled law, or None where it does not apply (the law is not the
+        backstepping family, a state filter, a gain change to hand over, a stall: this path then)."""
+        from hydro_controller.backstepping import STATE_ROWS
+        from hydro_controller.base import RejectedUpdateError, finite, sane
+        from hydro_controller.fast_compensation import (
+            STATE_COMMANDS,
+            STATE_DELAY,
+            CompiledCompensation,
+            compensated_update,
+        )
+        from hydro_controller.fast_compensation import unsupported as compiled_unsupported
+
+        inner: Any = self._inner
+        if state.acceleration is not None or getattr(inner, "_retuned_from", None) is not None:
+            return None
+        if self._fast is None:
+            if compiled_unsupported(self, measured_delay=True) is not None:
+                self.compiled_updates = False
+                return None
+            self._fast = CompiledCompensation(self, measured_delay=True)
+            self._fast_live = True
+        elif not self._fast_live:
+            self._fast.load()
+            self._fast_live = True
+        fast = self._fast
+        delay = float(fast.state[STATE_DELAY])
+        if self._next_age is not None:  # as update(): never before the command sent last
+            last = float(fast.cmd_t[int(fast.state[STATE_COMMANDS]) - 1])
+            delay = max(self._next_age + self.nominal_delay, last - t)
+            self._next_age = None
+        clock = inner.clock
+        before = (clock.previous, clock.gap)
+        dt = clock.step(t + delay)  # the wrapped law's step, as its update takes it
+        fast.state[STATE_DELAY] = delay
+        if clock.gap:  # a stall: the reference path restarts the differentiator
+            clock.previous, clock.gap = before
+            self._leave_compiled()
+            return None
+        inner._scalars[3] = dt
+        alpha = inner._alpha if dt == inner.dt else dt / (inner._filter_tau + dt)
+        held = np.zeros(self._predictor.n) if valves is None else valves.held().astype(float)
+        spool = _NO_SPOOL if valves is None else _f(valves.spool)
+        saved = fast.snapshot()
+        u: np.ndarray = compensated_update(float(t), _f(state.position), _f(state.velocity), _f(state.pressure_1),
+                                           _f(state.pressure_2), _f(reference.position), _f(reference.velocity),
+                                           _f(reference.acceleration), _f(reference.jerk), spool, held, fast.args,
+                                           fast.law_args(alpha))
+        memory, flag = fast.law.memory, fast.law.flag
+        if not (sane(inner.signal_array[STATE_ROWS]) and finite(u) and (flag[0] == 0.0 or sane(memory[0]))):
+            fast.restore(saved)
+            clock.previous, clock.gap = before
+            raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: non-finite or absurd signals "
+                                      f"or command {u.tolist()}")
+        return u
+
+
+_NO_SPOOL = np.empty(0)
+
+
+def _f(values: Any) -> np.ndarray:
+    """A C-contiguous, writeable float array: the compiled law's one argument type (a message's
+    decoded arrays are read-only views, which numba would compile for anew)."""
+    return np.require(values, dtype=float, requirements=("C", "W"))
+

@@ -381,18 +381,29 @@ class ControllerNode(ManagedHydroNode):
         zero = np.zeros(n)
         mid = np.full(n, 0.5 * (values["hydraulics.supply_pressure"] + values["hydraulics.return_pressure"]))
         state, rest = Measurement(zero, zero, zero, mid, mid), ReferenceSample(zero, zero, zero, zero)
-        set_age = getattr(self.controller, "set_sample_age", None)
+        law = self.controller
+        set_age = getattr(law, "set_sample_age", None)
+        compensated = law if isinstance(law, CompensatedController) else None
+        compiled = compensated is not None and compensated.compiled_updates
         with np.errstate(all="ignore"):
             try:
-                self.controller.update(0.0, state, rest)
-                if isinstance(self.controller, BumplessStart):
-                    self.controller.start_bumpless(0.001, state, rest, None, zero)
-                if set_age is not None:
-                    set_age(0.001)
-                self.controller.update(0.001, state, rest)
+                if compensated is not None:  # the reference path first: a stall or a gain change takes it mid-run
+                    compensated.compiled_updates = False
+                law.update(0.0, state, rest)
+                if compensated is not None:
+                    compensated.compiled_updates = compiled
+                if isinstance(law, BumplessStart):
+                    law.start_bumpless(0.001, state, rest, None, zero)
+                for k in (1, 2):
+                    if set_age is not None:
+                        set_age(0.001)
+                    law.update(0.001 * k, state, rest)
             except Exception as exc:
                 self.get_logger().debug(f"warm-up update failed: {exc}")
-        self.controller.reset()
+            finally:
+                if compensated is not None:
+                    compensated.compiled_updates = compiled
+        law.reset()
 
     # -- inputs ------------------------------------------------------------------------------
     def _stale(self, stamp: int) -> bool:

@@ -70,5 +70,6 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
         law = CompensatedController(law, predictor, valve_tau, p["valve.compensation_time_constant"],
                                     p["timing.prediction_estimates"])
         law.measures_delay = measured
+        law.compiled_updates = wall_time  # the node on the wall clock: the compiled law where it covers it
     law.uses_valve_states = p["valve_states.use"]
     return law

@@ -31,22 +31,23 @@ from hydro_model.period import advance_period_into
 #: Commands in flight the compiled predictor keeps (a delay of this many periods at most).
 MAX_IN_FLIGHT = 64
 #: ``state`` entries of :class:`CompiledCompensation` (scalars of the predictor).
-STATE_SPOOL_TIME, STATE_HAS_AHEAD, STATE_HAS_UNFINISHED, STATE_FROM, STATE_NEXT, STATE_COMMANDS = range(6)
+STATE_SPOOL_TIME, STATE_HAS_AHEAD, STATE_HAS_UNFINISHED, STATE_FROM, STATE_NEXT, STATE_COMMANDS, STATE_DELAY = range(7)
 _DELTA_T2_HAT = SIGNAL_NAMES.index("delta_t2_hat")
 
 
-def unsupported(controller: Any) -> str | None:
-    """Why :func:`compensated_update` cannot stand in for ``controller.update``, or ``None`` when it can."""
+def unsupported(controller: Any, measured_delay: bool = False) -> str | None:
+    """Why :func:`compensated_update` cannot stand in for ``controller.update``, or ``None`` when it can
+    (``measured_delay``: the caller sets each update's delay, as the wall-clock node does)."""
     if not isinstance(controller, CompensatedController):
         return f"the {controller.name} controller"
-    inner = controller.inner
+    inner = controller._inner
     if type(inner) is not BacksteppingController:
         return f"the compensated {inner.name} controller"
     if (reason := law_unsupported(inner)) is not None:
         return reason
-    if controller.predictor.kalman_design is not None:
+    if controller._predictor.kalman_design is not None:
         return "the state filter (controller state_filter.*)"
-    if controller.measures_delay:
+    if controller.measures_delay and not measured_delay:
         return "a measured delay (timing.delay_source measured, on the wall clock)"
     return None
 
@@ -85,13 +86,14 @@ def compensated_update(t: float, q: np.ndarray, v: np.ndarray, p1: np.ndarray, p
     without valve states. ``comp`` is :attr:`CompiledCompensation.args`, ``law`` the wrapped law's
     :attr:`~hydro_controller.fast.CompiledBackstepping.args`.
     """
-    (delay, period, observer_gain, use_estimates, spool_gain, spool_hat, table, is_cylinder, ps, pr, beta, chain,
+    (_, period, observer_gain, use_estimates, spool_gain, spool_hat, table, is_cylinder, ps, pr, beta, chain,
      ws, no_lag, areas, state, cmd_t, cmd_u, spool, ahead, unf_x, unf_d1, unf_d2, residual_torque,
      residual_force_rate, mass_rows, mass_work) = comp
     n = q.size
     integrals, signals, memory = law[8], law[9], law[12]
     net1, net2 = law[4], law[5]
     count = int(state[STATE_COMMANDS])
+    delay = state[STATE_DELAY]
     any_held = False
     for i in range(n):
         if held[i] > 0.0:
@@ -230,19 +232,19 @@ class CompiledCompensation:
     """``args``: what :func:`compensated_update` takes after the sample, for one
     :class:`~hydro_controller.compensation.CompensatedController` over a backstepping law."""
 
-    def __init__(self, ctrl: CompensatedController) -> None:
-        reason = unsupported(ctrl)
+    def __init__(self, ctrl: CompensatedController, measured_delay: bool = False) -> None:
+        reason = unsupported(ctrl, measured_delay)
         if reason is not None:
             raise ValueError(f"the compiled law does not support {reason}")
         self.controller = ctrl
-        inner = ctrl.inner
+        inner = ctrl._inner
         assert isinstance(inner, BacksteppingController)
         self.law = CompiledBackstepping(inner)
-        pred = ctrl.predictor
+        pred = ctrl._predictor
         assert pred._compiled is not None
         chain, ws = pred._compiled
         n, hyd = pred.n, pred.hyd
-        self.state = np.zeros(6)
+        self.state = np.zeros(7)
         self.cmd_t = np.zeros(MAX_IN_FLIGHT)
         self.cmd_u = np.zeros((MAX_IN_FLIGHT, n))
         self.spool = np.zeros(n)
@@ -261,14 +263,14 @@ class CompiledCompensation:
 
     def load(self) -> None:
         """Take the predictor's state (and the law's, :meth:`CompiledBackstepping.load`) into the arrays."""
-        pred = self.controller.predictor
+        pred = self.controller._predictor
         commands = list(pred.commands)
         if len(commands) > MAX_IN_FLIGHT:
             raise ValueError(f"{len(commands)} commands in flight: the compiled law keeps {MAX_IN_FLIGHT}")
         for c, (t_act, u) in enumerate(commands):
             self.cmd_t[c], self.cmd_u[c] = t_act, u
         self.state[:] = (pred.spool_time, pred.ahead is not None, pred._unfinished is not None, 0.0, 0.0,
-                         len(commands))
+                         len(commands), pred.delay)
         self.spool[:] = pred.spool
         if pred.ahead is not None:
             self.ahead[:] = pred.ahead
@@ -280,11 +282,31 @@ class CompiledCompensation:
         self.spool_hat[:] = self.controller.spool_hat
         self.law.load()
 
+    def law_args(self, alpha: float) -> tuple[Any, ...]:
+        """The wrapped law's arguments with the differentiator's gain ``alpha`` of this update's step."""
+        args = self.law.args
+        return (*args[:11], alpha, *args[12:])
+
+    def snapshot(self) -> list[np.ndarray]:
+        """Copies of every array an update changes (the predictor's and the law's), for :meth:`restore`."""
+        law = self.law.args
+        return [a.copy() for a in self._changed(law)]
+
+    def restore(self, copies: list[np.ndarray]) -> None:
+        """Put back what :meth:`snapshot` copied (a rejected update leaves no trace)."""
+        for target, saved in zip(self._changed(self.law.args), copies, strict=True):
+            np.copyto(target, saved)
+
+    def _changed(self, law: tuple[Any, ...]) -> list[np.ndarray]:
+        return [self.state, self.cmd_t, self.cmd_u, self.spool, self.ahead, *self.unfinished, *self.residuals,
+                self.spool_hat, law[8], law[9], law[4][2], law[5][2], law[12], law[13]]
+
     def store(self) -> None:
         """Hand the arrays back to the predictor and the law (after a compiled run)."""
-        pred, count = self.controller.predictor, int(self.state[STATE_COMMANDS])
+        pred, count = self.controller._predictor, int(self.state[STATE_COMMANDS])
         pred.commands = deque((float(self.cmd_t[c]), self.cmd_u[c].copy()) for c in range(count))
         pred.spool, pred.spool_time = self.spool.copy(), float(self.state[STATE_SPOOL_TIME])
+        pred.delay = float(self.state[STATE_DELAY])
         pred.ahead = self.ahead.copy() if self.state[STATE_HAS_AHEAD] > 0.0 else None
         pred._unfinished = ((self.unfinished[0].copy(), float(self.state[STATE_FROM]), float(self.state[STATE_NEXT]),
                              self.unfinished[1].copy(), self.unfinished[2].copy())
@@ -300,5 +322,5 @@ def placeholder_args(n: int, table: np.ndarray, is_cylinder: np.ndarray, chain: 
     loop serves both laws)."""
     z, zz = np.zeros(n), np.zeros((2, n))
     return (0.0, 0.0, 0.0, False, z, z.copy(), table, is_cylinder, 0.0, 0.0, 0.0, chain, ws, z.copy(), zz,
-            np.zeros(6), np.zeros(1), np.zeros((1, n)), z.copy(), np.zeros(6 * n), np.zeros(6 * n), z.copy(), z.copy(),
+            np.zeros(7), np.zeros(1), np.zeros((1, n)), z.copy(), np.zeros(6 * n), np.zeros(6 * n), z.copy(), z.copy(),
             z.copy(), z.copy(), np.zeros((9, n)), np.zeros_like(ws[6]))

@@ -23,6 +23,7 @@ its time starting at 0 again (docs/safety.md, "Recovery").
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Any
@@ -119,8 +120,12 @@ class TrajectoryNode(HydroNode):
                               f"{REFERENCE_DEPTH // 2} fit the reference QoS history ({REFERENCE_DEPTH})")
         self.trajectory.sample(0.0)  # compiles the trajectory before the first point
         self.start_subscribers: int = p["start.reference_subscribers"]
-        self.max_points = REFERENCE_DEPTH // 2  # per top-up
         self.sim_time: bool = self.get_parameter("use_sim_time").value
+        # per top-up. Wall time: twice what a period of the timer uses, so the horizon fills over its first
+        # tenths of a second instead of in one burst (200 points at once, taken by the controller while
+        # the plant already ran, held the loop past the command timeout in a quarter of the starts)
+        self.max_points = (REFERENCE_DEPTH // 2 if self.sim_time
+                           else max(2, math.ceil(2.0 * p["publish_period"] * 1e9 / self.grid.dt_ns)))
 
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         # lockstep: keep-all (the oldest point acknowledged by every reader makes room), see hydro_ros.node.keep_all

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hydro_analysis import campaign
@@ -241,3 +242,47 @@ def test_grid_is_the_product_of_values(tmp_path) -> None:
         (m, c) for m in (0.0, 10.0) for c in (10.0, 20.0, 30.0)}
     over = spec.overrides(draws[0], read_params_file(CONFIG))
     assert over["plant"]["friction.coulomb"] == [50.0, 40.0, 10.0]  # joints 1, 2 keep the file's values
+
+
+def test_the_report_ranks_the_parameters_by_what_they_explain(tmp_path) -> None:
+    """A synthetic campaign whose first controller's error follows one parameter and whose ratio follows
+    another: the ranking puts each first, and the report shows the section and its figure."""
+    from hydro_analysis.campaign_report import sensitivity, write_report
+    from hydro_analysis.campaign_spec import load_spec
+    from hydro_common.params_file import read_params_file
+
+    spec_text = """\
+controllers: [mrbfnn_rise, feedback_linearization]
+duration: 8.0
+samples: 40
+seed: 3
+parameters:
+  plant.payload.mass: {uniform: [0.0, 25.0]}
+  plant.hydraulics.bulk_modulus: {uniform: [400.0e+6, 800.0e+6]}
+  plant.friction.viscous: {values: [100.0, 200.0]}
+"""
+    spec_path = _spec(tmp_path, text=spec_text)
+    sections = read_params_file(CONFIG)
+    spec, _ = load_spec(spec_path, sections)
+    draws = spec.draws()
+    rng = np.random.default_rng(0)
+    rows = []
+    for d, drawn in enumerate(draws):
+        mass, beta = drawn["plant.payload.mass"], drawn["plant.hydraulics.bulk_modulus"]
+        c1 = 1e-5 * (1.0 + mass) * (1.0 + 0.01 * rng.random())  # the error grows with the payload
+        c2 = c1 * (beta / 4e8) ** 3  # the ratio c1 / c2 falls with the bulk modulus
+        for controller, rms in (("mrbfnn_rise", c1), ("feedback_linearization", c2)):
+            rows.append({"draw": d, "controller": controller, "status": "ok", **drawn,
+                         **{f"{k}.{j}": rms for k in ("rms_after_startup", "rms", "max_abs")
+                            for j in spec.joint_names}})
+    rho = sensitivity(spec, rows)
+    joint = spec.joint_names[0]
+    assert rho["plant.payload.mass"][f"error.{joint}"] > 0.95
+    assert abs(rho["plant.hydraulics.bulk_modulus"][f"error.{joint}"]) < 0.5
+    assert rho["plant.hydraulics.bulk_modulus"][f"ratio.{joint}"] < -0.95
+    (tmp_path / "out").mkdir()
+    report = write_report(tmp_path / "out", spec, rows, draws, sections, CONFIG, spec_path).read_text()
+    section = report.split("## Which parameter matters", 1)[1]
+    ranking = [line.split("|")[1].strip() for line in section.splitlines() if line.startswith("| plant.")]
+    assert ranking[0] == "plant.payload.mass", ranking
+    assert (tmp_path / "out" / "sensitivity.png").stat().st_size > 0 and "sensitivity.png" in section

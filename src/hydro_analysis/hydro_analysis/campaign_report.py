@@ -6,8 +6,11 @@
   second (C1/C2 when the spec lists ``mrbfnn_rise`` then ``feedback_linearization``); below 1 the
   first is better;
 * ``ratio_vs_parameters.png``: that ratio against every sampled parameter entry, one panel each;
+* ``sensitivity.png``: which sampled parameter explains how much of the first controller's error
+  and of the ratio (:func:`sensitivity`);
 * ``report.md``: the summary tables (median, 90th percentile and worst RMS; per parameter entry,
-  the ratio in the lower and upper third of its range) and the worst cases;
+  the ratio in the lower and upper third of its range), the parameters ranked by what they explain,
+  and the worst cases;
 * ``worst/draw-NNNNN.yaml``: the full params file of each worst case, rerun alone by the
   ``hydro-sim`` command the report gives next to it.
 """
@@ -179,6 +182,87 @@ def _ratio_tables(spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def sensitivity(spec: CampaignSpec, rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Spearman's rank correlation (``scipy.stats.spearmanr``) of every sampled parameter entry with
+    the first controller's RMS error and with the ratio to the second, per joint, over the runs the
+    campaign has: ``{parameter: {"<target>.<joint>": rho}}``, targets ``error`` and ``ratio``. ``rho**2``
+    is the share of the rank variance of the target that the parameter explains alone (the draws
+    are independent, so the shares of different parameters add up to at most about 1). NaN where a
+    parameter or a target does not vary."""
+    from scipy.stats import spearmanr  # type: ignore[import-untyped]
+
+    joints = list(spec.joint_names)
+    by_draw = {r["draw"]: r for r in rows}
+    targets: dict[str, dict[int, float]] = {}
+    for j in joints:
+        targets[f"error.{j}"] = _metric(rows, spec.controllers[0], j)
+        if len(spec.controllers) >= 2:
+            targets[f"ratio.{j}"] = _ratios(rows, spec, j)
+    out: dict[str, dict[str, float]] = {}
+    for col in spec.columns():
+        out[col] = {}
+        for name, values in targets.items():
+            draws = [d for d, v in values.items() if math.isfinite(v) and d in by_draw]
+            x = np.array([float(by_draw[d][col]) for d in draws])
+            y = np.array([values[d] for d in draws])
+            if x.size < 3 or np.ptp(x) == 0.0 or np.ptp(y) == 0.0:
+                out[col][name] = math.nan
+                continue
+            out[col][name] = float(spearmanr(x, y).statistic)
+    return out
+
+
+def _explained(rho: dict[str, float], target: str) -> float:
+    """Mean over the joints of ``rho**2`` for ``target`` (``error`` or ``ratio``); NaN counts as 0."""
+    values = [0.0 if math.isnan(v) else v * v for k, v in rho.items() if k.startswith(target + ".")]
+    return float(np.mean(values)) if values else math.nan
+
+
+def _sensitivity_section(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]]) -> tuple[list[str], str | None]:
+    """The report's ranking of the sampled parameters, and its figure (None without parameters)."""
+    cols = spec.columns()
+    if not cols or len(rows) < 3:
+        return [], None
+    rho = sensitivity(spec, rows)
+    n_draws = len({r["draw"] for r in rows})
+    first = _label(spec.controllers[0])
+    two = len(spec.controllers) >= 2
+    ratio = _ratio_name(spec) if two else ""
+    joints = list(spec.joint_names)
+    order = sorted(cols, key=lambda c: -_explained(rho[c], "error"))
+    lines = ["## Which parameter matters", "",
+             f"Spearman's rank correlation rho (`scipy.stats.spearmanr`) of each sampled parameter with "
+             f"{first}'s RMS error" + (f" and with {ratio}" if two else "") + ", per joint, over the runs above; "
+             "rho^2 is the share of the target's rank variance the parameter explains alone (the draws are "
+             "independent). Ranked by what it explains of the error, the mean of rho^2 over the joints. With "
+             f"{n_draws} draws, |rho| below about {2.0 / math.sqrt(max(n_draws - 1, 1)):.2f} (2 / sqrt(draws - 1)) is "
+             "within what chance alone gives:", "",
+             "| parameter | explains of the error | rho with the error (" + " / ".join(joints) + ") |"
+             + (f" explains of {ratio} | rho with {ratio} |" if two else ""),
+             "|---" * (5 if two else 3) + "|"]
+    for c in order:
+        def cells(target: str, col: str = c) -> str:
+            return " / ".join("n/a" if math.isnan(rho[col][f"{target}.{j}"]) else f"{rho[col][f'{target}.{j}']:+.2f}"
+                              for j in joints)
+        row = f"| {c} | {100 * _explained(rho[c], 'error'):.0f} % | {cells('error')} |"
+        if two:
+            row += f" {100 * _explained(rho[c], 'ratio'):.0f} % | {cells('ratio')} |"
+        lines.append(row)
+    fig, axes = plt.subplots(1, 2 if two else 1, figsize=(11 if two else 6, 0.45 * len(cols) + 1.5), squeeze=False)
+    for ax, target, title in zip(axes[0], ("error", "ratio"), (f"{first} RMS error", ratio), strict=False):
+        shares = {c: 100 * _explained(rho[c], target) for c in cols}
+        ranked = sorted(cols, key=shares.__getitem__)
+        ax.barh(range(len(ranked)), [shares[c] for c in ranked], color="tab:blue")
+        ax.set_yticks(range(len(ranked)), ranked, fontsize=8)
+        ax.set_xlabel("rank variance explained, mean over joints [%]")
+        ax.set_title(title)
+    fig.tight_layout()
+    name = "sensitivity.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return lines, name
+
+
 def _worst(spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[tuple[str, int, str]]:
     """``(criterion, draw, controller)`` of the worst cases, most severe first, no draw twice."""
     joints = list(spec.joint_names)
@@ -226,6 +310,9 @@ def write_report(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]], draw
     if len(spec.controllers) >= 2 and rows:
         lines += [*_ratio_tables(spec, rows), ""]
     lines += [f"![{f}]({f})" for f in figures] + [""]
+    ranking, figure = _sensitivity_section(out, spec, rows) if rows else ([], None)
+    if ranking:
+        lines += [*ranking, "", f"![{figure}]({figure})", ""]
     worst_dir = out / "worst"
     picks = _worst(spec, rows) if rows else []
     if picks:

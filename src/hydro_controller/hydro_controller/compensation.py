@@ -16,6 +16,7 @@ own one-period prediction corrected by the innovation, with a gain designed for 
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -24,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from hydro_common.signals import Measurement, ValveState
-from hydro_controller.base import Controller
+from hydro_controller.backstepping import STATE_ROWS
+from hydro_controller.base import Controller, RejectedUpdateError, finite, sane
 from hydro_model.chain import SerialChain, chain_of
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.kernels import (
@@ -436,38 +438,29 @@ class CompensatedController:
                          valves: ValveState | None) -> np.ndarray | None:
         """:meth:`update` by the compiled law, or None where it does not apply (the law is not the
         backstepping family, a state filter, a gain change to hand over, a stall: this path then)."""
-        from hydro_controller.backstepping import STATE_ROWS
-        from hydro_controller.base import RejectedUpdateError, finite, sane
-        from hydro_controller.fast_compensation import (
-            STATE_COMMANDS,
-            STATE_DELAY,
-            CompiledCompensation,
-            compensated_update,
-        )
-        from hydro_controller.fast_compensation import unsupported as compiled_unsupported
-
+        fc = _fast_compensation()
         inner: Any = self._inner
         if state.acceleration is not None or getattr(inner, "_retuned_from", None) is not None:
             return None
         if self._fast is None:
-            if compiled_unsupported(self, measured_delay=True) is not None:
+            if fc.unsupported(self, measured_delay=True) is not None:
                 self.compiled_updates = False
                 return None
-            self._fast = CompiledCompensation(self, measured_delay=True)
+            self._fast = fc.CompiledCompensation(self, measured_delay=True)
             self._fast_live = True
         elif not self._fast_live:
             self._fast.load()
             self._fast_live = True
         fast = self._fast
-        delay = float(fast.state[STATE_DELAY])
+        delay = float(fast.state[fc.STATE_DELAY])
         if self._next_age is not None:  # as update(): never before the command sent last
-            last = float(fast.cmd_t[int(fast.state[STATE_COMMANDS]) - 1])
+            last = float(fast.cmd_t[int(fast.state[fc.STATE_COMMANDS]) - 1])
             delay = max(self._next_age + self.nominal_delay, last - t)
             self._next_age = None
         clock = inner.clock
         before = (clock.previous, clock.gap)
         dt = clock.step(t + delay)  # the wrapped law's step, as its update takes it
-        fast.state[STATE_DELAY] = delay
+        fast.state[fc.STATE_DELAY] = delay
         if clock.gap:  # a stall: the reference path restarts the differentiator
             clock.previous, clock.gap = before
             self._leave_compiled()
@@ -477,7 +470,8 @@ class CompensatedController:
         held = np.zeros(self._predictor.n) if valves is None else valves.held().astype(float)
         spool = _NO_SPOOL if valves is None else _f(valves.spool)
         saved = fast.snapshot()
-        u: np.ndarray = compensated_update(float(t), _f(state.position), _f(state.velocity), _f(state.pressure_1),
+        # looked up at each call: once numba is active the module's global names its dispatcher (hydro_model.jit)
+        u: np.ndarray = fc.compensated_update(float(t), _f(state.position), _f(state.velocity), _f(state.pressure_1),
                                            _f(state.pressure_2), _f(reference.position), _f(reference.velocity),
                                            _f(reference.acceleration), _f(reference.jerk), spool, held, fast.args,
                                            fast.law_args(alpha))
@@ -491,6 +485,17 @@ class CompensatedController:
 
 
 _NO_SPOOL = np.empty(0)
+
+
+_FAST_MODULE: list[Any] = []
+
+
+def _fast_compensation() -> Any:
+    """:mod:`hydro_controller.fast_compensation`, imported at the first compiled update (it imports this
+    module); the module, not its names, is kept."""
+    if not _FAST_MODULE:
+        _FAST_MODULE.append(importlib.import_module("hydro_controller.fast_compensation"))
+    return _FAST_MODULE[0]
 
 
 def _f(values: Any) -> np.ndarray:

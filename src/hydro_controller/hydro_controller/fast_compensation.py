@@ -86,7 +86,7 @@ def compensated_update(t: float, q: np.ndarray, v: np.ndarray, p1: np.ndarray, p
     without valve states. ``comp`` is :attr:`CompiledCompensation.args`, ``law`` the wrapped law's
     :attr:`~hydro_controller.fast.CompiledBackstepping.args`.
     """
-    (_, period, observer_gain, use_estimates, spool_gain, spool_hat, table, is_cylinder, ps, pr, beta, chain,
+    (period, observer_gain, use_estimates, spool_gain, spool_hat, table, is_cylinder, ps, pr, beta, chain,
      ws, no_lag, areas, state, cmd_t, cmd_u, spool, ahead, unf_x, unf_d1, unf_d2, residual_torque,
      residual_force_rate, mass_rows, mass_work) = comp
     n = q.size
@@ -254,7 +254,7 @@ class CompiledCompensation:
         self.spool_hat = np.zeros(n)
         areas = np.ascontiguousarray(np.vstack([hyd.A1 * np.ones(n), hyd.A2 * np.ones(n)]), dtype=float)
         self.args: tuple[Any, ...] = (
-            float(pred.delay), float(pred.period), float(pred.observer_gain), bool(ctrl.use_estimates),
+            float(pred.period), float(pred.observer_gain), bool(ctrl.use_estimates),
             np.ascontiguousarray(ctrl._spool_gain, dtype=float), self.spool_hat, pred._table,
             hyd.linkage.is_cylinder, float(hyd.ps), float(hyd.pr), float(hyd.beta), chain, ws, pred._no_lag, areas,
             self.state, self.cmd_t, self.cmd_u, self.spool, self.ahead, *self.unfinished, *self.residuals,
@@ -321,6 +321,6 @@ def placeholder_args(n: int, table: np.ndarray, is_cylinder: np.ndarray, chain: 
     """Arguments of :func:`compensated_update`'s types for a loop that does not call it (one compiled
     loop serves both laws)."""
     z, zz = np.zeros(n), np.zeros((2, n))
-    return (0.0, 0.0, 0.0, False, z, z.copy(), table, is_cylinder, 0.0, 0.0, 0.0, chain, ws, z.copy(), zz,
+    return (0.0, 0.0, False, z, z.copy(), table, is_cylinder, 0.0, 0.0, 0.0, chain, ws, z.copy(), zz,
             np.zeros(7), np.zeros(1), np.zeros((1, n)), z.copy(), np.zeros(6 * n), np.zeros(6 * n), z.copy(), z.copy(),
             z.copy(), z.copy(), np.zeros((9, n)), np.zeros_like(ws[6]))

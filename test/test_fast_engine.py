@@ -110,6 +110,90 @@ def test_compiled_engine_runs_the_compensated_laws_as_the_reference(controller, 
         assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
 
 
+#: The robustness table's sensors (2^20 counts, 1e-5 rad, 1e-3 rad/s, 0.05 MPa), per joint.
+SENSED = {"sensors.position_resolution": [2 * np.pi / 2**20] * 3, "sensors.position_noise": [1e-5] * 3,
+          "sensors.velocity_noise": [1e-3] * 3, "sensors.pressure_noise": [5e4] * 3, "sensors.seed": 7}
+FILTER = {"state_filter.position_noise": [1e-5] * 3, "state_filter.velocity_noise": [1e-3] * 3,
+          "state_filter.pressure_noise": [5e4] * 3}
+#: Noisy sensors: the law on the raw readings; the state filter with 1 ms of delay; the filter, 5 ms
+#: valves on the measured spool; the filter with a 3 ms delay (commands in flight past the next sample).
+SENSED_SETUPS = [
+    {"plant": SENSED},
+    {"plant": {**SENSED, "actuation.delay": 0.001}, "controller": {"timing.actuation_delay": 0.001, **FILTER}},
+    {"plant": {**SENSED, "actuation.delay": 0.001, "valve.time_constant": [0.005] * 3},
+     "controller": {"timing.actuation_delay": 0.001, "valve.time_constant": [0.005] * 3, "valve_states.use": True,
+                    **FILTER}},
+    {"plant": {**SENSED, "actuation.delay": 0.003}, "controller": {"timing.actuation_delay": 0.003, **FILTER}},
+]
+
+
+#: Delays on the grid of the two RK4 substeps but not of the periods: the command switches mid-period.
+GRID_DELAYS = [
+    {"plant": {"actuation.delay": 0.0005}, "controller": {"timing.actuation_delay": 0.0005}},
+    {"plant": {"actuation.delay": 0.0015}, "controller": {"timing.actuation_delay": 0.0015}},
+    {"plant": {"actuation.delay": 0.0005, "valve.time_constant": [0.005] * 3},
+     "controller": {"timing.actuation_delay": 0.0005, "valve.time_constant": [0.0065] * 3, "valve_states.use": True}},
+]
+
+
+PID_SETUPS = [{}, {"plant": {"actuation.delay": 0.0005, "valve.time_constant": [0.005] * 3, **SENSED},
+                   "controller": {"valve_states.use": True}}]
+
+
+@pytest.mark.parametrize("over", PID_SETUPS, ids=["ideal", "delay_valves_sensors"])
+def test_compiled_engine_runs_pid_as_the_reference(over) -> None:
+    """The PID baseline compiled: every series, its signals included, to rounding over 2 s."""
+    fast = simulate(PAPER_CONFIG, "pid", 2.0, overrides=over, engine="auto")
+    ref = simulate(PAPER_CONFIG, "pid", 2.0, overrides=over, engine="reference")
+    assert fast.engine == "compiled", fast.engine
+    assert set(fast.series) == set(ref.series) and "signal.integral" in ref.series
+    for name, values in ref.series.items():
+        scale = max(float(np.max(np.abs(values))), 1e-300)
+        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+
+
+@pytest.mark.parametrize("over", GRID_DELAYS, ids=["0.5ms", "1.5ms", "0.5ms_valves_spool"])
+def test_compiled_engine_switches_commands_mid_period_as_the_reference(over) -> None:
+    """A delay of whole substeps (0.5 ms with the default two): every series to rounding over 1 s,
+    and the loop is not that of the whole period nearest (the switch falls mid-period)."""
+    fast = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="auto")
+    ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="reference")
+    assert fast.engine == "compiled", fast.engine
+    for name, values in ref.series.items():
+        scale = max(float(np.max(np.abs(values))), 1e-300)
+        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    whole = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.01, engine="compiled",
+                     overrides={"plant": {"actuation.delay": 0.001}, "controller": {"timing.actuation_delay": 0.001}})
+    assert not np.allclose(fast.series["position"][:10], whole.series["position"][:10], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("over", SENSED_SETUPS, ids=["raw", "filter_delay", "filter_valves_spool", "filter_delay_3ms"])
+def test_compiled_engine_reads_the_sensors_and_runs_the_state_filter_as_the_reference(over) -> None:
+    """Noisy, quantised sensors and the state filter compiled: every series, the readings included,
+    to rounding over 1 s, the same noise in both engines (the sensors' seeded generator)."""
+    fast = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="auto")
+    ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="reference")
+    assert fast.engine == "compiled", fast.engine
+    assert set(fast.series) == set(ref.series) and "measured_velocity" in ref.series
+    for name, values in ref.series.items():
+        scale = max(float(np.max(np.abs(values))), 1e-300)
+        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    noise = fast.series["measured_velocity"] - fast.series["velocity"]
+    np.testing.assert_allclose(noise, ref.series["measured_velocity"] - ref.series["velocity"], rtol=0, atol=1e-12)
+    assert 0.8e-3 < float(np.std(noise)) < 1.2e-3
+
+
+def test_the_compiled_engine_draws_the_noise_of_its_seed() -> None:
+    """Another seed, other noise: the readings come from the seed, not from the engine."""
+    over = SENSED_SETUPS[0]
+    other = {"plant": {**over["plant"], "sensors.seed": 8}}
+    a = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.05, overrides=over, engine="compiled")
+    b = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.05, overrides=other, engine="compiled")
+    assert not np.allclose(a.series["measured_velocity"][0], b.series["measured_velocity"][0])
+    again = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.05, overrides=over, engine="compiled")
+    assert np.array_equal(a.series["measured_velocity"], again.series["measured_velocity"])
+
+
 def test_the_compiled_compensation_hands_its_state_back() -> None:
     """A compiled run leaves the predictor and the law where the reference path leaves them: the next
     update of either, on the same sample, gives the same command."""
@@ -146,11 +230,8 @@ def test_the_compiled_compensation_hands_its_state_back() -> None:
 
 
 @pytest.mark.parametrize("controller,over,reason", [
-    ("pid", {}, "the pid controller"),
-    ("mrbfnn_rise", {"plant": {"actuation.delay": 0.0015}}, "actuation.delay"),
-    ("mrbfnn_rise", {"plant": {"sensors.position_noise": [1e-5, 1e-5, 1e-5]}}, "sensor noise"),
-    ("mrbfnn_rise", {"controller": {"timing.actuation_delay": 0.001, "state_filter.position_noise": [1e-5] * 3}},
-     "the state filter"),
+    ("pid", {"controller": {"timing.actuation_delay": 0.001}}, "the compensated pid controller"),
+    ("mrbfnn_rise", {"plant": {"actuation.delay": 0.0013}}, "actuation.delay"),
 ])
 def test_what_the_compiled_engine_refuses_runs_on_the_reference_path(controller, over, reason) -> None:
     with pytest.raises(HydroError, match="the compiled engine does not support .*" + reason):
@@ -294,9 +375,11 @@ def test_the_urdf_reader_gives_pinocchios_model(tmp_path, joints, payload) -> No
     np.testing.assert_allclose(gravity_torque(chain, q), ref_G, rtol=0, atol=1e-12 * np.max(np.abs(ref_G)))
 
 
-def _wall_clock_loop(compiled: bool, steps: int = 1500, bad_at: int | None = None) -> tuple[np.ndarray, Any]:
+def _wall_clock_loop(compiled: bool, steps: int = 1500, bad_at: int | None = None, sensed: bool = False
+                     ) -> tuple[np.ndarray, Any]:
     """A node-like loop on the wall clock: each update's delay measured (jittered around the plant's
-    1 ms), a rejoin at step 600 and a gain change at step 1000; ``bad_at``: a non-finite sample there."""
+    1 ms), a rejoin at step 600 and a gain change at step 1000; ``bad_at``: a non-finite sample there;
+    ``sensed``: noisy sensors and the state filter."""
     from hydro_analysis.sim import measure, node_params
     from hydro_common.params_file import read_params_file
     from hydro_controller.base import RejectedUpdateError
@@ -307,6 +390,9 @@ def _wall_clock_loop(compiled: bool, steps: int = 1500, bad_at: int | None = Non
 
     sections = read_params_file(PAPER_CONFIG)
     sections["plant"]["actuation.delay"] = 0.001
+    if sensed:
+        sections["plant"].update(SENSED)
+        sections["controller"].update(FILTER)
     plant_values, ctrl_values = node_params(sections, "plant"), node_params(sections, "controller")
     trajectory = trajectory_from_params(node_params(sections, "trajectory"), joint_count(plant_values))
     plant, law = HydraulicManipulatorPlant(plant_values), make_controller(ctrl_values, wall_time=True)
@@ -343,3 +429,15 @@ def test_the_wall_clock_node_runs_the_compiled_law_as_the_reference_path() -> No
     assert np.max(np.abs(compiled - reference)) < 1e-9
     rejected, _ = _wall_clock_loop(True, bad_at=300)
     assert np.max(np.abs(rejected - reference)) < 1e-9
+
+
+def test_the_wall_clock_node_runs_the_state_filter_compiled_as_the_reference_path() -> None:
+    """With noisy sensors and the state filter: the first update designs the filter on the reference
+    path, the rest run compiled, and the commands agree to rounding up to the rejoin at step 600.
+    The rejoin designs the filter anew at the state then, by finite differences of steps ~1e-8 rad,
+    which turn the paths' 1e-14 of rounding into 1e-6 of the gain: after it they agree to 1e-6."""
+    reference, _ = _wall_clock_loop(False, steps=900, sensed=True)
+    compiled, law = _wall_clock_loop(True, steps=900, sensed=True)
+    assert law._fast is not None and law._fast.args[-3]  # the compiled law ran, filtered
+    assert np.max(np.abs(compiled[:601] - reference[:601])) < 1e-9
+    assert np.max(np.abs(compiled - reference)) < 1e-6

@@ -1,9 +1,10 @@
 """Build the compiled engine's kernels ahead of time (``make setup`` runs this once per checkout).
 
 ``python -m hydro_analysis.aot`` runs short ``hydro-sim`` compiled-engine runs in this process
-(C1 and C2 on the paper scenario, and C1 compensated) while :mod:`hydro_model.jit` records the argument types of every
-kernel called from Python, then compiles exactly those calls with numba's ``pycc`` into one C
-extension (:data:`hydro_model.jit.AOT_DIR`), from the same source the JIT compiles. A later
+(C1 and C2 on the paper scenario, C1 compensated, and PID) while :mod:`hydro_model.jit` records
+the argument types of every kernel called from Python, then compiles exactly those calls with
+numba's ``pycc`` into one C extension (:data:`hydro_model.jit.AOT_DIR`), from the same source the
+JIT compiles. A later
 process calls that build without importing numba; it checks that no kernel source changed since
 (:func:`hydro_model.jit.kernel_digest` in the manifest) and otherwise falls back to numba's JIT
 (:func:`hydro_model.jit.aot_status` says which).
@@ -57,6 +58,7 @@ def record(config: Path, tmp: Path) -> dict[str, dict[Any, Any]]:
             raise RuntimeError(f"hydro-sim --controller {controller} failed ({code})")
     # the compensated laws' loop (hydro_controller.fast_compensation): the delay and valves compensated
     sim.simulate(config, "mrbfnn_rise", 0.01, overrides=COMPENSATED, engine="compiled")
+    sim.simulate(config, "pid", 0.01, engine="compiled")  # PID's loop
     _record_wall_clock_law(config)
     return jit.recorded()
 

@@ -249,6 +249,14 @@ class NominalPredictor:
             cmds.popleft()
         return cmds[0][1]
 
+    def _acting_at(self, t: float) -> np.ndarray:
+        """The command acting at ``t`` (those in flight kept: the next sample may come before ``t``)."""
+        acting = self.commands[0][1]
+        for ta, u in list(self.commands)[1:]:
+            if ta <= t:
+                acting = u
+        return acting
+
     def predict(self, t: float, state: Measurement, lumped_torque: np.ndarray, lumped_force_rate: np.ndarray,
                 spool: np.ndarray | None = None) -> tuple[Measurement, np.ndarray]:
         """The predicted measurement and spool position at ``t + delay`` from the measured ``state`` at ``t``.
@@ -293,7 +301,7 @@ class NominalPredictor:
         acceleration = None
         if self.kalman_design is not None:
             # the model's acceleration at the estimate: y_ddot without differentiating a noisy velocity
-            acceleration = self._rates(p, np.zeros_like(p), 0.0, self._acting(t_pred), d1, d2)[n:2 * n].copy()
+            acceleration = self._rates(p, np.zeros_like(p), 0.0, self._acting_at(t_pred), d1, d2)[n:2 * n].copy()
         return (Measurement(p[:n], p[n:2 * n], effort, p[2 * n:3 * n], p[3 * n:4 * n], acceleration),
                 p[4 * n:5 * n].copy())
 
@@ -442,6 +450,8 @@ class CompensatedController:
         inner: Any = self._inner
         if state.acceleration is not None or getattr(inner, "_retuned_from", None) is not None:
             return None
+        if self._predictor.kalman_design is not None and self._predictor.kalman_gain is None:
+            return None  # the state filter's gain is designed at the first sample, on this path
         if self._fast is None:
             if fc.unsupported(self, measured_delay=True) is not None:
                 self.compiled_updates = False

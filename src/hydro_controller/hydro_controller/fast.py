@@ -60,9 +60,10 @@ class CompiledBackstepping:
             raise ValueError(f"the compiled law does not support {reason}")
         self.controller = ctrl
         lk = ctrl.hyd.linkage
-        # memory rows: previous velocity, filtered acceleration, hat Delta_t1; flag: velocity seen
-        self.memory = np.zeros((3, ctrl.n))
-        self.flag = np.zeros(1)
+        # memory rows: previous velocity, filtered acceleration, hat Delta_t1, a state filter's model
+        # acceleration; flag: velocity seen, that acceleration given for the next update
+        self.memory = np.zeros((4, ctrl.n))
+        self.flag = np.zeros(2)
         self.chain = SerialChain(ctrl.rb)
         self.args: tuple[Any, ...] = (
             (lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0), ctrl.gains, ctrl._hydraulics, ctrl._scalars, ctrl._net1,
@@ -75,6 +76,7 @@ class CompiledBackstepping:
         """Take the controller's acceleration filter and ``hat Delta_t1`` into :attr:`memory`."""
         c = self.controller
         self.flag[0] = 0.0 if c._v_prev is None else 1.0
+        self.flag[1] = 0.0
         if c._v_prev is not None:
             self.memory[0] = c._v_prev
         self.memory[1] = c._a_filtered
@@ -108,7 +110,13 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
         vectors[0, i], vectors[1, i], vectors[2, i] = joint_kinematics(linkage[0][i], q[i], linkage[1][i],
                                                                        linkage[2][i], linkage[3][i], linkage[4][i])
     xs, S, dS = vectors[0], vectors[1], vectors[2]
-    if model_acceleration:
+    if flag[1] > 0.0:  # a state filter's model acceleration (memory row 3), through the same low-pass
+        flag[0] = 0.0
+        flag[1] = 0.0
+        for i in range(n):
+            memory[1, i] = memory[1, i] + alpha * (memory[3, i] - memory[1, i])
+        y_ddot = memory[1]
+    elif model_acceleration:
         for i in range(n):
             lumped = memory[2, i] - integrals[0, i] if use_rise else memory[2, i]
             rows[ROW_TORQUE, i] = S[i] * (hydraulics[0, i] * p1[i] - hydraulics[1, i] * p2[i]) + lumped

@@ -24,8 +24,18 @@ from hydro_controller.compensation import MAX_STEP_S, CompensatedController
 from hydro_controller.fast import CompiledBackstepping, update
 from hydro_controller.fast import unsupported as law_unsupported
 from hydro_controller.law import SIGNAL_NAMES
-from hydro_model.chain import ROW_Q, WORK_MASS_MATRIX, crba_into, frames_into
+from hydro_model.chain import (
+    ROW_A,
+    ROW_Q,
+    ROW_TORQUE,
+    ROW_V,
+    WORK_MASS_MATRIX,
+    crba_into,
+    forward_dynamics_into,
+    frames_into,
+)
 from hydro_model.jit import compiled
+from hydro_model.kernels import stage_rates_into
 from hydro_model.period import advance_period_into
 
 #: Commands in flight the compiled predictor keeps (a delay of this many periods at most).
@@ -45,8 +55,6 @@ def unsupported(controller: Any, measured_delay: bool = False) -> str | None:
         return f"the compensated {inner.name} controller"
     if (reason := law_unsupported(inner)) is not None:
         return reason
-    if controller._predictor.kalman_design is not None:
-        return "the state filter (controller state_filter.*)"
     if controller.measures_delay and not measured_delay:
         return "a measured delay (timing.delay_source measured, on the wall clock)"
     return None
@@ -88,7 +96,7 @@ def compensated_update(t: float, q: np.ndarray, v: np.ndarray, p1: np.ndarray, p
     """
     (period, observer_gain, use_estimates, spool_gain, spool_hat, table, is_cylinder, ps, pr, beta, chain,
      ws, no_lag, areas, state, cmd_t, cmd_u, spool, ahead, unf_x, unf_d1, unf_d2, residual_torque,
-     residual_force_rate, mass_rows, mass_work) = comp
+     residual_force_rate, mass_rows, mass_work, filtered, gain, estimate) = comp
     n = q.size
     integrals, signals, memory = law[8], law[9], law[12]
     net1, net2 = law[4], law[5]
@@ -112,8 +120,10 @@ def compensated_update(t: float, q: np.ndarray, v: np.ndarray, p1: np.ndarray, p
         for i in range(n):
             d1[i] = memory[2, i] - integrals[0, i]
             d2[i] = signals[_DELTA_T2_HAT, i] - integrals[1, i]
-    # NominalPredictor._learn: the last one-period prediction's error, if it was for t
-    if observer_gain > 0.0 and state[STATE_HAS_AHEAD] > 0.0 and abs(t - state[STATE_SPOOL_TIME]) <= 1e-6 * period:
+    # the last one-period prediction is for t (else the first sample, or after a gap)
+    follows = state[STATE_HAS_AHEAD] > 0.0 and abs(t - state[STATE_SPOOL_TIME]) <= 1e-6 * period
+    # NominalPredictor._learn: that prediction's error (the state filter estimates the residuals instead)
+    if not filtered and observer_gain > 0.0 and follows:
         for i in range(n):
             mass_rows[ROW_Q, i] = q[i]
         frames_into(mass_rows, chain[0], mass_work)
@@ -133,6 +143,21 @@ def compensated_update(t: float, q: np.ndarray, v: np.ndarray, p1: np.ndarray, p
             x[4 * n + i] = spool_measured[i]
         elif state[STATE_SPOOL_TIME] > -np.inf:
             x[4 * n + i] = spool[i]
+    if filtered and follows:  # NominalPredictor._filter: prior, the one-period prediction and the residuals
+        m = 4 * n
+        post = np.empty(6 * n)
+        for r in range(6 * n):
+            acc = ahead[r] if r < m else (residual_torque[r - m] if r < 5 * n else residual_force_rate[r - 5 * n])
+            for c in range(m):
+                acc += gain[r, c] * (x[c] - ahead[c])
+            post[r] = acc
+        for r in range(m):
+            x[r] = post[r]
+        for i in range(n):
+            residual_torque[i] = post[m + i]
+            residual_force_rate[i] = post[5 * n + i]
+    for r in range(4 * n):
+        estimate[r] = x[r]
     for i in range(n):
         d1[i] += residual_torque[i]
         d2[i] += residual_force_rate[i]
@@ -177,6 +202,22 @@ def compensated_update(t: float, q: np.ndarray, v: np.ndarray, p1: np.ndarray, p
         for c in range(1, count):
             if cmd_t[c] < t_pred and cmd_t[c] == tp:
                 u = cmd_u[c].copy()
+    if filtered:  # the model's acceleration at the prediction, under the command acting then (NominalPredictor.predict)
+        acting = 0
+        for c in range(1, count):
+            if cmd_t[c] <= t_pred:
+                acting = c
+        xs, dx, rows, work = ws[0], ws[1], ws[5], ws[6]
+        stage_rates_into(predicted, np.zeros(6 * n), 0.0, cmd_u[acting], table, is_cylinder, ps, pr, beta, 1.0, d1, d2,
+                         xs, dx)
+        for i in range(n):
+            rows[ROW_Q, i] = xs[i]
+            rows[ROW_V, i] = xs[n + i]
+            rows[ROW_TORQUE, i] = dx[n + i]
+        forward_dynamics_into(rows, chain[0], work)
+        for i in range(n):
+            memory[3, i] = rows[ROW_A, i]
+        law[13][1] = 1.0  # the law takes it, through its low-pass (BacksteppingController._acceleration)
     if t_next > t_pred:
         unf_x[:] = predicted
         unf_d1[:] = d1
@@ -252,13 +293,16 @@ class CompiledCompensation:
         self.unfinished = (np.zeros(6 * n), np.zeros(n), np.zeros(n))
         self.residuals = (np.zeros(n), np.zeros(n))
         self.spool_hat = np.zeros(n)
+        #: the state filter's gain (designed by the predictor at its first sample) and estimate
+        self.gain = np.zeros((6 * n, 4 * n))
+        self.estimate = np.zeros(4 * n)
         areas = np.ascontiguousarray(np.vstack([hyd.A1 * np.ones(n), hyd.A2 * np.ones(n)]), dtype=float)
         self.args: tuple[Any, ...] = (
             float(pred.period), float(pred.observer_gain), bool(ctrl.use_estimates),
             np.ascontiguousarray(ctrl._spool_gain, dtype=float), self.spool_hat, pred._table,
             hyd.linkage.is_cylinder, float(hyd.ps), float(hyd.pr), float(hyd.beta), chain, ws, pred._no_lag, areas,
             self.state, self.cmd_t, self.cmd_u, self.spool, self.ahead, *self.unfinished, *self.residuals,
-            np.zeros((9, n)), np.zeros_like(ws[6]))
+            np.zeros((9, n)), np.zeros_like(ws[6]), pred.kalman_design is not None, self.gain, self.estimate)
         self.load()
 
     def load(self) -> None:
@@ -280,6 +324,11 @@ class CompiledCompensation:
             self.state[STATE_FROM], self.state[STATE_NEXT] = t_from, t_next
         self.residuals[0][:], self.residuals[1][:] = pred.residual_torque, pred.residual_force_rate
         self.spool_hat[:] = self.controller.spool_hat
+        if pred.kalman_design is not None:
+            if pred.kalman_gain is None:
+                raise ValueError("the state filter's gain is designed at the first sample, on the reference path")
+            self.gain[:] = pred.kalman_gain
+        self.estimate[:] = pred.estimate
         self.law.load()
 
     def law_args(self, alpha: float) -> tuple[Any, ...]:
@@ -299,7 +348,7 @@ class CompiledCompensation:
 
     def _changed(self, law: tuple[Any, ...]) -> list[np.ndarray]:
         return [self.state, self.cmd_t, self.cmd_u, self.spool, self.ahead, *self.unfinished, *self.residuals,
-                self.spool_hat, law[8], law[9], law[4][2], law[5][2], law[12], law[13]]
+                self.spool_hat, self.estimate, law[8], law[9], law[4][2], law[5][2], law[12], law[13]]
 
     def store(self) -> None:
         """Hand the arrays back to the predictor and the law (after a compiled run)."""
@@ -312,6 +361,7 @@ class CompiledCompensation:
                              self.unfinished[1].copy(), self.unfinished[2].copy())
                             if self.state[STATE_HAS_UNFINISHED] > 0.0 else None)
         pred.residual_torque, pred.residual_force_rate = self.residuals[0].copy(), self.residuals[1].copy()
+        pred.estimate = self.estimate.copy()
         self.controller.spool_hat = self.spool_hat.copy()
         self.law.store()
 
@@ -323,4 +373,4 @@ def placeholder_args(n: int, table: np.ndarray, is_cylinder: np.ndarray, chain: 
     z, zz = np.zeros(n), np.zeros((2, n))
     return (0.0, 0.0, False, z, z.copy(), table, is_cylinder, 0.0, 0.0, 0.0, chain, ws, z.copy(), zz,
             np.zeros(7), np.zeros(1), np.zeros((1, n)), z.copy(), np.zeros(6 * n), np.zeros(6 * n), z.copy(), z.copy(),
-            z.copy(), z.copy(), np.zeros((9, n)), np.zeros_like(ws[6]))
+            z.copy(), z.copy(), np.zeros((9, n)), np.zeros_like(ws[6]), False, np.zeros((1, 1)), np.zeros(4 * n))

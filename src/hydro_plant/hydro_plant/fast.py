@@ -5,8 +5,9 @@ the reference: it calls pinocchio's ABA from Python at every RK4 stage.
 :func:`~hydro_model.period.advance_period` runs the same substeps with the same kernels
 (:func:`~hydro_model.kernels.stage_rates_into`, :func:`~hydro_model.kernels.rk4_combine`) and the
 compiled rigid body of :mod:`hydro_model.chain` in place of pinocchio, without leaving machine code. It covers what
-:func:`unsupported` does not name: an actuation delay of whole control periods (commands then
-act from a period's start, :func:`delay_periods`) and ideal sensors.
+:func:`unsupported` does not name: an actuation delay on the grid of RK4 substeps (commands then
+act from a substep's start, :func:`delay_on_grid`). It integrates the truth: the caller reads the sensors
+(the compiled engine, :mod:`hydro_analysis.fastsim`, from :meth:`~hydro_plant.sensors.Sensors.draw_run`).
 """
 
 from __future__ import annotations
@@ -17,25 +18,34 @@ import numpy as np
 
 from hydro_model.chain import SerialChain, chain_of
 from hydro_model.period import advance_period, advance_period_into, period_workspace
+from hydro_plant.actuation import SNAP
 from hydro_plant.plant import HydraulicManipulatorPlant
 
 
 def unsupported(plant: HydraulicManipulatorPlant) -> str | None:
     """Why :func:`advance_period` cannot stand in for ``plant.step``, or ``None`` when it can."""
-    if delay_periods(plant) is None:
-        return "an actuation.delay that is not a whole number of control periods"
-    if not plant.sensors.ideal:
-        return "sensor noise or quantisation (sensors.*)"
+    if delay_on_grid(plant) is None:
+        return "an actuation.delay that is not a whole number of RK4 substeps (integration.substeps)"
     if chain_of(plant.rigid_body) is None:
         return "the URDF is not a serial chain of revolute joints"
     return None
 
 
-def delay_periods(plant: HydraulicManipulatorPlant) -> int | None:
-    """The actuation delay in whole control periods, or ``None`` when a command would switch inside a
-    period (as :class:`~hydro_plant.actuation.CommandSchedule` rounds it)."""
+def delay_on_grid(plant: HydraulicManipulatorPlant) -> tuple[int, int] | None:
+    """The actuation delay as whole control periods and the substep a command starts acting at, or
+    ``None`` when it would switch inside a substep (as
+    :meth:`~hydro_plant.plant.HydraulicManipulatorPlant.advance` places a switch, within ``SNAP``)."""
     periods, offset = plant.schedule.normalise(0, plant.actuation_delay)
-    return periods if offset == 0.0 else None
+    if offset == 0.0:
+        return periods, 0
+    h = plant.control_period / plant.substeps
+    i = min(int(offset // h), plant.substeps - 1)
+    r = offset - i * h
+    if r <= SNAP * h:
+        return periods, i
+    if r >= (1.0 - SNAP) * h:
+        return periods, i + 1
+    return None
 
 
 class CompiledPlant:
@@ -51,8 +61,9 @@ class CompiledPlant:
         self.step = plant.control_period / plant.substeps
         self.args = (plant._table, h.linkage.is_cylinder, h.ps, h.pr, h.beta, plant.smoothing_velocity)
         self.half_steps = plant._half_steps
-        #: the command handed over at period k acts over period k + delay (null before the first)
-        self.delay = delay_periods(plant) or 0
+        #: the command handed over at period k acts from substep ``delay_substep`` of period k + delay
+        #: (null before the first)
+        self.delay, self.delay_substep = delay_on_grid(plant) or (0, 0)
 
 
 def compiled_rk4(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarray] | None:
@@ -86,5 +97,5 @@ def compiled_rk4(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarray] 
     return rk4
 
 
-__all__ = ["CompiledPlant", "advance_period", "advance_period_into", "compiled_rk4", "delay_periods",
+__all__ = ["CompiledPlant", "advance_period", "advance_period_into", "compiled_rk4", "delay_on_grid",
            "period_workspace", "unsupported"]

@@ -79,6 +79,17 @@ class Sensors:
         if self.noisy:
             self._noise = self.std * self._rng.standard_normal(4 * self.n)
 
+    def draw_run(self, samples: int) -> np.ndarray:
+        """The noise of the next ``samples`` samples, ``(samples, 4 n)``, from the current one on, as
+        :meth:`draw` gives it sample by sample; the sensors are left as after ``samples`` draws."""
+        noise = np.zeros((samples, 4 * self.n))
+        if self.noisy and samples > 0:
+            ahead = self.std * self._rng.standard_normal((samples, 4 * self.n))  # as one draw() per row
+            noise[0] = self._noise
+            noise[1:] = ahead[:-1]
+            self._noise = ahead[-1]
+        return noise
+
     def read(self, position: np.ndarray, velocity: np.ndarray, pressure_1: np.ndarray, pressure_2: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The measured angle [rad], velocity [rad/s] and chamber pressures [Pa] of the true ones,

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from hydro_common.params_file import node_params, read_params_file
@@ -68,3 +69,37 @@ def test_hydro_sim_prints_the_warning(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if "warning" in line]
     assert len(lines) == 1 and lines[0].startswith("hydro-sim: warning: ") and "state_filter" in lines[0], lines
+
+
+def test_hydro_compare_prints_the_warning(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "hydro_analysis.compare", "--config", str(CONFIG), "--duration",
+                           "0.05", "--controllers", "pid", "--out", str(tmp_path / "out"),
+                           "--set", "plant.actuation.delay=0.001"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if "warning" in line]
+    assert len(lines) == 1 and lines[0].startswith("hydro-compare: warning: ") and "timing.actuation_delay" in lines[0]
+
+
+def test_a_campaign_warns_once_per_trap_with_the_draws_it_concerns(tmp_path: Path) -> None:
+    """A spread of plant valve lags from 0 with no nominal lag in the controller: one line, counting the
+    draws whose valves lag; a spread the laws handle: none."""
+    from hydro_analysis.campaign import draw_warnings
+    from hydro_analysis.campaign_spec import load_spec
+    from hydro_common.params_file import read_params_file
+
+    sections = read_params_file(CONFIG)
+    spec_path = tmp_path / "spec.yaml"
+    spec_path.write_text("controllers: [mrbfnn_rise]\nduration: 1.0\nsamples: 8\nseed: 1\nparameters:\n"
+                         "  plant.valve.time_constant: {values: [0.0, 0.005], joints: [1]}\n")
+    spec, _ = load_spec(spec_path, sections)
+    draws = spec.draws()
+    lagging = sum(1 for d in draws if np.any(np.asarray(spec.overrides(d, sections)["plant"]["valve.time_constant"])
+                                             > 0.0))
+    lines = draw_warnings(spec, draws, sections)
+    assert 0 < lagging < len(draws)
+    assert len(lines) == 1 and "controller valve.time_constant" in lines[0]
+    assert lines[0].endswith(f"({lagging} of {len(draws)} draws)")
+    spec_path.write_text("controllers: [mrbfnn_rise]\nduration: 1.0\nsamples: 4\nseed: 1\nparameters:\n"
+                         "  plant.payload.mass: {uniform: [5.0, 20.0]}\n")
+    spec, _ = load_spec(spec_path, sections)
+    assert draw_warnings(spec, spec.draws(), sections) == []

@@ -208,6 +208,8 @@ def run_campaign(config: Path, spec_path: Path, out: Path, scheduler: str | None
     spec, spec_text = load_spec(spec_path, sections)
     draws = spec.draws()
     _check_first_draw(spec, draws, sections)
+    for line in draw_warnings(spec, draws, sections):
+        print(f"hydro-campaign: warning: {line}", file=sys.stderr)
     identity = {"spec": spec_text, "params_file": Path(config).read_text()}
     store = ResultStore(out, identity)
     results = store.done()
@@ -242,6 +244,22 @@ def run_campaign(config: Path, spec_path: Path, out: Path, scheduler: str | None
         raise CampaignError(f"{len(lost)} run(s) lost to dead workers ({', '.join(lost[:3])}...); run the same "
                             "command again to finish them")
     return results
+
+
+def draw_warnings(spec: CampaignSpec, draws: list[dict[str, Any]], sections: dict[str, dict[str, Any]]) -> list[str]:
+    """Each set-up warning (:func:`~hydro_controller.setup_check.setup_warnings`) of the draws, once,
+    with how many draws it concerns."""
+    from hydro_common.params_file import node_params
+    from hydro_controller.setup_check import setup_warnings
+
+    counts: dict[str, int] = {}
+    for draw in draws:
+        merged = {node: dict(values) for node, values in sections.items()}
+        for node, values in spec.overrides(draw, sections).items():
+            merged.setdefault(node, {}).update(values)
+        for line in setup_warnings(node_params(merged, "controller"), node_params(merged, "plant")):
+            counts[line] = counts.get(line, 0) + 1
+    return [f"{line} ({count} of {len(draws)} draws)" for line, count in counts.items()]
 
 
 def _check_first_draw(spec: CampaignSpec, draws: list[dict[str, Any]], sections: dict[str, dict[str, Any]]) -> None:

@@ -17,8 +17,9 @@ from pathlib import Path
 from hydro_analysis.metrics import format_table
 from hydro_analysis.sim import simulate
 from hydro_common.errors import HydroError
-from hydro_common.params_file import add_override_argument, read_with_overrides
+from hydro_common.params_file import add_override_argument, node_params, read_with_overrides
 from hydro_controller.params import CONTROLLER_TYPES
+from hydro_controller.setup_check import setup_warnings
 
 DEFAULT_CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
 
@@ -34,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     try:
         sections = read_with_overrides(args.config, args.set)
+        for line in setup_warnings(node_params(sections, "controller"), node_params(sections, "plant")):
+            print(f"hydro-compare: warning: {line}", file=sys.stderr)
         for kind in args.controllers:
             wall = time.perf_counter()
             result = simulate(sections, kind, args.duration, progress=True, engine="auto")

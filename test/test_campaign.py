@@ -209,6 +209,18 @@ BAD_SPECS = [
     ("seed: 7", "seed: 7\nsample: 3", "sample"),
     ("samples: 10", "samples: 0", "samples"),
     ("[mrbfnn_rise, feedback_linearization]", "[mrbfnn_rise, lqr]", "controllers[1]"),
+    ("plant.friction.viscous: {values: [100.0, 200.0]}",
+     "plant.friction.viscous: {values: [100.0, 200.0], of: plant.payload.mas}", "parameters.plant.friction.viscous.of"),
+    ("plant.hydraulics.bulk_modulus: {normal: [600.0e+6, 30.0e+6]}",
+     "plant.hydraulics.bulk_modulus: {values: [1.0], of: plant.friction.viscous}",
+     "parameters.plant.hydraulics.bulk_modulus.of"),
+    ("plant.hydraulics.bulk_modulus: {normal: [600.0e+6, 30.0e+6]}",
+     "plant.hydraulics.bulk_modulus: {values: [-1.0], of: plant.payload.mass}",
+     "parameters.plant.hydraulics.bulk_modulus"),
+    ("plant.friction.viscous: {values: [100.0, 200.0]}",
+     "plant.friction.viscous: {values: [1.0], of: plant.friction.coulomb}", "parameters.plant.friction.viscous.of"),
+    ("seed: 7", "seed: 7\nset:\n  plant.payload.mass: -1.0", "set.plant.payload.mass"),
+    ("seed: 7", "seed: 7\nset:\n  plant.payload.mas: 1.0", "set.plant.payload.mas"),
 ]
 
 
@@ -242,6 +254,35 @@ def test_grid_is_the_product_of_values(tmp_path) -> None:
         (m, c) for m in (0.0, 10.0) for c in (10.0, 20.0, 30.0)}
     over = spec.overrides(draws[0], read_params_file(CONFIG))
     assert over["plant"]["friction.coulomb"] == [50.0, 40.0, 10.0]  # joints 1, 2 keep the file's values
+
+
+def test_set_values_and_factors_of_other_parameters_reach_every_draw(tmp_path) -> None:
+    """``set:`` gives every draw its values; ``of:`` multiplies the named parameter's value in the same
+    draw, entry by entry and through a chain, while runs.csv keeps the drawn factor."""
+    from hydro_analysis.campaign_spec import load_spec
+    from hydro_common.params_file import read_params_file
+
+    sections = read_params_file(CONFIG)
+    text = ("controllers: [mrbfnn_rise]\nduration: 1.0\nsamples: 5\nseed: 3\n"
+            "set:\n  controller.valve_states.use: true\n  plant.sensors.seed: 11\nparameters:\n"
+            "  plant.valve.time_constant: {uniform: [0.001, 0.01], joints: [2, 3]}\n"
+            "  controller.valve.time_constant: {uniform: [0.7, 1.3], of: plant.valve.time_constant, joints: [2, 3]}\n"
+            "  plant.actuation.delay: {values: [0.0005, 0.001]}\n"
+            "  controller.timing.actuation_delay: {values: [2.0], of: plant.actuation.delay}\n"
+            "  controller.state_filter.velocity_noise: {values: [0.5], of: controller.timing.actuation_delay}\n")
+    spec, _ = load_spec(_spec(tmp_path, text=text), sections)
+    for draw in spec.draws():
+        over = spec.overrides(draw, sections)
+        assert over["controller"]["valve_states.use"] is True and over["plant"]["sensors.seed"] == 11
+        plant_tau, ctrl_tau = over["plant"]["valve.time_constant"], over["controller"]["valve.time_constant"]
+        for j, name in ((1, "joint2"), (2, "joint3")):
+            factor = draw[f"controller.valve.time_constant.{name}"]
+            assert 0.7 <= factor <= 1.3 and ctrl_tau[j] == factor * plant_tau[j]
+        assert plant_tau[0] == 0.0 and ctrl_tau[0] == 0.0  # joint 1 keeps the file's value
+        assert draw["controller.timing.actuation_delay"] == 2.0
+        assert over["controller"]["timing.actuation_delay"] == 2.0 * over["plant"]["actuation.delay"]
+        assert over["controller"]["state_filter.velocity_noise"] == [over["plant"]["actuation.delay"]] * 3
+    assert "controller.valve_states.use" not in spec.columns()
 
 
 def test_the_report_ranks_the_parameters_by_what_they_explain(tmp_path) -> None:

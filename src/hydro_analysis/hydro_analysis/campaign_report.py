@@ -100,7 +100,7 @@ def _figures(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[
     fig.savefig(out / "ratio_by_joint.png", dpi=110)
     plt.close(fig)
     names.append("ratio_by_joint.png")
-    cols = spec.columns()
+    cols = _varying(spec, rows)
     if cols:
         ncol = min(3, len(cols))
         nrow = math.ceil(len(cols) / ncol)
@@ -123,6 +123,11 @@ def _figures(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[
         plt.close(fig)
         names.append("ratio_vs_parameters.png")
     return names
+
+
+def _varying(spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[str]:
+    """The sampled columns whose value differs between draws (a factor of 1.0 of ``of:`` does not)."""
+    return [c for c in spec.columns() if len({float(r[c]) for r in rows}) > 1]
 
 
 def _fmt(v: float, scale: float = 1e3) -> str:
@@ -155,7 +160,7 @@ def _ratio_tables(spec: CampaignSpec, rows: list[dict[str, Any]]) -> list[str]:
         r = _finite(_ratios(rows, spec, j).values())
         better = f"{int(np.sum(r < 1.0))}/{r.size}" if r.size else "n/a"
         lines.append(f"| {j} | {_fmt(float(np.median(r)), 1.0) if r.size else 'n/a'} | {better} |")
-    cols = spec.columns()
+    cols = _varying(spec, rows)
     if not cols:
         return lines
     by_draw = {r["draw"]: r for r in rows}
@@ -220,7 +225,7 @@ def _explained(rho: dict[str, float], target: str) -> float:
 
 def _sensitivity_section(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]]) -> tuple[list[str], str | None]:
     """The report's ranking of the sampled parameters, and its figure (None without parameters)."""
-    cols = spec.columns()
+    cols = _varying(spec, rows)
     if not cols or len(rows) < 3:
         return [], None
     rho = sensitivity(spec, rows)
@@ -329,7 +334,7 @@ def write_report(out: Path, spec: CampaignSpec, rows: list[dict[str, Any]], draw
             r = by_key[(d, c)]
             rms = ", ".join(f"{j} {_fmt(float(r[f'rms_after_startup.{j}']))}" for j in joints)
             drawn = ", ".join(f"{k} = {draws[d][k]:.4g}" if isinstance(draws[d][k], float) else f"{k} = {draws[d][k]}"
-                              for k in spec.columns())
+                              for k in _varying(spec, rows))
             status = "" if r["status"] == "ok" else f" **{r['status']}**"
             lines += [f"- draw {d}, {c} ({criterion}): RMS [mrad] {rms}{status}; {drawn}",
                       f"  `hydro-sim --config {params} --controller {c} --duration {spec.duration:g} "

@@ -6,15 +6,23 @@ A spec is a YAML mapping::
     duration: 20.0             # simulated seconds per run
     samples: 200               # random draws; or `grid: true` for the product of every `values` list
     seed: 7
+    set:                       # optional: values every draw takes (not spread, not in runs.csv)
+      controller.valve_states.use: true
     parameters:                # <node>.<parameter as in the params file>; node: plant, controller, common
       plant.payload.mass: {uniform: [5.0, 20.0]}
       plant.hydraulics.bulk_modulus: {normal: [600.0e+6, 60.0e+6]}
       plant.friction.coulomb: {log_uniform: [10.0, 200.0], joints: [1, 2]}
       plant.actuation.delay: {values: [0.0, 0.001, 0.002]}
+      controller.timing.actuation_delay: {values: [1.0], of: plant.actuation.delay}
+      plant.valve.time_constant: {uniform: [0.0, 0.010]}
+      controller.valve.time_constant: {uniform: [0.7, 1.3], of: plant.valve.time_constant}
 
 ``common`` is the ``/**`` section every node reads. A per-joint parameter gets one independent draw
 per entry; ``joints:`` (numbers from 1, in ``joint_names`` order) limits the spread to those
-entries, the others keep the params file's value. Every parameter is checked against the
+entries, the others keep the params file's value. ``of: <key>`` makes the drawn value a factor of
+an earlier parameter's value in the same draw, entry by entry or of a scalar (the controller's nominal estimate of
+a plant's value, 30 % off either way, above); ``runs.csv`` lists the factor. Every parameter is
+checked against the
 :class:`~hydro_common.params.ParamSpec` of the node that reads it: unknown names, bad
 distributions and values outside the parameter's range are :class:`ConfigError` naming the key.
 Draws are made once, up front, from ``numpy.random.default_rng(seed)`` in spec order, so a seed
@@ -43,7 +51,7 @@ from hydro_plant.plant import plant_specs
 NODES = {"plant": "plant", "controller": "controller", "common": WILDCARD}
 #: Distribution name -> number of arguments.
 DISTRIBUTIONS = {"uniform": 2, "normal": 2, "log_uniform": 2, "values": None}
-TOP_KEYS = ("controllers", "duration", "samples", "grid", "seed", "parameters")
+TOP_KEYS = ("controllers", "duration", "samples", "grid", "seed", "set", "parameters")
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,7 @@ class Parameter:
     distribution: str
     args: tuple[Any, ...]
     entries: tuple[int | None, ...]
+    of: str | None = None  # the key of the earlier parameter whose value the drawn one multiplies
 
     def columns(self, joint_names: list[str]) -> list[str]:
         """Column names in ``runs.csv``: the key, with ``.<joint name>`` per entry of an array."""
@@ -77,6 +86,7 @@ class CampaignSpec:
     seed: int
     parameters: tuple[Parameter, ...]
     joint_names: tuple[str, ...]
+    fixed: tuple[tuple[str, str, Any], ...] = ()  # (node, name, value) of ``set:``, every draw
 
     def columns(self) -> list[str]:
         """Every sampled parameter entry, in spec order (the parameter columns of ``runs.csv``)."""
@@ -98,19 +108,30 @@ class CampaignSpec:
     def overrides(self, draw: dict[str, Any], sections: dict[str, dict[str, Any]]
                   ) -> dict[str, dict[str, Any]]:
         """The params-file overrides ``{section: {name: value}}`` of one draw on ``sections``."""
-        names = list(self.joint_names)
         out: dict[str, dict[str, Any]] = {}
+        for node, name, fixed in self.fixed:
+            out.setdefault(NODES[node], {})[name] = fixed
         for p in self.parameters:
-            section = NODES[p.node]
-            cols = p.columns(names)
-            if p.entries == (None,):
-                value: Any = draw[cols[0]]
-            else:
-                value = list(_base_value(p, sections))
-                for e, c in zip(p.entries, cols, strict=True):
-                    value[e] = draw[c]
-            out.setdefault(section, {})[p.name] = value
+            value: Any = self.values(p, draw)
+            if p.entries != (None,):
+                base = list(_base_value(p, sections))
+                for e, v in zip(p.entries, value, strict=True):
+                    base[e] = v
+                value = base
+            out.setdefault(NODES[p.node], {})[p.name] = value
         return out
+
+    def values(self, p: Parameter, draw: dict[str, Any]) -> Any:
+        """The value one draw gives ``p``: a scalar, or a list over ``p.entries`` (the factor times
+        the other parameter's value with ``of``)."""
+        names = list(self.joint_names)
+        drawn = [draw[c] for c in p.columns(names)]
+        if p.of is not None:
+            other = next(q for q in self.parameters if q.key == p.of)
+            base = self.values(other, draw)
+            drawn = [f * v for f, v in zip(drawn, base if isinstance(base, list) else [base] * len(drawn),
+                                           strict=True)]
+        return drawn[0] if p.entries == (None,) else drawn
 
 
 def _sample(rng: np.random.Generator, distribution: str, args: tuple[Any, ...], count: int) -> list[Any]:
@@ -156,7 +177,8 @@ def _check_in_range(key: str, spec: ParamSpec, value: Any) -> Any:
     return check_value(scalar, value, None, key)
 
 
-def _parse_parameter(key: str, body: Any, joint_names: list[str], grid: bool) -> Parameter:
+def _parse_parameter(key: str, body: Any, joint_names: list[str], grid: bool, earlier: dict[str, Parameter]
+                     ) -> Parameter:
     node, _, name = key.partition(".")
     if node not in NODES or not name:
         raise ConfigError(f"parameters.{key}", f"expected <node>.<parameter> with node one of {', '.join(NODES)}")
@@ -169,10 +191,16 @@ def _parse_parameter(key: str, body: Any, joint_names: list[str], grid: bool) ->
         raise ConfigError(where, "this parameter cannot be spread by a campaign")
     if not isinstance(body, dict):
         raise ConfigError(where, f"expected a mapping like {{uniform: [low, high]}}, got {body!r}")
-    unknown = set(body) - set(DISTRIBUTIONS) - {"joints"}
+    unknown = set(body) - set(DISTRIBUTIONS) - {"joints", "of"}
     if unknown:
         raise ConfigError(f"{where}.{sorted(unknown)[0]}",
-                          f"unknown key; expected one of {', '.join(DISTRIBUTIONS)} and optionally joints")
+                          f"unknown key; expected one of {', '.join(DISTRIBUTIONS)} and optionally joints, of")
+    of = body.get("of")
+    if of is not None:
+        if not isinstance(of, str) or of not in earlier:
+            raise ConfigError(f"{where}.of", f"expected the key of a parameter listed before this one, got {of!r}")
+        if spec.kind is not float:
+            raise ConfigError(f"{where}.of", f"{name} is not a float parameter: it cannot be a factor of another")
     dists = [d for d in DISTRIBUTIONS if d in body]
     if len(dists) != 1:
         raise ConfigError(where, f"give exactly one distribution of {', '.join(DISTRIBUTIONS)}")
@@ -183,7 +211,9 @@ def _parse_parameter(key: str, body: Any, joint_names: list[str], grid: bool) ->
         raise ConfigError(dwhere, f"expected a non-empty list, got {args!r}")
     if grid and dist != "values":
         raise ConfigError(dwhere, "grid: true takes only `values` lists")
-    if dist == "values":
+    if dist == "values" and of is not None:  # factors: the product is checked with the draws
+        checked = tuple(_number(f"{dwhere}[{i}]", v) for i, v in enumerate(args))
+    elif dist == "values":
         checked = tuple(_check_in_range(f"{dwhere}[{i}]", spec, v) for i, v in enumerate(args))
     else:
         if spec.kind is not float:
@@ -200,8 +230,9 @@ def _parse_parameter(key: str, body: Any, joint_names: list[str], grid: bool) ->
                 raise ConfigError(dwhere, f"expected [low, high] with low < high, got {args}")
             if dist == "log_uniform" and a <= 0.0:
                 raise ConfigError(f"{dwhere}[0]", f"log_uniform needs a positive low bound, got {a}")
-            _check_in_range(f"{dwhere}[0]", spec, a)
-            _check_in_range(f"{dwhere}[1]", spec, b)
+            if of is None:
+                _check_in_range(f"{dwhere}[0]", spec, a)
+                _check_in_range(f"{dwhere}[1]", spec, b)
         checked = (a, b)
     entries: tuple[int | None, ...]
     if spec.length == PER_JOINT:
@@ -216,7 +247,28 @@ def _parse_parameter(key: str, body: Any, joint_names: list[str], grid: bool) ->
         if "joints" in body:
             raise ConfigError(f"{where}.joints", f"{name} is not a per-joint parameter")
         entries = (None,)
-    return Parameter(key, node, name, spec, dist, checked, entries)
+    if of is not None and earlier[of].entries not in (entries, (None,)):
+        raise ConfigError(f"{where}.of", f"{of} spreads other entries (joints) than this parameter")
+    return Parameter(key, node, name, spec, dist, checked, entries, of)
+
+
+def _parse_fixed(raw: Any, n: int) -> tuple[tuple[str, str, Any], ...]:
+    """The spec's ``set:`` mapping, each value checked against its parameter."""
+    if raw is None:
+        return ()
+    if not isinstance(raw, dict):
+        raise ConfigError("set", f"expected a mapping of <node>.<parameter> to a value, got {raw!r}")
+    out = []
+    for key, value in raw.items():
+        node, _, name = str(key).partition(".")
+        if node not in NODES or not name:
+            raise ConfigError(f"set.{key}", f"expected <node>.<parameter> with node one of {', '.join(NODES)}")
+        specs = _specs_of(node)
+        if name not in specs:
+            raise ConfigError(f"set.{key}", f"unknown parameter {name!r} of {node}")
+        check_value(specs[name], value, n, f"set.{key}")
+        out.append((node, name, value))
+    return tuple(out)
 
 
 def parse_spec(doc: Any, sections: dict[str, dict[str, Any]]) -> CampaignSpec:
@@ -258,10 +310,15 @@ def parse_spec(doc: Any, sections: dict[str, dict[str, Any]]) -> CampaignSpec:
         raise ConfigError("parameters", "expected a mapping of <node>.<parameter> to a distribution")
     joint_names = list(node_params(sections, "plant").get("joint_names") or [])
     joint_count({"joint_names": joint_names})
-    params = tuple(_parse_parameter(str(k), v, joint_names, grid) for k, v in raw.items())
-    spec = CampaignSpec(tuple(controllers), duration, int(samples), grid, seed, params, tuple(joint_names))
+    parsed: dict[str, Parameter] = {}
+    for k, v in raw.items():
+        parsed[str(k)] = _parse_parameter(str(k), v, joint_names, grid, parsed)
+    params = tuple(parsed.values())
+    fixed = _parse_fixed(doc.get("set"), len(joint_names))
+    spec = CampaignSpec(tuple(controllers), duration, int(samples), grid, seed, params, tuple(joint_names), fixed)
     if grid:
-        spec = CampaignSpec(spec.controllers, duration, len(spec.draws()), grid, seed, params, spec.joint_names)
+        spec = CampaignSpec(spec.controllers, duration, len(spec.draws()), grid, seed, params, spec.joint_names,
+                            fixed)
     _check_draws(spec)
     return spec
 
@@ -271,11 +328,12 @@ def _check_draws(spec: CampaignSpec) -> None:
     names = list(spec.joint_names)
     for d, draw in enumerate(spec.draws()):
         for p in spec.parameters:
-            for c in p.columns(names):
+            values = spec.values(p, draw)
+            for c, value in zip(p.columns(names), values if isinstance(values, list) else [values], strict=True):
                 try:
-                    _check_in_range(f"parameters.{p.key}", p.spec, draw[c])
+                    _check_in_range(f"parameters.{p.key}", p.spec, value)
                 except ConfigError as exc:
-                    raise ConfigError(f"parameters.{p.key}", f"draw {d} gives {c} = {draw[c]!r}, {exc.message}; "
+                    raise ConfigError(f"parameters.{p.key}", f"draw {d} gives {c} = {value!r}, {exc.message}; "
                                       "narrow the distribution") from None
 
 

@@ -15,8 +15,10 @@ Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--repeats 
    both trees is written first (``compileall``, as ``make setup`` does), so neither compiles its
    sources at each start.
 1b. The compensated rows, the same way (new process each, files included; ``--compensated-only``
-   runs just this): 1 ms of actuation delay compensated, and the delay with 5 ms first-order valves
-   inverted on the measured spool (``valve_states.use``), compiled against the reference engine.
+   runs just this): 1 ms of actuation delay compensated; the delay with 5 ms first-order valves
+   inverted on the measured spool (``valve_states.use``); and hydro-robustness's "all together"
+   row (those with the noisy sensors and the state filter; target >= 50x), compiled against the
+   reference engine.
 2. The same run inside one process after a warm-up (the loop alone), both engines; then each
    kernel of a compiled period alone (``--kernels-only`` runs just that): where a period goes.
 3. Campaign throughput: ``hydro-campaign`` on a local cluster of ``--workers`` processes, C1 and C2
@@ -149,6 +151,21 @@ COMPENSATED = {
                                 "controller.valve.time_constant=[0.005,0.005,0.005]",
                                 "controller.valve_states.use=true"),
 }
+
+
+def _all_together() -> tuple[str, ...]:
+    """``hydro-sim --set`` of hydro-robustness's "all together" row (1 ms delay, 5 ms valves, the
+    sensors, every compensation and the state filter)."""
+    import json
+
+    from hydro_analysis.robustness import rows
+
+    plant, controller = rows(3)["all together"]
+    return tuple(f"{node}.{k}={json.dumps(v.tolist() if hasattr(v, 'tolist') else v)}"
+                 for node, values in (("plant", plant), ("controller", controller)) for k, v in values.items())
+
+
+COMPENSATED["all together"] = _all_together()
 
 
 def bench_compensated(duration: float, tmp: Path, repeats: int) -> None:

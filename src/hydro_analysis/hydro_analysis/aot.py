@@ -37,6 +37,11 @@ COMPENSATED = {"plant": {"actuation.delay": 0.001, "valve.time_constant": [0.005
                               "valve_states.use": True}}
 
 
+#: A run with noisy sensors and the state filter.
+FILTERED = {"plant": {"actuation.delay": 0.001, "sensors.position_noise": [1e-5] * 3},
+            "controller": {"timing.actuation_delay": 0.001, "state_filter.position_noise": [1e-5] * 3}}
+
+
 def _paper_config() -> Path:
     for base in (Path.cwd(), *Path(__file__).resolve().parents):
         candidate = base / "config" / "wrist_3dof.yaml"
@@ -59,6 +64,8 @@ def record(config: Path, tmp: Path) -> dict[str, dict[Any, Any]]:
     # the compensated laws' loop (hydro_controller.fast_compensation): the delay and valves compensated
     sim.simulate(config, "mrbfnn_rise", 0.01, overrides=COMPENSATED, engine="compiled")
     sim.simulate(config, "pid", 0.01, engine="compiled")  # PID's loop
+    # the state filter's design, on the reference path's model, before a compiled noisy run
+    sim.simulate(config, "mrbfnn_rise", 0.01, overrides=FILTERED, engine="compiled")
     _record_wall_clock_law(config)
     return jit.recorded()
 

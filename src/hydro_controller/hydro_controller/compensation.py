@@ -27,6 +27,7 @@ import numpy as np
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.backstepping import STATE_ROWS
 from hydro_controller.base import Controller, RejectedUpdateError, finite, sane
+from hydro_controller.riccati import solve_dare
 from hydro_model.chain import SerialChain, chain_of
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.kernels import (
@@ -129,8 +130,6 @@ class NominalPredictor:
         walks), readings ``[y, y_dot, p1, p2]``; the linear model is the finite-difference Jacobian of
         :meth:`_integrate` over one period, so the filter and the prediction share one model.
         """
-        from scipy.linalg import solve_discrete_are  # type: ignore[import-untyped]
-
         assert self.kalman_design is not None
         n, dt = self.n, self.period
         design = self.kalman_design
@@ -156,7 +155,7 @@ class NominalPredictor:
         Q = np.diag(np.concatenate([(design.state_noise.ravel() * math.sqrt(dt) / scale[:4 * n]) ** 2,
                                     np.ones(2 * n)]))
         R = np.eye(4 * n)
-        P = solve_discrete_are(Fs.T, H.T, Q, R)
+        P = solve_dare(Fs.T, H.T, Q, R)
         Ks = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
         gain: np.ndarray = Ks * scale[:, None] / scale[None, :4 * n]
         return gain

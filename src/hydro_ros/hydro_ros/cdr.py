@@ -286,6 +286,28 @@ class JointStateCodec:
         return stamp, r.doubles(n, fq)[order], r.doubles(n, fv)[order], r.doubles(n, fe)[order]
 
 
+class ValveStatesCodec(JointStateCodec):
+    """``valve_states``: a ``sensor_msgs/JointState`` of spool position, applied command and, in
+    ``effort``, 1.0 where a joint's load-holding valve is locked (else 0.0)."""
+
+    def __init__(self, names: Sequence[str], what: str = "valve_states") -> None:
+        super().__init__(names, what)
+        self._effort = 8 * self.n  # the effort doubles end the canonical layout
+        self._unlocked = bytes(self._effort)
+
+    def hold(self, data: bytes) -> tuple[int, bool]:
+        """``(stamp_ns, any valve locked)``; raises :class:`MessageError`.
+
+        Read in place for a message of the canonical size (the stamp at bytes 4-12, the ``effort``
+        doubles last: all zero bytes unless a valve is locked), decoded and checked otherwise.
+        """
+        if len(data) == self._t.size and data[:4] == CDR_LE:
+            sec, nanosec = _TIME.unpack_from(data, 4)
+            return sec * 1_000_000_000 + nanosec, data[len(data) - self._effort:] != self._unlocked
+        stamp, _, _, locked = self.decode(data)
+        return stamp, bool(locked.any())
+
+
 # -- trajectory_msgs/JointTrajectory (one point) ------------------------------------------------------
 class ReferenceCodec:
     """``trajectory_msgs/JointTrajectory`` with one point, as ``reference`` carries it (jerk in ``effort``)."""

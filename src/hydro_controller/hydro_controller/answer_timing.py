@@ -1,0 +1,119 @@
+"""Timing of the controller node's answers (histograms, the age a delay-measuring law reads), its warm-up; ROS-free."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+
+from hydro_common.signals import Measurement
+from hydro_controller.base import Controller
+from hydro_controller.compensation import CompensatedController
+from hydro_controller.recovery import BumplessStart
+from hydro_model.trajectories import ReferenceSample
+from hydro_ros.looptime import GcPauses, Histogram, PeriodProfile
+
+#: The phases of an answering callback: decode and pairing, the law's update, the command, the signals.
+PHASES = ("take", "update", "publish", "signals")
+
+
+class AnswerTiming:
+    """Histograms of the answers [us] and the age fed to a law that measures its delay.
+
+    ``compute``: the law's update. With the wall clock also ``input_age`` (sample stamp -> its set
+    complete here), ``latency`` (sample stamp -> command published) and ``arrival`` per topic (sample
+    stamp -> its message's callback: publish, middleware, wake-up). ``profile`` splits an answering
+    callback into :data:`PHASES`. A law that measures its delay (``timing.delay_source`` measured,
+    built for the wall clock) gets each sample's age when its command goes out: its age now plus
+    the smoothed time of the update and the publish, bounded by ``max_age`` (beyond it is a clock
+    off, not a delay).
+    """
+
+    def __init__(self, wall_time: bool, topics: Iterable[str], law: Controller, max_age: float) -> None:
+        self.wall_time = wall_time
+        self.topics = tuple(topics)
+        self.set_age: Callable[[float], None] | None = (
+            law.set_sample_age if isinstance(law, CompensatedController) and law.measures_delay else None)
+        self.max_age = max_age
+        self.answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
+        self.gc_pauses = GcPauses.install()
+        self.reset()
+
+    def reset(self) -> None:
+        """Empty histograms (the smoothed answer time and the collector's pauses kept)."""
+        self.compute = Histogram(resolution_us=1.0)
+        self.latency = Histogram()
+        self.input_age = Histogram()
+        self.arrival = {topic: Histogram() for topic in self.topics}
+        self.profile = PeriodProfile("answer", PHASES)
+        self._cpu_start: int | None = None  # process CPU time at the first update
+
+    def feed_age(self, stamp: int) -> None:
+        """Give the law the age its command for sample ``stamp`` will have when it goes out."""
+        if self.set_age is not None:
+            self.set_age(min(max((time.time_ns() - stamp) * 1e-9 + self.answer_s, 0.0), self.max_age))
+
+    def published(self, stamp: int, started: float) -> None:
+        """Wall clock: the command for ``stamp`` went out; ``started`` the ``perf_counter`` before the update."""
+        if self.wall_time:
+            self.latency.add((time.time_ns() - stamp) * 1e-3)
+            self.answer_s += 0.1 * (time.perf_counter() - started - self.answer_s)
+
+    def updated(self, compute_s: float) -> None:
+        """One update answered, taking ``compute_s`` seconds."""
+        if self._cpu_start is None:
+            self._cpu_start = time.process_time_ns()
+        self.compute.add(compute_s * 1e6)
+
+    def cpu_per_update_us(self, updates: int) -> float:
+        """Process CPU time per update after the first [us] (every thread of the process); NaN before two."""
+        if self._cpu_start is None or updates <= 1:
+            return float("nan")
+        return (time.process_time_ns() - self._cpu_start) * 1e-3 / (updates - 1)
+
+    def summary(self) -> dict[str, Any]:
+        """The wall-clock histograms' summaries, then the profile's and the collector's."""
+        values: dict[str, Any] = {}
+        if self.wall_time:
+            values.update(self.latency.summary("latency"))
+            values.update(self.input_age.summary("input_age"))
+            for topic, hist in self.arrival.items():
+                values.update(hist.summary(f"arrival_{topic}"))
+        values.update(self.profile.summary())
+        values.update(self.gc_pauses.summary())
+        return values
+
+
+def warm_up(law: Controller, n: int, mid_pressure: float, debug: Callable[[str], None]) -> None:
+    """Updates on a resting state, a bumpless start and the delay prediction among them, then
+    ``reset()``: compiles and caches what the first samples and the first rejoin run. A cold
+    bumpless start took 4.1 ms (0.2 ms warm), more than the plant's 3-period command timeout, so a
+    restarted controller's first answers let the plant hold again right after it had resumed.
+    A failing update is only reported to ``debug``."""
+    zero = np.zeros(n)
+    mid = np.full(n, mid_pressure)
+    state, rest = Measurement(zero, zero, zero, mid, mid), ReferenceSample(zero, zero, zero, zero)
+    set_age = getattr(law, "set_sample_age", None)
+    compensated = law if isinstance(law, CompensatedController) else None
+    compiled = compensated is not None and compensated.compiled_updates
+    with np.errstate(all="ignore"):
+        try:
+            if compensated is not None:  # the reference path first: a stall or a gain change takes it mid-run
+                compensated.compiled_updates = False
+            law.update(0.0, state, rest)
+            if compensated is not None:
+                compensated.compiled_updates = compiled
+            if isinstance(law, BumplessStart):
+                law.start_bumpless(0.001, state, rest, None, zero)
+            for k in (1, 2):
+                if set_age is not None:
+                    set_age(0.001)
+                law.update(0.001 * k, state, rest)
+        except Exception as exc:
+            debug(f"warm-up update failed: {exc}")
+        finally:
+            if compensated is not None:
+                compensated.compiled_updates = compiled
+    law.reset()

@@ -56,9 +56,9 @@ def loop() -> Iterator[dict[str, Any]]:
         pubs = {"js": client.create_publisher(JointState, "joint_states", STATE_QOS),
                 "ap": client.create_publisher(JointState, "actuator_pressures", STATE_QOS),
                 "ref": client.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)}
-        spin_until(executor, lambda: all(s.get_publisher_count() for s in (controller.js_sub, controller.ap_sub,
-                   controller.ref_sub)) and controller.cmd_pub.get_subscription_count() and controller.started,
-                   20.0, "matching")
+        spin_until(executor, lambda: all(controller.subs[t].get_publisher_count() for t in ("joint_states",
+                   "actuator_pressures", "reference")) and controller.cmd_pub.get_subscription_count()
+                   and controller.started, 20.0, "matching")
         try:
             yield {"executor": executor, "controller": controller, "commands": commands, **pubs}
         finally:
@@ -157,7 +157,7 @@ def test_the_controller_reads_only_its_plant_and_trajectory(loop: dict[str, Any]
         spin_until(ex, lambda: all(controller.drops[t].counts.get("foreign_publisher", 0) >= 1 for t in
                                    ("joint_states", "actuator_pressures", "reference", "plant/time_reference")),
                    20.0, "the stray messages to be dropped")
-        assert len(commands) == 1 and controller.updates == 1 and controller.runs == 0
+        assert len(commands) == 1 and controller.updates == 1 and controller.follow.runs == 0
         _send(loop, 2)
         spin_until(ex, lambda: len(commands) == 2, 20.0, "the answer to the plant's own sample")
         clean = make_controller(node_params(read_params_file(CONFIG), "controller"))

@@ -161,14 +161,14 @@ def test_lifecycle_services_drive_plant_and_controller(stack: tuple[Client, Plan
     # controller sent the null the plant held meanwhile (its law not run), so the first command the
     # plant applies is that null; then the controller rejoins the trajectory from the pose held
     resumed = max(client.states)
-    assert controller.hold_commands > 0  # while the plant held, the controller sent its null
+    assert controller.follow.hold.commands > 0  # while the plant held, the controller sent its null
     assert client.transition("plant", T.TRANSITION_ACTIVATE)
     spin_until(client.executor, lambda: plant.commands >= commands + 1000, 60.0, "1000 commands after activate")
     # (on a loaded machine a late command may put it back into the hold for a moment: wait for running)
     spin_until(client.executor, lambda: plant.safety == "running", 10.0, "the plant running")
     _, applied = client.first_released(resumed)
     assert not applied.any(), f"the first command after activate is {applied}, not the null held"
-    assert controller.rejoins.get("hold", 0) >= 1, controller.rejoins
+    assert controller.follow.rejoins.get("hold", 0) >= 1, controller.follow.rejoins
     assert np.isfinite(client.errors(resumed)).all()
 
     # deactivate the controller: no commands, so the plant's timeout puts it in the safe hold
@@ -184,7 +184,7 @@ def test_lifecycle_services_drive_plant_and_controller(stack: tuple[Client, Plan
     # bumpless here too: its first command is the null the plant holds, then it rejoins the trajectory
     _, applied = client.first_released(held)
     assert not applied.any(), f"the first command after the controller's activate is {applied}"
-    assert sum(controller.rejoins.values()) >= 2, controller.rejoins
+    assert sum(controller.follow.rejoins.values()) >= 2, controller.follow.rejoins
 
     # deactivate and clean up: the entities are gone; shutdown finalizes and ends the node's run
     for name in ("plant", "controller"):

@@ -335,8 +335,8 @@ def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tupl
     commands: list[np.ndarray] = []
     tester.create_subscription(JointState, "valve_command", lambda m: commands.append(np.array(m.position)),
                                COMMAND_QOS)
-    spin_until(executor, lambda: all(s.get_publisher_count() for s in (controller.js_sub, controller.ap_sub,
-               controller.ref_sub)) and controller.cmd_pub.get_subscription_count(), 10.0, "matching")
+    spin_until(executor, lambda: all(controller.subs[t].get_publisher_count() for t in ("joint_states",
+               "actuator_pressures", "reference")) and controller.cmd_pub.get_subscription_count(), 10.0, "matching")
     js, ap, ref = _sample(0)
 
     def bad_state(**change: Any) -> JointState:

@@ -116,7 +116,8 @@ class CampaignSpec:
             if p.entries != (None,):
                 base = list(_base_value(p, sections))
                 for e, v in zip(p.entries, value, strict=True):
-                    base[e] = v
+                    if e is not None:  # always, for an array parameter
+                        base[e] = v
                 value = base
             out.setdefault(NODES[p.node], {})[p.name] = value
         return out

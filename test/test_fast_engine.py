@@ -194,6 +194,20 @@ def test_the_compiled_engine_draws_the_noise_of_its_seed() -> None:
     assert np.array_equal(a.series["measured_velocity"], again.series["measured_velocity"])
 
 
+def test_compiled_engine_runs_second_order_valves_as_the_reference() -> None:
+    """95 Hz second-order valves, the first-order inversion on the measured spool: every series to
+    rounding over 0.5 s. This loop is sensitive: the engines' 1e-14 grows to 1e-8 rad by 2 s."""
+    over = {"plant": {"valve.natural_frequency": [600.0] * 3},
+            "controller": {"valve.time_constant": [0.003] * 3, "valve_states.use": True}}
+    fast = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.5, overrides=over, engine="auto")
+    ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.5, overrides=over, engine="reference")
+    assert fast.engine == "compiled", fast.engine
+    for name, values in ref.series.items():
+        scale = max(float(np.max(np.abs(values))), 1e-300)
+        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    assert not np.allclose(fast.series["spool"][1:], fast.series["command"][:-1], atol=1e-3)  # the valve lags
+
+
 def test_the_compiled_compensation_hands_its_state_back() -> None:
     """A compiled run leaves the predictor and the law where the reference path leaves them: the next
     update of either, on the same sample, gives the same command."""

@@ -9,9 +9,10 @@ import numpy as np
 from hydro_common.params import parse_params
 from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
-from hydro_controller.compensation import CompensatedController, KalmanDesign, NominalPredictor
+from hydro_controller.compensation import CompensatedController
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidController
+from hydro_controller.predictor import KalmanDesign, NominalPredictor
 from hydro_model.common import joint_count
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf

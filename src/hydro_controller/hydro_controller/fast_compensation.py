@@ -1,7 +1,7 @@
 """The compensated law's update as one compiled function, for the compiled engine.
 
 :meth:`CompensatedController.update <hydro_controller.compensation.CompensatedController.update>`
-is the reference: the delay prediction (:class:`~hydro_controller.compensation.NominalPredictor`,
+is the reference: the delay prediction (:class:`~hydro_controller.predictor.NominalPredictor`,
 the commands in flight applied at the instants they act, the observer of what the nominal model
 misses), the wrapped backstepping law at ``t + D`` on the extrapolated reference, and the inversion
 of the nominal spool lag. :func:`compensated_update` does the same steps with the same kernels
@@ -20,10 +20,11 @@ from typing import Any
 import numpy as np
 
 from hydro_controller.backstepping import BacksteppingController
-from hydro_controller.compensation import MAX_STEP_S, CompensatedController
+from hydro_controller.compensation import CompensatedController
 from hydro_controller.fast import CompiledBackstepping, update
 from hydro_controller.fast import unsupported as law_unsupported
 from hydro_controller.law import SIGNAL_NAMES
+from hydro_controller.predictor import MAX_STEP_S
 from hydro_model.chain import (
     ROW_A,
     ROW_Q,

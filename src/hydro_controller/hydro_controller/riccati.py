@@ -32,7 +32,7 @@ def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, tol: 
     """
     A = np.array(a, dtype=float)
     G = b @ np.linalg.solve(r, b.T)
-    H = np.array(q, dtype=float)
+    H: np.ndarray = np.array(q, dtype=float)
     eye = np.eye(A.shape[0])
     with np.errstate(over="ignore", invalid="ignore"):  # a diverging equation is refused below
         for _ in range(MAX_DOUBLINGS):
@@ -45,7 +45,7 @@ def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, tol: 
             if not np.all(np.isfinite(H_next)):
                 break
             done = np.max(np.abs(H_next - H)) <= tol * max(np.max(np.abs(H_next)), 1e-300)
-            H = 0.5 * (H_next + H_next.T)
+            H = np.asarray(0.5 * (H_next + H_next.T))
             if done:
                 return H
     raise RiccatiError("the state filter's Riccati equation has no stabilising solution (the doubling "

@@ -17,7 +17,6 @@ ROS_DOMAIN_ID is taken from the environment; ROS_AUTOMATIC_DISCOVERY_RANGE defau
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import signal
@@ -26,16 +25,14 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 
-from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
+from hydro_analysis.metrics import format_table
 from hydro_bringup.monitor import Monitor, monitor_loss_warning, published_samples
 from hydro_bringup.plan import (
     DEFAULT_FIFO_PRIORITY,
@@ -65,6 +62,7 @@ from hydro_bringup.processes import (
     stack_environment,
     stop_all,
 )
+from hydro_bringup.result import StackResult
 from hydro_common.errors import ConfigError, HydroError, StackError
 from hydro_common.params_file import node_params, read_params_file
 from hydro_controller.params import CONTROLLER_TYPES
@@ -87,39 +85,6 @@ __all__ = [
     "normal_scheduling", "parse_nodes", "plan", "published_samples", "recorder_available", "run_stack",
     "set_autogroup_niceness", "set_niceness", "stack_environment", "stop_all", "subprocess",
 ]
-
-
-@dataclass
-class StackResult:
-    """What a run gave: the monitor's series and the statistics of the loop."""
-
-    controller: str
-    mode: str
-    joint_names: list[str]
-    t: np.ndarray
-    series: dict[str, np.ndarray]
-    valid: np.ndarray  # samples with both a state and a reference
-    exit_codes: dict[str, int]
-    run: dict[str, Any]
-
-    def metrics(self) -> dict[str, Any]:
-        """``metrics.json`` as ``hydro-sim`` writes it, from the samples the monitor received."""
-        v = self.valid
-        return tracking_metrics(self.controller, self.t[v], self.series["position"][v],
-                                self.series["reference"][v], self.joint_names)
-
-    @property
-    def ok(self) -> bool:
-        return all(code == 0 for code in self.exit_codes.values()) and not self.run.get("error")
-
-    def save(self, out: Path) -> None:
-        out.mkdir(parents=True, exist_ok=True)
-        if self.run.get("measured", True):  # the host of the plant measures; another only runs its nodes
-            write_metrics(out / "metrics.json", self.metrics())
-            arrays: dict[str, Any] = {"t": self.t, "joint_names": np.array(self.joint_names), "valid": self.valid,
-                                      **self.series}
-            np.savez_compressed(out / "timeseries.npz", **arrays)
-        (out / "run.json").write_text(json.dumps(self.run, indent=2, default=str) + "\n")
 
 
 #: Largest difference [rad] between a reference point received and the trajectory at the plant's time

@@ -8,10 +8,8 @@ The plant alone knows friction, the true payload, the true oil properties, the i
 disturbances, its actuation delay, its valves' dynamics and its sensors' errors; the controllers
 get a nominal model and the sensors' readings.
 
-Commands and time: the command handed to :meth:`HydraulicManipulatorPlant.step` at ``t_k`` acts
-from ``t_k + actuation.delay`` (:mod:`hydro_plant.actuation`). A switch inside an RK4 substep
-splits that substep at the switch instant, so the part before it is integrated with the previous
-command and the rest with the new one: a switch is exact, and no step is taken across it.
+The command handed to :meth:`HydraulicManipulatorPlant.step` at ``t_k`` acts from ``t_k +
+actuation.delay`` (:mod:`hydro_plant.actuation`); a switch inside an RK4 substep splits it there.
 """
 
 from __future__ import annotations

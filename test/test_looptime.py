@@ -6,7 +6,7 @@ import gc
 import time
 
 from hydro_ros.looptime import GcPauses, PeriodProfile
-from hydro_ros.node import freeze_heap
+from hydro_ros.runtime import freeze_heap
 
 
 def test_period_profile_times_each_phase_and_the_total() -> None:

@@ -88,7 +88,7 @@ from hydro_bag.recorder import STORAGES, BagRecorder
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
 from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
-from hydro_ros.node import StopSignals
+from hydro_ros.runtime import StopSignals
 
 NODE_NAME = "recorder"
 

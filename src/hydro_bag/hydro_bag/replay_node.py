@@ -49,7 +49,7 @@ from hydro_bag.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, rep
 from hydro_common.errors import BagError, ConfigError, HydroError, UnknownMessageTypeError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
 from hydro_ros.middleware import DeadParticipantIds, check_domain_id
-from hydro_ros.node import StopSignals
+from hydro_ros.runtime import StopSignals
 
 NODE_NAME = "replay"
 

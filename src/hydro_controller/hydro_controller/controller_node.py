@@ -84,13 +84,12 @@ from hydro_ros.node import (
     DropCounter,
     ManagedHydroNode,
     diagnostics,
-    freeze_heap,
     keep_all,
     qos,
-    run_node,
     steady_clock,
 )
 from hydro_ros.params import declare_and_read, parameters_to_dict, set_result
+from hydro_ros.runtime import freeze_heap, run_node
 from hydro_ros.source import SourcedSubscriptions, describe_intruders
 
 NODE_NAME = "controller"

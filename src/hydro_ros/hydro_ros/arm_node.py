@@ -101,12 +101,12 @@ from hydro_ros.node import (
     ManagedHydroNode,
     RCLError,
     diagnostics,
-    freeze_heap,
     keep_all,
     steady_clock,
 )
 from hydro_ros.owner import CommandOwner, LocalOwner
 from hydro_ros.params import declare_and_read
+from hydro_ros.runtime import freeze_heap
 from hydro_ros.source import attach
 from hydro_ros.supervisor import SafetySupervisor
 

@@ -27,7 +27,7 @@ work, load average 7-10):
 
 On the stack's own loop it wins clearly: ``hydro-stack --mode realtime --duration 5`` (C1, three node
 processes plus the in-process monitor), run twice with each executor in all four processes
-(``EventsExecutor`` put in by editing :func:`~hydro_ros.node.run_node` and ``hydro-stack`` for the
+(``EventsExecutor`` put in by editing :func:`~hydro_ros.runtime.run_node` and ``hydro-stack`` for the
 run; load average 11-12): the monitor paired 2909 and 4407 of the 5000 samples with
 ``LeanExecutor``, 175 and 361 with ``EventsExecutor``, whose ``spin_once`` serves one event per
 call where the nodes and the monitor are written for a wake that does all the ready work (the

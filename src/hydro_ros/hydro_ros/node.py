@@ -13,40 +13,26 @@ QoS of the topic contract (docs/ros_stack.md has the table):
 
 from __future__ import annotations
 
-import contextlib
-import faulthandler
-import gc
-import os
-import signal
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from lifecycle_msgs.srv import ChangeState, GetAvailableStates, GetAvailableTransitions, GetState
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.timer import Timer
 
 from hydro_common.errors import HydroError, StackError
 from hydro_common.params import ParamSpec
-from hydro_common.params_file import read_params_file
 from hydro_ros import realtime
-from hydro_ros.executor import LeanExecutor
-from hydro_ros.looptime import GcPauses
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
-from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
-from hydro_ros.params import describe_error
 
 #: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
 RCLError = _rclpy.RCLError
@@ -159,7 +145,7 @@ class HydroNode(Node):
     """An rclpy node with a ``done`` future: set to an exit code when the node fails at run time.
 
     ``fail(message)`` logs the error, publishes it on ``/diagnostics`` (the subclass's
-    :meth:`publish_diagnostics`) and ends :func:`run_node`'s spin with exit code 1.
+    :meth:`publish_diagnostics`) and ends :func:`~hydro_ros.runtime.run_node`'s spin with exit code 1.
     """
 
     def __init__(self, name: str, **kwargs: Any) -> None:
@@ -289,7 +275,7 @@ class ManagedHydroNode(LifecycleNodeMixin, HydroNode):
     cleanup, shutdown. Subclasses put their work in :meth:`configure`, :meth:`activate`,
     :meth:`deactivate`, :meth:`cleanup` (each returns nothing and raises :class:`HydroError` to
     refuse the transition; the reason is logged, rclpy's own wrapper would swallow it). A
-    shutdown, from any state, ends :func:`run_node` with exit code 0. Parameters are read and
+    shutdown, from any state, ends :func:`~hydro_ros.runtime.run_node` with exit code 0. Parameters are read and
     checked in the constructor, so a bad one stops the node before any transition.
     """
 
@@ -431,132 +417,3 @@ class ManagedHydroNode(LifecycleNodeMixin, HydroNode):
 
 _GOAL = {"configure": "inactive", "activate": "active", "deactivate": "inactive", "cleanup": "unconfigured",
          "shutdown": "finalized", "error processing": "unconfigured"}
-
-
-def freeze_heap() -> None:
-    """Collect, then move every object so far out of the collector's generations (``gc.freeze``).
-
-    The nodes call it once their models are built, before they create their subscriptions: later
-    collections then only walk the objects of the loop, and the pause does not fall on a sample.
-    """
-    gc.collect()
-    gc.freeze()
-    GcPauses.restart()  # the pause statistics are the loop's, not the start-up's
-
-
-class StopSignals:
-    """From construction until :meth:`restore`, SIGINT and SIGTERM only set this flag.
-
-    The caller polls it (``bool(stop)``) and tears the node, the executor and the context down in
-    its own thread; rclpy's own handler shuts the context down from another thread, which was seen
-    to hang or crash at shutdown.
-    """
-
-    def __init__(self) -> None:
-        self.signum = 0
-        self._previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def _on_signal(self, signum: int, _frame: object) -> None:
-        self.signum = signum
-
-    def __bool__(self) -> bool:
-        return self.signum != 0
-
-    def restore(self) -> None:
-        """Put the previous handlers back."""
-        for s, handler in self._previous.items():
-            signal.signal(s, handler)
-
-
-def params_files(argv: Sequence[str]) -> list[str]:
-    """The ``--params-file`` paths of a command line's ``--ros-args`` sections."""
-    files, in_ros = [], False
-    for i, arg in enumerate(argv):
-        if arg == "--ros-args":
-            in_ros = True
-        elif arg == "--":
-            in_ros = False
-        elif in_ros and arg == "--params-file" and i + 1 < len(argv):
-            files.append(argv[i + 1])
-    return files
-
-
-def one_line(text: str) -> str:
-    """``text`` on one line (rcl's messages span lines and name its own sources)."""
-    return " ".join(part.strip() for part in text.splitlines() if part.strip())
-
-
-def run_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str) -> int:
-    """``main()`` of a node executable: :func:`serve_node`, then the end of the process.
-
-    With ``args`` None (the process's own command line: a console script, ``ros2 run``) the
-    process exits here, once everything was torn down in order, without the interpreter's
-    finalization and the middleware library's static destructors. A controller whose plant had
-    left (two hosts) once hung past its clean shutdown, beyond the point where SIGUSR1 prints the
-    stacks (it died of the signal, printing none), until the launcher killed it; Fast DDS's
-    destruction at exit is a known source of such hangs. With ``args`` given it returns the code.
-    """
-    code = serve_node(factory, args, name)
-    if args is not None:
-        return code
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            stream.flush()
-    os._exit(code)
-
-
-def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: str) -> int:
-    """``main()`` of a node executable: init, build the node, spin until SIGINT/SIGTERM or failure.
-
-    Exit codes: 0 after SIGINT/SIGTERM, 1 if the node failed at run time, 2 if it could not start
-    (a bad parameter: the message names it). The signals only set a flag that the spin loop polls
-    (every 0.1 s): the node, the executor and the context are then torn down in this thread, in
-    order, never under a callback or a wait (rclpy's own handler shuts the context down from
-    another thread). SIGUSR1 prints every thread's Python stack (to find a hang; ``hydro-stack``
-    sends it before it kills a node that did not stop).
-    """
-    argv = sys.argv if args is None else args
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
-
-    try:  # our reader first: rcl's own errors on a bad file are several lines of parser jargon
-        check_domain_id()
-        for path in params_files(argv):
-            read_params_file(path)
-    except HydroError as exc:
-        print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
-        return 2
-    bound_received_memory()  # before the middleware starts: its readers keep nothing of a taken message
-    dead_ids = DeadParticipantIds()  # not the id of a process killed here: its peers would not reach us for seconds
-    try:
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rcl reports a bad argument this way
-        dead_ids.release()
-        print(f"{name}: cannot start: {one_line(describe_error(exc))}", file=sys.stderr, flush=True)
-        return 2
-    stop = StopSignals()
-    node: HydroNode | None = None
-    executor: LeanExecutor | None = None
-    try:
-        try:
-            node = factory()
-        except HydroError as exc:
-            print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
-            return 2
-        finally:
-            dead_ids.release()  # the participant and its ports exist now
-        executor = LeanExecutor()
-        executor.add_node(node)
-        done = node.done
-        try:
-            executor.spin_until(lambda: bool(stop) or done.done(), poll=0.1)
-        except ExternalShutdownException:
-            return 0
-        return int(done.result()) if done.done() and not stop else 0
-    finally:
-        realtime.release()  # a FIFO thread spinning in the middleware's teardown could starve the machine
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()  # its peers hear it leave here: gone from their graph at once (measured)
-        stop.restore()

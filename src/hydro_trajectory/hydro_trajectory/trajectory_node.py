@@ -61,13 +61,12 @@ from hydro_ros.node import (
     HydroNode,
     RCLError,
     diagnostics,
-    freeze_heap,
     keep_all,
     qos,
-    run_node,
     steady_clock,
 )
 from hydro_ros.params import declare_and_read
+from hydro_ros.runtime import freeze_heap, run_node
 from hydro_ros.source import PLANT_SOURCE, SourcedSubscriptions, describe_intruders
 
 NODE_NAME = "trajectory"

@@ -13,7 +13,8 @@ from typing import Any
 from hydro_common.params import ParamSpec
 from hydro_plant.plant import HydraulicManipulatorPlant, plant_specs
 from hydro_plant.simulated_arm import SimulatedArm
-from hydro_ros.arm_node import ARM_NODE_SPECS, ArmNode
+from hydro_ros.arm_node import ArmNode
+from hydro_ros.arm_params import ARM_NODE_SPECS
 from hydro_ros.runtime import run_node
 
 NODE_NAME = "plant"

@@ -28,6 +28,13 @@ from hydro_model.examples import serial_chain_urdf
 from hydro_model.rigid_body import RigidBodyModel, default_urdf_path
 
 
+def _assert_series_agree(fast: Any, ref: Any, rtol: float = 1e-9) -> None:
+    """Every series of the reference run, within ``rtol`` of its largest magnitude in the compiled run."""
+    for name, values in ref.series.items():
+        scale = max(float(np.max(np.abs(values))), 1e-300)
+        assert np.max(np.abs(fast.series[name] - values)) <= rtol * scale, name
+
+
 @pytest.mark.parametrize("payload", [0.0, 12.5])
 def test_chain_kernels_equal_pinocchio_on_the_wrist(payload) -> None:
     rb = RigidBodyModel(default_urdf_path(), ["joint1", "joint2", "joint3"], payload, "tool_flange")
@@ -60,9 +67,7 @@ def test_compiled_engine_gives_the_reference_metrics_on_the_paper_scenario(contr
     ref = simulate(PAPER_CONFIG, controller, 8.0, engine="reference")
     assert fast.engine == "compiled" and ref.engine == "reference"
     assert set(fast.series) == set(ref.series)
-    for name, values in ref.series.items():
-        scale = max(float(np.max(np.abs(values))), 1e-300)
-        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    _assert_series_agree(fast, ref)
     for jf, jr in zip(fast.metrics()["joints"], ref.metrics()["joints"], strict=True):
         for key in ("rms", "max_abs", "rms_startup", "rms_after_startup", "max_abs_after_startup"):
             assert jf[key] == pytest.approx(jr[key], rel=1e-9), (jf["name"], key)
@@ -105,9 +110,7 @@ def test_compiled_engine_runs_the_compensated_laws_as_the_reference(controller, 
     fast = simulate(PAPER_CONFIG, controller, 2.0, overrides=over, engine="auto")
     ref = simulate(PAPER_CONFIG, controller, 2.0, overrides=over, engine="reference")
     assert fast.engine == "compiled", fast.engine
-    for name, values in ref.series.items():
-        scale = max(float(np.max(np.abs(values))), 1e-300)
-        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    _assert_series_agree(fast, ref)
 
 
 #: The robustness table's sensors (2^20 counts, 1e-5 rad, 1e-3 rad/s, 0.05 MPa), per joint.
@@ -147,9 +150,7 @@ def test_compiled_engine_runs_pid_as_the_reference(over) -> None:
     ref = simulate(PAPER_CONFIG, "pid", 2.0, overrides=over, engine="reference")
     assert fast.engine == "compiled", fast.engine
     assert set(fast.series) == set(ref.series) and "signal.integral" in ref.series
-    for name, values in ref.series.items():
-        scale = max(float(np.max(np.abs(values))), 1e-300)
-        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    _assert_series_agree(fast, ref)
 
 
 @pytest.mark.parametrize("over", GRID_DELAYS, ids=["0.5ms", "1.5ms", "0.5ms_valves_spool"])
@@ -159,9 +160,7 @@ def test_compiled_engine_switches_commands_mid_period_as_the_reference(over) -> 
     fast = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="auto")
     ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="reference")
     assert fast.engine == "compiled", fast.engine
-    for name, values in ref.series.items():
-        scale = max(float(np.max(np.abs(values))), 1e-300)
-        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    _assert_series_agree(fast, ref)
     whole = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.01, engine="compiled",
                      overrides={"plant": {"actuation.delay": 0.001}, "controller": {"timing.actuation_delay": 0.001}})
     assert not np.allclose(fast.series["position"][:10], whole.series["position"][:10], rtol=0, atol=1e-12)
@@ -175,9 +174,7 @@ def test_compiled_engine_reads_the_sensors_and_runs_the_state_filter_as_the_refe
     ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="reference")
     assert fast.engine == "compiled", fast.engine
     assert set(fast.series) == set(ref.series) and "measured_velocity" in ref.series
-    for name, values in ref.series.items():
-        scale = max(float(np.max(np.abs(values))), 1e-300)
-        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    _assert_series_agree(fast, ref)
     noise = fast.series["measured_velocity"] - fast.series["velocity"]
     np.testing.assert_allclose(noise, ref.series["measured_velocity"] - ref.series["velocity"], rtol=0, atol=1e-12)
     assert 0.8e-3 < float(np.std(noise)) < 1.2e-3
@@ -202,9 +199,7 @@ def test_compiled_engine_runs_second_order_valves_as_the_reference() -> None:
     fast = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.5, overrides=over, engine="auto")
     ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 0.5, overrides=over, engine="reference")
     assert fast.engine == "compiled", fast.engine
-    for name, values in ref.series.items():
-        scale = max(float(np.max(np.abs(values))), 1e-300)
-        assert np.max(np.abs(fast.series[name] - values)) <= 1e-9 * scale, name
+    _assert_series_agree(fast, ref)
     assert not np.allclose(fast.series["spool"][1:], fast.series["command"][:-1], atol=1e-3)  # the valve lags
 
 

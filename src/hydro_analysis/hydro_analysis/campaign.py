@@ -35,6 +35,7 @@ import yaml
 
 from hydro_analysis.campaign_spec import CampaignSpec, load_spec
 from hydro_analysis.sim import simulate
+from hydro_common.cli import console
 from hydro_common.errors import ConfigError, HydroError
 from hydro_common.params_file import read_params_file
 
@@ -355,6 +356,7 @@ def _positive_workers(text: str) -> int:
     return value
 
 
+@console
 def main(argv: Iterable[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-campaign", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, type=Path, help="ROS 2 params file of the base scenario")

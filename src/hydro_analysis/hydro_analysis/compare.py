@@ -16,6 +16,7 @@ from pathlib import Path
 
 from hydro_analysis.metrics import format_table
 from hydro_analysis.sim import simulate
+from hydro_common.cli import console
 from hydro_common.errors import HydroError
 from hydro_common.params_file import add_override_argument, node_params, read_with_overrides
 from hydro_controller.params import CONTROLLER_TYPES
@@ -24,6 +25,7 @@ from hydro_controller.setup_check import setup_warnings
 DEFAULT_CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid", "rise_only", "nn_only")
 
 
+@console
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-compare", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="ROS 2 params file")

@@ -30,6 +30,7 @@ from hydro_analysis.bagseries import BagRun, load_run
 from hydro_analysis.figures import InjectedDisturbance, run_labels, write_figures
 from hydro_analysis.metrics import STARTUP_END_S, format_table
 from hydro_analysis.runmetrics import REVERSAL_WINDOW_S, run_metrics
+from hydro_common.cli import console
 from hydro_common.errors import ConfigError, HydroError, OutputExistsError
 from hydro_common.params_file import node_params, read_params_file
 
@@ -165,6 +166,7 @@ def report(bags: Sequence[Path], out: Path, config: Path | None = None, startup_
     return entries
 
 
+@console
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-report", description=__doc__.splitlines()[0])
     parser.add_argument("bags", nargs="+", type=Path, metavar="BAG", help="rosbag2 bag folders (or .mcap/.db3 files)")

@@ -49,6 +49,7 @@ import numpy as np
 from hydro_analysis.campaign import params_file_text
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.sim import ENGINES, simulate
+from hydro_common.cli import console
 from hydro_common.errors import HydroError
 from hydro_common.params_file import add_override_argument, read_params_file, read_with_overrides
 
@@ -217,6 +218,7 @@ def table(results: list[dict[str, Any]], names: list[str], controllers: tuple[st
     return "\n".join(lines) + "\n\n(RMS error after start-up, t >= 7 s, joint 1 / 2 / 3, mrad)"
 
 
+@console
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-robustness", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="ROS 2 params file (the paper scenario)")

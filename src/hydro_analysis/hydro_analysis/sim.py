@@ -23,6 +23,7 @@ import numpy as np
 
 from hydro_analysis.fastsim import run_compiled, unsupported
 from hydro_analysis.metrics import format_table, tracking_metrics, write_metrics
+from hydro_common.cli import console
 from hydro_common.errors import HydroError
 from hydro_common.params_file import add_override_argument, node_params, read_params_file, read_with_overrides
 from hydro_common.signals import ValveState
@@ -182,6 +183,7 @@ def _simulate_compiled(plant: HydraulicManipulatorPlant, controller: Controller,
     return RunResult(controller.name, list(plant.joint_names), np.arange(steps) * dt, series, engine="compiled")
 
 
+@console
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-sim", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="ROS 2 params file (e.g. config/wrist_3dof.yaml)")

@@ -22,6 +22,7 @@ from typing import Any
 from hydro_bag.bagcheck import FileCheck, verify
 from hydro_bag.bagio import Bag, open_bag
 from hydro_bag.bagqos import describe, profile_dicts
+from hydro_common.cli import console
 from hydro_common.errors import HydroError
 
 
@@ -108,6 +109,7 @@ def format_info(info: dict[str, Any], bag: Bag) -> str:
     return "\n".join(lines)
 
 
+@console
 def main(argv: list[str] | None = None) -> int:
     """``hydro-bag info BAG [--json]``; return the exit status."""
     parser = argparse.ArgumentParser(prog="hydro-bag", description="Inspect rosbag2 bags.")

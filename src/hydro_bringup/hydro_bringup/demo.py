@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from hydro_common.cli import console
+
 DEFAULT_CONTROLLERS = ("mrbfnn_rise", "feedback_linearization", "pid")
 
 
@@ -38,6 +40,7 @@ def _run(cmd: list[str]) -> None:
         raise SystemExit(f"hydro-demo: {Path(cmd[0]).name} failed with exit code {proc.returncode}")
 
 
+@console
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-demo", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, help="ROS 2 params file (config/wrist_3dof.yaml)")

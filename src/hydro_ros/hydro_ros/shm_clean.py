@@ -29,6 +29,7 @@ import sys
 import time
 from pathlib import Path
 
+from hydro_common.cli import console
 from hydro_ros.middleware import SHM_DIR, lock_is_free
 
 #: a Fast DDS data segment's name (Fast DDS 2.x ``fastrtps_``, 3.x ``fastdds_``)
@@ -81,6 +82,7 @@ def remove_segments(segments: list[Path]) -> tuple[int, int]:
     return removed, freed
 
 
+@console
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hydro-shm-clean", description=__doc__.splitlines()[0])
     parser.add_argument("--dir", type=Path, default=SHM_DIR, help=f"the shared-memory folder (default {SHM_DIR})")

@@ -29,6 +29,7 @@ from matplotlib.figure import Figure
 from hydro_analysis.bagseries import BagRun, TimedSeries
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.runmetrics import velocity_reversals
+from hydro_model.actuators import KINDS
 
 #: Legend names of the controller types (the paper's C1, C2).
 DISPLAY_NAMES = {
@@ -201,7 +202,7 @@ def plot_estimates(runs: Sequence[BagRun], labels: Sequence[str], path: Path,
     kinds = injected.kinds if injected is not None else ("",) * len(joints)
     for j, joint in enumerate(joints):
         axes[j, 0].set_ylabel(f"{joint} $\\Delta_{{t1}}$ [N·m]")
-        unit = {"motor": "N·m/s", "cylinder": "N/s"}.get(kinds[j], "N/s | N·m/s")
+        unit = f"{KINDS[kinds[j]].force_unit}/s" if kinds[j] in KINDS else "N/s | N·m/s"
         axes[j, 1].set_ylabel(f"{joint} $\\Delta_{{t2}}$ [{unit}]")
     what = "against the injected disturbances of eq. (43)" if injected is not None else \
         "(injected disturbances not shown: pass --config)"

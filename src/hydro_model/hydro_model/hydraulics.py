@@ -15,7 +15,7 @@ import numpy as np
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import PER_JOINT, ParamSpec, parse_params
-from hydro_model.actuators import ACTUATOR_KINDS, CYLINDER, Linkage, cylinder_length
+from hydro_model.actuators import ACTUATOR_KINDS, KINDS, Linkage, cylinder_length
 from hydro_model.kernels import chamber_volumes, force_dynamics_terms, pressure_rates
 
 #: Actuator geometry and valve sizing: known exactly to plant and controller (``/**`` section).
@@ -74,15 +74,19 @@ class HydraulicModel:
             raise ConfigError(_key(section, "hydraulics.return_pressure"),
                               f"must be below the supply pressure {self.ps} Pa, got {self.pr}")
         self.linkage = Linkage(self.kinds, p["actuator.l1"], p["actuator.l2"], p["actuator.y0"], p["actuator.l0"])
-        for i, kind in enumerate(self.kinds):
-            if kind == CYLINDER:
-                for name in ("l1", "l2"):
-                    if p[f"actuator.{name}"][i] <= 0.0:
-                        raise ConfigError(_key(section, f"actuator.{name}[{i}]"),
-                                          "a cylinder joint needs a positive linkage length")
-                if self.A2[i] > self.A1[i]:
-                    raise ConfigError(_key(section, f"actuator.area_2[{i}]"),
-                                      "rod-side area must not exceed the rodless area of a single-rod cylinder")
+        for i, name in enumerate(self.kinds):
+            kind = KINDS[name]
+            if kind.linkage:
+                for length in ("l1", "l2"):
+                    if p[f"actuator.{length}"][i] <= 0.0:
+                        raise ConfigError(_key(section, f"actuator.{length}[{i}]"),
+                                          f"a {name} joint needs a positive linkage length")
+            if kind.area_2 == "at_most" and self.A2[i] > self.A1[i]:
+                raise ConfigError(_key(section, f"actuator.area_2[{i}]"),
+                                  f"rod-side area must not exceed the rodless area of a {name}")
+            if kind.area_2 == "equal" and self.A2[i] != self.A1[i]:
+                raise ConfigError(_key(section, f"actuator.area_2[{i}]"),
+                                  f"a {name} has one area on both sides: set it to area_1 ({self.A1[i]:g})")
 
     def check_workspace(self, lower: np.ndarray, upper: np.ndarray, section: str = "") -> None:
         """Raise :class:`ConfigError` unless both chambers keep a positive volume and every

@@ -7,23 +7,14 @@ from typing import Any
 import numpy as np
 
 from hydro_common.params import parse_params
-from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
 from hydro_controller.compensation import CompensatedController
 from hydro_controller.params import controller_specs
-from hydro_controller.pid import PidController
 from hydro_controller.predictor import KalmanDesign, NominalPredictor
+from hydro_controller.registry import LAWS, LawInputs
 from hydro_model.common import joint_count
 from hydro_model.hydraulics import HydraulicModel
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
-
-#: controller_type -> (use_nn, use_rise) of the backstepping law
-BACKSTEPPING_VARIANTS = {
-    "mrbfnn_rise": (True, True),  # C1
-    "feedback_linearization": (False, False),  # C2
-    "rise_only": (False, True),
-    "nn_only": (True, False),
-}
 
 
 def make_controller(values: dict[str, Any], controller_type: str | None = None, section: str = "controller",
@@ -53,19 +44,17 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
     kalman = KalmanDesign(np.maximum(noise, 1e-12), np.vstack([p[f"state_filter.{r}_model_error"] for r in rows]),
                           np.vstack([p["state_filter.torque_drift"], p["state_filter.force_rate_drift"]]))
     compensate = delay > 0.0 or bool(np.any(valve_tau > 0.0)) or filtered or measured
-    if kind == "pid" and not compensate:
-        pid = PidController(p, n, dt)
-        pid.uses_valve_states = p["valve_states.use"]
-        return pid
-    rb = RigidBodyModel(resolve_urdf(p["robot_description_file"]), p["joint_names"], p["payload.mass"],
-                        p["payload.frame"])
-    hyd = HydraulicModel(values, n, section)
-    if kind == "pid":
-        law: Controller = PidController(p, n, dt)
-    else:
-        use_nn, use_rise = BACKSTEPPING_VARIANTS[kind]
-        law = BacksteppingController(kind, p, rb, hyd, dt, use_nn, use_rise)
+    entry = LAWS[kind]  # the name is one of them: parse_params checked it
+    rb: RigidBodyModel | None = None
+    hyd: HydraulicModel | None = None
+    if entry.needs_model or compensate:  # the prediction runs the nominal model too
+        rb = RigidBodyModel(resolve_urdf(p["robot_description_file"]), p["joint_names"], p["payload.mass"],
+                            p["payload.frame"])
+        hyd = HydraulicModel(values, n, section)
+    law: Controller = entry.build(LawInputs(kind, p, n, dt, rb if entry.needs_model else None,
+                                            hyd if entry.needs_model else None))
     if compensate:
+        assert rb is not None and hyd is not None
         predictor = NominalPredictor(rb, hyd, delay, valve_tau, dt, p["timing.observer_time_constant"],
                                      kalman if filtered else None)
         law = CompensatedController(law, predictor, valve_tau, p["valve.compensation_time_constant"],

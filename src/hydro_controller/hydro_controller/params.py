@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from hydro_common.params import PER_JOINT, ParamSpec
+from hydro_controller.registry import law_names
 from hydro_model.common import COMMON_SPECS
 from hydro_model.hydraulics import GEOMETRY_SPECS, OIL_SPECS
 
-CONTROLLER_TYPES = ("mrbfnn_rise", "feedback_linearization", "rise_only", "nn_only", "pid")
+#: The laws ``controller_type`` may name (:data:`~hydro_controller.registry.LAWS`) when this was imported.
+CONTROLLER_TYPES = law_names()
 
 
 #: Run-time tunables are bounded to this many times the largest value of the paper's (or the tuned) set:
@@ -128,5 +130,7 @@ def controller_specs() -> tuple[ParamSpec, ...]:
     """Every parameter the controller reads, shared ones included."""
     from hydro_model.trajectories import REFERENCE_SPECS
 
-    return (COMMON_SPECS + CONTROLLER_SPECS + GAIN_SPECS + NN_SPECS + PID_SPECS + GEOMETRY_SPECS + OIL_SPECS
+    kind = ParamSpec("controller_type", str, "control law", choices=law_names(), default="mrbfnn_rise")
+    own = tuple(kind if s.name == "controller_type" else s for s in CONTROLLER_SPECS)  # laws registered since
+    return (COMMON_SPECS + own + GAIN_SPECS + NN_SPECS + PID_SPECS + GEOMETRY_SPECS + OIL_SPECS
             + REFERENCE_SPECS)

@@ -37,10 +37,12 @@ def alive(pid: int) -> bool:
 class StackProcess:
     """``hydro-stack`` started in its own process group, as a shell starts a foreground job."""
 
-    def __init__(self, tmp: Path, *args: str) -> None:
+    def __init__(self, tmp: Path, *args: str, sigint_ignored: bool = False) -> None:
         self.err_path = tmp / "stack.err"
         self._err = self.err_path.open("w")
         cmd = [HYDRO_STACK, "--config", str(CONFIG), "--out", str(tmp / "out"), *args]
+        if sigint_ignored:  # as a shell without job control starts `hydro-stack ... &`
+            cmd = ["sh", "-c", 'trap "" INT; exec "$@"', "sh", *cmd]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._err, stdin=subprocess.DEVNULL,
                                      env=ros_env(ros_domain()), start_new_session=True)
         self.children: dict[str, int] = {}
@@ -72,8 +74,8 @@ class StackProcess:
 def tmp_stack(tmp_path: Path) -> Any:
     started: list[StackProcess] = []
 
-    def start(*args: str) -> StackProcess:
-        started.append(StackProcess(tmp_path, *args))
+    def start(*args: str, sigint_ignored: bool = False) -> StackProcess:
+        started.append(StackProcess(tmp_path, *args, sigint_ignored=sigint_ignored))
         return started[-1]
 
     yield start
@@ -105,6 +107,18 @@ def test_ctrl_c_in_the_terminal_stops_the_recorder_last(tmp_stack: Any, tmp_path
     s.proc.wait(timeout=60)
     assert "interrupted" in s.stderr()
     assert "Traceback" not in s.stderr()
+
+
+def test_sigint_stops_a_stack_started_with_it_ignored(tmp_stack: Any) -> None:
+    """`kill -INT` stops a hydro-stack that a shell started in the background (SIGINT inherited ignored)."""
+    s = tmp_stack("--mode", "realtime", "--duration", "60", sigint_ignored=True)
+    s.wait_connected()
+    time.sleep(0.5)
+    os.kill(s.proc.pid, signal.SIGINT)
+    s.proc.wait(timeout=30)
+    assert "interrupted" in s.stderr() and "Traceback" not in s.stderr(), s.stderr()
+    wait_until(lambda: not any(alive(pid) for pid in s.children.values()), 30.0,
+               f"the children of the stopped hydro-stack to exit ({s.children})", poll=0.05)
 
 
 def test_killed_hydro_stack_leaves_no_orphans(tmp_stack: Any) -> None:

@@ -439,7 +439,9 @@ def main(argv: list[str] | None = None) -> int:
                         out=args.out, bag=args.bag, in_process=args.in_process, fifo_priority=args.fifo_priority,
                         startup_timeout=args.startup_timeout, stall_timeout=args.stall_timeout,
                         progress=not args.quiet, nodes=nodes)
-    for signum in (signal.SIGTERM, signal.SIGHUP):  # stop as after a Ctrl-C: the nodes, then the recorder
+    # stop as after a Ctrl-C: the nodes, then the recorder. SIGINT too: started in the background by a
+    # shell without job control (`hydro-stack ... &`), it inherits SIGINT ignored, and `kill -INT` would not stop it
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, _interrupt)
     # the monitor's readers keep nothing of a taken message (the nodes and the recorder see to theirs);
     # here, before this process's first participant: Fast DDS reads its profiles once per process, and

@@ -33,7 +33,16 @@ class StorageReader(Protocol):
     truncation: str | None
 
     def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
-        """Messages of ``topics`` with ``start <= t < stop``, in log-time order."""
+        """Messages of ``topics`` with ``start <= t < stop``, in log-time order.
+
+        Args:
+            topics: Topic names; a name the file does not have is ignored.
+            start: The first bag time [ns] (``None``: from the start).
+            stop: The bag time [ns] to stop before (``None``: to the end).
+
+        Raises:
+            CorruptBagError: Message data cannot be read.
+        """
         ...
 
     def close(self) -> None:

@@ -119,16 +119,7 @@ class McapStorage:
                                               meta.get("topic_type_hash", ""), ch.message_encoding))
 
     def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
-        """Messages of ``topics`` with ``start <= t < stop``, in log-time order.
-
-        Args:
-            topics: Topic names; a name the file does not have is ignored.
-            start: The first bag time [ns] (``None``: from the start).
-            stop: The bag time [ns] to stop before (``None``: to the end).
-
-        Raises:
-            CorruptBagError: Message data cannot be read.
-        """
+        """:meth:`StorageReader.messages <hydro_bag.bagstorage.StorageReader.messages>`."""
         if self.rosbags is not None:
             yield from self._rosbags_messages(topics, start, stop)
             return

@@ -57,16 +57,7 @@ class Sqlite3Storage:
         self.end_ns: int | None = meta.end_time - 1 if count else None
 
     def messages(self, topics: set[str], start: int | None, stop: int | None) -> Iterator[BagMessage]:
-        """Messages of ``topics`` with ``start <= t < stop``, in log-time order.
-
-        Args:
-            topics: Topic names; a name the file does not have is ignored.
-            start: The first bag time [ns] (``None``: from the start).
-            stop: The bag time [ns] to stop before (``None``: to the end).
-
-        Raises:
-            CorruptBagError: Message data cannot be read.
-        """
+        """:meth:`StorageReader.messages <hydro_bag.bagstorage.StorageReader.messages>`."""
         conns = [c for c in self.connections if c.topic in topics]
         if not conns:
             return

@@ -261,17 +261,17 @@ def test_a_parameter_the_compiled_engine_does_not_know_sends_the_run_to_the_refe
     assert simulate(PAPER_CONFIG, "mrbfnn_rise", 0.02, overrides=zero, engine="auto").engine == "compiled"
 
 
-def test_compiled_rk4_splits_periods_at_command_arrivals_as_the_reference(plant_values) -> None:
+def test_compiled_period_splits_periods_at_command_arrivals_as_the_reference(plant_values) -> None:
     """The realtime plant's compiled RK4 (commands switching inside periods, valve lag, the
     load-holding lock) follows the reference path's pinocchio steps to round-off."""
-    from hydro_plant.fast import compiled_rk4
+    from hydro_plant.fast import compiled_period
     from hydro_plant.plant import HydraulicManipulatorPlant
 
     values = {**plant_values, "valve.time_constant": [0.003] * 3, "load_holding.enabled": True}
     ref, fast = HydraulicManipulatorPlant(values), HydraulicManipulatorPlant(values)
-    rk4 = compiled_rk4(fast)
-    assert rk4 is not None
-    fast.rk4 = rk4
+    integrate = compiled_period(fast)
+    assert integrate is not None
+    fast.integrate = integrate
     rng = np.random.default_rng(3)
     for k in range(400):
         u, after = rng.uniform(-0.3, 0.3, 3), float(rng.uniform(0.0, 1e-3))

@@ -181,12 +181,12 @@ def test_a_joint_driven_into_its_end_stop_stays_on_it_and_leaves_when_the_comman
     (on the limit, no velocity into it), the oil column takes the load, and it leaves as soon as the
     valves reverse; the compiled step (the realtime plant's) stops alike. Without end stops the same
     commands carry the joints past the limits."""
-    from hydro_plant.fast import compiled_rk4
+    from hydro_plant.fast import compiled_period
 
     plant, fast = HydraulicManipulatorPlant(plant_values), HydraulicManipulatorPlant(plant_values)
-    rk4 = compiled_rk4(fast)
-    assert rk4 is not None
-    fast.rk4 = rk4
+    integrate = compiled_period(fast)
+    assert integrate is not None
+    fast.integrate = integrate
     free = HydraulicManipulatorPlant({**plant_values, "end_stops": False})
     n = plant.n
     u = np.array([1.0, -1.0, 1.0])  # joint 2's cylinder lowers the arm to its lower limit

@@ -85,3 +85,18 @@ def advance_period_into(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: flo
                 out[n + i] = rows[ROW_A, i]
         rk4_combine_into(x, k1, k2, k3, k4, h, pr, ps, x)
         joint_stops(x, table)
+
+
+@compiled
+def advance_pieces_into(x: np.ndarray, us: np.ndarray, hs: np.ndarray, rows: np.ndarray, no_lag: np.ndarray,
+                        d1: np.ndarray, d2: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray, ps: float,
+                        pr: float, beta: float, v_smooth: float, chain: tuple[np.ndarray], ws: tuple[Any, ...]
+                        ) -> None:  # pragma: no cover - compiled
+    """Consecutive RK4 steps in place on ``x``, a control period split at its command switches: step
+    ``p`` lasts ``hs[p]`` [s] with the command ``us[p]`` held (a proportional valve's spool set to it
+    at the step's start), its stage disturbances at rows ``rows[p]``, ``+ 1``, ``+ 2`` of ``d1``,
+    ``d2`` (start, middle, end). Each step is :func:`advance_period_into`'s single substep."""
+    for p in range(hs.size):
+        r = rows[p]
+        advance_period_into(x, us[p], no_lag, hs[p], 1, d1[r:r + 3], d2[r:r + 3], table, is_cylinder, ps, pr, beta,
+                            v_smooth, chain, ws)

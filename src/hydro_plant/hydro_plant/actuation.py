@@ -104,3 +104,26 @@ class CommandSchedule:
             inside.append((s.offset, s.u))
             self.acting = s.u
         return start, inside
+
+
+def split_switches(switches: list[tuple[float, np.ndarray]], h: float, substeps: int
+                   ) -> tuple[dict[int, np.ndarray], dict[int, list[tuple[float, np.ndarray]]]]:
+    """Where each switch of a period (:meth:`CommandSchedule.take`) falls among its ``substeps`` RK4
+    substeps of ``h`` [s]: on a substep's start (it acts from that substep on, within ``SNAP``), or
+    inside one (it splits the substep at that offset [s] into the substep).
+
+    Returns ``(on_grid, inside)``: substep index -> command, and substep index -> its ``(offset,
+    command)`` splits in time order.
+    """
+    on_grid: dict[int, np.ndarray] = {}
+    inside: dict[int, list[tuple[float, np.ndarray]]] = {}
+    for offset, u_new in switches:
+        i = min(int(offset // h), substeps - 1)
+        r = offset - i * h
+        if r <= SNAP * h:
+            on_grid[i] = u_new
+        elif r >= (1.0 - SNAP) * h:
+            on_grid[i + 1] = u_new  # i + 1 < substeps: offsets near the period's end act from the next
+        else:
+            inside.setdefault(i, []).append((r, u_new))
+    return on_grid, inside

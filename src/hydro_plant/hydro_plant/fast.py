@@ -17,8 +17,8 @@ from collections.abc import Callable
 import numpy as np
 
 from hydro_model.chain import SerialChain, chain_of
-from hydro_model.period import advance_period, advance_period_into, period_workspace
-from hydro_plant.actuation import SNAP
+from hydro_model.period import advance_period, advance_period_into, advance_pieces_into, period_workspace
+from hydro_plant.actuation import SNAP, split_switches
 from hydro_plant.plant import HydraulicManipulatorPlant
 
 
@@ -66,36 +66,67 @@ class CompiledPlant:
         self.delay, self.delay_substep = delay_on_grid(plant) or (0, 0)
 
 
-def compiled_rk4(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarray] | None:
-    """One RK4 step of ``plant`` as one compiled call, a drop-in for its :attr:`rk4
-    <hydro_plant.plant.HydraulicManipulatorPlant.rk4>`; ``None`` where the URDF is not a serial chain.
+def compiled_period(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarray] | None:
+    """A period's integration of ``plant`` as one compiled call, a drop-in for its :attr:`integrate
+    <hydro_plant.plant.HydraulicManipulatorPlant.integrate>`; ``None`` where the URDF is not a serial chain.
 
     The realtime plant node uses it: there a period is split at each command's measured arrival,
-    which :func:`advance_period` (a command held over whole periods) does not do, so the plant's own
-    :meth:`~hydro_plant.plant.HydraulicManipulatorPlant.advance` keeps the schedule, the switches,
-    the sensors and the safety layer, and only the step's four stages leave Python. The step reads
-    the plant's parameter table at each call (the safety layer edits it in place).
+    which :func:`advance_period` (a command held over whole periods) does not do. The split is the
+    reference's (:func:`~hydro_plant.actuation.split_switches`, the same stage times), the plant's own
+    :meth:`~hydro_plant.plant.HydraulicManipulatorPlant.advance` keeps the schedule, the sensors and
+    the safety layer, and the period's RK4 steps leave Python in one call. It reads the plant's
+    parameter table at each call (the safety layer edits it in place).
     """
     if chain_of(plant.rigid_body) is None:
         return None
-    n = plant.n
+    n, substeps = plant.n, plant.substeps
     chain = SerialChain(plant.rigid_body).arrays()
     hyd = plant.hydraulics
     is_cylinder, ps, pr, beta, v_smooth = hyd.linkage.is_cylinder, hyd.ps, hyd.pr, hyd.beta, plant.smoothing_velocity
     ws = period_workspace(n)
-    no_lag = np.zeros(n)  # advance() sets the proportional valves' spools itself, at each switch
-    d1 = np.empty((3, n))
-    d2 = np.empty((3, n))
+    no_lag = plant._no_lag.astype(np.float64)
+    h = plant.control_period / substeps
+    grid = plant._half_steps * h  # the stage times of the substeps, after the period's start [s]
 
-    def rk4(x: np.ndarray, u: np.ndarray, h: float, a1: np.ndarray, a2: np.ndarray, b1: np.ndarray,
-            b2: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
-        d1[0], d1[1], d1[2] = a1, b1, c1
-        d2[0], d2[1], d2[2] = a2, b2, c2
-        return advance_period(x, u, no_lag, h, 1, d1, d2, plant._table, is_cylinder, ps, pr, beta, v_smooth, chain,
-                              ws)
+    def integrate(x: np.ndarray, u: np.ndarray, switches: list[tuple[float, np.ndarray]]) -> np.ndarray:
+        x = x.copy()
+        t0 = plant.t
+        if not switches:
+            d1, d2 = plant.disturbance.over(t0 + grid)
+            advance_period_into(x, u, no_lag, h, substeps, d1, d2, plant._table, is_cylinder, ps, pr, beta, v_smooth,
+                                chain, ws)
+            return x
+        on_grid, inside = split_switches(switches, h, substeps)
+        us: list[np.ndarray] = []
+        hs: list[float] = []
+        rows: list[int] = []
+        times = [t0 + grid]
+        row = grid.size  # the pieces' stage times follow the substeps'
+        for k in range(substeps):
+            u = on_grid.get(k, u)
+            if k not in inside:
+                us.append(u)
+                hs.append(h)
+                rows.append(2 * k)
+                continue
+            start = 0.0
+            for r, nxt in [*inside[k], (h, None)]:
+                piece = r - start
+                if piece > 0.0:
+                    us.append(u)
+                    hs.append(piece)
+                    rows.append(row)
+                    times.append(t0 + k * h + start + np.array([0.0, 0.5 * piece, piece]))
+                    row += 3
+                if nxt is not None:
+                    start, u = r, nxt
+        d1, d2 = plant.disturbance.over(np.concatenate(times))
+        advance_pieces_into(x, np.array(us), np.array(hs), np.array(rows, dtype=np.int64), no_lag, d1, d2,
+                            plant._table, is_cylinder, ps, pr, beta, v_smooth, chain, ws)
+        return x
 
-    return rk4
+    return integrate
 
 
-__all__ = ["CompiledPlant", "advance_period", "advance_period_into", "compiled_rk4", "delay_on_grid",
+__all__ = ["CompiledPlant", "advance_period", "advance_period_into", "compiled_period", "delay_on_grid",
            "period_workspace", "unsupported"]

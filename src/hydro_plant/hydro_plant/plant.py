@@ -40,7 +40,7 @@ from hydro_model.kernels import (
 )
 from hydro_model.rigid_body import RigidBodyModel, pin, resolve_urdf
 from hydro_model.trajectories import REFERENCE_SPECS
-from hydro_plant.actuation import SNAP, CommandSchedule
+from hydro_plant.actuation import CommandSchedule, split_switches
 from hydro_plant.sensors import SENSOR_SPECS, Sensors
 
 #: Largest |eigenvalue| * step of the valve dynamics the RK4 substep may see: RK4 is stable up to
@@ -174,9 +174,9 @@ class HydraulicManipulatorPlant:
         self._load_holding(p, section)
         self._initial_position = p["initial.position"]
         self._initial_p2 = p["initial.pressure_2"]
-        #: one RK4 step, ``_rk4``'s signature: the realtime node swaps in the compiled one
-        #: (:func:`hydro_plant.fast.compiled_rk4`); lockstep and hydro-sim's reference path keep this
-        self.rk4: Callable[..., np.ndarray] = self._rk4
+        #: a period's integration, ``_integrate``'s signature: the realtime node swaps in the compiled
+        #: one (:func:`hydro_plant.fast.compiled_period`); lockstep and hydro-sim's reference path keep this
+        self.integrate: Callable[..., np.ndarray] = self._integrate
         self.reset()
 
     def _load_holding(self, p: dict[str, Any], section: str) -> None:
@@ -408,22 +408,21 @@ class HydraulicManipulatorPlant:
     def advance(self) -> None:
         """Advance one control period with the commands scheduled for it, by RK4 substeps."""
         u, switches = self.schedule.take(self.steps)
+        self.x = self.integrate(self.x, u, switches)
+        self.steps += 1
+        if self.locked:
+            self._brake_slip()
+        self.t = self.steps * self.control_period  # no accumulated round-off in the clock
+        self.sensors.draw()
+
+    def _integrate(self, x: np.ndarray, u: np.ndarray, switches: list[tuple[float, np.ndarray]]) -> np.ndarray:
+        """The state after the current period from ``x``, with ``u`` acting at its start and ``switches``
+        (:meth:`~hydro_plant.actuation.CommandSchedule.take`) inside it: pinocchio's ABA at every stage."""
         h = self.control_period / self.substeps
-        t0, x = self.t, self.x
+        t0 = self.t
         # Delta_t1, Delta_t2 at every stage time t0 + j h / 2, j = 0 .. 2 substeps
         d1, d2 = self.disturbance.over(t0 + self._half_steps * h)
-        # each switch falls on a substep boundary (it acts from that substep on) or splits a substep
-        on_grid: dict[int, np.ndarray] = {}
-        inside: dict[int, list[tuple[float, np.ndarray]]] = {}
-        for offset, u_new in switches:
-            i = min(int(offset // h), self.substeps - 1)
-            r = offset - i * h
-            if r <= SNAP * h:
-                on_grid[i] = u_new
-            elif r >= (1.0 - SNAP) * h:
-                on_grid[i + 1] = u_new  # i + 1 < substeps: offsets near the period's end act from the next
-            else:
-                inside.setdefault(i, []).append((r, u_new))
+        on_grid, inside = split_switches(switches, h, self.substeps)
         no_lag = self._no_lag
         x[4 * self.n:5 * self.n][no_lag] = u[no_lag]  # a proportional valve follows at once
         for k in range(self.substeps):
@@ -432,7 +431,7 @@ class HydraulicManipulatorPlant:
                 x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
             j = 2 * k
             if k not in inside:
-                x = self.rk4(x, u, h, d1[j], d2[j], d1[j + 1], d2[j + 1], d1[j + 2], d2[j + 2])
+                x = self._rk4(x, u, h, d1[j], d2[j], d1[j + 1], d2[j + 1], d1[j + 2], d2[j + 2])
                 continue
             start = 0.0
             ends = [r for r, _ in inside[k]] + [h]
@@ -441,16 +440,11 @@ class HydraulicManipulatorPlant:
                 piece = r - start
                 if piece > 0.0:
                     e1, e2 = self.disturbance.over(t0 + k * h + start + np.array([0.0, 0.5 * piece, piece]))
-                    x = self.rk4(x, u, piece, e1[0], e2[0], e1[1], e2[1], e1[2], e2[2])
+                    x = self._rk4(x, u, piece, e1[0], e2[0], e1[1], e2[1], e1[2], e2[2])
                 if nxt is not None:
                     start, u = r, nxt
                     x[4 * self.n:5 * self.n][no_lag] = u[no_lag]
-        self.x = x
-        self.steps += 1
-        if self.locked:
-            self._brake_slip()
-        self.t = self.steps * self.control_period  # no accumulated round-off in the clock
-        self.sensors.draw()
+        return x
 
     def _rk4(self, x: np.ndarray, u: np.ndarray, h: float, a1: np.ndarray, a2: np.ndarray, b1: np.ndarray,
              b2: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:

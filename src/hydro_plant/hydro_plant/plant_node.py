@@ -25,7 +25,7 @@ PLANT_NODE_SPECS: tuple[ParamSpec, ...] = ARM_NODE_SPECS
 
 def simulated_arm(values: dict[str, Any], own: dict[str, Any]) -> SimulatedArm:
     """The simulator for the node's ``mode``. Lockstep: the reference path (it equals ``hydro-sim``).
-    Realtime: each RK4 step one compiled call (the reference path where the URDF is not a serial
+    Realtime: each period one compiled call (the reference path where the URDF is not a serial
     chain), each period integrated as soon as its command is in, at rest until the first command.
     Both won their A/B rounds (``early_steps``, ``engine`` on /diagnostics; docs/journal)."""
     realtime = own["mode"] == "realtime"

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from hydro_common.signals import Measurement, ValveState
-from hydro_plant.fast import compiled_rk4
+from hydro_plant.fast import compiled_period
 from hydro_plant.plant import HydraulicManipulatorPlant, PlantCheckpoint, measure, truth
 
 ENGINES = ("compiled", "reference")
@@ -19,7 +19,7 @@ class SimulatedArm:
     Args:
         values: the plant's parameters (:func:`~hydro_plant.plant.plant_specs`).
         section: the params-file section, for error messages.
-        engine: ``compiled`` (each RK4 step one compiled call, :mod:`hydro_plant.fast`; falls
+        engine: ``compiled`` (each period one compiled call, :mod:`hydro_plant.fast`; falls
             back to ``reference`` for a URDF that is no serial chain) or ``reference`` (pinocchio's
             ABA from Python, as lockstep and ``hydro-sim``'s reference path).
         eager: integrate the current period as soon as its command is written, so that
@@ -40,10 +40,16 @@ class SimulatedArm:
         self.areas = (self.plant.hydraulics.A1, self.plant.hydraulics.A2)
         self.engine = "reference"
         if engine == "compiled":
-            rk4 = compiled_rk4(self.plant)
-            if rk4 is not None:
-                self.plant.rk4, self.engine = rk4, "compiled"
-        self.plant.step(np.zeros(self.plant.n))  # compiles the integrator before the first sample
+            integrate = compiled_period(self.plant)
+            if integrate is not None:
+                self.plant.integrate, self.engine = integrate, "compiled"
+        # compiles the integrator's paths before the first sample: a switch on the grid, none, and
+        # one inside a substep (a first compile mid-run would stall the loop)
+        zero = np.zeros(self.plant.n)
+        self.plant.step(zero)
+        self.plant.step(zero)
+        self.plant.command(zero, 0.3 * self.plant.control_period / self.plant.substeps)
+        self.plant.advance()
         self.plant.reset()
         self._eager = eager
         self._rest = rest_until_commanded

@@ -100,6 +100,21 @@ def test_a_fresh_law_at_the_start_of_a_run_follows_the_trajectory_as_is() -> Non
     assert follow.resume is None and follow.join is None and follow.rejoins == {} and law.starts == [] and not lines
 
 
+def test_on_the_wall_clock_a_fresh_law_takes_the_resting_machine_over_bumpless() -> None:
+    """Wall time: the machine rests, valves null, until the first command; the fresh law starts from
+    the command it applies (no join: the machine rests on the trajectory's start), not with a kick."""
+    follow, lines = _follower(sim_time=False)
+    law: Any = _BumplessLaw()
+    follow.hold.note(ValveStatesCodec(NAMES).encode(10 * DT_NS, np.zeros(3), np.zeros(3), np.zeros(3)))
+    ref = _ref(0.2)
+    assert follow.reference_for(11 * DT_NS, 0.011, _state(0.2), ref, None, None, law) is ref
+    assert len(law.starts) == 1 and law.starts[0][0] == 0.011
+    np.testing.assert_array_equal(law.starts[0][2], np.zeros(3))
+    assert follow.join is None and follow.rejoins == {} and not lines
+    follow.reference_for(12 * DT_NS, 0.012, _state(0.2), ref, None, 11 * DT_NS, law)
+    assert len(law.starts) == 1  # once
+
+
 def test_a_gap_starts_a_bumpless_rejoin_from_the_measured_state() -> None:
     follow, lines = _follower()
     law: Any = _BumplessLaw()

@@ -151,10 +151,14 @@ class RunFollower:
     def _rejoin(self, t: float, state: Measurement, reference: ReferenceSample, valves: ValveState | None,
                 law: Controller) -> None:
         """Start the rejoin due: the law bumpless from the command the plant applies, the reference
-        joined from the measured state; not at the start of a run (a fresh law there starts as
-        ``hydro-sim``'s does)."""
+        joined from the measured state. At the start of a run a fresh law starts as ``hydro-sim``'s does
+        with sim time, and with wall time bumpless on the resting machine, without a join."""
         reason, self.resume = self.resume or "start", None
         if reason == "start" and t * 1e9 < self.gap_ns:
+            if not self.sim_time and isinstance(law, BumplessStart):
+                # wall time: the machine rests on the trajectory's start, valves null, until the first
+                # command; the law takes it over from what it applies (hydro-sim's law starts its plant)
+                law.start_bumpless(t, state, reference, valves, self.hold.applied(valves))
             return
         self.join = join = MinJerkJoin(t, state.position, state.velocity, reference, *self.join_params)
         if isinstance(law, BumplessStart):

@@ -238,7 +238,7 @@ def bench_kernels(periods: int = 20000) -> None:
 
     sections = read_params_file(CONFIG)
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
-    law = CompiledBackstepping(make_controller(node_params(sections, "controller"), "mrbfnn_rise"))
+    law = CompiledBackstepping.of(make_controller(node_params(sections, "controller"), "mrbfnn_rise"))
     cp = CompiledPlant(plant)
     n, body = plant.n, cp.chain.body
     x = plant.x.copy()

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import pytest
+from minimal_law import minimal_law
 
 from hydro_controller.answer_timing import AnswerTiming
 from hydro_controller.input_bounds import InputBounds
@@ -24,7 +24,7 @@ from hydro_ros.topics import ACTUATOR_PRESSURES, JOINT_STATES, VALVE_STATES
 NAMES = ["j1", "j2", "j3"]
 DT_NS = 1_000_000  # 1 kHz
 SUPPLY = 2.0e7
-_NO_LAW: Any = object()  # a law that does not measure its delay (the intake only reads the histograms)
+_NO_LAW = minimal_law()  # a law that does not measure its delay (the intake only reads the histograms)
 
 
 def _parts(x: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

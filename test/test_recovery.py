@@ -13,7 +13,7 @@ import pytest
 
 from hydro_common.params_file import node_params
 from hydro_controller.factory import make_controller
-from hydro_controller.recovery import BumplessStart, MinJerkJoin
+from hydro_controller.recovery import MinJerkJoin
 from hydro_model.trajectories import ReferenceSample, trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure
 
@@ -98,7 +98,6 @@ def test_a_fresh_law_started_bumpless_commands_what_the_plant_applies(sections: 
         fresh = make_controller(node_params(sections, "controller"), controller_type)
         jump = np.abs(fresh.update(t, state, ref) - target).max()
         fresh = make_controller(node_params(sections, "controller"), controller_type)
-        assert isinstance(fresh, BumplessStart)
         fresh.start_bumpless(t, state, ref, None, target)
         u = fresh.update(t, state, ref)
         np.testing.assert_allclose(u, target, atol=1e-9)

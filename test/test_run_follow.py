@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from minimal_law import minimal_law
 
 from hydro_common.errors import MessageError
 from hydro_common.signals import Measurement, ValveState
@@ -182,7 +183,7 @@ def test_clock_check_refuses_a_plant_clock_ahead_or_behind_and_recovers() -> Non
 
 # -- answer timing ---------------------------------------------------------------------------------
 def test_answer_timing_reports_wall_clock_histograms_only_with_the_wall_clock() -> None:
-    law: Any = object()
+    law = minimal_law()  # takes no sample age
     wall = AnswerTiming(True, ("joint_states",), law, 0.01)
     sim = AnswerTiming(False, ("joint_states",), law, 0.01)
     assert wall.set_age is None
@@ -198,7 +199,7 @@ def test_answer_timing_reports_wall_clock_histograms_only_with_the_wall_clock() 
 
 def test_answer_timing_feeds_a_bounded_age() -> None:
     ages: list[float] = []
-    law: Any = object()
+    law = minimal_law()  # takes no sample age
     timing = AnswerTiming(True, (), law, 0.01)
     timing.set_age = ages.append
     now = time.time_ns()

@@ -75,7 +75,6 @@ def _record_wall_clock_law(config: Path) -> None:
     Python), with and without the measured spool."""
     from hydro_analysis.sim import valve_state
     from hydro_common.params_file import node_params, read_params_file
-    from hydro_controller.compensation import CompensatedController
     from hydro_controller.factory import make_controller
     from hydro_model.common import joint_count
     from hydro_model.trajectories import trajectory_from_params
@@ -85,7 +84,7 @@ def _record_wall_clock_law(config: Path) -> None:
     for valves in (False, True):
         values = {**node_params(sections, "controller"), "valve_states.use": valves}
         law = make_controller(values, wall_time=True)
-        assert isinstance(law, CompensatedController)  # timing.delay_source measured: compensated
+        assert law.takes_sample_age  # timing.delay_source measured: compensated
         plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
         trajectory = trajectory_from_params(node_params(sections, "trajectory"), joint_count(values))
         for k in range(3):

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 
 from hydro_common.params import ParamSpec, check_value
-from hydro_controller.backstepping import BacksteppingController
 from hydro_controller.base import Controller
 from hydro_controller.compensation import CompensatedController
 from hydro_controller.fast import CompiledBackstepping, update
@@ -32,7 +31,7 @@ from hydro_controller.fast import unsupported as law_unsupported
 from hydro_controller.fast_compensation import CompiledCompensation, compensated_update, placeholder_args
 from hydro_controller.fast_compensation import unsupported as compensation_unsupported
 from hydro_controller.params import controller_specs
-from hydro_controller.pid import PidController
+from hydro_controller.pid import PidArrays
 from hydro_model.jit import compiled
 from hydro_model.kernels import joint_kinematics
 from hydro_model.trajectories import Trajectory
@@ -79,10 +78,12 @@ def _unknown_feature(specs: tuple[ParamSpec, ...], values: dict[str, Any], known
 def unsupported(plant: HydraulicManipulatorPlant, controller: Controller, plant_values: dict[str, Any],
                 controller_values: dict[str, Any]) -> str | None:
     """Why the compiled engine cannot run this loop, or ``None`` when it can."""
-    if isinstance(controller, CompensatedController):
+    arrays = controller.state_arrays()
+    kernel = None if arrays is None else arrays.kernel
+    if kernel == "compensated":
         law_reason = compensation_unsupported(controller)
     else:
-        law_reason = None if type(controller) is PidController else law_unsupported(controller)
+        law_reason = None if kernel == "pid" else law_unsupported(controller)
     reason = (law_reason or plant_unsupported(plant)
               or _unknown_feature(plant_specs(), plant_values, PLANT_KNOWN, plant.n, "plant")
               or _unknown_feature(controller_specs(), controller_values, CONTROLLER_KNOWN, plant.n, "controller"))
@@ -232,14 +233,18 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
         raise ValueError("the compiled engine runs a plant from its reset state")
     compensation: CompiledCompensation | None = None
     law: CompiledBackstepping | None = None
-    use_valves = bool(getattr(controller, "uses_valve_states", False))
-    if isinstance(controller, CompensatedController):
-        _design_state_filter(plant, controller, use_valves)
+    pid: PidArrays | None = None
+    use_valves = controller.uses_valve_states
+    arrays = controller.state_arrays()  # the law's compiled kernel, by the arrays it hands out
+    if arrays is not None and arrays.kernel == "compensated":
+        _design_state_filter(plant, arrays.controller, use_valves)
         compensation = CompiledCompensation(controller)  # raises ValueError for what it does not cover
         law = compensation.law
-    elif isinstance(controller, BacksteppingController):
-        law = CompiledBackstepping(controller)
-    elif not isinstance(controller, PidController):
+    elif arrays is not None and arrays.kernel == "backstepping":
+        law = CompiledBackstepping(arrays)
+    elif arrays is not None and arrays.kernel == "pid":
+        pid = arrays
+    else:
         raise ValueError(f"the compiled engine does not support the {controller.name} controller")
     n, dt = plant.n, plant.control_period
     ref = np.ascontiguousarray(trajectory.samples(np.arange(steps) * dt))
@@ -256,15 +261,11 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     resolution = np.ascontiguousarray(sensors.resolution, dtype=float)
     grid = (steps, cp.delay, cp.delay_substep, plant.x.copy(), cp.no_lag, cp.step, plant.substeps, d1, d2, ref, series)
     if law is None:
-        assert isinstance(controller, PidController)
+        assert pid is not None
         signal_table = np.zeros((2, steps, n))
-        ki = controller.ki
-        gains = np.ascontiguousarray([controller.kp, ki, controller.kd, controller.kv, controller._clamp(ki)],
-                                     dtype=float)
-        integral = np.array(controller.integral, dtype=float)
-        x, failed = _pid_loop(*grid, signal_table, pargs, gains, integral, dt, use_valves, noise, resolution)
-        controller.integral = integral
-        controller.signals = {"z1": signal_table[0, -1].copy(), "integral": integral.copy()}
+        integral = pid.integral
+        x, failed = _pid_loop(*grid, signal_table, pargs, pid.gains, integral, dt, use_valves, noise, resolution)
+        pid.law.unpack(integral, signal_table[0, -1].copy())
     else:
         signals = law.args[9]
         signal_table = np.zeros((signals.shape[0], steps, n))
@@ -280,8 +281,7 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
     plant.x = x
     plant.steps += done
     plant.t = plant.steps * plant.control_period
-    inner = controller.inner if isinstance(controller, CompensatedController) else controller
-    clock = getattr(inner, "clock", None)
+    clock = law.controller.clock if law is not None else pid.law.clock if pid is not None else None
     if clock is not None and done > 0:
         # the last sample the compiled run answered (the compensated law answers it at t + D)
         clock.previous = (done - 1) * dt + (compensation.controller.predictor.delay if compensation is not None

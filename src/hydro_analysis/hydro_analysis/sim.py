@@ -27,7 +27,7 @@ from hydro_common.cli import console
 from hydro_common.errors import HydroError
 from hydro_common.params_file import add_override_argument, node_params, read_params_file, read_with_overrides
 from hydro_common.signals import ValveState
-from hydro_controller.base import Controller, PackedSignals
+from hydro_controller.base import Controller
 from hydro_controller.factory import make_controller
 from hydro_controller.params import CONTROLLER_TYPES
 from hydro_controller.setup_check import setup_warnings
@@ -111,14 +111,14 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
                      "reference_velocity", "reference_acceleration", "command", "spool")
     }
     measured = not plant.sensors.ideal
-    uses_valves = bool(getattr(controller, "uses_valve_states", False))
+    uses_valves = controller.uses_valve_states
     if measured:
         for name in ("position", "velocity", "pressure_1", "pressure_2"):
             series[f"measured_{name}"] = np.empty((steps, n))
     signals: dict[str, np.ndarray] = {}
     # controllers with a packed signal array are recorded without building a dict per update
-    packed = controller if isinstance(controller, PackedSignals) else None
-    names = list(controller.signals) if packed is not None else []
+    packed = controller.signal_array is not None
+    names = list(controller.signals) if packed else []
     signal_table = np.zeros((steps, len(names), n)) if names else None
     t = np.arange(steps) * dt
     wall0 = time.perf_counter()
@@ -145,8 +145,8 @@ def simulate(config: str | Path | dict[str, dict[str, Any]], controller_type: st
         series["reference_velocity"][k] = ref.velocity
         series["reference_acceleration"][k] = ref.acceleration
         series["command"][k] = u
-        if signal_table is not None and packed is not None:
-            signal_table[k] = packed.signal_array
+        if signal_table is not None and (array := controller.signal_array) is not None:
+            signal_table[k] = array
         else:
             for name, value in controller.signals.items():
                 signals.setdefault(name, np.zeros((steps, n)))[k] = value

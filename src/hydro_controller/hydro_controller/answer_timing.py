@@ -10,8 +10,6 @@ import numpy as np
 
 from hydro_common.signals import Measurement
 from hydro_controller.base import Controller
-from hydro_controller.compensation import CompensatedController
-from hydro_controller.recovery import BumplessStart
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.looptime import GcPauses, Histogram, PeriodProfile
 
@@ -34,8 +32,7 @@ class AnswerTiming:
     def __init__(self, wall_time: bool, topics: Iterable[str], law: Controller, max_age: float) -> None:
         self.wall_time = wall_time
         self.topics = tuple(topics)
-        self.set_age: Callable[[float], None] | None = (
-            law.set_sample_age if isinstance(law, CompensatedController) and law.measures_delay else None)
+        self.set_age: Callable[[float], None] | None = law.set_sample_age if law.takes_sample_age else None
         self.max_age = max_age
         self.answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
         self.gc_pauses = GcPauses.install()
@@ -95,25 +92,19 @@ def warm_up(law: Controller, n: int, mid_pressure: float, debug: Callable[[str],
     zero = np.zeros(n)
     mid = np.full(n, mid_pressure)
     state, rest = Measurement(zero, zero, zero, mid, mid), ReferenceSample(zero, zero, zero, zero)
-    set_age = getattr(law, "set_sample_age", None)
-    compensated = law if isinstance(law, CompensatedController) else None
-    compiled = compensated is not None and compensated.compiled_updates
+    compiled = law.compiled_updates
     with np.errstate(all="ignore"):
         try:
-            if compensated is not None:  # the reference path first: a stall or a gain change takes it mid-run
-                compensated.compiled_updates = False
+            law.compiled_updates = False  # the reference path first: a stall or a gain change takes it mid-run
             law.update(0.0, state, rest)
-            if compensated is not None:
-                compensated.compiled_updates = compiled
-            if isinstance(law, BumplessStart):
-                law.start_bumpless(0.001, state, rest, None, zero)
+            law.compiled_updates = compiled
+            law.start_bumpless(0.001, state, rest, None, zero)
             for k in (1, 2):
-                if set_age is not None:
-                    set_age(0.001)
+                if law.takes_sample_age:
+                    law.set_sample_age(0.001)
                 law.update(0.001 * k, state, rest)
         except Exception as exc:
             debug(f"warm-up update failed: {exc}")
         finally:
-            if compensated is not None:
-                compensated.compiled_updates = compiled
+            law.compiled_updates = compiled
     law.reset()

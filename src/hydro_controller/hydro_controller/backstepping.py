@@ -30,17 +30,19 @@ estimate and the unknown jerk in ``chi_dot`` set to zero (what is left out is th
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
 from hydro_common.signals import Measurement, ValveState
-from hydro_controller.base import RejectedUpdateError, SampleClock, finite, held_joints, sane
+from hydro_controller.base import Controller, RejectedUpdateError, SampleClock, finite, held_joints, sane
 from hydro_controller.law import (
     GAIN_ROWS,
     SIGNAL_NAMES,
+    NetworkArrays,
     control,
     errors,
     hydraulic_table,
@@ -62,10 +64,48 @@ STATE_ROWS = slice(_FIRST, _FIRST + len(_STATE_NAMES))
 assert SIGNAL_NAMES[_FIRST:_FIRST + len(_STATE_NAMES)] == _STATE_NAMES, "the state rows must be contiguous"
 
 
-class BacksteppingController:
+@dataclass(frozen=True)
+class BacksteppingArrays:
+    """The backstepping law's tables and state as the compiled law (:func:`hydro_controller.fast.update`)
+    takes them, shared by reference with ``law``: a compiled update advances ``integrals``, the
+    networks' weights (``net1[2]``, ``net2[2]``) and ``signals`` in place and the law sees them; a gain
+    change and the step set in ``scalars`` act on the compiled update. The rest of the law's state is
+    copied in and out by :meth:`BacksteppingController.pack` and :meth:`~BacksteppingController.unpack`.
+    Valid until the law's :meth:`~BacksteppingController.reset` (which makes new arrays)."""
+
+    law: BacksteppingController
+    #: the nominal rigid body (the compiled law's serial chain is made from it)
+    rigid_body: RigidBodyModel
+    #: the nominal linkage's ``(is_cylinder, l1, l2, y0, l0)`` (eqs. 9-13) [-, m, m, m, m]
+    linkage: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    #: ``(8, n)``, rows :data:`~hydro_controller.law.GAIN_ROWS`
+    gains: np.ndarray
+    #: ``(6, n)``, rows :data:`~hydro_controller.law.HYDRAULIC_ROWS`
+    hydraulics: np.ndarray
+    #: entries :data:`~hydro_controller.law.SCALAR_NAMES`; entry 3 is the step of the next update [s]
+    scalars: np.ndarray
+    net1: NetworkArrays
+    net2: NetworkArrays
+    use_nn: bool
+    use_rise: bool
+    #: ``(2, n)``: ``alpha2s2`` of eq. (30) [N, N*m] and ``u_s2`` of eq. (33) [N/s, N*m/s]
+    integrals: np.ndarray
+    #: ``(len(SIGNAL_NAMES), n)``: the law's :attr:`~BacksteppingController.signal_array`
+    signals: np.ndarray
+    #: ``y_ddot`` from the nominal model (``acceleration.source`` model), else differentiated
+    model_acceleration: bool
+    #: the acceleration low-pass's gain over one period
+    alpha: float
+    kernel: Literal["backstepping"] = "backstepping"
+
+
+class BacksteppingController(Controller):
     """Eqs. (29)-(33) on the nominal model; see the module docstring for the options."""
 
     uses_valve_states = False
+    takes_sample_age = False  # the compensation wrapper takes the delay; the law answers for the instant given
+    has_lumped_estimates = True
+    compiled_updates = False  # no compiled update of its own: the wrapper's or hydro-sim's compiled engine runs it
     #: The gains before a run-time change, until the next update hands over from them (:meth:`_hand_over`).
     _retuned_from: np.ndarray | None = None
 
@@ -103,7 +143,7 @@ class BacksteppingController:
             self.gains[row] = p[f"gains.{name}"]
 
     def gain(self, name: str) -> np.ndarray:
-        """Current value of gain ``name`` (``k1`` ... ``beta2``)."""
+        """Current value of gain ``name`` (``k1`` ... ``beta2``; ValueError for another)."""
         row: np.ndarray = self.gains[GAIN_NAMES.index(name)]
         return row.copy()
 
@@ -158,8 +198,7 @@ class BacksteppingController:
         """Estimate of ``y_ddot`` [rad/s^2] (``x2_dot``, not measured)."""
         if acceleration is not None:  # a state filter's model acceleration, through the same low-pass
             self._v_prev = None
-            alpha = self._alpha if dt == self.dt else dt / (self._filter_tau + dt)
-            self._a_filtered = self._a_filtered + alpha * (acceleration - self._a_filtered)
+            self._a_filtered = self._a_filtered + self.filter_gain(dt) * (acceleration - self._a_filtered)
             return self._a_filtered
         if self.acceleration_source == "model":
             # nominal model with the previous hat Delta_t1 (and, with RISE, the integral -alpha2s2,
@@ -174,8 +213,7 @@ class BacksteppingController:
             self._v_prev = v.copy()
         raw = (v - self._v_prev) / dt if not self.clock.gap else self._a_filtered
         self._v_prev = v.copy()
-        alpha = self._alpha if dt == self.dt else dt / (self._filter_tau + dt)
-        self._a_filtered = self._a_filtered + alpha * (raw - self._a_filtered)
+        self._a_filtered = self._a_filtered + self.filter_gain(dt) * (raw - self._a_filtered)
         return self._a_filtered
 
     def lumped_estimates(self) -> tuple[np.ndarray, np.ndarray]:
@@ -184,6 +222,46 @@ class BacksteppingController:
         what the networks miss (``alpha2s2`` of eq. 30 and ``u_s2`` of eq. 33 cancel them)."""
         d2_hat = self._signals[SIGNAL_NAMES.index("delta_t2_hat")]
         return self.delta_t1_hat - self.integrals[0], d2_hat - self.integrals[1]
+
+    def set_sample_age(self, age: float) -> None:
+        """A no-op: the law answers for the instant it is given (the compensation wrapper takes the age)."""
+
+    # -- the compiled law's view (hydro_controller.fast) -------------------------------------
+    def state_arrays(self) -> BacksteppingArrays:
+        """The law's tables and state as the compiled law takes them, shared (:class:`BacksteppingArrays`)."""
+        lk = self.hyd.linkage
+        return BacksteppingArrays(self, self.rb, (lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0), self.gains,
+                                  self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn, self.use_rise,
+                                  self.integrals, self._signals, self.acceleration_source == "model", self._alpha)
+
+    def pack(self, memory: np.ndarray, flag: np.ndarray) -> None:
+        """The state the arrays do not share into the compiled law's ``memory`` ``(4, n)``: rows the
+        previous velocity [rad/s], the filtered acceleration [rad/s^2], ``hat Delta_t1`` [N*m] (row 3
+        is the compiled law's own), and ``flag`` ``(2,)``: a previous velocity is kept (1.0), row 3 is
+        given for the next update (0.0 here)."""
+        flag[0] = 0.0 if self._v_prev is None else 1.0
+        flag[1] = 0.0
+        if self._v_prev is not None:
+            memory[0] = self._v_prev
+        memory[1] = self._a_filtered
+        memory[2] = self.delta_t1_hat
+
+    def unpack(self, memory: np.ndarray, flag: np.ndarray) -> None:
+        """What :meth:`pack` wrote, back into the law (after compiled updates advanced it)."""
+        self._v_prev = memory[0].copy() if flag[0] > 0.0 else None
+        self._a_filtered = memory[1].copy()
+        self.delta_t1_hat = memory[2].copy()
+
+    def filter_gain(self, dt: float) -> float:
+        """The acceleration low-pass's gain over a step of ``dt`` [s] (the one-period value for one period)."""
+        gain: float = self._alpha if dt == self.dt else dt / (self._filter_tau + dt)
+        return gain
+
+    @property
+    def retune_pending(self) -> bool:
+        """A run-time gain change waits for the next update to hand over from the old gains (the
+        reference path does it: the compiled law does not)."""
+        return self._retuned_from is not None
 
     # -- the law ---------------------------------------------------------------------------
     def update(self, t: float, state: Measurement, reference: ReferenceSample,

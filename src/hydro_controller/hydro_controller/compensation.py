@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import importlib
 import math
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from hydro_controller.backstepping import STATE_ROWS
 from hydro_controller.base import Controller, RejectedUpdateError, finite, sane
 from hydro_controller.predictor import NominalPredictor
 from hydro_model.trajectories import ReferenceSample
+
+if TYPE_CHECKING:
+    from hydro_controller.base import LawArrays
+    from hydro_controller.fast_compensation import CompiledCompensation
 
 
 def extrapolate_reference(ref: ReferenceSample, horizon: float) -> ReferenceSample:
@@ -36,19 +41,40 @@ def extrapolate_reference(ref: ReferenceSample, horizon: float) -> ReferenceSamp
     return ReferenceSample(x + h * (v + h * (a / 2.0 + h * j / 6.0)), v + h * (a + h * j / 2.0), a + h * j, j)
 
 
-class CompensatedController:
+@dataclass(frozen=True)
+class CompensatedArrays:
+    """What the compiled compensation (:class:`~hydro_controller.fast_compensation.CompiledCompensation`)
+    runs on: the wrapper, its predictor (as it is: the compiled compensation loads and stores its
+    state), the spool-lag inversion's gain and the wrapped law's arrays (None: it has no compiled kernel)."""
+
+    controller: CompensatedController
+    predictor: NominalPredictor
+    #: ``(n,)``: the share of the way to the law's spool position the nominal spool moves in one period
+    spool_gain: np.ndarray
+    inner: LawArrays | None
+    kernel: Literal["compensated"] = "compensated"
+
+
+class CompensatedController(Controller):
     """Wraps a law so that its command is computed for the instant it acts, through the valve's lag.
 
     ``update(t, state, reference)`` predicts the state at ``t + D`` (:class:`NominalPredictor`),
     calls the wrapped law for ``t + D`` with the reference extrapolated there, and inverts the
     nominal first-order spool lag over one period so that the nominal spool moves toward the
     law's spool position with ``valve.compensation_time_constant`` (0: reach it in one period).
+
+    It implements the whole :class:`~hydro_controller.base.Controller` interface, each member on
+    purpose: the wrapped law's own (gains, signals, estimates) are forwarded to it, what the wrapper
+    adds (the delay, the commands in flight) it answers itself; anything else of the wrapped law is
+    :attr:`inner`'s.
     """
 
     def __init__(self, inner: Controller, predictor: NominalPredictor, valve_tau: np.ndarray,
                  compensation_tau: float, use_estimates: bool) -> None:
         self._inner = inner
         self.name = inner.name
+        self.uses_valve_states = inner.uses_valve_states  # the factory sets it from valve_states.use
+        self.has_lumped_estimates = inner.has_lumped_estimates  # lumped_estimates is the wrapped law's
         self._predictor = predictor
         self.use_estimates = use_estimates
         n = predictor.n
@@ -65,17 +91,22 @@ class CompensatedController:
         self._next_age: float | None = None
         #: ``timing.delay_source`` measured, on the wall clock: the caller gives each update its
         #: sample's age (:meth:`set_sample_age`); set by :func:`~hydro_controller.factory.make_controller`
-        self.measures_delay = False
+        self.takes_sample_age = False
         #: the wall-clock node's updates by the compiled law (hydro_controller.fast_compensation) where it
         #: covers the set-up; lockstep and hydro-sim keep this path, the one they equal bit for bit
         self.compiled_updates = False
-        self._fast: Any = None  # the CompiledCompensation, made at the first compiled update
+        self._fast: CompiledCompensation | None = None  # made at the first compiled update
         self._fast_live = False  # its arrays hold the state (the Python objects are behind)
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
-        """The wrapped law's signals."""
+        """The wrapped law's signals (current: the compiled law shares their array)."""
         return self._inner.signals
+
+    @property
+    def signal_array(self) -> np.ndarray | None:
+        """The wrapped law's signal array (current: the compiled law shares it)."""
+        return self._inner.signal_array
 
     @property
     def inner(self) -> Controller:
@@ -89,15 +120,10 @@ class CompensatedController:
         self._leave_compiled()
         return self._predictor
 
-    def __getattr__(self, name: str) -> Any:
-        # everything else (signal_array, gains, integrals, ...) is the wrapped law's
-        if name.startswith("_"):  # not found on this object (e.g. while it is being built)
-            raise AttributeError(name)
-        return getattr(self.inner, name)
-
     def _leave_compiled(self) -> None:
         """Hand the compiled law's state back to the Python objects before they are used."""
         if self._fast_live:
+            assert self._fast is not None
             self._fast.store()
             self._fast_live = False
 
@@ -110,10 +136,22 @@ class CompensatedController:
         self._predictor.delay = self.nominal_delay
         self._next_age = None
 
+    def gain(self, name: str) -> np.ndarray:
+        """The wrapped law's gain ``name`` (current: the compiled law shares the gains)."""
+        return self._inner.gain(name)
+
     def set_gains(self, values: dict[str, Any]) -> None:
         """The wrapped law's run-time gains."""
         self._leave_compiled()
         self._inner.set_gains(values)
+
+    def lumped_estimates(self) -> tuple[np.ndarray, np.ndarray]:
+        """The wrapped law's estimates (handed back from the compiled law first)."""
+        return self.inner.lumped_estimates()
+
+    def state_arrays(self) -> CompensatedArrays:
+        """The wrapper and the wrapped law's arrays for the compiled compensation (:class:`CompensatedArrays`)."""
+        return CompensatedArrays(self, self._predictor, self._spool_gain, self._inner.state_arrays())
 
     def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
                        valves: ValveState | None, command: np.ndarray) -> None:
@@ -122,15 +160,14 @@ class CompensatedController:
         within what the prediction and the spool-lag inversion add)."""
         self._leave_compiled()
         self._predictor.reset()
-        start = getattr(self._inner, "start_bumpless", None)
-        if start is not None:
-            start(t + self._predictor.delay, state, extrapolate_reference(reference, self._predictor.delay), valves,
-                  command)
+        self._inner.start_bumpless(t + self._predictor.delay, state,
+                                   extrapolate_reference(reference, self._predictor.delay), valves, command)
 
     def set_sample_age(self, age: float) -> None:
         """The next update's sample will be ``age`` [s] old when its command goes out (measured by the
         caller on the stamps' clock): that command acts ``age + timing.actuation_delay`` after its
-        sample, instead of the nominal delay. For the next update only.
+        sample, instead of the nominal delay. For the next update only (whatever
+        :attr:`takes_sample_age` says: the flag tells the host whether to give it).
 
         In realtime the delay varies from period to period (the executor's wake-up, the load, a sample
         of a missed tick never sent): one measured in-process ran from 0.6 to 2.8 ms, and no single
@@ -159,7 +196,7 @@ class CompensatedController:
             held = valves.held()
             if held.any():
                 pred.null(held)
-        if self.use_estimates and hasattr(self._inner, "lumped_estimates"):
+        if self.use_estimates and self._inner.has_lumped_estimates:
             torque, force_rate = self._inner.lumped_estimates()
         else:
             torque, force_rate = np.zeros(n), np.zeros(n)
@@ -177,8 +214,7 @@ class CompensatedController:
         """:meth:`update` by the compiled law, or None where it does not apply (the law is not the
         backstepping family, a state filter, a gain change to hand over, a stall: this path then)."""
         fc = _fast_compensation()
-        inner: Any = self._inner
-        if state.acceleration is not None or getattr(inner, "_retuned_from", None) is not None:
+        if state.acceleration is not None:
             return None
         if self._predictor.kalman_design is not None and self._predictor.kalman_gain is None:
             return None  # the state filter's gain is designed at the first sample, on this path
@@ -188,16 +224,19 @@ class CompensatedController:
                 return None
             self._fast = fc.CompiledCompensation(self, measured_delay=True)
             self._fast_live = True
-        elif not self._fast_live:
-            self._fast.load()
-            self._fast_live = True
         fast = self._fast
+        law = fast.law.controller  # the wrapped backstepping law (the compiled compensation covers no other)
+        if law.retune_pending:  # the hand-over of a gain change is the reference path's
+            return None
+        if not self._fast_live:
+            fast.load()
+            self._fast_live = True
         delay = float(fast.state[fc.STATE_DELAY])
         if self._next_age is not None:  # as update(): never before the command sent last
             last = float(fast.cmd_t[int(fast.state[fc.STATE_COMMANDS]) - 1])
             delay = max(self._next_age + self.nominal_delay, last - t)
             self._next_age = None
-        clock = inner.clock
+        clock = law.clock
         before = (clock.previous, clock.gap)
         dt = clock.step(t + delay)  # the wrapped law's step, as its update takes it
         fast.state[fc.STATE_DELAY] = delay
@@ -205,8 +244,7 @@ class CompensatedController:
             clock.previous, clock.gap = before
             self._leave_compiled()
             return None
-        inner._scalars[3] = dt
-        alpha = inner._alpha if dt == inner.dt else dt / (inner._filter_tau + dt)
+        fast.law.arrays.scalars[3] = dt  # the step the integrals and weights advance by
         held = np.zeros(self._predictor.n) if valves is None else valves.held().astype(float)
         spool = _NO_SPOOL if valves is None else _f(valves.spool)
         saved = fast.snapshot()
@@ -214,9 +252,9 @@ class CompensatedController:
         u: np.ndarray = fc.compensated_update(float(t), _f(state.position), _f(state.velocity), _f(state.pressure_1),
                                            _f(state.pressure_2), _f(reference.position), _f(reference.velocity),
                                            _f(reference.acceleration), _f(reference.jerk), spool, held, fast.args,
-                                           fast.law_args(alpha))
+                                           fast.law_args(law.filter_gain(dt)))
         memory, flag = fast.law.memory, fast.law.flag
-        if not (sane(inner.signal_array[STATE_ROWS]) and finite(u) and (flag[0] == 0.0 or sane(memory[0]))):
+        if not (sane(law.signal_array[STATE_ROWS]) and finite(u) and (flag[0] == 0.0 or sane(memory[0]))):
             fast.restore(saved)
             clock.previous, clock.gap = before
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: non-finite or absurd signals "

@@ -57,9 +57,10 @@ def make_controller(values: dict[str, Any], controller_type: str | None = None, 
         assert rb is not None and hyd is not None
         predictor = NominalPredictor(rb, hyd, delay, valve_tau, dt, p["timing.observer_time_constant"],
                                      kalman if filtered else None)
-        law = CompensatedController(law, predictor, valve_tau, p["valve.compensation_time_constant"],
-                                    p["timing.prediction_estimates"])
-        law.measures_delay = measured
-        law.compiled_updates = wall_time  # the node on the wall clock: the compiled law where it covers it
+        compensated = CompensatedController(law, predictor, valve_tau, p["valve.compensation_time_constant"],
+                                            p["timing.prediction_estimates"])
+        compensated.takes_sample_age = measured
+        compensated.compiled_updates = wall_time  # the node on the wall clock: the compiled law where it covers it
+        law = compensated
     law.uses_valve_states = p["valve_states.use"]
     return law

@@ -9,7 +9,9 @@ so a loop can call it without leaving machine code. Of the RNEA derivatives ``al
 one combination, ``d tau_ref/dt`` along ``(y_dot, y_ddot, a_ref_dot)``: :func:`update` takes it as
 one tangent of the RNEA pass, not the nine of the full Jacobians and ``M``.
 :class:`CompiledBackstepping` packs one controller's parameters and shares its state arrays
-(weights, integrals, signals), so the controller object sees every update.
+(weights, integrals, signals: :meth:`BacksteppingController.state_arrays
+<hydro_controller.backstepping.BacksteppingController.state_arrays>`), so the controller object sees every
+update, and takes the rest in and out by the controller's ``pack`` and ``unpack``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from hydro_controller.backstepping import BacksteppingController
+from hydro_controller.backstepping import BacksteppingArrays
 from hydro_controller.base import Controller
 from hydro_controller.law import NetworkArrays, control, errors_into
 from hydro_model.chain import (
@@ -43,51 +45,59 @@ from hydro_model.kernels import joint_kinematics
 
 def unsupported(controller: Controller) -> str | None:
     """Why :func:`update` cannot stand in for ``controller.update``, or ``None`` when it can."""
-    if type(controller) is not BacksteppingController:
+    arrays = controller.state_arrays()
+    if arrays is None or arrays.kernel != "backstepping":
         return f"the {controller.name} controller"
-    if chain_of(controller.rb) is None:
+    return chain_unsupported(arrays)
+
+
+def chain_unsupported(arrays: BacksteppingArrays) -> str | None:
+    """Why the compiled rigid body cannot stand in for the law's pinocchio model, or ``None``."""
+    if chain_of(arrays.rigid_body) is None:
         return "the URDF is not a serial chain of revolute joints"
     return None
 
 
 class CompiledBackstepping:
     """``args``: what :func:`update` takes after the measurement and the reference, for one
-    :class:`BacksteppingController`, sharing its weight, integral and signal arrays."""
+    :class:`BacksteppingController`, sharing its weight, integral and signal arrays
+    (:meth:`BacksteppingController.state_arrays`); the rest of its state is taken into :attr:`memory`
+    and handed back by the law's :meth:`~BacksteppingController.pack` and
+    :meth:`~BacksteppingController.unpack`."""
 
-    def __init__(self, ctrl: BacksteppingController) -> None:
-        reason = unsupported(ctrl)
+    def __init__(self, arrays: BacksteppingArrays) -> None:
+        reason = chain_unsupported(arrays)
         if reason is not None:
             raise ValueError(f"the compiled law does not support {reason}")
-        self.controller = ctrl
-        lk = ctrl.hyd.linkage
+        self.arrays = arrays
+        self.controller = ctrl = arrays.law
         # memory rows: previous velocity, filtered acceleration, hat Delta_t1, a state filter's model
         # acceleration; flag: velocity seen, that acceleration given for the next update
         self.memory = np.zeros((4, ctrl.n))
         self.flag = np.zeros(2)
-        self.chain = SerialChain(ctrl.rb)
+        self.chain = SerialChain(arrays.rigid_body)
+        a = arrays
         self.args: tuple[Any, ...] = (
-            (lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0), ctrl.gains, ctrl._hydraulics, ctrl._scalars, ctrl._net1,
-            ctrl._net2, ctrl.use_nn, ctrl.use_rise, ctrl.integrals, ctrl.signal_array,
-            ctrl.acceleration_source == "model", ctrl._alpha, self.memory, self.flag, self.chain.body,
-            np.zeros((ROWS, ctrl.n)), self.chain.workspace(), np.zeros((8, ctrl.n)))
+            a.linkage, a.gains, a.hydraulics, a.scalars, a.net1, a.net2, a.use_nn, a.use_rise, a.integrals, a.signals,
+            a.model_acceleration, a.alpha, self.memory, self.flag, self.chain.body, np.zeros((ROWS, ctrl.n)),
+            self.chain.workspace(), np.zeros((8, ctrl.n)))
         self.load()
+
+    @classmethod
+    def of(cls, controller: Controller) -> CompiledBackstepping:
+        """The compiled law of ``controller``; raises ValueError where :func:`unsupported` says why not."""
+        arrays = controller.state_arrays()
+        if arrays is None or arrays.kernel != "backstepping":
+            raise ValueError(f"the compiled law does not support the {controller.name} controller")
+        return cls(arrays)
 
     def load(self) -> None:
         """Take the controller's acceleration filter and ``hat Delta_t1`` into :attr:`memory`."""
-        c = self.controller
-        self.flag[0] = 0.0 if c._v_prev is None else 1.0
-        self.flag[1] = 0.0
-        if c._v_prev is not None:
-            self.memory[0] = c._v_prev
-        self.memory[1] = c._a_filtered
-        self.memory[2] = c.delta_t1_hat
+        self.controller.pack(self.memory, self.flag)
 
     def store(self) -> None:
         """Hand :attr:`memory` back to the controller (after a compiled run)."""
-        c = self.controller
-        c._v_prev = self.memory[0].copy() if self.flag[0] > 0.0 else None
-        c._a_filtered = self.memory[1].copy()
-        c.delta_t1_hat = self.memory[2].copy()
+        self.controller.unpack(self.memory, self.flag)
 
 
 @compiled

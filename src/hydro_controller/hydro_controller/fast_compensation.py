@@ -19,10 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from hydro_controller.backstepping import BacksteppingController
-from hydro_controller.compensation import CompensatedController
-from hydro_controller.fast import CompiledBackstepping, update
-from hydro_controller.fast import unsupported as law_unsupported
+from hydro_controller.base import Controller
+from hydro_controller.compensation import CompensatedArrays
+from hydro_controller.fast import CompiledBackstepping, chain_unsupported, update
 from hydro_controller.law import SIGNAL_NAMES
 from hydro_controller.predictor import MAX_STEP_S
 from hydro_model.chain import (
@@ -46,17 +45,22 @@ STATE_SPOOL_TIME, STATE_HAS_AHEAD, STATE_HAS_UNFINISHED, STATE_FROM, STATE_NEXT,
 _DELTA_T2_HAT = SIGNAL_NAMES.index("delta_t2_hat")
 
 
-def unsupported(controller: Any, measured_delay: bool = False) -> str | None:
+def unsupported(controller: Controller, measured_delay: bool = False) -> str | None:
     """Why :func:`compensated_update` cannot stand in for ``controller.update``, or ``None`` when it can
     (``measured_delay``: the caller sets each update's delay, as the wall-clock node does)."""
-    if not isinstance(controller, CompensatedController):
+    arrays = controller.state_arrays()
+    if arrays is None or arrays.kernel != "compensated":
         return f"the {controller.name} controller"
-    inner = controller._inner
-    if type(inner) is not BacksteppingController:
-        return f"the compensated {inner.name} controller"
-    if (reason := law_unsupported(inner)) is not None:
+    return _compensated_unsupported(arrays, measured_delay)
+
+
+def _compensated_unsupported(arrays: CompensatedArrays, measured_delay: bool) -> str | None:
+    inner = arrays.inner
+    if inner is None or inner.kernel != "backstepping":
+        return f"the compensated {arrays.controller.name} controller"
+    if (reason := chain_unsupported(inner)) is not None:
         return reason
-    if controller.measures_delay and not measured_delay:
+    if arrays.controller.takes_sample_age and not measured_delay:
         return "a measured delay (timing.delay_source measured, on the wall clock)"
     return None
 
@@ -274,15 +278,17 @@ class CompiledCompensation:
     """``args``: what :func:`compensated_update` takes after the sample, for one
     :class:`~hydro_controller.compensation.CompensatedController` over a backstepping law."""
 
-    def __init__(self, ctrl: CompensatedController, measured_delay: bool = False) -> None:
+    def __init__(self, ctrl: Controller, measured_delay: bool = False) -> None:
         reason = unsupported(ctrl, measured_delay)
         if reason is not None:
             raise ValueError(f"the compiled law does not support {reason}")
-        self.controller = ctrl
-        inner = ctrl._inner
-        assert isinstance(inner, BacksteppingController)
-        self.law = CompiledBackstepping(inner)
-        pred = ctrl._predictor
+        arrays = ctrl.state_arrays()
+        # as unsupported() found: the compensation over a backstepping law
+        assert arrays is not None and arrays.kernel == "compensated"
+        assert arrays.inner is not None and arrays.inner.kernel == "backstepping"
+        self.controller = arrays.controller
+        self.law = CompiledBackstepping(arrays.inner)
+        self.predictor = pred = arrays.predictor
         assert pred._compiled is not None
         chain, ws = pred._compiled
         n, hyd = pred.n, pred.hyd
@@ -299,8 +305,8 @@ class CompiledCompensation:
         self.estimate = np.zeros(4 * n)
         areas = np.ascontiguousarray(np.vstack([hyd.A1 * np.ones(n), hyd.A2 * np.ones(n)]), dtype=float)
         self.args: tuple[Any, ...] = (
-            float(pred.period), float(pred.observer_gain), bool(ctrl.use_estimates),
-            np.ascontiguousarray(ctrl._spool_gain, dtype=float), self.spool_hat, pred._table,
+            float(pred.period), float(pred.observer_gain), bool(self.controller.use_estimates),
+            np.ascontiguousarray(arrays.spool_gain, dtype=float), self.spool_hat, pred._table,
             hyd.linkage.is_cylinder, float(hyd.ps), float(hyd.pr), float(hyd.beta), chain, ws, pred._no_lag, areas,
             self.state, self.cmd_t, self.cmd_u, self.spool, self.ahead, *self.unfinished, *self.residuals,
             np.zeros((9, n)), np.zeros_like(ws[6]), pred.kalman_design is not None, self.gain, self.estimate)
@@ -308,7 +314,7 @@ class CompiledCompensation:
 
     def load(self) -> None:
         """Take the predictor's state (and the law's, :meth:`CompiledBackstepping.load`) into the arrays."""
-        pred = self.controller._predictor
+        pred = self.predictor
         commands = list(pred.commands)
         if len(commands) > MAX_IN_FLIGHT:
             raise ValueError(f"{len(commands)} commands in flight: the compiled law keeps {MAX_IN_FLIGHT}")
@@ -353,7 +359,7 @@ class CompiledCompensation:
 
     def store(self) -> None:
         """Hand the arrays back to the predictor and the law (after a compiled run)."""
-        pred, count = self.controller._predictor, int(self.state[STATE_COMMANDS])
+        pred, count = self.predictor, int(self.state[STATE_COMMANDS])
         pred.commands = deque((float(self.cmd_t[c]), self.cmd_u[c].copy()) for c in range(count))
         pred.spool, pred.spool_time = self.spool.copy(), float(self.state[STATE_SPOOL_TIME])
         pred.delay = float(self.state[STATE_DELAY])

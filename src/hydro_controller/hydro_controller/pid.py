@@ -8,23 +8,44 @@ actuator speed.
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
 from hydro_common.signals import Measurement, ValveState
-from hydro_controller.base import RejectedUpdateError, SampleClock, finite, held_joints, sane
+from hydro_controller.base import Controller, RejectedUpdateError, SampleClock, finite, held_joints, sane
 from hydro_controller.params import PID_SPECS
 from hydro_model.trajectories import ReferenceSample
 
+#: The run-time gains, by their name after ``pid.`` (:meth:`PidController.gain`).
+GAIN_NAMES = ("kp", "ki", "kd", "velocity_feedforward", "integral_limit")
 
-class PidController:
-    """Independent-joint PID; ``update`` follows the :class:`~hydro_controller.base.Controller` API."""
+
+@dataclass(frozen=True)
+class PidArrays:
+    """The PID law as the compiled engine's loop takes it (``hydro_analysis.fastsim``): copies, handed
+    back by :meth:`PidController.unpack` after the run."""
+
+    law: PidController
+    #: ``(5, n)``: kp [1/rad], ki [1/(rad*s)], kd [s/rad], the velocity feedforward [s/rad] and the
+    #: integral's anti-windup bound [rad*s]
+    gains: np.ndarray
+    #: ``(n,)``: the integral of the error [rad*s]
+    integral: np.ndarray
+    kernel: Literal["pid"] = "pid"
+
+
+class PidController(Controller):
+    """Independent-joint PID, a :class:`~hydro_controller.base.Controller`."""
 
     name = "pid"
     uses_valve_states = False
+    takes_sample_age = False  # the law answers for the instant it is given
+    has_lumped_estimates = False  # it estimates none
+    compiled_updates = False  # no compiled update of its own (hydro-sim's compiled engine has one)
     #: The gains (kp, ki, kd, kv) before a run-time change, until the next update hands over from them.
     _retuned_from: tuple[np.ndarray, ...] | None = None
 
@@ -40,10 +61,26 @@ class PidController:
         self.kv, self.integral_limit = p["pid.velocity_feedforward"], p["pid.integral_limit"]
 
     def reset(self) -> None:
+        """Zero the integral."""
         self.integral = np.zeros(self.n)
         self._retuned_from = None
         self.clock.reset()
-        self.signals: dict[str, np.ndarray] = {"z1": np.zeros(self.n), "integral": np.zeros(self.n)}
+        self._signals: dict[str, np.ndarray] = {"z1": np.zeros(self.n), "integral": np.zeros(self.n)}
+
+    @property
+    def signals(self) -> dict[str, np.ndarray]:
+        """``z1`` (the tracking error y - x1d [rad]) and ``integral`` [rad*s] of the last update."""
+        return self._signals
+
+    @property
+    def signal_array(self) -> None:
+        """None: the signals are kept by name only."""
+        return None
+
+    def gain(self, name: str) -> np.ndarray:
+        """Current value of gain ``name`` (:data:`GAIN_NAMES`; ValueError for another)."""
+        values = (self.kp, self.ki, self.kd, self.kv, self.integral_limit)
+        return np.array(values[GAIN_NAMES.index(name)], dtype=float)
 
     def set_gains(self, values: dict[str, Any]) -> None:
         """Change PID gains at run time; all are validated before any is applied."""
@@ -82,7 +119,7 @@ class PidController:
             limit = self._clamp(self.ki)
             integral = np.clip(np.where(has_ki, rest / np.where(has_ki, self.ki, 1.0), 0.0), -limit, limit)
         self.integral = integral
-        self.signals = {"z1": -e, "integral": self.integral.copy()}
+        self._signals = {"z1": -e, "integral": self.integral.copy()}
         command: np.ndarray = np.clip(u, -1.0, 1.0)
         return command
 
@@ -103,3 +140,20 @@ class PidController:
         wanted = np.where(has_ki, rest / np.where(has_ki, self.ki, 1.0), 0.0) - self.dt * e  # update adds dt e
         limit = self._clamp(self.ki)
         self.integral = np.clip(wanted, -limit, limit)
+
+    def set_sample_age(self, age: float) -> None:
+        """A no-op: the law does not measure its delay."""
+
+    def lumped_estimates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Zeros: the law estimates no uncertainty (:attr:`has_lumped_estimates` is False)."""
+        return np.zeros(self.n), np.zeros(self.n)
+
+    def state_arrays(self) -> PidArrays:
+        """The gains and the integral as the compiled engine's loop takes them (copies: :class:`PidArrays`)."""
+        gains = np.ascontiguousarray([self.kp, self.ki, self.kd, self.kv, self._clamp(self.ki)], dtype=float)
+        return PidArrays(self, gains, np.array(self.integral, dtype=float))
+
+    def unpack(self, integral: np.ndarray, z1: np.ndarray) -> None:
+        """The state a compiled run ended in: the integral [rad*s] and the last update's ``z1`` [rad]."""
+        self.integral = integral
+        self._signals = {"z1": z1, "integral": integral.copy()}

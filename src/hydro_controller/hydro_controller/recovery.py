@@ -24,12 +24,9 @@ the join starts may need more than any join: ``T`` is then at most :data:`MAX_JO
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
-
 import numpy as np
 
 from hydro_common.params import ParamSpec
-from hydro_common.signals import Measurement, ValveState
 from hydro_model.trajectories import ReferenceSample
 
 RECOVERY_SPECS: tuple[ParamSpec, ...] = (
@@ -111,11 +108,3 @@ class MinJerkJoin:
         d, v, a, j = _derivatives(self.coefficients, s)
         return ReferenceSample(reference.position + d, reference.velocity + v, reference.acceleration + a,
                                reference.jerk + j)
-
-
-@runtime_checkable
-class BumplessStart(Protocol):
-    """A law that can set its integrals so that its next command equals a given one."""
-
-    def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
-                       valves: ValveState | None, command: np.ndarray) -> None: ...

@@ -1,9 +1,9 @@
 """The control laws by name: what ``controller_type`` may name, and how each is built (ROS-free).
 
-Adding a law is one module (a class with the :class:`~hydro_controller.base.Controller` interface)
-and one line here, or one :func:`register_law` call. The factory
-(:func:`~hydro_controller.factory.make_controller`) builds the named law and, where the set-up asks
-for it, wraps it in the delay and valve compensation.
+Adding a law is one module (a subclass of :class:`~hydro_controller.base.Controller`, the one law
+interface, implementing each of its members) and one line here, or one :func:`register_law` call.
+The factory (:func:`~hydro_controller.factory.make_controller`) builds the named law and, where the
+set-up asks for it, wraps it in the delay and valve compensation.
 """
 
 from __future__ import annotations

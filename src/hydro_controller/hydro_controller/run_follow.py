@@ -10,8 +10,8 @@ messages of that run that came before it). The first sample answered by a fresh 
 of a run (a restarted controller), the first after a wall-time re-activate, after a new plant run,
 after the plant held for ``recovery.gap``, or after a gap longer than ``recovery.gap`` (a restarted
 trajectory) starts a *rejoin*: the law's integrals are set so that its first command equals the one
-the plant applies (``BumplessStart``: the ``valve_states`` command; the null of the plant's safe hold
-without one), and the reference is a minimum-jerk join from the measured state back onto the
+the plant applies (``Controller.start_bumpless``: the ``valve_states`` command; the null of the plant's
+safe hold without one), and the reference is a minimum-jerk join from the measured state back onto the
 trajectory (:class:`~hydro_controller.recovery.MinJerkJoin`).
 """
 
@@ -25,7 +25,7 @@ import numpy as np
 from hydro_common.errors import MessageError
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import Controller
-from hydro_controller.recovery import BumplessStart, MinJerkJoin
+from hydro_controller.recovery import MinJerkJoin
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import ValveStatesCodec
 from hydro_ros.grid import SampleGrid, is_new_run
@@ -157,8 +157,7 @@ class RunFollower:
         if reason == "start" and t * 1e9 < self.gap_ns:
             return
         self.join = join = MinJerkJoin(t, state.position, state.velocity, reference, *self.join_params)
-        if isinstance(law, BumplessStart):
-            law.start_bumpless(t, state, join.apply(t, reference), valves, self.hold.applied(valves))
+        law.start_bumpless(t, state, join.apply(t, reference), valves, self.hold.applied(valves))
         self.rejoins[reason] = self.rejoins.get(reason, 0) + 1
         self._info(f"rejoining the trajectory at t = {t:.3f} s ({reason}): minimum-jerk join over "
                    f"{join.duration:.2f} s from {np.round(state.position, 4).tolist()} rad")

@@ -155,7 +155,7 @@ class RunFollower:
         with sim time, and with wall time bumpless on the resting machine, without a join."""
         reason, self.resume = self.resume or "start", None
         if reason == "start" and t * 1e9 < self.gap_ns:
-            if not self.sim_time and isinstance(law, BumplessStart):
+            if not self.sim_time:
                 # wall time: the machine rests on the trajectory's start, valves null, until the first
                 # command; the law takes it over from what it applies (hydro-sim's law starts its plant)
                 law.start_bumpless(t, state, reference, valves, self.hold.applied(valves))

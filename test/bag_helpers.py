@@ -123,12 +123,15 @@ def _layout(dims: list[tuple[str, int, int]]) -> Any:
 
 
 def contract_messages(result: RunResult, dt_ns: int, controller_type: str | None, joints: slice = slice(None),
-                      stamped_commands: bool = True) -> Iterator[tuple[int, str, str, Any]]:
+                      stamped_commands: bool = True, reference_points: int = 1) -> Iterator[tuple[int, str, str, Any]]:
     """``(bag time, topic, type, message)`` of ``result`` as the node stack publishes them, per step.
 
     Sample ``k`` is stamped ``k * dt_ns``; ``joints`` keeps a subset of the joints;
     ``stamped_commands`` false writes ``valve_command`` in its earlier ``Float64MultiArray`` layout. JointTrajectory
     ``effort`` (jerk) and ``actuator_pressures.effort`` (x3) are left empty: the run does not hold them.
+    ``reference_points`` > 1 writes the reference as the trajectory node does, that many points a message
+    (``header.stamp`` the first's, ``time_from_start`` ``i * dt_ns``), each message at its first sample's
+    bag time; 1 writes one point a message (``time_from_start`` 0).
     """
     types = default_typestore().types
     names = list(np.array(result.joint_names)[joints])
@@ -151,12 +154,15 @@ def contract_messages(result: RunResult, dt_ns: int, controller_type: str | None
             effort=s["effort"][k])
         yield ns, "/actuator_pressures", "sensor_msgs/msg/JointState", types["sensor_msgs/msg/JointState"](
             header=_header(ns), name=names, position=s["pressure_1"][k], velocity=s["pressure_2"][k], effort=empty)
-        point = types["trajectory_msgs/msg/JointTrajectoryPoint"](
-            positions=s["reference"][k], velocities=s["reference_velocity"][k],
-            accelerations=s["reference_acceleration"][k], effort=empty,
-            time_from_start=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0))
-        yield ns, "/reference", "trajectory_msgs/msg/JointTrajectory", types["trajectory_msgs/msg/JointTrajectory"](
-            header=_header(ns), joint_names=names, points=[point])
+        if k % reference_points == 0:
+            duration = types["builtin_interfaces/msg/Duration"]
+            points = [types["trajectory_msgs/msg/JointTrajectoryPoint"](
+                positions=s["reference"][i], velocities=s["reference_velocity"][i],
+                accelerations=s["reference_acceleration"][i], effort=empty,
+                time_from_start=duration(sec=(i - k) * dt_ns // 1_000_000_000, nanosec=(i - k) * dt_ns % 1_000_000_000))
+                for i in range(k, min(k + reference_points, result.t.size))]
+            yield ns, "/reference", "trajectory_msgs/msg/JointTrajectory", types[
+                "trajectory_msgs/msg/JointTrajectory"](header=_header(ns), joint_names=names, points=points)
         if stamped_commands:
             yield ns, "/valve_command", "sensor_msgs/msg/JointState", types["sensor_msgs/msg/JointState"](
                 header=_header(ns), name=names, position=s["command"][k], velocity=empty, effort=empty)
@@ -171,13 +177,15 @@ def contract_messages(result: RunResult, dt_ns: int, controller_type: str | None
 
 def write_run_bag(result: RunResult, path: Path, *, storage: str = "mcap", controller_type: str | None = None,
                   dt_ns: int = 1_000_000, joints: slice = slice(None), skip_topics: tuple[str, ...] = (),
-                  custom_data: dict[str, str] | None = None, stamped_commands: bool = True
-                  ) -> dict[str, list[bytes]]:
-    """Write ``result`` into a bag at ``path`` as the stack would publish it; return the bytes per topic."""
+                  custom_data: dict[str, str] | None = None, stamped_commands: bool = True,
+                  reference_points: int = 1) -> dict[str, list[bytes]]:
+    """Write ``result`` into a bag at ``path`` as the stack would publish it (``reference_points`` a
+    reference message, :func:`contract_messages`); return the bytes per topic."""
     store = default_typestore()
     written: dict[str, list[bytes]] = {}
     with BagRecorder(path, storage=storage, flush_interval=None, custom_data=custom_data) as rec:
-        for ns, topic, msgtype, msg in contract_messages(result, dt_ns, controller_type, joints, stamped_commands):
+        for ns, topic, msgtype, msg in contract_messages(result, dt_ns, controller_type, joints, stamped_commands,
+                                                         reference_points):
             if topic in skip_topics:
                 continue
             if not rec.has_topic(topic):

@@ -12,6 +12,7 @@ import struct
 import tracemalloc
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -25,8 +26,8 @@ from hydro_bag.bagtime import clock_ns
 from hydro_bag.mcapscan import iter_messages, scan_mcap
 from hydro_bag.recorder import BagRecorder
 from hydro_common.errors import BagError, MessageError
-from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, encode_clock
-from hydro_ros.msgs import command_msg, joint_state, reference_msg
+from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, ReferencePoints, encode_clock
+from hydro_ros.msgs import command_msg, joint_state, reference_msg, reference_points_msg
 
 NAMES = ["joint1", "joint2", "joint3"]
 N = len(NAMES)
@@ -52,6 +53,10 @@ def _valid_messages() -> dict[str, tuple[Callable[[bytes], Any], bytes]]:
     framed.header.frame_id = "base_link"
     ref = reference_msg(NAMES, 5_000_000, q, v, e, j)
     ref.header.frame_id = "world"
+    rows = [np.vstack([a, 2.0 * a, -a]) for a in (q, v, e, j)]  # three points
+    offsets = [0, 1_000_000, 2_000_000]
+    points = reference_points_msg(NAMES, 9_000_000, offsets, *rows)
+    points.header.frame_id = "world"
     cmd = command_msg(NAMES, 7_000_000, np.clip(q, -1, 1))
     cmd.header.frame_id = "base_link"
     return {
@@ -59,6 +64,8 @@ def _valid_messages() -> dict[str, tuple[Callable[[bytes], Any], bytes]]:
         "joint_states_rclpy": (JS.decode, serialize_message(framed)),
         "reference": (REF.decode, REF.encode(5_000_000, q, v, e, j)),
         "reference_rclpy": (REF.decode, serialize_message(ref)),
+        "reference_points": (REF.decode, REF.encode_points(9_000_000, offsets, *rows)),
+        "reference_points_rclpy": (REF.decode, serialize_message(points)),
         "valve_command": (CMD.decode, CMD.encode(7_000_000, np.clip(q, -1, 1))),
         "valve_command_rclpy": (CMD.decode, _whole(CMD.decode, serialize_message(cmd))),
     }
@@ -100,6 +107,12 @@ def _decode_checked(decode: Callable[[bytes], Any], data: bytes) -> Any:
         except MessageError as exc:
             assert exc.reason, exc
             return None
+    if isinstance(out, ReferencePoints):  # (m, N) arrays at m strictly increasing stamps
+        m = len(out.stamps_ns)
+        assert 1 <= m <= REF.max_points and all(b > a for a, b in pairwise(out.stamps_ns))
+        rows = [out.position, out.velocity, out.acceleration, out.jerk]
+        assert all(a.shape == (m, N) and np.all(np.isfinite(a)) for a in rows)
+        return out
     arrays = [out] if isinstance(out, np.ndarray) else [a for a in out if isinstance(a, np.ndarray)]
     assert arrays and all(a.shape == (N,) and np.all(np.isfinite(a)) for a in arrays)
     return out

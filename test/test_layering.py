@@ -32,7 +32,8 @@ ROS_FREE_MODULES = ("hydro_plant.plant", "hydro_plant.simulated_arm", "hydro_con
                     "hydro_bag.bagio", "hydro_bag.recorder", "hydro_bag.replay", "hydro_bag.bagtopics",
                     "hydro_bag.bagtime", "hydro_bag.recorder_status",
                     "hydro_ros.topics", "hydro_ros.supervisor", "hydro_controller.setup_check",
-                    "hydro_ros.grid", "hydro_ros.cdr", "hydro_controller.pairing", "hydro_controller.run_follow",
+                    "hydro_ros.grid", "hydro_ros.cdr", "hydro_ros.cdr_base", "hydro_ros.cdr_reference",
+                    "hydro_controller.pairing", "hydro_controller.run_follow",
                     "hydro_controller.answer_timing")
 
 #: rosdep keys of the third-party Python modules the packages import.

@@ -16,6 +16,7 @@ import yaml
 
 from bag_helpers import contract_messages
 from conftest import PAPER_CONFIG
+from hydro_analysis.bagseries import load_run
 from hydro_analysis.report import report, sample_gaps
 from hydro_analysis.sim import simulate
 from hydro_bag.recorder import BagRecorder, default_typestore
@@ -81,6 +82,7 @@ def test_a_lockstep_bag_under_two_cpu_hogs_holds_every_sample(tmp_path: Path) ->
     for topic in ("/joint_states", "/actuator_pressures", "/valve_states", "/valve_command", "/controller/signals",
                   "/clock"):
         assert counts[topic] == 5000, counts
-    assert counts["/reference"] >= 5000, counts
+    run_in_bag = load_run(tmp_path / "bag")  # the reference: several points a message, one for every sample
+    assert run_in_bag.unpaired == 0 and run_in_bag.t.size == 5000, (run_in_bag.unpaired, run_in_bag.t.size)
     run_info = json.loads((tmp_path / "out" / "run.json").read_text())
     assert run_info["samples_received"] == 5000 and run_info["references_received"] == 5000, run_info

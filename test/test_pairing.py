@@ -6,6 +6,7 @@ test_ros_inputs.py, test_ros_nodes.py and test_ros_recovery.py.
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Callable
 from typing import Any
@@ -19,7 +20,7 @@ from hydro_controller.pairing import MAX_PENDING, HeldBack, SampleIntake, Sample
 from hydro_controller.run_follow import RunFollower
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec, ValveStatesCodec
-from hydro_ros.topics import ACTUATOR_PRESSURES, JOINT_STATES, VALVE_STATES
+from hydro_ros.topics import ACTUATOR_PRESSURES, JOINT_STATES, REFERENCE, VALVE_STATES
 
 NAMES = ["j1", "j2", "j3"]
 DT_NS = 1_000_000  # 1 kHz
@@ -191,12 +192,20 @@ class _Intake:
         zero = np.zeros(3)
         return self.ref.encode(stamp, zero, zero, zero, zero)
 
+    def points(self, stamp: int, m: int, offsets: list[int] | None = None, position: np.ndarray | None = None) -> bytes:
+        """A multi-point reference message: ``m`` points from ``stamp`` (time_from_start ``i * dt``
+        unless ``offsets``), point ``i`` at position ``0.01 i`` rad and velocity ``0.001 i`` rad/s."""
+        rows = np.arange(m, dtype=float)[:, None] * np.ones(3)
+        return self.ref.encode_points(stamp, offsets if offsets is not None else [i * DT_NS for i in range(m)],
+                                      0.01 * rows if position is None else position, 0.001 * rows, np.zeros((m, 3)),
+                                      np.zeros((m, 3)))
+
 
 def test_intake_files_valid_parts_and_drops_malformed_and_absurd_ones() -> None:
     t = _Intake(clock=10 * DT_NS)
     assert t.intake.sample(JOINT_STATES, t.state(3 * DT_NS), t.on_js) == 3 * DT_NS
     assert t.intake.sample(ACTUATOR_PRESSURES, t.pressures(3 * DT_NS), t.on_js) == 3 * DT_NS
-    assert t.intake.reference(t.reference(3 * DT_NS), t.on_js) == 3 * DT_NS
+    assert t.intake.reference(t.reference(3 * DT_NS), t.on_js) == [3 * DT_NS]
     assert t.pairing.complete(3 * DT_NS) and t.drops == []
     assert t.intake.sample(ACTUATOR_PRESSURES, t.pressures(4 * DT_NS, 1e12), t.on_js) is None  # beyond 3 * supply
     assert t.intake.sample(JOINT_STATES, t.state(4 * DT_NS, float("nan")), t.on_js) is None
@@ -251,7 +260,7 @@ def test_intake_stale_samples_a_lockstep_resend_and_older_ones() -> None:
 def test_intake_an_answered_reference_point_is_not_needed_and_not_counted() -> None:
     t = _Intake(clock=10 * DT_NS)
     t.pairing.forget(5 * DT_NS)
-    assert t.intake.reference(t.reference(4 * DT_NS), t.on_js) is None
+    assert t.intake.reference(t.reference(4 * DT_NS), t.on_js) == []
     assert t.drops == [] and len(t.pairing.held) == 0 and not t.pairing.references
 
 
@@ -269,3 +278,69 @@ def test_intake_wall_time_snaps_to_the_grid_and_refuses_a_clock_ahead() -> None:
     t.on_js(t.state(point + 500 * DT_NS))  # stamped half a second after it arrived: the plant's clock is ahead
     assert t.drops[-1] == (JOINT_STATES, "clock") and t.follow.clock.refusal is not None
     assert t.taken == [point + DT_NS]
+
+
+# -- multi-point reference messages ------------------------------------------------------------------
+def _filed(t: _Intake) -> dict[int, tuple[float, float]]:
+    """The reference points filed: stamp -> (position, velocity) of joint 1."""
+    return {stamp: (float(r.position[0]), float(r.velocity[0])) for stamp, r in t.pairing.references.items()}
+
+
+def test_intake_files_every_point_of_a_multi_point_message_by_stamp() -> None:
+    t = _Intake(clock=10 * DT_NS)
+    assert t.intake.reference(t.points(3 * DT_NS, 10), t.on_js) == [k * DT_NS for k in range(3, 13)]
+    assert t.drops == [] and _filed(t) == {(3 + i) * DT_NS: (0.01 * i, 0.001 * i) for i in range(10)}
+    # a sample answered in the middle of the next message: only the points after it are filed
+    t.pairing.forget(14 * DT_NS)
+    assert t.intake.reference(t.points(13 * DT_NS, 5), t.on_js) == [15 * DT_NS, 16 * DT_NS, 17 * DT_NS]
+    assert _filed(t) == {(15 + i) * DT_NS: (0.01 * (2 + i), 0.001 * (2 + i)) for i in range(3)}
+    assert t.drops == [] and len(t.pairing.held) == 0
+    # the points complete their samples as one-point messages do
+    for k in (15, 16):
+        t.intake.sample(JOINT_STATES, t.state(k * DT_NS), t.on_js)
+        t.intake.sample(ACTUATOR_PRESSURES, t.pressures(k * DT_NS), t.on_js)
+    assert t.pairing.complete(15 * DT_NS) and t.pairing.complete(16 * DT_NS) and not t.pairing.complete(17 * DT_NS)
+    _, ref, _ = t.pairing.take(16 * DT_NS)
+    np.testing.assert_array_equal(ref.position, np.full(3, 0.03))
+
+
+def test_intake_wall_time_takes_each_point_onto_the_grid_within_the_tolerance() -> None:
+    now = time.time_ns()
+    t = _Intake(sim_time=False, clock=now)
+    origin = now // DT_NS * DT_NS - 1_000 * DT_NS
+    t.follow.follow((origin, 1), answered=False)
+    start = origin + 1_001 * DT_NS
+    jitter = [0, DT_NS + 200_000, 2 * DT_NS - 100_000, 3 * DT_NS]  # each within 250 us of its grid point
+    assert t.intake.reference(t.points(start + 50_000, 4, jitter), t.on_js) == [start + i * DT_NS for i in range(4)]
+    t2 = _Intake(sim_time=False, clock=now)
+    t2.follow.follow((origin, 1), answered=False)
+    beyond = [0, DT_NS, 2 * DT_NS + 300_000, 3 * DT_NS]  # point 2 300 us off
+    assert t2.intake.reference(t2.points(start, 4, beyond), t2.on_js) == []
+    assert t2.drops == [(REFERENCE, "points")] and not t2.pairing.references and len(t2.pairing.held) == 0
+    close = [0, DT_NS, DT_NS + 400_000]  # points 1 and 2 on the same grid point
+    assert t2.intake.reference(t2.points(start, 3, close), t2.on_js) == []
+    assert t2.drops[-1] == (REFERENCE, "points") and not t2.pairing.references
+
+
+def test_intake_drops_a_malformed_multi_point_message_whole() -> None:
+    """One bad point (off the grid, out of bounds, NaN, a short array, time_from_start back or negative,
+    too far ahead): the message is dropped and counted once with its reason, none of its points filed."""
+    t = _Intake(clock=10 * DT_NS, max_lead_ns=100 * DT_NS)
+    grid = [i * DT_NS for i in range(8)]
+    far = np.zeros((8, 3))
+    far[5, 2] = 2.5  # beyond the joint limit (2 rad)
+    cases = [
+        (t.points(3 * DT_NS, 8, [*grid[:4], 4 * DT_NS + 1, *grid[5:]]), "points"),  # point 4 off the sim-time grid
+        (t.points(3 * DT_NS, 8, position=far), "bounds"),
+        (t.points(3 * DT_NS, 8, [*grid[:6], 5 * DT_NS, 7 * DT_NS]), "points"),  # back in time
+        (t.points(3 * DT_NS, 3, [-DT_NS, 0, DT_NS]), "points"),  # negative
+        (t.points(100 * DT_NS, 20), "future"),  # its last point 119 ms, beyond the 100 ms lead of the clock
+    ]
+    nan = bytearray(t.points(3 * DT_NS, 8))
+    struct.pack_into("<d", nan, len(nan) - 16, float("nan"))  # point 7's last jerk
+    cases.append((bytes(nan), "non_finite"))
+    for data, reason in cases:
+        assert t.intake.reference(data, t.on_js) == [], reason
+        assert t.drops[-1] == (REFERENCE, reason)
+    assert len(t.drops) == len(cases) and not t.pairing.references and len(t.pairing.held) == 0
+    assert t.intake.reference(t.points(3 * DT_NS, 8), t.on_js) == [k * DT_NS for k in range(3, 11)]  # the path works

@@ -222,3 +222,38 @@ def test_valve_commands_read_from_either_layout(short_run: RunResult, tmp_path: 
     assert np.array_equal(run.command.values, short_run.series["command"])
     assert np.allclose(run.command.t, short_run.t, rtol=0.0, atol=1e-9)
 
+
+
+@pytest.mark.parametrize("points", [1, 10, 50])
+def test_reference_read_from_one_or_many_points_a_message(short_run: RunResult, tmp_path: Path, points: int) -> None:
+    """A bag's reference, one point a message (older bags, other publishers: time_from_start 0) or the
+    trajectory node's several (each at header.stamp + time_from_start), gives the run's reference."""
+    from hydro_analysis.bagseries import load_run
+
+    written = write_run_bag(short_run, tmp_path / "bag", controller_type="pid", reference_points=points)
+    assert len(written["/reference"]) == -(-short_run.t.size // points)
+    run = load_run(tmp_path / "bag")
+    assert run.unpaired == 0 and run.unused_references == 0 and run.notes == []
+    np.testing.assert_allclose(run.t, short_run.t, rtol=0.0, atol=1e-12)
+    for key in ("reference", "reference_velocity", "reference_acceleration"):
+        assert np.array_equal(getattr(run, key), short_run.series[key]), key
+
+
+def test_a_reference_message_with_time_from_start_going_back_is_skipped_whole(short_run: RunResult,
+                                                                               tmp_path: Path) -> None:
+    from bag_helpers import contract_messages
+    from hydro_analysis.bagseries import load_run
+    from hydro_bag.recorder import BagRecorder, default_typestore
+
+    store = default_typestore()
+    with BagRecorder(tmp_path / "bag", storage="mcap", flush_interval=None) as rec:
+        for ns, topic, msgtype, msg in contract_messages(short_run, 1_000_000, "pid", reference_points=5):
+            if topic == "/reference" and ns == 10_000_000:  # points 10-14: the fourth one's time_from_start back
+                msg.points[3].time_from_start.nanosec = 1_000_000
+            if not rec.has_topic(topic):
+                rec.add_topic(topic, msgtype)
+            rec.write(topic, ns, store.serialize_cdr(msg, msgtype))
+    run = load_run(tmp_path / "bag")
+    assert run.unpaired == 5
+    assert run.notes == ["reference messages skipped, their time_from_start negative or not increasing: 1"]
+    assert 0.010 not in np.round(run.t, 6).tolist() and 0.015 in np.round(run.t, 6).tolist()

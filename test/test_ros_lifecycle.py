@@ -53,8 +53,9 @@ class Client:
             self.states[stamp], self.velocities[stamp] = q, v
 
         def on_ref(data: bytes) -> None:
-            stamp, x, *_ = ref.decode(data)
-            self.refs[stamp] = x
+            points = ref.decode(data)
+            for stamp, x in zip(points.stamps_ns, points.position, strict=True):
+                self.refs[stamp] = x
 
         def on_valves(data: bytes) -> None:
             stamp, _, u, locked = vs.decode(data)

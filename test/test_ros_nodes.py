@@ -26,6 +26,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from hydro_analysis.sim import simulate
+from hydro_bag.recorder import default_typestore
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params_file import node_params, read_params_file
 from hydro_common.signals import Measurement
@@ -44,10 +45,12 @@ from hydro_ros.msgs import (
     ns_to_stamp,
     read_signals,
     reference_msg,
+    reference_points_msg,
     signals_msg,
     stamp_to_ns,
 )
 from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, DropCounter, Histogram, qos
+from hydro_ros.topics import REFERENCE_MAX_POINTS
 from hydro_trajectory.trajectory_node import TrajectoryNode
 from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, ros_tester, spin_until
 
@@ -91,8 +94,10 @@ class Probe:
             self.valves[stamp] = tuple(arrays)
 
         def on_ref(data: bytes) -> None:
-            stamp, *arrays = ref.decode(data)
-            self.refs[stamp] = tuple(arrays)
+            points = ref.decode(data)
+            for i in range(len(points)):
+                stamp, *arrays = points.point(i)
+                self.refs[stamp] = tuple(arrays)
 
         self.node.create_subscription(JointState, "joint_states", on_state, qos(5000), raw=True)
         self.node.create_subscription(JointState, "actuator_pressures", on_pressures, qos(5000), raw=True)
@@ -177,6 +182,14 @@ def test_in_process_diagnostics(lockstep_in_process: dict[str, Any]) -> None:
 
 
 # -- codecs against rclpy's serialization -----------------------------------------------------------
+def _same_but_padding(ours: bytes, theirs: bytes, msgtype: str) -> bool:
+    """``ours`` byte for byte rclpy's ``theirs`` but for the alignment padding, which rclpy leaves
+    uninitialised: ``theirs`` with its padding zeroed (read and written again by rosbags) equals ``ours``."""
+    store = default_typestore()
+    return len(ours) == len(theirs) and ours == bytes(store.serialize_cdr(store.deserialize_cdr(theirs, msgtype),
+                                                                          msgtype))
+
+
 @pytest.mark.parametrize("names", [NAMES, ["a"], ["abcd", "e", "fgh", "ijklm", "x"]])
 def test_codecs_write_and_read_the_standard_messages(names: list[str]) -> None:
     rng = np.random.default_rng(len(names))
@@ -197,8 +210,28 @@ def test_codecs_write_and_read_the_standard_messages(names: list[str]) -> None:
     assert list(m.joint_names) == names and len(m.points) == 1 and p.time_from_start.sec == 0
     assert all(np.array_equal(a, b) for a, b in zip((p.positions, p.velocities, p.accelerations, p.effort),
                                                     (x, y, z, w), strict=True))
-    stamp, *arrays = ref.decode(serialize_message(reference_msg(names, 42, x, y, z, w)))
-    assert stamp == 42 and all(np.array_equal(a, b) for a, b in zip(arrays, (x, y, z, w), strict=True))
+    points = ref.decode(serialize_message(reference_msg(names, 42, x, y, z, w)))
+    stamp, *arrays = points.point(0)
+    assert len(points) == 1 and stamp == 42
+    assert all(np.array_equal(a, b) for a, b in zip(arrays, (x, y, z, w), strict=True))
+    # several points: header.stamp the first's, time_from_start i * dt (the trajectory node's messages)
+    m = 7
+    rows = [rng.normal(size=(m, n)) * 10.0 ** rng.integers(-300, 300, size=(m, n)) for _ in range(4)]
+    offsets = [i * DT_NS for i in range(m)]
+    stamp0 = 12_345_000_000
+    msg = deserialize_message(ref.encode_points(stamp0, offsets, *rows), JointTrajectory)
+    assert msg == reference_points_msg(names, stamp0, offsets, *rows)  # rclpy reads our bytes as the message
+    for back in (ref.decode(ref.encode_points(stamp0, offsets, *rows)), ref.decode(serialize_message(msg))):
+        assert back.stamps_ns == tuple(stamp0 + o for o in offsets)  # and we read rclpy's bytes
+        assert all(np.array_equal(a, b) for a, b in zip((back.position, back.velocity, back.acceleration,
+                                                         back.jerk), rows, strict=True))
+    framed = reference_points_msg(names, stamp0, [0, 3 * DT_NS], *(r[:2] for r in rows))
+    framed.header.frame_id = "world"  # another writer's layout: the generic reader, the same points
+    back = ref.decode(serialize_message(framed))
+    assert back.stamps_ns == (stamp0, stamp0 + 3 * DT_NS) and np.array_equal(back.jerk, rows[3][:2])
+    # byte for byte the same as rclpy's serialisation, but for the padding (rclpy leaves it uninitialised)
+    assert _same_but_padding(ref.encode_points(stamp0, offsets, *rows), serialize_message(msg),
+                             "trajectory_msgs/msg/JointTrajectory")
     cmd = CommandCodec(names)
     u = rng.uniform(-1.0, 1.0, size=n)  # a spool command is in [-1, 1]; anything else is dropped
     m = deserialize_message(cmd.encode(42, u), JointState)
@@ -221,6 +254,31 @@ def test_codecs_write_and_read_the_standard_messages(names: list[str]) -> None:
     assert (clock.clock.sec, clock.clock.nanosec) == (5, 7)
 
 
+def _bad_multi_point_references(ref: ReferenceCodec, x: np.ndarray) -> list[tuple[bytes, str]]:
+    """Multi-point ``reference`` messages each broken one way, with the reason they are refused for."""
+    def rows(m: int) -> list[np.ndarray]:
+        return [np.tile(x, (m, 1)) for _ in range(4)]
+
+    def msg(offsets: list[int], *arrays: Any) -> bytes:
+        return serialize_message(reference_points_msg(NAMES, 5 * DT_NS, offsets, *(arrays or rows(len(offsets)))))
+
+    short = rows(4)
+    short[1] = [x, x, x[:2], x]  # point 2's velocities: 2 entries
+    nan = rows(6)
+    nan[2] = nan[2].copy()
+    nan[2][5, 1] = np.nan  # point 5's acceleration
+    return [
+        (msg([-DT_NS, 0, DT_NS]), "points"),  # time_from_start negative
+        (msg([0, 2 * DT_NS, DT_NS]), "points"),  # not increasing
+        (msg([0, DT_NS, DT_NS]), "points"),  # the same twice
+        (msg([i * DT_NS for i in range(51)]), "points"),  # more than REFERENCE_MAX_POINTS (50)
+        (msg([i * DT_NS for i in range(80)]), "size"),  # longer than the topic's bound
+        (msg([i * DT_NS for i in range(4)], *short), "length"),
+        (ref.encode_points(0, [i * DT_NS for i in range(6)], *nan), "non_finite"),
+        (msg([i * DT_NS for i in range(6)], *nan), "non_finite"),
+    ]
+
+
 def test_codecs_reject_what_breaks_the_contract() -> None:
     js, ref, cmd = JointStateCodec(NAMES), ReferenceCodec(NAMES), CommandCodec(NAMES)
     x = np.array([0.1, 0.2, 0.3])
@@ -233,6 +291,7 @@ def test_codecs_reject_what_breaks_the_contract() -> None:
         (js, b"garbage!", "encoding"),
         (ref, serialize_message(JointTrajectory(joint_names=NAMES)), "points"),
         (ref, ref.encode(0, x, x, x, np.array([np.nan, 0.0, 0.0])), "non_finite"),
+        *((ref, data, reason) for data, reason in _bad_multi_point_references(ref, x)),
         (cmd, cmd.encode(0, np.array([0.1, -np.inf, 0.0])), "non_finite"),
         (cmd, cmd.encode(0, np.array([0.1, 3.0, 0.0])), "range"),
         (cmd, serialize_message(command_msg([], 0, x[:2])), "length"),
@@ -683,25 +742,44 @@ def test_realtime_plant_trips_to_its_safe_hold_when_the_loop_cannot_keep_up(ros:
 
 
 def test_trajectory_publishes_ahead_by_sim_time(ros: tuple[Any, LeanExecutor, Any]) -> None:
+    """Every point up to the clock plus the horizon, a top-up's points in one message (at most
+    REFERENCE_MAX_POINTS): header.stamp the first point's, time_from_start i * dt; the values the
+    trajectory's."""
     ctx, executor, tester = ros
     node = TrajectoryNode(context=ctx, parameter_overrides=params(use_sim_time=True, horizon=0.1))
     executor.add_node(node)
-    refs: dict[int, JointTrajectory] = {}
-    tester.create_subscription(JointTrajectory, "reference", lambda m: refs.__setitem__(stamp_to_ns(m.header.stamp), m),
-                               REFERENCE_QOS)
-    spin_until(executor, lambda: len(refs) == 101, 10.0, "the first 0.1 s of points")
+    messages: list[JointTrajectory] = []
+    tester.create_subscription(JointTrajectory, "reference", messages.append, REFERENCE_QOS)
+    points: dict[int, Any] = {}
+    seen = [0]  # messages taken into points
+
+    def count() -> int:
+        while len(messages) > seen[0]:
+            msg = messages[seen[0]]
+            seen[0] += 1
+            start = stamp_to_ns(msg.header.stamp)
+            assert 1 <= len(msg.points) <= REFERENCE_MAX_POINTS
+            for i, p in enumerate(msg.points):
+                assert (p.time_from_start.sec, p.time_from_start.nanosec) == divmod(i * DT_NS, 1_000_000_000)
+                assert start + i * DT_NS not in points  # each point once
+                points[start + i * DT_NS] = p
+        return len(points)
+
+    spin_until(executor, lambda: count() == 101, 10.0, "the first 0.1 s of points")
     executor.spin_until(lambda: False, timeout_sec=0.1)
-    assert sorted(refs) == [k * DT_NS for k in range(101)]  # nothing beyond the horizon
+    assert count() == 101 and sorted(points) == [k * DT_NS for k in range(101)]  # nothing beyond the horizon
+    first = len(messages)
+    assert first == 3  # the start-up's 101 points: 50 + 50 + 1
     clock = tester.create_publisher(Clock, "/clock", 10)
     spin_until(executor, lambda: clock.get_subscription_count() >= 1, 10.0, "the time source to subscribe")
     clock.publish(Clock(clock=ns_to_stamp(50 * DT_NS)))
-    spin_until(executor, lambda: len(refs) == 151, 10.0, "points up to /clock + horizon")
+    spin_until(executor, lambda: count() == 151, 10.0, "points up to /clock + horizon")
+    assert len(messages) == first + 1  # one top-up: its 50 new points in one message
     traj = trajectory_from_params(node_params(read_params_file(CONFIG), "trajectory"), 3)
-    for k in (0, 1, 77, 150):
-        p, s = refs[k * DT_NS].points[0], traj.sample(k * (1.0 / 1000.0))
+    for k in (0, 1, 49, 50, 77, 100, 101, 150):
+        p, s = points[k * DT_NS], traj.sample(k * (1.0 / 1000.0))
         assert np.array_equal(p.positions, s.position) and np.array_equal(p.velocities, s.velocity)
         assert np.array_equal(p.accelerations, s.acceleration) and np.array_equal(p.effort, s.jerk)
-        assert p.time_from_start.sec == 0 and p.time_from_start.nanosec == 0
 
 
 # -- parameters ------------------------------------------------------------------------------------------

@@ -82,8 +82,9 @@ class Watch:
             self.q[stamp] = q
 
         def on_ref(data: bytes) -> None:
-            stamp, x, *_ = rc.decode(data)
-            self.ref[stamp] = x
+            points = rc.decode(data)
+            for stamp, x in zip(points.stamps_ns, points.position, strict=True):
+                self.ref[stamp] = x
 
         def on_vs(data: bytes) -> None:
             stamp, _, u, _ = vs.decode(data)

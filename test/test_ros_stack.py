@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 from domains import taint
+from hydro_analysis.bagseries import load_run
 from hydro_analysis.sim import simulate
 from hydro_bringup import plan as launch_plan
 from hydro_bringup import stack
@@ -200,7 +201,10 @@ def test_bag_records_every_message_of_a_lockstep_run(tmp_path: Path) -> None:
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
     for topic in ("/joint_states", "/actuator_pressures", "/valve_command", "/controller/signals", "/clock"):
         assert counts[topic] == 500, counts  # the start barriers waited for the recorder: none missed
-    assert counts["/reference"] >= 500
+    # the reference: a top-up's points a message, a point for every sample
+    assert counts["/reference"] < 500
+    run = load_run(tmp_path / "bag")
+    assert run.unpaired == 0 and np.array_equal(np.round(run.t * 1000.0), np.arange(500))
 
 
 def test_lockstep_equals_hydro_sim_with_delay_servo_valves_and_noisy_sensors(tmp_path: Path) -> None:

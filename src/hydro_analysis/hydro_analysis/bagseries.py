@@ -1,9 +1,10 @@
 """Decode a recorded run (the topics of docs/interfaces.md) into numpy time series.
 
 :func:`load_run` reads ``joint_states`` and ``reference`` (required) and pairs them by
-``header.stamp`` (exact): sample ``k`` is the ``joint_states`` message stamped ``t_k`` with the
-``reference`` stamped ``t_k``, ``t`` is that stamp in seconds -- the series ``hydro-sim`` computes
-its metrics on. Optional topics add series with their own time axes: ``actuator_pressures``
+stamp (exact): sample ``k`` is the ``joint_states`` message stamped ``t_k`` with the ``reference``
+point stamped ``t_k`` (``header.stamp + time_from_start``: one point a message with
+``time_from_start`` 0, or several), ``t`` is that stamp in seconds -- the series ``hydro-sim``
+computes its metrics on. Optional topics add series with their own time axes: ``actuator_pressures``
 (its stamps), ``valve_command`` (at the stamp of the sample each answers; in bags of the
 earlier ``Float64MultiArray`` layout at its bag time, as below) and ``controller/signals`` (no header:
 their bag times, moved onto the stamp time line by the median offset between the bag times and
@@ -19,6 +20,7 @@ The controller's name comes from ``/diagnostics`` (key ``controller_type``), els
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -101,7 +103,9 @@ class _Collected:
     truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     duplicates: int = 0
     resent: int = 0
+    #: reference points by stamp (``header.stamp + time_from_start``)
     refs: dict[int, tuple[list[str], np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    bad_references: int = 0  # reference messages skipped: time_from_start negative or not increasing
     pressures: list[tuple[int, list[str], np.ndarray, np.ndarray]] = field(default_factory=list)
     #: (time [ns], stamped, u): a stamped command's time is the stamp of the sample it answers, on
     #: the stamp time line; an unstamped one's (the Float64MultiArray layout) its bag time
@@ -149,13 +153,7 @@ def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
             out.truth.setdefault(_stamp_ns(msg), (_as_row(msg.position, m), _as_row(msg.velocity, m),
                                                   _as_row(msg.effort, m)))
         elif what == "reference":
-            stamp = _stamp_ns(msg)
-            if stamp not in out.refs and msg.points:
-                p = msg.points[0]
-                names = list(msg.joint_names)
-                m = len(names) or len(p.positions)
-                out.refs[stamp] = (names, _as_row(p.positions, m), _as_row(p.velocities, m),
-                                   _as_row(p.accelerations, m))
+            _reference_points(msg, out)
         elif what == "actuator_pressures":
             names = list(msg.name)
             m = len(names) or len(msg.position)
@@ -182,6 +180,23 @@ def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
                     if kv.key == "controller_type" and kv.value and out.controller is None:
                         out.controller = str(kv.value)
     return out
+
+
+def _reference_points(msg: Any, out: _Collected) -> None:
+    """File each point of a ``reference`` message at ``header.stamp + time_from_start`` (one point with
+    ``time_from_start`` 0, or several), the first message of a stamp kept; a message whose
+    ``time_from_start`` is negative or not increasing is skipped whole (counted in ``bad_references``)."""
+    stamp = _stamp_ns(msg)
+    offsets = [int(p.time_from_start.sec) * 1_000_000_000 + int(p.time_from_start.nanosec) for p in msg.points]
+    if offsets and (offsets[0] < 0 or any(b <= a for a, b in pairwise(offsets))):
+        out.bad_references += 1
+        return
+    names = list(msg.joint_names)
+    for p, offset in zip(msg.points, offsets, strict=True):
+        if stamp + offset not in out.refs:
+            m = len(names) or len(p.positions)
+            out.refs[stamp + offset] = (names, _as_row(p.positions, m), _as_row(p.velocities, m),
+                                        _as_row(p.accelerations, m))
 
 
 def load_run(path: str | Path, bag: Bag | None = None) -> BagRun:
@@ -240,6 +255,9 @@ def _load(bag: Bag) -> BagRun:
                  duplicates=c.duplicates, resent=c.resent,
                  truncation=bag.truncation, counts={topic: info.count for topic, info in bag.topics.items()},
                  **cols)
+    if c.bad_references:
+        run.notes.append(f"reference messages skipped, their time_from_start negative or not increasing: "
+                         f"{c.bad_references}")
     _truth(c, run, stamps)
     offset = int(np.median([bag_ns - stamp for stamp, (bag_ns, *_) in c.states.items()]))
     _pressures(c, run)

@@ -26,13 +26,16 @@ from hydro_ros.msgs import (
     TRUE_JOINT_STATES,
     SampleGrid,
 )
-from hydro_ros.node import DIAGNOSTICS_QOS, STATE_DEPTH, keep_all, qos
+from hydro_ros.node import DIAGNOSTICS_QOS, REFERENCE_POINTS_PER_MESSAGE, STATE_DEPTH, keep_all, qos
 from hydro_ros.source import PublisherCheck, SourceFilter, attach
 
 #: The plant's qualified name: the samples' one sender.
 PLANT = "/plant"
 #: Samples a hand-off queue holds between two drains (the executor drains after each callback).
 HANDOFF_DEPTH = 1000
+#: Realtime ``reference`` queue [messages]: the span of STATE_DEPTH samples (0.1 s) at the trajectory's
+#: points per message (depth [messages] = span [points] / REFERENCE_POINTS_PER_MESSAGE, hydro_ros.node).
+REFERENCE_QUEUE = max(1, STATE_DEPTH // REFERENCE_POINTS_PER_MESSAGE)
 
 
 def published_samples(monitor: Monitor) -> int:
@@ -103,7 +106,7 @@ class Monitor(Node):
             if expect_truth:
                 self._local.append(table.read(self, TRUE_JOINT_STATES, self._keep(self._on_truth), HANDOFF_DEPTH))
             self.ref_sub = self._sourced(JointTrajectory, REFERENCE, self._on_reference,
-                                         qos(STATE_DEPTH, transient_local=True), "trajectory")
+                                         qos(REFERENCE_QUEUE, transient_local=True), "trajectory")
         elif measure:
             # lockstep: keep-all, as the plant's writers, so a monitor that falls behind loses nothing;
             # realtime: the nodes' depth (a reader 5000 deep kept 86 MB of an 8 MiB flood, one 100 deep
@@ -112,7 +115,7 @@ class Monitor(Node):
             self.js_sub = self._sourced(JointState, JOINT_STATES, self._on_state, state_qos, "plant")
             self.ref_sub = self._sourced(JointTrajectory, REFERENCE, self._on_reference,
                                          keep_all(qos(5000, transient_local=True)) if lockstep
-                                         else qos(STATE_DEPTH, transient_local=True), "trajectory")
+                                         else qos(REFERENCE_QUEUE, transient_local=True), "trajectory")
             if expect_truth:
                 self.truth_sub = self._sourced(JointState, TRUE_JOINT_STATES, self._on_truth, state_qos, "plant")
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAGNOSTICS_QOS)
@@ -238,17 +241,18 @@ class Monitor(Node):
         if self.grid is None:
             self._early_refs.append(msg)
             return
-        try:
-            stamp, x, xd, xdd, _ = self._ref_codec.decode(msg)
+        try:  # a message's points are all taken or (one malformed, or off the grid) none
+            points = self._ref_codec.decode(msg)
+            ks = [self.grid.index(stamp) for stamp in points.stamps_ns]
         except MessageError:
             self.malformed += 1
             return
-        k = self._index(stamp)
-        if k is None or self.have_reference[k]:
-            return
-        self.series["reference"][k], self.series["reference_velocity"][k] = x, xd
-        self.series["reference_acceleration"][k] = xdd
-        self.have_reference[k] = True
+        for i, k in enumerate(ks):
+            if k >= self.steps or self.have_reference[k]:
+                continue
+            self.series["reference"][k], self.series["reference_velocity"][k] = points.position[i], points.velocity[i]
+            self.series["reference_acceleration"][k] = points.acceleration[i]
+            self.have_reference[k] = True
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:

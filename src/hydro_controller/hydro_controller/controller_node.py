@@ -76,8 +76,8 @@ from hydro_ros.node import (
     DIAGNOSTICS_QOS,
     ERROR,
     OK,
-    REFERENCE_DEPTH,
     REFERENCE_QOS,
+    REFERENCE_SPAN_POINTS,
     SIGNALS_QOS,
     TIME_REFERENCE_QOS,
     WARN,
@@ -96,7 +96,7 @@ NODE_NAME = "controller"
 #: Messages kept that belong to no run known yet (off the grid, or older than the last answered
 #: sample): a restarted plant's first samples and their reference points can come before its
 #: ``plant/time_reference``; they are taken once it has come.
-MAX_HELD_BACK = 2 * REFERENCE_DEPTH
+MAX_HELD_BACK = 2 * REFERENCE_SPAN_POINTS
 
 
 class ControllerNode(ManagedHydroNode):
@@ -130,7 +130,7 @@ class ControllerNode(ManagedHydroNode):
         self.timing = AnswerTiming(not self.sim_time, (JOINT_STATES, ACTUATOR_PRESSURES)
                                    + ((VALVE_STATES,) if self.use_valves else ()), self.controller,
                                    float(values["timing.max_step"]))
-        self.pairing = SamplePairing(not self.sim_time, self.use_valves, 2 * REFERENCE_DEPTH, MAX_HELD_BACK)
+        self.pairing = SamplePairing(not self.sim_time, self.use_valves, 2 * REFERENCE_SPAN_POINTS, MAX_HELD_BACK)
         decoders = {JOINT_STATES: JointStateCodec(names, JOINT_STATES),
                     ACTUATOR_PRESSURES: JointStateCodec(names, ACTUATOR_PRESSURES), VALVE_STATES: valve_states}
         self.intake = SampleIntake(self.pairing, decoders, ReferenceCodec(names), bounds, self.follow, self.timing,
@@ -320,9 +320,10 @@ class ControllerNode(ManagedHydroNode):
 
     def _on_reference(self, msg: bytes) -> None:
         self.timing.profile.begin()
-        stamp = self.intake.reference(msg, self._on_reference)
-        if stamp is not None:
+        stamps = self.intake.reference(msg, self._on_reference)  # every point of the message, or none
+        for stamp in stamps:
             self._try(stamp)
+        if stamps:
             self.intake.replay_if_due()
 
     def _send_again(self, stamp: int) -> bool:

@@ -231,24 +231,40 @@ class SampleIntake:
         pairing.add(topic, stamp, (a, b, c), sent)
         return stamp
 
-    def reference(self, msg: bytes, callback: Callable[[bytes], None]) -> int | None:
-        """File one reference point; its stamp, None if dropped or not needed (already answered)."""
+    def reference(self, msg: bytes, callback: Callable[[bytes], None]) -> list[int]:
+        """File the points of one reference message, all or none: the stamps filed, in order (empty if
+        the message was dropped, or every point is for a sample answered already).
+
+        The whole message is checked before any point is filed: decoded (names, lengths, finite,
+        ``time_from_start`` not negative and increasing), every point on the grid and after the one
+        before (:meth:`RunFollower.points_on_grid`), the last within the lead, each within the bounds;
+        one failure drops it, counted once with its reason.
+        """
         try:
-            stamp, x, xd, xdd, xddd = self.references.decode(msg)
-            stamp = self._file_stamp(stamp)
-            self.bounds.check_reference(x, xd, xdd, xddd)
+            points = self.references.decode(msg)
+            stamps = self.follow.points_on_grid(points.stamps_ns)
+            self._clock_within_lead(stamps[-1])
+            for i in range(len(points)):
+                self.bounds.check_reference(*points.point(i)[1:])
         except MessageError as exc:
             self._refused(REFERENCE, exc, callback, msg)
-            return None
+            return []
         pairing = self.pairing
         last = pairing.last_stamp
-        if last is not None and stamp <= last:
-            if self.sim_time and stamp < last - self.follow.gap_ns:
+        if last is not None and stamps[0] <= last:
+            if self.sim_time and stamps[0] < last - self.follow.gap_ns:
                 pairing.held.hold(callback, msg)  # perhaps for a restarted lockstep plant's run
-            return None  # a point for a sample already answered (e.g. transient-local history): not needed
-        if pairing.add_reference(stamp, ReferenceSample(x, xd, xdd, xddd)):
+            # points for samples already answered (e.g. transient-local history): not needed
+            first = next((i for i, stamp in enumerate(stamps) if stamp > last), len(stamps))
+        else:
+            first = 0
+        overflows = 0
+        for i in range(first, len(stamps)):
+            _, x, xd, xdd, xddd = points.point(i)
+            overflows += pairing.add_reference(stamps[i], ReferenceSample(x, xd, xdd, xddd))
+        for _ in range(overflows):
             self.drop(REFERENCE, "overflow", f"more than {pairing.max_references} points ahead buffered")
-        return stamp
+        return stamps[first:]
 
     def replay_if_due(self) -> None:
         """Take again what waited for the sim clock, once it runs."""
@@ -262,7 +278,10 @@ class SampleIntake:
 
     def _file_stamp(self, stamp: int) -> int:
         """The stamp to file a message under; raises :class:`MessageError` off the grid or too far ahead."""
-        stamp = self.follow.on_grid(stamp)
+        return self._clock_within_lead(self.follow.on_grid(stamp))
+
+    def _clock_within_lead(self, stamp: int) -> int:
+        """``stamp`` (on the grid); raises :class:`MessageError` if too far ahead of the node's clock."""
         now = self.clock_ns()
         if now:
             self.pairing.held.clock_runs()

@@ -17,7 +17,7 @@ trajectory (:class:`~hydro_controller.recovery.MinJerkJoin`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -84,6 +84,27 @@ class RunFollower:
             else:
                 stamp = self.grid.nearest(stamp, self.stamp_tolerance_ns)
         return stamp
+
+    def points_on_grid(self, stamps: Sequence[int]) -> list[int]:
+        """The stamps to file a reference message's points under: the first as :meth:`on_grid` files it,
+        each later one on the grid point within ``stamp_tolerance_ns`` of it (sim time: exactly on it;
+        before a wall-time grid is known, the grid through the first point), strictly after the one
+        before. Raises :class:`MessageError`: reason ``stamp`` for the first point off the grid
+        (perhaps a run not known yet), ``points`` for a later one off it or on its predecessor's."""
+        first = self.on_grid(stamps[0])
+        grid = self.grid if self.grid is not None else SampleGrid(self.rate_hz, first)
+        tolerance = 0 if self.sim_time else self.stamp_tolerance_ns
+        filed = [first]
+        for i in range(1, len(stamps)):
+            try:
+                stamp = grid.nearest(stamps[i], tolerance)
+            except MessageError as exc:
+                raise MessageError("points", f"reference point {i}: {exc.message}") from None
+            if stamp <= filed[-1]:
+                raise MessageError("points", f"reference point {i} ({stamps[i]} ns) falls on the grid point of "
+                                             f"point {i - 1} or before it")
+            filed.append(stamp)
+        return filed
 
     def within_lead(self, stamp: int, now_ns: int) -> int:
         """``stamp``; raises :class:`MessageError` (reason ``future``) more than ``max_lead_ns`` ahead of ``now_ns``."""

@@ -111,17 +111,29 @@ def joint_state(names: Sequence[str], stamp_ns: int, position: np.ndarray, veloc
 # -- reference ----------------------------------------------------------------------------------
 def reference_msg(names: Sequence[str], stamp_ns: int, position: np.ndarray, velocity: np.ndarray,
                   acceleration: np.ndarray, jerk: np.ndarray) -> JointTrajectory:
-    """``trajectory_msgs/JointTrajectory`` with one point; ``effort`` carries the jerk."""
+    """``trajectory_msgs/JointTrajectory`` with one point at ``stamp_ns``; ``effort`` carries the jerk."""
+    return reference_points_msg(names, stamp_ns, [0], [position], [velocity], [acceleration], [jerk])
+
+
+def reference_points_msg(names: Sequence[str], stamp_ns: int, offsets_ns: Sequence[int],
+                         position: Sequence[np.ndarray], velocity: Sequence[np.ndarray],
+                         acceleration: Sequence[np.ndarray], jerk: Sequence[np.ndarray]) -> JointTrajectory:
+    """``trajectory_msgs/JointTrajectory`` with point ``i`` at ``stamp_ns + offsets_ns[i]``
+    (``time_from_start`` [ns]), its rows ``position[i]`` etc.; ``effort`` carries the jerk."""
     msg = JointTrajectory()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.joint_names = list(names)
-    point = JointTrajectoryPoint()
-    point.positions = to_array(position)
-    point.velocities = to_array(velocity)
-    point.accelerations = to_array(acceleration)
-    point.effort = to_array(jerk)
-    point.time_from_start = Duration(sec=0, nanosec=0)
-    msg.points = [point]
+    points = []
+    for i, offset in enumerate(offsets_ns):
+        point = JointTrajectoryPoint()
+        point.positions = to_array(position[i])
+        point.velocities = to_array(velocity[i])
+        point.accelerations = to_array(acceleration[i])
+        point.effort = to_array(jerk[i])
+        sec, nanosec = divmod(int(offset), 1_000_000_000)
+        point.time_from_start = Duration(sec=sec, nanosec=nanosec)
+        points.append(point)
+    msg.points = points
     return msg
 
 

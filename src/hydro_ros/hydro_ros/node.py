@@ -3,9 +3,9 @@
 QoS of the topic contract (docs/ros_stack.md has the table):
 
 - ``joint_states``, ``actuator_pressures``: reliable, volatile, keep-last :data:`STATE_DEPTH`.
-- ``reference``: reliable, transient-local, keep-last :data:`REFERENCE_HISTORY` on the writer and
-  :data:`REFERENCE_DEPTH` on the readers; the trajectory node publishes points ahead of time, a
-  late subscriber gets the history.
+- ``reference``: reliable, transient-local, keep-last :data:`REFERENCE_HISTORY` messages on the writer
+  (:func:`reference_writer_qos`) and :data:`REFERENCE_DEPTH` on the readers; the trajectory node
+  publishes points ahead of time, several a message, and a late subscriber gets the history.
 - ``valve_command``: reliable, volatile, keep-last 10.
 - ``controller/signals``, ``/diagnostics``: reliable, volatile, keep-last 100 / 10.
 - ``/clock``: reliable, volatile, keep-last 1 (rclpy's time source subscribes best effort).
@@ -13,6 +13,7 @@ QoS of the topic contract (docs/ros_stack.md has the table):
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -34,16 +35,30 @@ from hydro_common.params import ParamSpec
 from hydro_ros import realtime
 from hydro_ros.looptime import Histogram as Histogram  # re-exported: the nodes import it from here
 
-#: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
 RCLError = _rclpy.RCLError
 
+#: Keep-last depth of the plant's state publishers (a slow reader may lag this many samples).
 STATE_DEPTH = 100
-#: Keep-last depth of ``reference`` readers; the trajectory node keeps its horizon below half.
-REFERENCE_DEPTH = 1000
-#: Keep-last depth of the trajectory's ``reference`` writer: the history a late reader gets. 5 s at
-#: 1 kHz: hydro-stack's monitor, in a realtime run that does not wait for it, once matched the
-#: trajectory 2.3 s after the plant started (discovery, quiet machine) and had lost the first 1.5 s.
-REFERENCE_HISTORY = 5000
+#: Points per ``reference`` message in the steady state: the trajectory node sends the points due
+#: since its last top-up in one message, every ``publish_period`` (10 ms by default): 10 at 1 kHz.
+REFERENCE_POINTS_PER_MESSAGE = 10
+#: The span [points, 1 kHz] a ``reference`` reader's queue keeps (1 s); the trajectory node keeps its
+#: horizon below half of it, and the controller buffers twice as many points by stamp.
+REFERENCE_SPAN_POINTS = 1000
+#: The span [points, 1 kHz] of the trajectory's ``reference`` writer history: what a late reader gets
+#: (5 s: hydro-stack's monitor, in a realtime run that does not wait for it, once matched the trajectory
+#: 2.3 s after the plant started, discovery on a quiet machine, and had lost the first 1.5 s).
+REFERENCE_HISTORY_POINTS = 5000
+# QoS depths count messages, not points. Invariant: depth [messages] = span [points] /
+# REFERENCE_POINTS_PER_MESSAGE, so at the trajectory's packaging the queues keep the spans above. A
+# publisher of fewer points per message (one each, as other publishers may send) gets a proportionally
+# shorter span; the trajectory node sizes its writer from its own publish_period (reference_writer_qos).
+#: Keep-last depth of ``reference`` readers [messages]: 100, 1 s of the trajectory's messages.
+REFERENCE_DEPTH = REFERENCE_SPAN_POINTS // REFERENCE_POINTS_PER_MESSAGE
+#: Keep-last depth of the ``reference`` writer at the default period [messages]: 500, 5 s.
+REFERENCE_HISTORY = REFERENCE_HISTORY_POINTS // REFERENCE_POINTS_PER_MESSAGE
+#: The writer history's span [s] (REFERENCE_HISTORY_POINTS at 1 kHz).
+REFERENCE_HISTORY_S = 5.0
 
 
 def qos(depth: int, transient_local: bool = False, reliable: bool = True) -> QoSProfile:
@@ -70,13 +85,20 @@ def keep_all(profile: QoSProfile) -> QoSProfile:
 
 STATE_QOS = qos(STATE_DEPTH)
 REFERENCE_QOS = qos(REFERENCE_DEPTH, transient_local=True)
-REFERENCE_WRITER_QOS = qos(REFERENCE_HISTORY, transient_local=True)
 COMMAND_QOS = qos(10)
 SIGNALS_QOS = qos(100)
 VALVE_STATES_QOS = qos(100)  # the contract: reliable, volatile, keep-last 100
 CLOCK_QOS = qos(1)
 DIAGNOSTICS_QOS = qos(10)
 TIME_REFERENCE_QOS = qos(1, transient_local=True)  # the run's origin, for a node started late
+
+
+def reference_writer_qos(publish_period_s: float) -> QoSProfile:
+    """The trajectory's ``reference`` writer: transient-local, REFERENCE_HISTORY_S of its messages (one
+    per top-up of ``publish_period_s``), at most REFERENCE_HISTORY_POINTS messages (one point each)."""
+    depth = min(REFERENCE_HISTORY_POINTS, math.ceil(REFERENCE_HISTORY_S / publish_period_s))
+    return qos(depth, transient_local=True)
+
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN

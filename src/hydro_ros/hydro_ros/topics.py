@@ -21,6 +21,11 @@ DIAGNOSTICS = "/diagnostics"
 #: Not recorded (not in the table below): a bag's first sample stamp carries the same origin.
 TIME_REFERENCE = "plant/time_reference"
 
+#: Points one ``reference`` message carries at most (``JointTrajectory.points``): the trajectory node
+#: splits a top-up with more due into several messages, and a reader drops a longer one (reason
+#: ``points``; its size bound, ``hydro_ros.cdr.ReferenceCodec.max_bytes``, fits this many). 50 ms at 1 kHz.
+REFERENCE_MAX_POINTS = 50
+
 #: Topic (as the nodes name it: relative unless absolute) -> ROS 2 message type.
 CONTRACT_TOPICS: dict[str, str] = {
     JOINT_STATES: "sensor_msgs/msg/JointState",

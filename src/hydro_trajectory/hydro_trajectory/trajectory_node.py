@@ -1,12 +1,14 @@
 """``trajectory_node``: publishes the reference ahead of time, off the control loop's critical path.
 
-Every sample time ``t_k`` of the run gets one ``reference`` message (``JointTrajectory``, one point:
-position, velocity, acceleration, and the jerk in ``effort``), stamped with the stamp of the
-``joint_states`` sample it is for. The node publishes the points whose stamp is at most
-``horizon`` seconds ahead of its clock, topping up from a wall-clock timer every
-``publish_period``; the controller buffers them by stamp, so a control step never waits for it.
-``reference`` is reliable and transient-local with a deep history, so a late subscriber gets the
-points already published.
+Every sample time ``t_k`` of the run gets one reference point (position, velocity, acceleration,
+and the jerk in ``effort``) for the ``joint_states`` sample stamped ``t_k``. The node publishes the
+points whose stamp is at most ``horizon`` seconds ahead of its clock, topping up from a wall-clock
+timer every ``publish_period``; each top-up's new points go out as one ``reference`` message
+(``JointTrajectory``; several of at most ``REFERENCE_MAX_POINTS`` points if more are due):
+``header.stamp`` is the first point's stamp, point ``i``'s ``time_from_start`` is ``i * dt`` (the
+grid's period in integer ns). The controller buffers the points by stamp, so a control step never
+waits for this node. ``reference`` is reliable and transient-local with 5 s of history, so a late
+subscriber gets the points already published.
 
 - With ``use_sim_time`` (lockstep) the grid starts at 0: point ``k`` is stamped ``k * dt`` and
   sampled at ``t = k * dt`` (the float ``hydro-sim`` uses), ahead of the ``/clock`` the plant
@@ -53,8 +55,7 @@ from hydro_ros.node import (
     ERROR,
     LOCKSTEP_SPECS,
     OK,
-    REFERENCE_DEPTH,
-    REFERENCE_WRITER_QOS,
+    REFERENCE_SPAN_POINTS,
     THREAD_PRIORITY_SPEC,
     TIME_REFERENCE_QOS,
     DropCounter,
@@ -63,11 +64,13 @@ from hydro_ros.node import (
     diagnostics,
     keep_all,
     qos,
+    reference_writer_qos,
     steady_clock,
 )
 from hydro_ros.params import declare_and_read
 from hydro_ros.runtime import freeze_heap, run_node
 from hydro_ros.source import PLANT_SOURCE, SourcedSubscriptions, describe_intruders
+from hydro_ros.topics import REFERENCE_MAX_POINTS
 
 NODE_NAME = "trajectory"
 #: Wall time: a first joint_states stamp farther than this from the node's clock is not taken as the origin.
@@ -114,26 +117,27 @@ class TrajectoryNode(HydroNode):
         self.grid = SampleGrid(p["control_rate_hz"])
         self.horizon_ns = int(p["horizon"] * 1e9)
         ahead = self.horizon_ns // self.grid.dt_ns
-        if ahead > REFERENCE_DEPTH // 2:
+        if ahead > REFERENCE_SPAN_POINTS // 2:
             raise ConfigError(f"{NODE_NAME}.horizon", f"{p['horizon']} s is {ahead} points ahead; at most "
-                              f"{REFERENCE_DEPTH // 2} fit the reference QoS history ({REFERENCE_DEPTH})")
+                              f"{REFERENCE_SPAN_POINTS // 2} fit the readers' reference queues "
+                              f"({REFERENCE_SPAN_POINTS} points)")
         self.trajectory.sample(0.0)  # compiles the trajectory before the first point
         self.start_subscribers: int = p["start.reference_subscribers"]
         self.sim_time: bool = self.get_parameter("use_sim_time").value
         # per top-up. Wall time: twice what a period of the timer uses, so the horizon fills over its first
         # tenths of a second instead of in one burst (200 points at once, taken by the controller while
         # the plant already ran, held the loop past the command timeout in a quarter of the starts)
-        self.max_points = (REFERENCE_DEPTH // 2 if self.sim_time
+        self.max_points = (REFERENCE_SPAN_POINTS // 2 if self.sim_time
                            else max(2, math.ceil(2.0 * p["publish_period"] * 1e9 / self.grid.dt_ns)))
 
         freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         # lockstep: keep-all (the oldest point acknowledged by every reader makes room), see hydro_ros.node.keep_all
         keep = self.sim_time and bool(p["lockstep_keep_all"])
-        self.ref_pub = self.create_publisher(JointTrajectory, REFERENCE,
-                                             keep_all(REFERENCE_WRITER_QOS) if keep else REFERENCE_WRITER_QOS)
+        writer = reference_writer_qos(p["publish_period"])  # 5 s of messages, one per top-up
+        self.ref_pub = self.create_publisher(JointTrajectory, REFERENCE, keep_all(writer) if keep else writer)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.drops = DropCounter(self.get_logger().warning, JOINT_STATES)
-        self._codec = ReferenceCodec(self.names)  # points go out as CDR bytes (hydro_ros.cdr)
+        self._codec = ReferenceCodec(self.names)  # messages go out as CDR bytes (hydro_ros.cdr)
         self._js_codec = JointStateCodec(self.names)
         self._first_seen: float | None = None  # wall time: when the first joint_states sample came
         self.next_k = 0
@@ -148,7 +152,8 @@ class TrajectoryNode(HydroNode):
         self._run_sub = self._subscribe(TimeReference, TIME_REFERENCE, self._on_run_bytes, TIME_REFERENCE_QOS)
         if not self.sim_time:
             # deep: the first sample must still be there when this node first spins
-            self._js_sub = self._subscribe(JointState, JOINT_STATES, self._on_first_sample, qos(REFERENCE_DEPTH))
+            self._js_sub = self._subscribe(JointState, JOINT_STATES, self._on_first_sample,
+                                           qos(REFERENCE_SPAN_POINTS))  # 1 s of samples
         steady = steady_clock()
         self.create_timer(p["publish_period"], self.top_up, clock=steady)
         if self._sources.filters:  # the messages of a publisher the graph named late
@@ -234,21 +239,27 @@ class TrajectoryNode(HydroNode):
             self.next_k = current
             self.jumps += 1
         end = max(now, self.grid.origin_ns) + self.horizon_ns
-        for _ in range(self.max_points):  # bounded: a clock jump must not turn into a publishing loop
-            if self.grid.stamp_ns(self.next_k) > end:
-                break
-            self.publish_point(self.next_k)
-            self.next_k += 1
+        # bounded: a clock jump must not turn into a publishing loop
+        due = min(self.max_points, max(0, (end - self.grid.stamp_ns(self.next_k)) // self.grid.dt_ns + 1))
+        while due > 0:
+            count = min(due, REFERENCE_MAX_POINTS)
+            self.publish_points(self.next_k, count)
+            self.next_k += count
+            due -= count
 
-    def publish_point(self, k: int) -> None:
-        """Publish the reference for sample ``k``."""
-        s = self.trajectory.sample(self.grid.time(k))
+    def publish_points(self, k: int, count: int) -> None:
+        """Publish the reference for samples ``k`` to ``k + count - 1`` in one message: ``header.stamp``
+        that of sample ``k``, point ``i`` ``time_from_start`` = ``i * dt_ns`` (on the grid, exact)."""
+        samples = [self.trajectory.sample(self.grid.time(k + i)) for i in range(count)]
+        dt_ns = self.grid.dt_ns
         try:
-            self.ref_pub.publish(self._codec.encode(self.grid.stamp_ns(k), s.position, s.velocity, s.acceleration,
-                                                    s.jerk))
+            self.ref_pub.publish(self._codec.encode_points(
+                self.grid.stamp_ns(k), [i * dt_ns for i in range(count)], [s.position for s in samples],
+                [s.velocity for s in samples], [s.acceleration for s in samples], [s.jerk for s in samples]))
         except RCLError as exc:  # keep-all: a reader took nothing for the writers' whole max_blocking_time
-            self.fail(f"reference point {k} could not be published ({str(exc).split(',')[0]}): a reliable "
-                      f"subscriber has not taken the last points (lockstep_keep_all waits up to max_blocking_time)")
+            self.fail(f"reference points {k}-{k + count - 1} could not be published ({str(exc).split(',')[0]}): a "
+                      f"reliable subscriber has not taken the last points (lockstep_keep_all waits up to "
+                      f"max_blocking_time)")
 
     def publish_diagnostics(self) -> None:
         level, message = self.status()

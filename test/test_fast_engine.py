@@ -349,6 +349,33 @@ def test_the_ahead_of_time_build_runs_without_numba_and_equals_the_jit_bit_for_b
             assert np.array_equal(a[name], b[name]), name
 
 
+_REALTIME_PLANT = """
+import sys, numpy as np
+from hydro_common.params_file import read_params_file, node_params
+from hydro_model import jit
+from hydro_plant.simulated_arm import SimulatedArm
+arm = SimulatedArm(node_params(read_params_file(sys.argv[1]), "plant"), engine="compiled", eager=True,
+                   rest_until_commanded=True)
+rng = np.random.default_rng(0)
+for k in range(300):  # 0-2 commands a period, from the period's start to two periods on
+    for _ in range(int(rng.integers(0, 3))):
+        arm.write(rng.uniform(-0.1, 0.1, 3), float(rng.choice([0.0, 5e-4, rng.uniform(0.0, 1e-3), 2e-3])))
+    arm.advance()
+    arm.read()
+print("numba imported:", "numba" in sys.modules, jit._active)
+"""
+
+
+@pytest.mark.skipif(jit.aot_status() != "ahead-of-time build", reason=f"the kernels are not built ahead of time "
+                    f"({jit.aot_status()}); make setup builds them")
+def test_the_realtime_plant_runs_on_the_ahead_of_time_build_alone() -> None:
+    """The realtime plant node's simulator never activates numba: a kernel call the build lacks would
+    compile (20-45 ms) in the middle of a run, past the plant's command timeout."""
+    done = subprocess.run([sys.executable, "-c", _REALTIME_PLANT, str(PAPER_CONFIG)], capture_output=True, text=True,
+                          timeout=600, check=True)
+    assert "numba imported: False False" in done.stdout, done.stdout + done.stderr
+
+
 @pytest.mark.parametrize("joints,payload", [(3, 0.0), (3, 12.5), (7, 3.0)])
 def test_the_urdf_reader_gives_pinocchios_model(tmp_path, joints, payload) -> None:
     """hydro_model.urdf (no pinocchio) against pinocchio's model of the same file: placements, axes,

@@ -67,7 +67,18 @@ def record(config: Path, tmp: Path) -> dict[str, dict[Any, Any]]:
     # the state filter's design, on the reference path's model, before a compiled noisy run
     sim.simulate(config, "mrbfnn_rise", 0.01, overrides=FILTERED, engine="compiled")
     _record_wall_clock_law(config)
+    _record_realtime_plant(config)
     return jit.recorded()
+
+
+def _record_realtime_plant(config: Path) -> None:
+    """The realtime plant node's simulator: its warm-up runs every path of its compiled period (whole,
+    and split at a command's arrival)."""
+    from hydro_common.params_file import node_params, read_params_file
+    from hydro_plant.simulated_arm import SimulatedArm
+
+    SimulatedArm(node_params(read_params_file(config), "plant"), engine="compiled", eager=True,
+                 rest_until_commanded=True)
 
 
 def _record_wall_clock_law(config: Path) -> None:

@@ -43,13 +43,14 @@ class SimulatedArm:
             integrate = compiled_period(self.plant)
             if integrate is not None:
                 self.plant.integrate, self.engine = integrate, "compiled"
-        # compiles the integrator's paths before the first sample: a switch on the grid, none, and
-        # one inside a substep (a first compile mid-run would stall the loop)
+        # every path of the integrator before the first sample (a first compile mid-run stalls the loop
+        # 20-45 ms): a period without a switch and one split inside a substep, twice, since a call the
+        # ahead-of-time build lacks makes numba run every kernel from then on (hydro_model.jit)
         zero = np.zeros(self.plant.n)
-        self.plant.step(zero)
-        self.plant.step(zero)
-        self.plant.command(zero, 0.3 * self.plant.control_period / self.plant.substeps)
-        self.plant.advance()
+        for _ in range(2):
+            self.plant.step(zero)
+            self.plant.command(zero, 0.3 * self.plant.control_period / self.plant.substeps)
+            self.plant.advance()
         self.plant.reset()
         self._eager = eager
         self._rest = rest_until_commanded

@@ -22,6 +22,7 @@ from hydro_common.signals import Measurement, ValveState
 from hydro_controller.backstepping import STATE_ROWS
 from hydro_controller.base import Controller, RejectedUpdateError, finite, sane
 from hydro_controller.predictor import NominalPredictor
+from hydro_model import jit
 from hydro_model.trajectories import ReferenceSample
 
 if TYPE_CHECKING:
@@ -248,11 +249,12 @@ class CompensatedController(Controller):
         held = np.zeros(self._predictor.n) if valves is None else valves.held().astype(float)
         spool = _NO_SPOOL if valves is None else _f(valves.spool)
         saved = fast.snapshot()
-        # looked up at each call: once numba is active the module's global names its dispatcher (hydro_model.jit)
-        u: np.ndarray = fc.compensated_update(float(t), _f(state.position), _f(state.velocity), _f(state.pressure_1),
-                                           _f(state.pressure_2), _f(reference.position), _f(reference.velocity),
-                                           _f(reference.acceleration), _f(reference.jerk), spool, held, fast.args,
-                                           fast.law_args(law.filter_gain(dt)))
+        args = (float(t), _f(state.position), _f(state.velocity), _f(state.pressure_1), _f(state.pressure_2),
+                _f(reference.position), _f(reference.velocity), _f(reference.acceleration), _f(reference.jerk), spool,
+                held, fast.args, fast.law_args(law.filter_gain(dt)))
+        if fast.update is None:  # bound once: the arguments' types are the same at every update (hydro_model.jit)
+            fast.update = jit.bind(fc.compensated_update, *args)
+        u: np.ndarray = fast.update(*args)
         memory, flag = fast.law.memory, fast.law.flag
         if not (sane(law.signal_array[STATE_ROWS]) and finite(u) and (flag[0] == 0.0 or sane(memory[0]))):
             fast.restore(saved)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -310,6 +311,8 @@ class CompiledCompensation:
             hyd.linkage.is_cylinder, float(hyd.ps), float(hyd.pr), float(hyd.beta), chain, ws, pred._no_lag, areas,
             self.state, self.cmd_t, self.cmd_u, self.spool, self.ahead, *self.unfinished, *self.residuals,
             np.zeros((9, n)), np.zeros_like(ws[6]), pred.kalman_design is not None, self.gain, self.estimate)
+        #: :func:`compensated_update` bound to these arguments' types at the first update (hydro_model.jit.bind)
+        self.update: Callable[..., np.ndarray] | None = None
         self.load()
 
     def load(self) -> None:

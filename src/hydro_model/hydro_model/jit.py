@@ -91,6 +91,26 @@ class Kernel:
         return f"<compiled kernel {self.name}>"
 
 
+def bind(fn: F, *args: Any) -> F:
+    """The machine code that runs the kernel ``fn`` for arguments of the types of ``args``: the
+    ahead-of-time build's where it has them, else numba's dispatcher (numba activated).
+
+    For a loop that calls ``fn`` from Python with arguments of the same types every time: the
+    returned function skips the per-call look-up of the build by argument types (:func:`type_key`
+    walks every array of the arguments; 50-80 us for the controller's compiled update, more than
+    the update itself). While recording (``hydro_analysis.aot``) it is ``fn``, so the calls are seen.
+    """
+    if type(fn) is not Kernel or _recording is not None:
+        return fn  # numba's dispatcher already (it types its arguments in C), or recording
+    kernel = cast(Kernel, fn)
+    table = _aot_table().get(kernel.name)
+    built = table.get(type_key(args)) if table is not None else None
+    if built is not None:
+        return cast(F, built)
+    activate()
+    return cast(F, kernel.dispatcher)
+
+
 def compiled(fn: F) -> F:
     """``numba.njit(cache=True)(fn)``, made on first use (:class:`Kernel`), typed as ``fn``."""
     if _active:

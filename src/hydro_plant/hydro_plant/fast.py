@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from hydro_model import jit
 from hydro_model.chain import SerialChain, chain_of
 from hydro_model.period import advance_period, advance_period_into, advance_pieces_into, period_workspace
 from hydro_plant.actuation import SNAP, split_switches
@@ -87,14 +88,18 @@ def compiled_period(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarra
     no_lag = plant._no_lag.astype(np.float64)
     h = plant.control_period / substeps
     grid = plant._half_steps * h  # the stage times of the substeps, after the period's start [s]
+    # each kernel bound at its first call: the arguments' types are the same at every call
+    bound: dict[str, Callable[..., None]] = {}
 
     def integrate(x: np.ndarray, u: np.ndarray, switches: list[tuple[float, np.ndarray]]) -> np.ndarray:
         x = x.copy()
         t0 = plant.t
         if not switches:
             d1, d2 = plant.disturbance.over(t0 + grid)
-            advance_period_into(x, u, no_lag, h, substeps, d1, d2, plant._table, is_cylinder, ps, pr, beta, v_smooth,
-                                chain, ws)
+            whole = (x, u, no_lag, h, substeps, d1, d2, plant._table, is_cylinder, ps, pr, beta, v_smooth, chain, ws)
+            if "whole" not in bound:
+                bound["whole"] = jit.bind(advance_period_into, *whole)
+            bound["whole"](*whole)
             return x
         on_grid, inside = split_switches(switches, h, substeps)
         us: list[np.ndarray] = []
@@ -121,8 +126,11 @@ def compiled_period(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarra
                 if nxt is not None:
                     start, u = r, nxt
         d1, d2 = plant.disturbance.over(np.concatenate(times))
-        advance_pieces_into(x, np.array(us), np.array(hs), np.array(rows, dtype=np.int64), no_lag, d1, d2,
-                            plant._table, is_cylinder, ps, pr, beta, v_smooth, chain, ws)
+        split = (x, np.array(us), np.array(hs), np.array(rows, dtype=np.int64), no_lag, d1, d2, plant._table,
+                 is_cylinder, ps, pr, beta, v_smooth, chain, ws)
+        if "split" not in bound:
+            bound["split"] = jit.bind(advance_pieces_into, *split)
+        bound["split"](*split)
         return x
 
     return integrate

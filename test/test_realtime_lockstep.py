@@ -5,10 +5,10 @@ measured median latency (the plant's ``command_arrival_p50_us``: from a sample t
 acting at the plant). The lockstep run is ``hydro-sim`` with that delay, which equals
 ``hydro-stack --mode lockstep`` to the last bit (test_ros_stack.py).
 
-It runs when ``HYDRO_REALTIME_CRITERIA=1``: realtime tracking measures the host as much as the laws,
-and on the shared 2-core machine this was written on every 10 s realtime run (load average 6-9,
-the test session at nice 19) had the plant trip to its safe hold for overload within the first
-second (docs/realtime.md); a run whose plant reports such a hold is skipped, naming it, since its
+It runs when ``HYDRO_REALTIME_CRITERIA=1``: realtime tracking measures the host as much as the laws.
+On the 2-core VM this was written on it passes quiet (joint 2 at 2.0x, joint 3 at 1.06x), but beside
+one CPU hog the compensated loop can oscillate between the valve stops and fail (46x seen;
+docs/realtime.md, Status). A run whose plant tripped its overload hold is skipped, naming it: its
 error is the reference moving away from held valves, not tracking.
 
 The realtime run has the paper config's own settings: on the wall clock the controller measures

@@ -161,6 +161,43 @@ def test_a_varying_delay_is_compensated_with_each_commands_own_delay(paper_secti
     assert np.all(nominal[1:] > 5.0 * measured[1:]), (nominal, measured)  # measured 90x / 30x
 
 
+def unseen_transport_max(sections, extra: float, seed: int) -> np.ndarray:
+    """C1's largest error after 2 s of 6 [rad] on the wall clock when each command's delay is its
+    sample's age (1.2 ms +-0.6 ms, a tail of 5 % exponential with 1 ms mean), which the law is told,
+    plus a transport it is not told: ``extra`` [s] in episodes of about 0.1 s, none between them (a
+    loaded host's publish and delivery)."""
+    plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
+    traj = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
+    law = make_controller(node_params(sections, "controller"), C1, wall_time=True)
+    dt, steps = plant.control_period, 6000
+    rng = np.random.default_rng(seed)
+    level: list[float] = []
+    high = False
+    while len(level) < steps:
+        level += [extra if high else 0.0] * max(1, int(rng.exponential(100)))
+        high = not high
+    worst, last = np.zeros(plant.n), -1.0
+    for k in range(steps):
+        t = k * dt
+        age = 1.2e-3 + rng.uniform(-0.6e-3, 0.6e-3) + (rng.exponential(1e-3) if rng.uniform() < 0.05 else 0.0)
+        delay = max(age + level[k], last - t + 1e-6)  # in the order sent
+        last = t + delay
+        law.set_sample_age(age)
+        plant.command(law.update(t, measure(plant), traj.sample(t)), after=delay)
+        plant.advance()
+        if t >= 2.0:
+            worst = np.maximum(worst, np.abs(measure(plant).position - traj.sample(t + dt).position))
+    return worst
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_transport_the_law_is_not_told_of_up_to_2_ms_does_not_start_an_oscillation(paper_sections, seed):
+    # with the prediction's observer at 5 ms, 2 ms episodes put 5 of 6 seeds into the oscillation
+    # between the valve stops (12-15 mrad on joint 3); at the default 10 ms none (1.05 mrad)
+    worst = unseen_transport_max(paper_sections, 2.0e-3, seed)
+    assert np.all(worst < 3e-3), worst
+
+
 # -- valves --------------------------------------------------------------------------------------
 
 VALVE_CONTROLLER = {"valve_states.use": True, "acceleration.filter_time_constant": 0.001}

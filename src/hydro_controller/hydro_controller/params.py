@@ -99,7 +99,7 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
               "between two samples; a longer gap (a stall) counts as this much", "s", low=0.0, low_open=True,
               default=0.01),
     ParamSpec("timing.observer_time_constant", float, "time constant with which the delay prediction learns what "
-              "its model misses from its own one-period prediction error; 0: off", "s", low=0.0, default=0.005),
+              "its model misses from its own one-period prediction error; 0: off", "s", low=0.0, default=0.01),
     ParamSpec("timing.prediction_estimates", bool, "the delay prediction adds the law's estimate of the lumped "
               "uncertainties to the nominal model", default=True),
     ParamSpec("valve.time_constant", float, "nominal first-order spool lag the command compensates; 0: "

@@ -1,56 +1,15 @@
 """The arm node: any :class:`~hydro_common.arm.ArmInterface` as a managed ROS 2 node.
 
 The plant node (``hydro_plant.plant_node``) is this node over the simulator; a driver for a real
-arm is this node over the driver's arm (docs/hardware.md). It publishes ``joint_states`` and
-``actuator_pressures`` (one sample, one stamp: what the sensors read), ``valve_states`` (spool
-positions, the commands acting, the locks) and, where the arm has it, the true state on
-``plant/true_joint_states``; applies ``valve_command`` (each names the sample it answers by its
-stamp), publishes ``/clock`` in lockstep and its health on ``/diagnostics``. Two modes (parameter
-``mode``; each is a clock of :mod:`hydro_ros.arm_clock`, which the node asks when a period ends and
-what a command does):
-
-- ``lockstep``: the node owns simulated time. Sample ``k`` is stamped ``k * dt`` (integer ns), then
-  the node waits for the valve command computed from it: the ``valve_command`` stamped ``k * dt``
-  (any other is dropped, counted as ``stale`` or ``future``), writes it, advances the arm one
-  period and publishes sample ``k + 1`` and ``/clock``. The order is ``hydro-sim``'s, so the run is
-  deterministic and equals it. No command, no step: after ``lockstep_warn_after`` seconds it warns
-  (and says so on ``/diagnostics``) but keeps waiting.
-- ``realtime``: a steady-clock timer at ``control_rate_hz``. Tick ``k`` advances the arm over the
-  period that just ended, ``[t_(k-1), t_k]``, then publishes sample ``k`` (wall-clock stamp on the
-  grid ``epoch + k * dt``). A command is written with its measured arrival time within the period
-  (steady clock, relative to the grid), as a machine's valves see it. A period is on time when the
-  answer to its sample arrived before the next tick; an answer to an older sample is still applied
-  from its arrival (late is not lost), one older than the last taken is dropped as ``stale``. A
-  command older than ``command_timeout_periods`` periods puts the arm in its safe hold (below)
-  until commands come back, with a warning and a WARN status.
-
-Managed node (lifecycle): ``configure`` creates the publishers, the command subscription and the
-timers; the first ``activate`` waits for the expected subscribers and command publisher
-(``start.*`` parameters), so nobody misses the first sample, then runs. ``deactivate`` puts the
-arm in its safe hold and refuses commands (dropped, counted as ``inactive``); as a machine's
-hardware does when inactive, a realtime arm node goes on publishing its state. The next ``activate``
-takes commands again (in lockstep a sample whose command was refused meanwhile is stepped in the
-hold, so the loop goes on). ``cleanup`` releases everything and resets the arm
-(:meth:`~hydro_common.arm.ArmInterface.reset`); ``shutdown`` ends the process. ``autostart``
-(default true) configures and activates the node once built, as ``ros2 run`` starts it;
-``hydro-stack`` sets it false and drives the transitions through the standard services.
-
-Safety layer (docs/safety.md): ``safe_hold`` = valves null (commands in flight dropped) and the
-load-holding valves locked, entered on a command timeout or deactivate, left with the first
-command accepted; ``/diagnostics`` carries ``safety_state`` (``running`` or ``safe_hold``) and
-``safety_reason``, ``valve_states`` the locks in ``effort``.
-
-Its run goes out once on ``plant/time_reference`` (transient-local, so a node started later gets
-it): the stamp of sample 0 and the system time the run started; a restarted trajectory continues
-on that time, a controller follows a restarted plant onto its new grid (docs/safety.md,
-"Recovery"). In lockstep a sample waiting for its command is sent again (with its ``/clock``):
-after ``RESEND_AFTER`` (:mod:`hydro_ros.arm_clock`) when a node joined the graph lately (a
-restarted controller or trajectory never saw it), and every ``RESEND_EVERY`` whatever the graph
-did (a node that learned a new run only after it had dropped sample 0); a second answer to it is
-stale by its stamp.
-``duration`` > 0 stops the run after that many simulated seconds (the node keeps running, idle,
-until it is stopped). No mathematics here beyond ``x3 = A1 p1 - A2 p2`` for the
-``actuator_pressures`` effort field (the arm's ``areas``).
+arm is this node over the driver's arm (docs/hardware.md). It publishes the sample
+(``joint_states``, ``actuator_pressures``), ``valve_states``, the truth where the arm has it, its
+run on ``plant/time_reference`` and its health on ``/diagnostics``, and writes each
+``valve_command`` to the arm (docs/interfaces.md). The two modes are clocks of
+:mod:`hydro_ros.arm_clock`: ``lockstep`` owns simulated time and steps when the answer to its
+sample is in; ``realtime`` ticks on the wall clock and writes each command from its measured
+arrival (docs/ros_stack.md). The lifecycle states and the safety layer's holds are those of
+docs/ros_stack.md and docs/safety.md (:mod:`hydro_ros.supervisor`). No mathematics here beyond
+``x3 = A1 p1 - A2 p2`` for the ``actuator_pressures`` effort field (the arm's ``areas``).
 """
 
 from __future__ import annotations

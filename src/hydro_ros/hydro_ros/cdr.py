@@ -9,19 +9,11 @@ nothing changes: the bytes are the standard types' CDR (XCDR1, little endian, as
 writes them), which ``test_ros_nodes`` checks against ``rclpy.serialization`` both ways, and every
 other subscriber (RViz, robot_state_publisher, a bag recorder) sees the ordinary messages.
 
-Kept because it wins clearly against both libraries that could do the job (``.venv/bin/python
-benchmarks/bench_handwritten.py``, us per message, numpy arrays to bytes and back, load average 9 on
-2 cores; the decode here also checks names, lengths and finiteness; ``valve_command`` is a
-JointState too):
-
-    message (3 joints)          hydro_ros.cdr     rosbags.serde     rclpy.serialization
-                                encode  decode    encode  decode    encode  decode
-    JointState                   2.2     3.7       7.3     6.9      11.3    13.4
-    JointTrajectory, 1 point     1.5     3.1       9.4     9.5      15.7    18.6
-
-Doubles go in and out as their exact IEEE-754 bytes. Decoding checks the contract (joint names,
-lengths, finite values) and raises :class:`~hydro_common.errors.MessageError` (reason ``encoding``
-for bytes that are no valid CDR of the type).
+It is kept because it is 2-6x faster than rosbags.serde and rclpy.serialization (docs/journal, entry
+2026-12-24-the-start-and-the-type-lookup). Doubles go in and out as their exact IEEE-754 bytes.
+Decoding checks the contract (joint names, lengths, finite values) and raises
+:class:`~hydro_common.errors.MessageError` (reason ``encoding`` for bytes that are no valid CDR of
+the type).
 """
 
 from __future__ import annotations

@@ -14,29 +14,10 @@ waitables (QoS event handlers). Callbacks run one at a time, so callback groups 
 coroutine callbacks must finish without awaiting (none of the hydro callbacks is a coroutine). A
 callback that raises propagates out of :meth:`spin_once`, as with rclpy's executors.
 
-Kept because it wins on the loop. ``benchmarks/bench_handwritten.py`` (a ping-pong between two
-processes, JointState and Float64MultiArray as CDR bytes on raw subscriptions, round trips/s,
-median of rounds) puts it far ahead of ``SingleThreadedExecutor`` and level with
-``rclpy.experimental.EventsExecutor``, ahead or behind with the load (2 cores shared with other
-work, load average 7-10):
-
-    run (rounds x round trips)   LeanExecutor   EventsExecutor   SingleThreadedExecutor
-    3 x 2000, load 9               6152           8372             1813
-    3 x 3000, load 10              4319           3535              803
-    5 x 2000, load 10              4762           5610             1419
-
-On the stack's own loop it wins clearly: ``hydro-stack --mode realtime --duration 5`` (C1, three node
-processes plus the in-process monitor), run twice with each executor in all four processes
-(``EventsExecutor`` put in by editing :func:`~hydro_ros.runtime.run_node` and ``hydro-stack`` for the
-run; load average 11-12): the monitor paired 2909 and 4407 of the 5000 samples with
-``LeanExecutor``, 175 and 361 with ``EventsExecutor``, whose ``spin_once`` serves one event per
-call where the nodes and the monitor are written for a wake that does all the ready work (the
-plant's on-time share was 0.78-0.79 against 0.81-0.82, the controller's sample-to-command p50
-0.76-0.88 ms against 0.82-1.05 ms). So the nodes keep this executor.
-
-Private parts of rclpy: rclpy has no public API for an executor's wait (its own executors use the
-same C-extension ``WaitSet`` and entity handles through ``rclpy.impl``), so those are used where
-marked; the entity lists come from the nodes' public properties.
+It is kept because it wins on the loop (measured against rclpy's executors: docs/journal, entry
+2026-12-24-the-start-and-the-type-lookup). rclpy has no public API for an executor's wait (its own
+executors use the same C-extension ``WaitSet`` and entity handles through ``rclpy.impl``), so those
+private parts are used where marked; the entity lists come from the nodes' public properties.
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ from hydro_bag.bagio import Bag, open_bag
 from hydro_bag.bagtopics import REPORT_REQUIRED_TOPICS
 from hydro_bag.recorder import default_typestore
 from hydro_common.errors import CorruptBagError
+from hydro_common.series import RunSeries
 
 OPTIONAL_TOPICS = ("actuator_pressures", "valve_command", "controller/signals", "/diagnostics",
                    "plant/true_joint_states")
@@ -99,12 +100,9 @@ class _Collected:
     """What one pass over the bag keeps of each topic (decoded rows, not messages)."""
 
     names: list[str] | None = None
-    states: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
-    truth: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
-    duplicates: int = 0
-    resent: int = 0
-    #: reference points by stamp (``header.stamp + time_from_start``)
-    refs: dict[int, tuple[list[str], np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    #: joint_states samples, the truth and reference points (at ``header.stamp + time_from_start``) by stamp
+    series: RunSeries = field(default_factory=RunSeries)
+    bag_times: dict[int, int] = field(default_factory=dict)  # each filed sample's bag time [ns]
     bad_references: int = 0  # reference messages skipped: time_from_start negative or not increasing
     pressures: list[tuple[int, list[str], np.ndarray, np.ndarray]] = field(default_factory=list)
     #: (time [ns], stamped, u): a stamped command's time is the stamp of the sample it answers, on
@@ -137,21 +135,14 @@ def _collect(bag: Bag, topics: dict[str, str]) -> _Collected:
                 raise CorruptBagError(label, f"joint_states: joint names change from {out.names} to {names}")
             stamp = _stamp_ns(msg)
             n = len(names)
-            row = (raw.timestamp, _as_row(msg.position, n), _as_row(msg.velocity, n), _as_row(msg.effort, n))
-            if stamp in out.states:
-                same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(out.states[stamp][1:], row[1:],
-                                                                                strict=True))
-                if same:
-                    out.resent += 1
-                else:
-                    out.duplicates += 1
-                continue
-            out.states[stamp] = row
+            if out.series.add_state(stamp, _as_row(msg.position, n), _as_row(msg.velocity, n),
+                                    _as_row(msg.effort, n)):
+                out.bag_times[stamp] = raw.timestamp
         elif what == "plant/true_joint_states":
             names = list(msg.name)
             m = len(names) or len(msg.position)
-            out.truth.setdefault(_stamp_ns(msg), (_as_row(msg.position, m), _as_row(msg.velocity, m),
-                                                  _as_row(msg.effort, m)))
+            out.series.add_truth(_stamp_ns(msg), _as_row(msg.position, m), _as_row(msg.velocity, m),
+                                 _as_row(msg.effort, m))
         elif what == "reference":
             _reference_points(msg, out)
         elif what == "actuator_pressures":
@@ -193,10 +184,9 @@ def _reference_points(msg: Any, out: _Collected) -> None:
         return
     names = list(msg.joint_names)
     for p, offset in zip(msg.points, offsets, strict=True):
-        if stamp + offset not in out.refs:
-            m = len(names) or len(p.positions)
-            out.refs[stamp + offset] = (names, _as_row(p.positions, m), _as_row(p.velocities, m),
-                                        _as_row(p.accelerations, m))
+        m = len(names) or len(p.positions)
+        out.series.add_reference(stamp + offset, _as_row(p.positions, m), _as_row(p.velocities, m),
+                                 _as_row(p.accelerations, m), names)
 
 
 def load_run(path: str | Path, bag: Bag | None = None) -> BagRun:
@@ -229,37 +219,29 @@ def _load(bag: Bag) -> BagRun:
         raise CorruptBagError(label, f"joint_states: the bag lists {bag.topics[topics['joint_states']].count} "
                                      "messages, but none could be read")
     joints, n = c.names, len(c.names)
-    stamps = sorted(s for s in c.states if s in c.refs)
+    try:
+        paired = c.series.pair(joints)
+    except ValueError as exc:
+        raise CorruptBagError("", str(exc)) from exc
+    stamps = paired.stamps
     if not stamps:
         raise CorruptBagError(label, "joint_states and reference share no header.stamp; nothing to pair")
-    cols: dict[str, Any] = {k: np.empty((len(stamps), n)) for k in
-                                   ("position", "velocity", "effort", "reference", "reference_velocity",
-                                    "reference_acceleration")}
-    for k, stamp in enumerate(stamps):
-        _, cols["position"][k], cols["velocity"][k], cols["effort"][k] = c.states[stamp]
-        names, pos, vel, acc = c.refs[stamp]
-        idx = _reorder(names, joints, "reference")
-        if idx is not None:
-            pos, vel, acc = pos[idx], vel[idx], acc[idx]
-        elif pos.size != n:
-            pos, vel, acc = (np.full(n, np.nan),) * 3
-        cols["reference"][k], cols["reference_velocity"][k], cols["reference_acceleration"][k] = pos, vel, acc
     if c.controller:
         controller, source = c.controller, "diagnostics"
     elif bag.custom_data.get("controller_type"):
         controller, source = bag.custom_data["controller_type"], "custom_data"
     else:
         controller, source = bag.name, "bag name"
-    run = BagRun(label, bag.name, controller, source, joints, np.asarray(stamps, dtype=float) / 1e9,
-                 unpaired=len(c.states) - len(stamps), unused_references=len(c.refs) - len(stamps),
-                 duplicates=c.duplicates, resent=c.resent,
-                 truncation=bag.truncation, counts={topic: info.count for topic, info in bag.topics.items()},
-                 **cols)
+    run = BagRun(label, bag.name, controller, source, joints, paired.t, paired.position, paired.velocity,
+                 paired.effort, paired.reference, paired.reference_velocity, paired.reference_acceleration,
+                 unpaired=paired.unpaired, unused_references=paired.unused_references,
+                 duplicates=c.series.duplicates, resent=c.series.resent,
+                 truncation=bag.truncation, counts={topic: info.count for topic, info in bag.topics.items()})
     if c.bad_references:
         run.notes.append(f"reference messages skipped, their time_from_start negative or not increasing: "
                          f"{c.bad_references}")
-    _truth(c, run, stamps)
-    offset = int(np.median([bag_ns - stamp for stamp, (bag_ns, *_) in c.states.items()]))
+    _truth(c, run, paired.truth)
+    offset = int(np.median([bag_ns - stamp for stamp, bag_ns in c.bag_times.items()]))
     _pressures(c, run)
     if c.commands:
         seen: set[int] = set()
@@ -275,15 +257,15 @@ def _load(bag: Bag) -> BagRun:
     return run
 
 
-def _truth(c: _Collected, run: BagRun, stamps: list[int]) -> None:
+def _truth(c: _Collected, run: BagRun, truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
     """Score the truth: ``position``, ``velocity``, ``effort`` from ``plant/true_joint_states``."""
-    if not c.truth:
+    if not c.series.truth:
         return
-    if not all(s in c.truth for s in stamps) or any(c.truth[s][0].size != len(run.joint_names) for s in stamps):
+    if truth is None:
         run.notes.append("plant/true_joint_states does not cover every sample: the measurement is scored")
         return
     run.measured_position, run.measured_velocity, run.measured_effort = run.position, run.velocity, run.effort
-    run.position, run.velocity, run.effort = (np.array([c.truth[s][i] for s in stamps]) for i in range(3))
+    run.position, run.velocity, run.effort = truth
     run.notes.append("scored on the plant's truth (plant/true_joint_states); joint_states carried the sensors")
 
 

@@ -17,6 +17,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from hydro_bringup.plan import MONITOR_NAME, NODE_NAMES, RECORDER_STATUS
 from hydro_common.errors import MessageError
+from hydro_common.series import RunSeries
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
 from hydro_ros.handoff import LocalReader, local_topics
 from hydro_ros.msgs import (
@@ -67,19 +68,16 @@ class Monitor(Node):
         self.steps = steps
         self.lockstep = lockstep
         self.grid: SampleGrid | None = SampleGrid(rate_hz) if lockstep else None
-        n = len(names)
-        self.series = {key: np.full((steps, n), np.nan) for key in (
-            "position", "velocity", "effort", "reference", "reference_velocity", "reference_acceleration")}
+        #: the samples, truth and reference points by stamp, and the duplicate rule (hydro_common.series);
+        #: ``have_*`` say which grid slots they fill
+        self.filed = RunSeries()
         self.have_state = np.zeros(steps, dtype=bool)
         self.state_count = 0  # have_state's true entries (read at every wake: not summed each time)
         self.expect_truth = expect_truth
-        self.truth = {key: np.full((steps, n), np.nan) for key in ("position", "velocity", "effort")}
         self.have_truth = np.zeros(steps, dtype=bool)
         self._early_truth: list[bytes] = []
         self.have_reference = np.zeros(steps, dtype=bool)
         self.arrival = np.full(steps, np.nan)  # perf_counter() at reception of each joint_states sample
-        self.duplicates = 0  # a second sample of a stamp, with other values
-        self.resent = 0  # a second sample of a stamp, the same (a lockstep plant sent it again)
         self.malformed = 0
         self.last_index = -1
         self._early_refs: list[bytes] = []
@@ -165,6 +163,16 @@ class Monitor(Node):
         foreign = {topic: dict(check.strangers) for topic, check in self.checks.items() if check.strangers}
         return {**foreign, **self._local_foreign}
 
+    @property
+    def duplicates(self) -> int:
+        """Second samples of a stamp, with other values."""
+        return self.filed.duplicates
+
+    @property
+    def resent(self) -> int:
+        """Second samples of a stamp, the same (a lockstep plant sent it again)."""
+        return self.filed.resent
+
     def _on_recorder_status(self, msg: String) -> None:
         try:
             self.recorded = {str(k): int(v) for k, v in json.loads(msg.data).get("counts", {}).items()}
@@ -195,17 +203,9 @@ class Monitor(Node):
             for truth in early:
                 self._on_truth(truth)
         k = self._index(stamp)
-        if k is None:
-            return
-        if self.have_state[k]:
-            pos, vel, eff = self.series["position"][k], self.series["velocity"][k], self.series["effort"][k]
-            if all(np.array_equal(a, b, equal_nan=True) for a, b in ((pos, q), (vel, v), (eff, tau))):
-                self.resent += 1
-            else:
-                self.duplicates += 1
+        if k is None or not self.filed.add_state(stamp, q, v, tau):
             return
         self.arrival[k] = time.perf_counter() if self._received is None else self._received
-        self.series["position"][k], self.series["velocity"][k], self.series["effort"][k] = q, v, tau
         self.have_state[k] = True
         self.state_count += 1
         self.last_index = max(self.last_index, k)
@@ -220,21 +220,22 @@ class Monitor(Node):
             self.malformed += 1
             return
         k = self._index(stamp)
-        if k is None or self.have_truth[k]:
+        if k is None or not self.filed.add_truth(stamp, q, v, tau):
             return
-        self.truth["position"][k], self.truth["velocity"][k], self.truth["effort"][k] = q, v, tau
         self.have_truth[k] = True
 
     def scored_series(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """The run's series (the truth in ``position``, ``velocity``, ``effort`` when the plant
         published it, ``measured_*`` the sensors' readings) and the samples that carry the state."""
         self.take_handed_over()
+        grid = self.grid or SampleGrid(self.rate_hz)
+        gridded = self.filed.on_grid([grid.stamp_ns(k) for k in range(self.steps)], len(self.names))
         if not self.expect_truth:
-            return dict(self.series), self.have_state
-        series = {key: value for key, value in self.series.items() if key not in self.truth}
-        for key, value in self.truth.items():
+            return gridded.series, self.have_state
+        series = {key: value for key, value in gridded.series.items() if key not in gridded.truth}
+        for key, value in gridded.truth.items():
             series[key] = value
-            series[f"measured_{key}"] = self.series[key]
+            series[f"measured_{key}"] = gridded.series[key]
         return series, self.have_state & self.have_truth
 
     def _on_reference(self, msg: bytes) -> None:
@@ -248,11 +249,9 @@ class Monitor(Node):
             self.malformed += 1
             return
         for i, k in enumerate(ks):
-            if k >= self.steps or self.have_reference[k]:
-                continue
-            self.series["reference"][k], self.series["reference_velocity"][k] = points.position[i], points.velocity[i]
-            self.series["reference_acceleration"][k] = points.acceleration[i]
-            self.have_reference[k] = True
+            if k < self.steps and self.filed.add_reference(points.stamps_ns[i], points.position[i],
+                                                           points.velocity[i], points.acceleration[i]):
+                self.have_reference[k] = True
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:

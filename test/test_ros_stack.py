@@ -97,6 +97,8 @@ def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
     assert int(plant["overload_trips"]) == 0 and plant["safety_state"] == "running", plant
     assert int(plant["timeouts"]) <= 1, plant
     assert info["scheduler"]["plant"] and info["scheduler"]["controller"], info["scheduler"]
+    for node in (plant, controller):  # the busiest status period's share of a core: the loop ran
+        assert 0.0 < float(node["loop_thread_cpu_share_max"]) <= 1.05, node
     assert float(controller["latency_p50_us"]) < 10000.0, controller
     assert info["reference_off_trajectory_rad"] == 0.0  # the trajectory on the plant's run, to the bit
     # the per-period instrumentation (hydro_ros.looptime): one profile sample per published tick and

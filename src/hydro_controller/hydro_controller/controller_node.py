@@ -440,6 +440,7 @@ class ControllerNode(ManagedHydroNode):
         values: dict[str, Any] = {
             "controller_type": self.controller.name, "lifecycle_state": self.lifecycle_state,
             "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
+            "loop_thread_cpu_share_max": self.loop_share_max,
             "updates": self.updates,
             "unpaired_samples": self.pairing.unpaired, "non_finite_commands": self.bad_commands,
             "rejected_updates": self.rejected_updates,

@@ -427,6 +427,7 @@ class ArmNode(ManagedHydroNode):
             "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
             "safety_reason": self.safety_reason or "none", "safe_holds": self.supervisor.holds,
             "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
+            "loop_thread_cpu_share_max": self.loop_share_max,
             "loop_handoff": self._handoff,
             "handoff_overflows": self._local_cmd.overflows if self._local_cmd is not None else 0,
         }

@@ -179,6 +179,8 @@ class HydroNode(Node):
         self._throttle_warned = False
         #: the loop thread's CPU share over the last status period (nan before the second status)
         self.loop_share = float("nan")
+        #: its largest over the status periods so far (a run's figure: the last one may be an idle one)
+        self.loop_share_max = float("nan")
         self.add_on_set_parameters_callback(_refuse_clock_change)
 
     def look_at_loop_load(self) -> None:
@@ -188,6 +190,8 @@ class HydroNode(Node):
             self._loop_load = realtime.ThreadLoad()
             return
         self.loop_share = self._loop_load.share()
+        if not math.isnan(self.loop_share) and not self.loop_share_max >= self.loop_share:
+            self.loop_share_max = self.loop_share
         warning = realtime.throttle_warning(self.realtime_setup, self.loop_share)
         if warning and not self._throttle_warned:
             self._throttle_warned = True

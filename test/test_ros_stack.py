@@ -74,13 +74,30 @@ def test_two_lockstep_runs_give_identical_joint_states(lockstep_runs: dict[str, 
     assert not np.array_equal(a["position"], c2["position"])  # and a different controller differs
 
 
+#: a publish that took longer than the plant's command timeout (20 periods) [us]
+STALL_US = 20_000.0
+
+
+def _stalled_together(plant: dict[str, str], controller: dict[str, str]) -> bool:
+    """Both loop nodes blocked in a publish for longer than the command timeout: a stall of the host
+    (seen once in a fresh-clone CI run: 335 ms in both at the same moment), which no loop rides out."""
+    return float(plant["tick_publish_max_us"]) > STALL_US and float(controller["answer_publish_max_us"]) > STALL_US
+
+
 def test_realtime_holds_the_loop_and_tracks(tmp_path: Path) -> None:
     duration = 3.0
-    proc = hydro_stack(tmp_path, "--config", str(CONFIG), "--controller", "mrbfnn_rise", "--mode", "realtime",
-                       "--duration", str(duration), "--quiet")
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    info = json.loads((tmp_path / "run.json").read_text())
-    plant, controller = info["diagnostics"]["plant"], info["diagnostics"]["controller"]
+    for attempt in (1, 2):  # once more only after a stall of both nodes at once that cost a hold
+        out = tmp_path / f"run{attempt}"
+        proc = hydro_stack(out, "--config", str(CONFIG), "--controller", "mrbfnn_rise", "--mode", "realtime",
+                           "--duration", str(duration), "--quiet")
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        info = json.loads((out / "run.json").read_text())
+        plant, controller = info["diagnostics"]["plant"], info["diagnostics"]["controller"]
+        if int(plant["timeouts"]) <= 1 or not _stalled_together(plant, controller):
+            break
+        print(f"run {attempt}: {plant['timeouts']} command timeouts after both loop nodes stalled in a publish "
+              f"({plant['tick_publish_max_us']} / {controller['answer_publish_max_us']} us): the host's stall")
+    tmp_path = out
     steps = round(duration * 1000)
     assert plant["mode"] == "realtime" and plant["state"] == "finished"
     # a 1 kHz wall-clock grid, answered. Much looser bounds than the benchmark's targets: the test

@@ -52,6 +52,16 @@ def _row(a: object, b: object, c: object) -> np.ndarray:
     return row
 
 
+def _file(table: dict[int, np.ndarray], stamp: int, row: np.ndarray) -> str:
+    """File ``row`` at ``stamp`` unless the stamp has one: ``filed``, else ``resent`` (the same values,
+    NaN equal to NaN) or ``duplicate`` (the first row kept)."""
+    first = table.get(stamp)
+    if first is None:
+        table[stamp] = row
+        return "filed"
+    return "resent" if np.array_equal(first, row, equal_nan=True) else "duplicate"
+
+
 class RunSeries:
     """A run's joint samples, truth and reference points, filed by stamp [ns], and their pairing.
 
@@ -78,16 +88,12 @@ class RunSeries:
         Raises:
             ValueError: the three arrays are not 1-D of one length.
         """
-        row = _row(position, velocity, effort)
-        first = self.states.get(stamp)
-        if first is None:
-            self.states[stamp] = row
-            return True
-        if np.array_equal(first, row, equal_nan=True):
+        kind = _file(self.states, stamp, _row(position, velocity, effort))
+        if kind == "resent":
             self.resent += 1
-        else:
+        elif kind == "duplicate":
             self.duplicates += 1
-        return False
+        return kind == "filed"
 
     def add_truth(self, stamp: int, position: Sequence[float] | np.ndarray, velocity: Sequence[float] | np.ndarray,
                   effort: Sequence[float] | np.ndarray) -> bool:
@@ -96,16 +102,12 @@ class RunSeries:
         Raises:
             ValueError: the three arrays are not 1-D of one length.
         """
-        row = _row(position, velocity, effort)
-        first = self.truth.get(stamp)
-        if first is None:
-            self.truth[stamp] = row
-            return True
-        if np.array_equal(first, row, equal_nan=True):
+        kind = _file(self.truth, stamp, _row(position, velocity, effort))
+        if kind == "resent":
             self.truth_resent += 1
-        else:
+        elif kind == "duplicate":
             self.truth_duplicates += 1
-        return False
+        return kind == "filed"
 
     def add_reference(self, stamp: int, position: Sequence[float] | np.ndarray,
                       velocity: Sequence[float] | np.ndarray, acceleration: Sequence[float] | np.ndarray,

@@ -26,7 +26,7 @@ from hydro_bag.recorder_spin import drain, spin_recorder, take_available, take_o
 from hydro_bag.recorder_status import unmatched_topics
 from hydro_bag.recorder_subscriptions import GRAPH_POLL_MATCHED_S, GRAPH_POLL_S, TopicSubscriptions
 from hydro_common.errors import HydroError
-from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
+from hydro_ros.middleware import bound_received_memory, check_domain_id
 from hydro_ros.runtime import StopSignals
 
 __all__ = ["GRAPH_POLL_MATCHED_S", "GRAPH_POLL_S", "NODE_NAME", "RECORDER_SPECS", "REORDER_MARGIN_NS",
@@ -236,7 +236,6 @@ def main(args: list[str] | None = None) -> int:
         print(f"recorder_node: {exc}", file=sys.stderr, flush=True)
         return 2
     bound_received_memory()  # its readers keep nothing of a taken message (hydro_ros.middleware)
-    dead_ids = DeadParticipantIds()  # not a killed process's id (hydro_ros.middleware)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals()
     node: RecorderNode | None = None
@@ -246,8 +245,6 @@ def main(args: list[str] | None = None) -> int:
         except HydroError as exc:
             print(f"recorder_node: {exc}", file=sys.stderr, flush=True)
             return 2
-        finally:
-            dead_ids.release()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spin_recorder(executor, node, lambda: bool(stop))

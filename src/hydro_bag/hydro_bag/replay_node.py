@@ -48,7 +48,7 @@ from hydro_bag.msgtypes import message_class
 from hydro_bag.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, replay_plan, schedule
 from hydro_common.errors import BagError, ConfigError, HydroError, UnknownMessageTypeError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
-from hydro_ros.middleware import DeadParticipantIds, check_domain_id
+from hydro_ros.middleware import check_domain_id
 from hydro_ros.runtime import StopSignals
 
 NODE_NAME = "replay"
@@ -208,7 +208,6 @@ def main(args: list[str] | None = None) -> int:
     except HydroError as exc:
         print(f"replay_node: {exc}", file=sys.stderr, flush=True)
         return 2
-    dead_ids = DeadParticipantIds()  # not a killed process's id (hydro_ros.middleware)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals()
     node: ReplayNode | None = None
@@ -218,8 +217,6 @@ def main(args: list[str] | None = None) -> int:
         except HydroError as exc:
             print(f"replay_node: {exc}", file=sys.stderr, flush=True)
             return 2
-        finally:
-            dead_ids.release()
 
         def stopped() -> bool:
             return bool(stop)

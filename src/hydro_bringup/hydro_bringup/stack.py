@@ -71,7 +71,7 @@ from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.sensors import sensors_ideal
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.lifecycle import LifecycleClient
-from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
+from hydro_ros.middleware import bound_received_memory, check_domain_id
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -141,27 +141,19 @@ class StackRun:
                 set_autogroup_niceness(group)
 
     def _run(self) -> StackResult:
-        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # called in-process too (tests)
         context = Context()
         args = ["--ros-args", "--params-file", str(self.opts.config)] if self.opts.in_process else []
-        dead_ids = DeadParticipantIds()  # not a killed process's id (hydro_ros.middleware)
-        try:
-            rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        except Exception:
-            dead_ids.release()
-            raise
+        rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         executor = LeanExecutor(context=context)
         nodes: list[Node] = []
         processes: list[NodeProcess] = []
         exit_codes: dict[str, int] = {}
         error = None
         start_error: HydroError | None = None
-        try:
-            monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
-                              measure="plant" in self.opts.nodes, expect_truth=self.expect_truth,
-                              handoff=self.opts.in_process and self._handoff(), context=context)
-        finally:
-            dead_ids.release()  # before the nodes start: they choose their own ids
+        monitor = Monitor(self.names, self.rate, self.steps, self.opts.mode == "lockstep",
+                          measure="plant" in self.opts.nodes, expect_truth=self.expect_truth,
+                          handoff=self.opts.in_process and self._handoff(), context=context)
         executor.add_node(monitor)
         wall0 = time.perf_counter()
         try:
@@ -445,7 +437,9 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signum, _interrupt)
     # the monitor's readers keep nothing of a taken message (the nodes and the recorder see to theirs);
     # here, before this process's first participant: Fast DDS reads its profiles once per process, and
-    # RMW_FASTRTPS_USE_QOS_FROM_XML without them loaded would give its library defaults
+    # RMW_FASTRTPS_USE_QOS_FROM_XML without them loaded would give its library defaults. Localhost
+    # discovery by default, set first: the profiles' transports follow it (hydro_ros.middleware)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     bound_received_memory()
     try:
         check_domain_id()

@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import ctypes
 import fcntl
+import hashlib
 import os
-import socket
+import tempfile
 from collections.abc import MutableMapping
 from pathlib import Path
 
@@ -37,30 +38,116 @@ PROFILES_FILE = Path(__file__).with_name("fastdds_profiles.xml")
 PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: rmw_fastrtps takes the history memory policy from the profiles only with this variable at 1.
 USE_XML_VARIABLE = "RMW_FASTRTPS_USE_QOS_FROM_XML"
+#: How far ROS 2 discovery reaches (rcl): LOCALHOST, SUBNET (the default), OFF, SYSTEM_DEFAULT.
+RANGE_VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 #: Blocks at least this large [bytes] get their own mapping (no loop message comes near it).
 MMAP_THRESHOLD = 1 << 20
-#: Fast DDS's default ports (RTPS 9.6.1.1): PB + DG * domain + offset + PG * participant id
-PORT_BASE, DOMAIN_GAIN, ID_GAIN, METATRAFFIC_UNICAST, USER_UNICAST = 7400, 250, 2, 10, 11
-#: participant ids a localhost participant's discovery reaches (rmw_fastrtps: maxInitialPeersRange 32)
-PARTICIPANT_IDS = 32
-#: ids kept for Fast DDS to choose from: fewer fresh ones than this and no id is skipped
-MIN_FRESH_IDS = 4
 SHM_DIR = Path("/dev/shm")
-#: set to 1 to have a process skip the participant ids killed processes left (:class:`DeadParticipantIds`)
-FRESH_ID_VARIABLE = "HYDRO_FRESH_PARTICIPANT_ID"
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+
+
+#: UDP on the loopback interface only, discovery by unicast to the ports of 32 participant ids there
+#: (what rmw_fastrtps sets up for ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, without shared memory)
+_LOOPBACK = """
+        <userTransports>
+          <transport_id>hydro_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>"""
+_LOOPBACK_DESCRIPTOR = """
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>hydro_udp</transport_id>
+        <type>UDPv4</type>
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+      </transport_descriptor>
+    </transport_descriptors>"""
+#: UDP on every interface (discovery by multicast, as Fast DDS's default), without shared memory
+_UDP = """
+        <userTransports>
+          <transport_id>hydro_udp</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <builtin>"""
+_UDP_DESCRIPTOR = """
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>hydro_udp</transport_id>
+        <type>UDPv4</type>
+      </transport_descriptor>
+    </transport_descriptors>"""
 
 
 def use_hydro_profiles(env: MutableMapping[str, str] | None = None) -> bool:
     """Point Fast DDS at the hydro profiles; False if the user named a profiles file of their own
     (``FASTRTPS_DEFAULT_PROFILES_FILE`` or ``FASTDDS_DEFAULT_PROFILES_FILE``), which is left alone.
-    Child processes started with ``env`` inherit the choice."""
+    Child processes started with ``env`` inherit the choice.
+
+    The participants talk over UDP only, never Fast DDS's shared memory: a surviving peer of a killed
+    process keeps writing into the dead process's shared-memory port, so a node restarted in its
+    place got no data, and had its publishers named by the graph, only 1.6-2.8 s after it matched
+    (10-80 ms over UDP; docs/safety.md "Restarts and the transport"). ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+    keeps its meaning: ``LOCALHOST`` gets the loopback interface only, set up in the profiles (the
+    variable becomes ``SYSTEM_DEFAULT``: rmw_fastrtps would add shared memory for ``LOCALHOST``);
+    ``SUBNET`` or unset, UDP on every interface; ``OFF`` and ``SYSTEM_DEFAULT``, the profiles as they
+    are (Fast DDS's built-in transports)."""
     env = os.environ if env is None else env
-    if env.get(PROFILES_VARIABLE) or env.get("FASTDDS_DEFAULT_PROFILES_FILE"):
-        return env.get(PROFILES_VARIABLE) == str(PROFILES_FILE)
-    env[PROFILES_VARIABLE] = str(PROFILES_FILE)
+    current = env.get(PROFILES_VARIABLE)
+    if current or env.get("FASTDDS_DEFAULT_PROFILES_FILE"):
+        return current is not None and is_hydro_profiles(Path(current))
+    scope = env.get(RANGE_VARIABLE, "").strip().upper()
+    if scope == "LOCALHOST":
+        env[PROFILES_VARIABLE] = str(profiles_variant("loopback"))
+        env[RANGE_VARIABLE] = "SYSTEM_DEFAULT"
+    elif scope in ("", "SUBNET"):
+        env[PROFILES_VARIABLE] = str(profiles_variant("udp"))
+    else:
+        env[PROFILES_VARIABLE] = str(PROFILES_FILE)
     env[USE_XML_VARIABLE] = "1"
     return True
+
+
+def variants_folder() -> Path:
+    """Where this user's transport variants of the hydro profiles are written."""
+    return Path(tempfile.gettempdir()) / f"hydro-fastdds-{os.getuid()}"
+
+
+def is_hydro_profiles(path: Path) -> bool:
+    """Whether ``path`` is the hydro profiles file or one of its transport variants."""
+    return path == PROFILES_FILE or (path.parent == variants_folder() and path.name.startswith("profiles-"))
+
+
+def profiles_variant(transport: str, folder: Path | None = None) -> Path:
+    """The hydro profiles with the participant's transports set (``loopback`` or ``udp``), written to
+    ``folder`` (by default :func:`variants_folder`) once per content.
+
+    Raises:
+        ValueError: ``transport`` is neither.
+    """
+    if transport not in ("loopback", "udp"):
+        raise ValueError(f"no transport variant {transport!r}: loopback or udp")
+    rtps, descriptor = (_LOOPBACK, _LOOPBACK_DESCRIPTOR) if transport == "loopback" else (_UDP, _UDP_DESCRIPTOR)
+    base = PROFILES_FILE.read_text()
+    head = '<participant profile_name="hydro participant" is_default_profile="true">\n      <rtps>\n        <builtin>'
+    if head not in base:
+        raise ValueError(f"{PROFILES_FILE} has no default participant whose rtps starts with builtin")
+    text = base.replace("<profiles>", "<profiles>" + descriptor, 1).replace(
+        head, head.removesuffix("\n        <builtin>") + rtps, 1)
+    folder = folder or variants_folder()
+    path = folder / f"profiles-{hashlib.sha256(text.encode()).hexdigest()[:12]}-{transport}.xml"
+    if not path.exists():
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        scratch = folder / f".{path.name}.{os.getpid()}"
+        scratch.write_text(text)
+        scratch.replace(path)  # whole or not at all, for a process starting beside
+    return path
 
 
 def fix_mmap_threshold(threshold: int = MMAP_THRESHOLD) -> bool:
@@ -97,24 +184,6 @@ def check_domain_id(env: MutableMapping[str, str] | None = None) -> None:
                           "(the range Fast DDS's ports allow)")
 
 
-def dead_participant_ids(domain_id: int, shm_dir: Path = SHM_DIR) -> list[int]:
-    """The participant ids of ``domain_id`` whose shared-memory port a killed process left behind.
-
-    Fast DDS's shared-memory transport gives each participant a port, ``fastrtps_port<N>`` in
-    ``shm_dir`` with N its user unicast port, whose listener holds an exclusive ``flock`` on
-    ``fastrtps_port<N>_el`` while it lives. A process killed without a goodbye (SIGKILL, a crash)
-    leaves the port behind, unlocked."""
-    dead = []
-    for pid in range(PARTICIPANT_IDS):
-        port = PORT_BASE + DOMAIN_GAIN * domain_id + USER_UNICAST + ID_GAIN * pid
-        if not (shm_dir / f"fastrtps_port{port}").exists():
-            continue
-        # a port without its listener's lock file has no listener; a held lock, a live one
-        if lock_is_free(shm_dir / f"fastrtps_port{port}_el") is not False:
-            dead.append(pid)
-    return dead
-
-
 def lock_is_free(lock: Path) -> bool | None:
     """Whether nobody holds an ``flock`` on ``lock`` (a Fast DDS shared-memory lock file, held
     exclusively by its owner while it lives); ``None`` if the file is missing or cannot be read."""
@@ -131,60 +200,3 @@ def lock_is_free(lock: Path) -> bool | None:
         return True
     finally:
         os.close(fd)
-
-
-class DeadParticipantIds:
-    """Holds the ids a killed process left in this process's domain until :meth:`release`, so that
-    the participant this process creates meanwhile (``rclpy.init`` and its first node) gets an id
-    no peer has seen die; :attr:`skipped` lists them.
-
-    Why: a surviving peer keeps its shared-memory handle to the dead process's port. A new process
-    given the same id (Fast DDS takes the lowest id whose ports are free) opens that port afresh,
-    and the peer's writers go on writing into the old one until their transport's health check
-    reopens it: a restarted plant got its first command 1.4-3.4 s after its reader had matched the
-    controller's writer, where one started with another id got it in 10 ms (docs/safety.md,
-    "Restarts"). So each dead id's two unicast ports are bound here (UDP, no address reuse: Fast
-    DDS moves on to the next id) and its shared-memory port's listener lock is taken (the
-    shared-memory transport then opens the next port). Nothing is skipped where the user's own
-    profiles file is in use (its ports may differ), or where fewer than :data:`MIN_FRESH_IDS` ids
-    would be left.
-
-    Opt-in (``HYDRO_FRESH_PARTICIPANT_ID=1`` in the environment): in one of three fresh-clone test
-    runs with it always on, a trajectory node died of a segmentation fault inside the C library
-    (a write to an unmapped page, as a futex on a shared-memory mapping would) during a lockstep run,
-    the only such fault in the machine's log; the cause is not found (docs/safety.md)."""
-
-    def __init__(self, env: MutableMapping[str, str] | None = None, shm_dir: Path = SHM_DIR) -> None:
-        env = os.environ if env is None else env
-        value = env.get("ROS_DOMAIN_ID", "").strip()
-        domain = int(value) if value.isascii() and value.isdecimal() else 0
-        self._sockets: list[socket.socket] = []
-        self._locks: list[int] = []  # file descriptors holding a flock
-        self.skipped: list[int] = []
-        if env.get(PROFILES_VARIABLE) != str(PROFILES_FILE) or env.get(FRESH_ID_VARIABLE) != "1":
-            return
-        dead = dead_participant_ids(domain, shm_dir)
-        if PARTICIPANT_IDS - len(dead) < MIN_FRESH_IDS:
-            return
-        for pid in dead:
-            ports = [PORT_BASE + DOMAIN_GAIN * domain + offset + ID_GAIN * pid
-                     for offset in (METATRAFFIC_UNICAST, USER_UNICAST)]
-            try:
-                for port in ports:
-                    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    self._sockets.append(sock)
-                    sock.bind(("0.0.0.0", port))
-                lock = os.open(shm_dir / f"fastrtps_port{ports[1]}_el", os.O_RDONLY)
-                self._locks.append(lock)
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                continue  # taken after all (a process starting now): Fast DDS passes it by anyway
-            self.skipped.append(pid)
-
-    def release(self) -> None:
-        """Let the ids go (the participant has its own by now); safe to call twice."""
-        for sock in self._sockets:
-            sock.close()
-        for lock in self._locks:
-            os.close(lock)  # and with it the flock
-        self._sockets, self._locks = [], []

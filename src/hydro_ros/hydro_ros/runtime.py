@@ -25,7 +25,7 @@ from hydro_common.params_file import read_params_file
 from hydro_ros import realtime
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.looptime import GcPauses
-from hydro_ros.middleware import DeadParticipantIds, bound_received_memory, check_domain_id
+from hydro_ros.middleware import bound_received_memory, check_domain_id
 from hydro_ros.params import describe_error
 
 if TYPE_CHECKING:
@@ -125,11 +125,9 @@ def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: s
         print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
         return 2
     bound_received_memory()  # before the middleware starts: its readers keep nothing of a taken message
-    dead_ids = DeadParticipantIds()  # not the id of a process killed here: its peers would not reach us for seconds
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rcl reports a bad argument this way
-        dead_ids.release()
         print(f"{name}: cannot start: {one_line(describe_error(exc))}", file=sys.stderr, flush=True)
         return 2
     stop = StopSignals()
@@ -141,8 +139,6 @@ def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: s
         except HydroError as exc:
             print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
             return 2
-        finally:
-            dead_ids.release()  # the participant and its ports exist now
         executor = LeanExecutor()
         executor.add_node(node)
         done = node.done

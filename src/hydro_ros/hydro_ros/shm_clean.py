@@ -14,9 +14,8 @@ A segment is stale when its lock file exists, nobody holds its lock, and both fi
 ``--min-age`` (a process creating its segment locks it right after; the age keeps a segment being
 born out of reach). It is unlinked with the lock held: a peer that still maps it keeps its mapping.
 
-Listening ports (``fastrtps_port<N>``, a few kB each) are left alone: their dead ones tell
-:class:`hydro_ros.middleware.DeadParticipantIds` which participant ids a surviving peer may still
-write to.
+Listening ports (``fastrtps_port<N>``, a few kB each) are left alone. The hydro processes make
+none of these files (they talk over UDP, hydro_ros.middleware); other Fast DDS processes do.
 """
 
 from __future__ import annotations

@@ -254,11 +254,9 @@ def test_lockstep_restart_resumes_bumpless(tmp_path: Path, victim: str) -> None:
     assert r.after_error <= r.pre_error + ERROR_MARGIN_RAD, r
 
 
-@pytest.mark.xfail(strict=False, reason="a restarted plant resumes after 0.7-1.8 s in about 4 of 10 trials (it takes "
-                   "the killed one's participant id: docs/safety.md; the fix is opt-in), and with the realtime defaults"
-                   " the loop tracks at 0.3-1.4 mrad before the fault while the rejoin's transient in realtime is 6-29 "
-                   "mrad (a restarted controller up to 17 mrad 3-4 s later), against 0.02-0.13 mrad in lockstep")
-@pytest.mark.parametrize("victim", ["controller", "trajectory", "plant"])
+@pytest.mark.parametrize("victim", ["plant", "trajectory", pytest.param("controller", marks=pytest.mark.xfail(
+    strict=False, reason="a restarted controller's rejoin peaked 12.8 mrad above the error before the fault in 1 of 10"
+    " quiet trials (the others 0.1-2.3 mrad): docs/safety.md"))])
 def test_realtime_restart_resumes_within_a_second(tmp_path: Path, victim: str) -> None:
     """Realtime: the plant applies commands again within 1 s (stamp time) of the restarted node
     being in the graph, the reference goes on at the plant's time, the controller rejoined, and the

@@ -15,7 +15,7 @@ from minimal_law import minimal_law
 from hydro_common.errors import MessageError
 from hydro_common.signals import Measurement, ValveState
 from hydro_controller.answer_timing import AnswerTiming
-from hydro_controller.run_follow import ClockCheck, PlantHold, RunFollower
+from hydro_controller.run_follow import RUN_WAIT_NS, ClockCheck, PlantHold, RunFollower
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.cdr import ValveStatesCodec
 
@@ -233,3 +233,24 @@ def test_a_fresh_law_mid_run_and_a_restart_near_zero_rejoin() -> None:
     follow.follow((0, 2), answered=True)  # a restarted lockstep plant: its run starts at 0 again
     follow.reference_for(50 * DT_NS, 0.05, _state(0.3), _ref(0.0), None, None, law)
     assert follow.rejoins == {"start": 1, "plant_restart": 1} and len(law.starts) == 2 and len(lines) == 2
+
+
+def test_after_a_gap_the_samples_wait_for_a_restarted_plants_run_a_bounded_time() -> None:
+    follow, _ = _follower(sim_time=False)
+    follow.follow((1_000_000_000, 1), answered=False)
+    gap = follow.gap_ns + 1_000_000
+    now = 5_000_000_000
+    assert not follow.awaits_run(1_002_000_000, 1_001_000_000, now, publishes_run=True)  # no gap: answered
+    assert not follow.awaits_run(1_001_000_000 + gap, 1_001_000_000, now, publishes_run=False)  # no run published
+    assert not RunFollower.from_params(OWN, 1000.0, True, ValveStatesCodec(NAMES), print).awaits_run(
+        1_001_000_000 + gap, 1_001_000_000, now, publishes_run=True)  # lockstep: the run is always known first
+    # a gap, the plant publishing its run: the samples wait, whatever their own spacing, until a new run comes
+    assert follow.awaits_run(1_001_000_000 + gap, 1_001_000_000, now, publishes_run=True)
+    assert follow.awaits_run(1_002_000_000 + gap, 1_001_000_000 + gap, now + 1_000_000, publishes_run=True)
+    assert follow.follow((9_000_000_000, 2), answered=True) is True and follow.resume == "plant_restart"
+    assert not follow.awaits_run(9_000_000_000, None, now + 2_000_000, publishes_run=True)
+    # no new run within the wait: the gap's rejoin goes ahead
+    assert follow.awaits_run(9_001_000_000 + gap, 9_001_000_000, now, publishes_run=True)
+    assert follow.awaits_run(9_002_000_000 + gap, 9_001_000_000 + gap, now + RUN_WAIT_NS - 1, publishes_run=True)
+    assert not follow.awaits_run(9_003_000_000 + gap, 9_002_000_000 + gap, now + RUN_WAIT_NS, publishes_run=True)
+    assert not follow.awaits_run(9_004_000_000 + gap, 9_003_000_000 + gap, now + RUN_WAIT_NS, publishes_run=True)

@@ -357,7 +357,11 @@ class ControllerNode(ManagedHydroNode):
         timing.profile.lap("take")
         t = follow.time(stamp)
         if not self.sim_time:
-            timing.input_age.add((time.time_ns() - stamp) * 1e-3)
+            now = time.time_ns()
+            timing.input_age.add((now - stamp) * 1e-3)
+            if follow.awaits_run(stamp, self.pairing.last_stamp, now, self._publishes_run()):
+                self._hold(stamp)  # perhaps a restarted plant's sample, come before its run: not on the old grid
+                return
         followed = follow.reference_for(stamp, t, state, ref, valves, self.pairing.last_stamp, self.controller)
         if followed is None:
             self._hold(stamp)
@@ -394,6 +398,11 @@ class ControllerNode(ManagedHydroNode):
             self._publish_signals(compute)
         timing.profile.lap("signals")
         timing.profile.end()
+
+    def _publishes_run(self) -> bool:
+        """Whether a publisher of the plant's run (``plant/time_reference``) is in the graph."""
+        sub = self.subs.get(TIME_REFERENCE)
+        return sub is not None and sub.get_publisher_count() > 0
 
     def _hold(self, stamp: int) -> None:
         """The plant has held (valves null, locked) for ``recovery.gap`` or more: send the null it holds,

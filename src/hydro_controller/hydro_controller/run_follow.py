@@ -73,6 +73,7 @@ class RunFollower:
         self.resume: str | None = "start"
         self.join: MinJerkJoin | None = None
         self.rejoins: dict[str, int] = {}
+        self.awaiting_since_ns: int | None = None  # wall time: a gap's rejoin waits for a new run since then
         self.hold.reset()
 
     def on_grid(self, stamp: int) -> int:
@@ -131,7 +132,28 @@ class RunFollower:
             return False
         self.resume = "plant_restart"
         self.hold.locked_since = None
+        self.awaiting_since_ns = None
         return True
+
+    def awaits_run(self, stamp: int, last_stamp: int | None, now_ns: int, publishes_run: bool) -> bool:
+        """Wall time: whether sample ``stamp`` is to wait, unanswered, for a new run of the plant.
+
+        After a gap over ``gap_ns`` since the sample answered last (``last_stamp``), a plant that
+        publishes its run (``publishes_run``) may have been restarted, and its first samples can come
+        before its run message: answered on the old run's grid, they would start a join toward the
+        old run's time (a 98 mrad kick once). So for up to :data:`RUN_WAIT_NS` of this node's clock
+        (``now_ns``) the samples wait; a new run (:meth:`follow`) ends the wait, and so does its end,
+        after which the gap's rejoin goes ahead."""
+        if self.sim_time:
+            return False
+        if self.awaiting_since_ns is None:
+            if not publishes_run or last_stamp is None or stamp - last_stamp <= self.gap_ns:
+                return False
+            self.awaiting_since_ns = now_ns
+        if now_ns - self.awaiting_since_ns < RUN_WAIT_NS:
+            return True
+        self.awaiting_since_ns = None
+        return False
 
     def reactivate(self, answered: bool) -> None:
         """Wall time, activated again: the grid starts afresh if no run is known, and a rejoin is due."""
@@ -186,6 +208,11 @@ class RunFollower:
         self.rejoins[reason] = self.rejoins.get(reason, 0) + 1
         self._info(f"rejoining the trajectory at t = {t:.3f} s ({reason}): minimum-jerk join over "
                    f"{join.duration:.2f} s from {np.round(state.position, 4).tolist()} rad")
+
+
+#: Wall time: the longest a gap's rejoin waits for a restarted plant's run [ns] (its run message comes
+#: within milliseconds of its first sample)
+RUN_WAIT_NS = 200_000_000
 
 
 class PlantHold:

@@ -235,22 +235,25 @@ def test_a_fresh_law_mid_run_and_a_restart_near_zero_rejoin() -> None:
     assert follow.rejoins == {"start": 1, "plant_restart": 1} and len(law.starts) == 2 and len(lines) == 2
 
 
-def test_after_a_gap_the_samples_wait_for_a_restarted_plants_run_a_bounded_time() -> None:
+def test_after_the_samples_stopped_they_wait_for_a_restarted_plants_run_a_bounded_time() -> None:
     follow, _ = _follower(sim_time=False)
     follow.follow((1_000_000_000, 1), answered=False)
-    gap = follow.gap_ns + 1_000_000
-    now = 5_000_000_000
-    assert not follow.awaits_run(1_002_000_000, 1_001_000_000, now, publishes_run=True)  # no gap: answered
-    assert not follow.awaits_run(1_001_000_000 + gap, 1_001_000_000, now, publishes_run=False)  # no run published
+    follow.resume = None
+    silence, period, now = follow.gap_ns + 1_000_000, 1_000_000, 5_000_000_000
+    assert not follow.awaits_run(period, now, publishes_run=True)  # the samples kept coming: answered
+    assert not follow.awaits_run(silence, now, publishes_run=False)  # no run published
     assert not RunFollower.from_params(OWN, 1000.0, True, ValveStatesCodec(NAMES), print).awaits_run(
-        1_001_000_000 + gap, 1_001_000_000, now, publishes_run=True)  # lockstep: the run is always known first
-    # a gap, the plant publishing its run: the samples wait, whatever their own spacing, until a new run comes
-    assert follow.awaits_run(1_001_000_000 + gap, 1_001_000_000, now, publishes_run=True)
-    assert follow.awaits_run(1_002_000_000 + gap, 1_001_000_000 + gap, now + 1_000_000, publishes_run=True)
+        silence, now, publishes_run=True)  # lockstep: the run is always known first
+    # the samples stopped, the plant publishes its run: the next ones wait, until a new run comes
+    assert follow.awaits_run(silence, now, publishes_run=True)
+    assert follow.resume == "gap"  # due whatever ends the wait: the waiting samples close the gap unanswered
+    assert follow.awaits_run(period, now + 1_000_000, publishes_run=True)
     assert follow.follow((9_000_000_000, 2), answered=True) is True and follow.resume == "plant_restart"
-    assert not follow.awaits_run(9_000_000_000, None, now + 2_000_000, publishes_run=True)
+    assert not follow.awaits_run(period, now + 2_000_000, publishes_run=True)
     # no new run within the wait: the gap's rejoin goes ahead
-    assert follow.awaits_run(9_001_000_000 + gap, 9_001_000_000, now, publishes_run=True)
-    assert follow.awaits_run(9_002_000_000 + gap, 9_001_000_000 + gap, now + RUN_WAIT_NS - 1, publishes_run=True)
-    assert not follow.awaits_run(9_003_000_000 + gap, 9_002_000_000 + gap, now + RUN_WAIT_NS, publishes_run=True)
-    assert not follow.awaits_run(9_004_000_000 + gap, 9_003_000_000 + gap, now + RUN_WAIT_NS, publishes_run=True)
+    follow.resume = None
+    assert follow.awaits_run(silence, now, publishes_run=True)
+    assert follow.awaits_run(period, now + RUN_WAIT_NS - 1, publishes_run=True)
+    assert not follow.awaits_run(period, now + RUN_WAIT_NS, publishes_run=True)
+    assert not follow.awaits_run(period, now + RUN_WAIT_NS + 1_000_000, publishes_run=True)
+    assert follow.resume == "gap"

@@ -167,6 +167,8 @@ class ControllerNode(ManagedHydroNode):
         self.follow.reset()
         self.timing.reset()
         self.updates = 0
+        self._states_arrival_ns: int | None = None  # monotonic, the last joint_states message's
+        self._states_silence_ns = 0  # before it, since the one before
         self.bad_commands = 0
         self.rejected_updates = 0  # updates whose new state was non-finite or absurd (the state kept)
         self.started = False
@@ -302,6 +304,8 @@ class ControllerNode(ManagedHydroNode):
         self.intake.take_held_back()
 
     def _on_joint_states(self, msg: bytes) -> None:
+        now = time.monotonic_ns()  # the silence before it tells a plant gone (perhaps restarted) from a late reference
+        self._states_silence_ns, self._states_arrival_ns = now - (self._states_arrival_ns or now), now
         self._take(JOINT_STATES, msg, self._on_joint_states)
 
     def _on_pressures(self, msg: bytes) -> None:
@@ -357,10 +361,12 @@ class ControllerNode(ManagedHydroNode):
         timing.profile.lap("take")
         t = follow.time(stamp)
         if not self.sim_time:
-            now = time.time_ns()
-            timing.input_age.add((now - stamp) * 1e-3)
-            if follow.awaits_run(stamp, self.pairing.last_stamp, now, self._publishes_run()):
-                self._hold(stamp)  # perhaps a restarted plant's sample, come before its run: not on the old grid
+            timing.input_age.add((time.time_ns() - stamp) * 1e-3)
+            if self.pairing.last_stamp is not None and follow.awaits_run(
+                    self._states_silence_ns, time.monotonic_ns(), self._publishes_run()):
+                # perhaps a restarted plant's sample, come before its run: unanswered (the plant stays in its
+                # hold, load-holding valves locked; a null would release them)
+                self.pairing.forget(stamp)
                 return
         followed = follow.reference_for(stamp, t, state, ref, valves, self.pairing.last_stamp, self.controller)
         if followed is None:

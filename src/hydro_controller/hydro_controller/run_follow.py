@@ -135,21 +135,24 @@ class RunFollower:
         self.awaiting_since_ns = None
         return True
 
-    def awaits_run(self, stamp: int, last_stamp: int | None, now_ns: int, publishes_run: bool) -> bool:
-        """Wall time: whether sample ``stamp`` is to wait, unanswered, for a new run of the plant.
+    def awaits_run(self, silence_ns: int, now_ns: int, publishes_run: bool) -> bool:
+        """Wall time: whether the sample to answer now is to wait, unanswered, for a new run of the plant.
 
-        After a gap over ``gap_ns`` since the sample answered last (``last_stamp``), a plant that
-        publishes its run (``publishes_run``) may have been restarted, and its first samples can come
-        before its run message: answered on the old run's grid, they would start a join toward the
-        old run's time (a 98 mrad kick once). So for up to :data:`RUN_WAIT_NS` of this node's clock
-        (``now_ns``) the samples wait; a new run (:meth:`follow`) ends the wait, and so does its end,
-        after which the gap's rejoin goes ahead."""
+        After the plant's samples stopped for over ``gap_ns`` (``silence_ns``, before the latest
+        ``joint_states`` came), a plant that publishes its run (``publishes_run``) may have been
+        restarted, and its first samples can come before its run message: answered on the old run's
+        grid, they would start a join toward the old run's time (a 98 mrad kick once). So for up to
+        :data:`RUN_WAIT_NS` of this node's monotonic clock (``now_ns``) the samples wait; a new run
+        (:meth:`follow`) ends the wait, and so does its end, after which the gap's rejoin goes ahead.
+        Samples that kept coming (a late reference, a restarted trajectory) never wait; the node asks
+        only once it has answered a sample of the current run (a fresh law has no old grid to mistake)."""
         if self.sim_time:
             return False
         if self.awaiting_since_ns is None:
-            if not publishes_run or last_stamp is None or stamp - last_stamp <= self.gap_ns:
+            if not publishes_run or silence_ns <= self.gap_ns:
                 return False
             self.awaiting_since_ns = now_ns
+            self.resume = self.resume or "gap"  # the samples now waiting close the gap: the rejoin is due anyway
         if now_ns - self.awaiting_since_ns < RUN_WAIT_NS:
             return True
         self.awaiting_since_ns = None

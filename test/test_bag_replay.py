@@ -4,7 +4,6 @@ takes them), the recorded bytes unchanged, and /clock from bag time; offset, rat
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -109,12 +108,15 @@ def keep_all() -> QoSProfile:
 
 def replay_into_subscriber(tmp_path: Path, bag: Path, topics: dict[str, type], expected: int,
                            *params: str) -> tuple[dict[str, list[tuple[float, bytes]]], NodeProcess]:
-    """Start the replay node with ``params``; collect what a keep-all subscriber receives, with arrival times."""
+    """Start the replay node with ``params``; collect what a keep-all subscriber receives, each with the
+    time the replay wrote it [s] (the writer's source timestamp: the replay's pacing, whatever this
+    process's own stalls on a loaded machine)."""
     domain = ros_domain()
     got: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topics}
     with ros_node("test_subscriber", domain) as node:
         for topic, cls in topics.items():
-            node.create_subscription(cls, topic, lambda d, t=topic: got[t].append((time.monotonic(), d)),
+            node.create_subscription(cls, topic,
+                                     lambda d, info, t=topic: got[t].append((info["source_timestamp"] * 1e-9, d)),
                                      keep_all(), raw=True)
         args = [REPLAY, "--ros-args", "-p", f"bag:={bag}", "-p", "wait_for_subscribers:=1",
                 *[x for p in params for x in ("-p", p)]]
@@ -150,8 +152,8 @@ def test_replay_reproduces_the_bag_in_order_with_its_timing_and_clock(tmp_path: 
     clocks = [store.deserialize_cdr(d, "rosgraph_msgs/msg/Clock").clock for _, d in got["/clock"]]
     assert [c.sec * 1_000_000_000 + c.nanosec for c in clocks] == [5_000_000_000 + k * STEP_NS for k in range(40)]
     # original timing at rate 1.5: first to last message 0.39 s / 1.5 = 0.26 s (never faster)
-    arrivals = [t for t, _ in got["/joint_states"]]
-    span = arrivals[-1] - arrivals[0]
+    sent = [t for t, _ in got["/joint_states"]]
+    span = sent[-1] - sent[0]
     assert 0.26 * 0.9 <= span <= 0.26 + 0.5, span
 
 
@@ -163,8 +165,8 @@ def test_fast_replay_with_offset_and_topic_filter_delivers_everything(tmp_path: 
                                        "fast:=true", "start_offset:=1.0", "topics:=[joint_states, /clock]")
     assert [d for _, d in got["/joint_states"]] == written["/joint_states"][100:]
     assert [d for _, d in got["/clock"]] == written["/clock"][100:]  # the recorded /clock, not a generated one
-    arrivals = [t for t, _ in got["/joint_states"]]
-    assert arrivals[-1] - arrivals[0] < 10.0  # 14 s of bag time, not paced
+    sent = [t for t, _ in got["/joint_states"]]
+    assert sent[-1] - sent[0] < 10.0  # 14 s of bag time, not paced
     assert f"replay: done: {2 * (n - 100)} messages published" in proc.output()
 
 

@@ -240,20 +240,20 @@ def test_after_the_samples_stopped_they_wait_for_a_restarted_plants_run_a_bounde
     follow.follow((1_000_000_000, 1), answered=False)
     follow.resume = None
     silence, period, now = follow.gap_ns + 1_000_000, 1_000_000, 5_000_000_000
-    assert not follow.awaits_run(period, now, publishes_run=True)  # the samples kept coming: answered
-    assert not follow.awaits_run(silence, now, publishes_run=False)  # no run published
+    assert not follow.awaits_run(period, now, publishes_run=lambda: True)  # the samples kept coming: answered
+    assert not follow.awaits_run(silence, now, publishes_run=lambda: False)  # no run published
     assert not RunFollower.from_params(OWN, 1000.0, True, ValveStatesCodec(NAMES), print).awaits_run(
-        silence, now, publishes_run=True)  # lockstep: the run is always known first
+        silence, now, publishes_run=lambda: True)  # lockstep: the run is always known first
     # the samples stopped, the plant publishes its run: the next ones wait, until a new run comes
-    assert follow.awaits_run(silence, now, publishes_run=True)
+    assert follow.awaits_run(silence, now, publishes_run=lambda: True)
     assert follow.resume == "gap"  # due whatever ends the wait: the waiting samples close the gap unanswered
-    assert follow.awaits_run(period, now + 1_000_000, publishes_run=True)
+    assert follow.awaits_run(period, now + 1_000_000, publishes_run=lambda: True)
     assert follow.follow((9_000_000_000, 2), answered=True) is True and follow.resume == "plant_restart"
-    assert not follow.awaits_run(period, now + 2_000_000, publishes_run=True)
+    assert not follow.awaits_run(period, now + 2_000_000, publishes_run=lambda: True)
     # no new run within the wait: the gap's rejoin goes ahead
     follow.resume = None
-    assert follow.awaits_run(silence, now, publishes_run=True)
-    assert follow.awaits_run(period, now + RUN_WAIT_NS - 1, publishes_run=True)
-    assert not follow.awaits_run(period, now + RUN_WAIT_NS, publishes_run=True)
-    assert not follow.awaits_run(period, now + RUN_WAIT_NS + 1_000_000, publishes_run=True)
+    assert follow.awaits_run(silence, now, publishes_run=lambda: True)
+    assert follow.awaits_run(period, now + RUN_WAIT_NS - 1, publishes_run=lambda: True)
+    assert not follow.awaits_run(period, now + RUN_WAIT_NS, publishes_run=lambda: True)
+    assert not follow.awaits_run(period, now + RUN_WAIT_NS + 1_000_000, publishes_run=lambda: True)
     assert follow.resume == "gap"

@@ -363,7 +363,7 @@ class ControllerNode(ManagedHydroNode):
         if not self.sim_time:
             timing.input_age.add((time.time_ns() - stamp) * 1e-3)
             if self.pairing.last_stamp is not None and follow.awaits_run(
-                    self._states_silence_ns, time.monotonic_ns(), self._publishes_run()):
+                    self._states_silence_ns, time.monotonic_ns(), self._publishes_run):
                 # perhaps a restarted plant's sample, come before its run: unanswered (the plant stays in its
                 # hold, load-holding valves locked; a null would release them)
                 self.pairing.forget(stamp)

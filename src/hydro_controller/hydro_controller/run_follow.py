@@ -135,11 +135,11 @@ class RunFollower:
         self.awaiting_since_ns = None
         return True
 
-    def awaits_run(self, silence_ns: int, now_ns: int, publishes_run: bool) -> bool:
+    def awaits_run(self, silence_ns: int, now_ns: int, publishes_run: Callable[[], bool]) -> bool:
         """Wall time: whether the sample to answer now is to wait, unanswered, for a new run of the plant.
 
         After the plant's samples stopped for over ``gap_ns`` (``silence_ns``, before the latest
-        ``joint_states`` came), a plant that publishes its run (``publishes_run``) may have been
+        ``joint_states`` came), a plant that publishes its run (``publishes_run()``, asked only then) may have been
         restarted, and its first samples can come before its run message: answered on the old run's
         grid, they would start a join toward the old run's time (a 98 mrad kick once). So for up to
         :data:`RUN_WAIT_NS` of this node's monotonic clock (``now_ns``) the samples wait; a new run
@@ -149,7 +149,7 @@ class RunFollower:
         if self.sim_time:
             return False
         if self.awaiting_since_ns is None:
-            if not publishes_run or silence_ns <= self.gap_ns:
+            if silence_ns <= self.gap_ns or not publishes_run():
                 return False
             self.awaiting_since_ns = now_ns
             self.resume = self.resume or "gap"  # the samples now waiting close the gap: the rejoin is due anyway

@@ -46,29 +46,6 @@ SHM_DIR = Path("/dev/shm")
 _M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
 
 
-#: UDP on the loopback interface only, discovery by unicast to the ports of 32 participant ids there
-#: (what rmw_fastrtps sets up for ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, without shared memory)
-_LOOPBACK = """
-        <userTransports>
-          <transport_id>hydro_udp</transport_id>
-        </userTransports>
-        <useBuiltinTransports>false</useBuiltinTransports>
-        <builtin>
-          <initialPeersList>
-            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-          </initialPeersList>
-          <metatrafficUnicastLocatorList>
-            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-          </metatrafficUnicastLocatorList>"""
-_LOOPBACK_DESCRIPTOR = """
-    <transport_descriptors>
-      <transport_descriptor>
-        <transport_id>hydro_udp</transport_id>
-        <type>UDPv4</type>
-        <maxInitialPeersRange>32</maxInitialPeersRange>
-        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
-      </transport_descriptor>
-    </transport_descriptors>"""
 #: UDP on every interface (discovery by multicast, as Fast DDS's default), without shared memory
 _UDP = """
         <userTransports>
@@ -76,11 +53,24 @@ _UDP = """
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
         <builtin>"""
-_UDP_DESCRIPTOR = """
+#: UDP on the loopback interface only, discovery by unicast to the ports of 32 participant ids there
+#: (what rmw_fastrtps sets up for ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, without shared memory)
+_LOOPBACK = _UDP + """
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>"""
+
+
+def _udp_descriptor(extra: str = "") -> str:
+    """The ``hydro_udp`` transport descriptor, with ``extra`` elements inside it."""
+    return f"""
     <transport_descriptors>
       <transport_descriptor>
         <transport_id>hydro_udp</transport_id>
-        <type>UDPv4</type>
+        <type>UDPv4</type>{extra}
       </transport_descriptor>
     </transport_descriptors>"""
 
@@ -133,7 +123,10 @@ def profiles_variant(transport: str, folder: Path | None = None) -> Path:
     """
     if transport not in ("loopback", "udp"):
         raise ValueError(f"no transport variant {transport!r}: loopback or udp")
-    rtps, descriptor = (_LOOPBACK, _LOOPBACK_DESCRIPTOR) if transport == "loopback" else (_UDP, _UDP_DESCRIPTOR)
+    rtps, descriptor = (_LOOPBACK, _udp_descriptor("""
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>""")) if transport == "loopback" else (
+        _UDP, _udp_descriptor())
     base = PROFILES_FILE.read_text()
     head = '<participant profile_name="hydro participant" is_default_profile="true">\n      <rtps>\n        <builtin>'
     if head not in base:

@@ -114,7 +114,7 @@ def test_a_minimal_law_runs_through_the_host_side_helpers(proportional: str) -> 
     values = node_params(read_params_file(PAPER_CONFIG), "controller")
     law = make_controller(values, proportional)
     assert isinstance(law, Proportional)
-    assert AnswerTiming(True, (), law, 0.01).set_age is None  # takes_sample_age False
+    assert AnswerTiming(True, (), law, 0.01, 0.001).set_age is None  # takes_sample_age False
     failures: list[str] = []
     warm_up(law, 3, 5e6, failures.append)
     assert not failures and law.signals == {}  # updated, then reset
@@ -129,7 +129,7 @@ def test_a_minimal_law_runs_through_the_host_side_helpers(proportional: str) -> 
     assert compensated.takes_sample_age and compensated.compiled_updates  # measured delay, on the wall clock
     warm_up(compensated, 3, 5e6, failures.append)  # the compiled law covers no such law: the reference path
     assert not failures and compensated.signals == {}
-    assert AnswerTiming(True, (), compensated, 0.01).set_age is not None
+    assert AnswerTiming(True, (), compensated, 0.01, 0.001).set_age is not None
 
 
 def test_the_host_side_modules_probe_no_law() -> None:

@@ -164,7 +164,7 @@ class _Intake:
         self.pairing = SamplePairing(not sim_time, use_valves, 2000, 20)
         bounds = InputBounds(np.full(3, -2.0), np.full(3, 2.0), np.full(3, 1.0), np.full(3, 1.0), np.full(3, 20.0),
                              np.full(3, 1000.0), SUPPLY)
-        timing = AnswerTiming(not sim_time, (JOINT_STATES, ACTUATOR_PRESSURES), _NO_LAW, 0.01)
+        timing = AnswerTiming(not sim_time, (JOINT_STATES, ACTUATOR_PRESSURES), _NO_LAW, 0.01, 0.001)
         self.intake = SampleIntake(self.pairing, {JOINT_STATES: self.js, ACTUATOR_PRESSURES: self.ap,
                                                   VALVE_STATES: vs}, self.ref, bounds, self.follow, timing,
                                    sim_time=sim_time, clock_ns=lambda: self.now,

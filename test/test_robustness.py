@@ -19,6 +19,7 @@ from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import SampleClock
 from hydro_controller.compensation import extrapolate_reference
 from hydro_controller.factory import make_controller
+from hydro_controller.transport import UntoldTransport
 from hydro_model.trajectories import trajectory_from_params
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, truth
 
@@ -161,11 +162,14 @@ def test_a_varying_delay_is_compensated_with_each_commands_own_delay(paper_secti
     assert np.all(nominal[1:] > 5.0 * measured[1:]), (nominal, measured)  # measured 90x / 30x
 
 
-def unseen_transport_max(sections, extra: float, seed: int) -> np.ndarray:
+def unseen_transport_max(sections, extra: float, seed: int, reports: bool = False, spikes: float = 0.0
+                         ) -> np.ndarray:
     """C1's largest error after 2 s of 6 [rad] on the wall clock when each command's delay is its
     sample's age (1.2 ms +-0.6 ms, a tail of 5 % exponential with 1 ms mean), which the law is told,
     plus a transport it is not told: ``extra`` [s] in episodes of about 0.1 s, none between them (a
-    loaded host's publish and delivery)."""
+    loaded host's publish and delivery), or with ``spikes`` > 0 that share of single commands late
+    by 0.5-1 ``extra``. With ``reports`` the law is also told what the plant's report of the command
+    acting at the sample before shows (the controller node's ``valve_states``, UntoldTransport)."""
     plant = HydraulicManipulatorPlant(node_params(sections, "plant"))
     traj = trajectory_from_params(node_params(sections, "trajectory"), plant.n)
     law = make_controller(node_params(sections, "controller"), C1, wall_time=True)
@@ -173,17 +177,28 @@ def unseen_transport_max(sections, extra: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     level: list[float] = []
     high = False
+    if spikes > 0.0:
+        level = [rng.uniform(0.5, 1.0) * extra if rng.uniform() < spikes else 0.0 for _ in range(steps)]
     while len(level) < steps:
         level += [extra if high else 0.0] * max(1, int(rng.exponential(100)))
         high = not high
+    transport = UntoldTransport(dt) if reports else None
+    report: tuple[int, np.ndarray] | None = None
     worst, last = np.zeros(plant.n), -1.0
     for k in range(steps):
         t = k * dt
+        if transport is not None:
+            if report is not None:
+                transport.report(*report, np.zeros(plant.n))
+            report = (k * round(dt * 1e9), plant.applied_command)  # taken at the next sample
         age = 1.2e-3 + rng.uniform(-0.6e-3, 0.6e-3) + (rng.exponential(1e-3) if rng.uniform() < 0.05 else 0.0)
         delay = max(age + level[k], last - t + 1e-6)  # in the order sent
         last = t + delay
-        law.set_sample_age(age)
-        plant.command(law.update(t, measure(plant), traj.sample(t)), after=delay)
+        law.set_sample_age(age + (transport.extra_s() if transport is not None else 0.0))
+        u = law.update(t, measure(plant), traj.sample(t))
+        if transport is not None:
+            transport.sent(round((t + age) * 1e9), u)
+        plant.command(u, after=delay)
         plant.advance()
         if t >= 2.0:
             worst = np.maximum(worst, np.abs(measure(plant).position - traj.sample(t + dt).position))
@@ -196,6 +211,18 @@ def test_a_transport_the_law_is_not_told_of_up_to_2_ms_does_not_start_an_oscilla
     # between the valve stops (12-15 mrad on joint 3); at the default 10 ms none (1.05 mrad)
     worst = unseen_transport_max(paper_sections, 2.0e-3, seed)
     assert np.all(worst < 3e-3), worst
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_the_plants_reports_tell_the_law_a_transport_of_4_ms_and_no_single_late_command(paper_sections, seed):
+    # 4 ms episodes: 17.2 and 22.0 mrad on joint 3 without the reports (2.5 ms: 13-17 in 6 of 6 seeds); with them
+    # 1.03-1.09 mrad in 6 of 6, the ideal loop's 1.05. Telling each late command (the largest bound of
+    # the last 8 reports) put 1 of 6 seeds into the oscillation with 3 % of single commands late by
+    # 2-4 ms; telling only a lateness two reports agree on, none with 10 % (6 of 6 at 1.04-1.05)
+    told = unseen_transport_max(paper_sections, 4.0e-3, seed, reports=True)
+    assert np.all(told < 3e-3), told
+    spikes = unseen_transport_max(paper_sections, 4.0e-3, seed, reports=True, spikes=0.1)
+    assert np.all(spikes < 3e-3), spikes
 
 
 # -- valves --------------------------------------------------------------------------------------

@@ -199,8 +199,8 @@ def test_clock_check_refuses_a_plant_clock_ahead_or_behind_and_recovers() -> Non
 # -- answer timing ---------------------------------------------------------------------------------
 def test_answer_timing_reports_wall_clock_histograms_only_with_the_wall_clock() -> None:
     law = minimal_law()  # takes no sample age
-    wall = AnswerTiming(True, ("joint_states",), law, 0.01)
-    sim = AnswerTiming(False, ("joint_states",), law, 0.01)
+    wall = AnswerTiming(True, ("joint_states",), law, 0.01, 0.001)
+    sim = AnswerTiming(False, ("joint_states",), law, 0.01, 0.001)
     assert wall.set_age is None
     assert "latency_p50_us" in wall.summary() and "arrival_joint_states_count" in wall.summary()
     assert "latency_p50_us" not in sim.summary() and "answer_total_p50_us" in sim.summary()
@@ -215,7 +215,7 @@ def test_answer_timing_reports_wall_clock_histograms_only_with_the_wall_clock() 
 def test_answer_timing_feeds_a_bounded_age() -> None:
     ages: list[float] = []
     law = minimal_law()  # takes no sample age
-    timing = AnswerTiming(True, (), law, 0.01)
+    timing = AnswerTiming(True, (), law, 0.01, 0.001)
     timing.set_age = ages.append
     now = time.time_ns()
     timing.feed_age(now - 5_000_000_000)  # 5 s old: a clock off, not a delay

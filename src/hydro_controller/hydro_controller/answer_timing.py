@@ -10,6 +10,7 @@ import numpy as np
 
 from hydro_common.signals import Measurement
 from hydro_controller.base import Controller
+from hydro_controller.transport import UntoldTransport
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.looptime import GcPauses, Histogram, PeriodProfile
 
@@ -25,14 +26,17 @@ class AnswerTiming:
     stamp -> its message's callback: publish, middleware, wake-up). ``profile`` splits an answering
     callback into :data:`PHASES`. A law that measures its delay (``timing.delay_source`` measured,
     built for the wall clock) gets each sample's age when its command goes out: its age now plus
-    the smoothed time of the update and the publish, bounded by ``max_age`` (beyond it is a clock
-    off, not a delay).
+    the smoothed time of the update and the publish, plus what the plant's reports show its commands
+    take beyond that to act (``transport``, :class:`~hydro_controller.transport.UntoldTransport`),
+    bounded by ``max_age`` (beyond it is a clock off, not a delay). ``period`` is the control period [s].
     """
 
-    def __init__(self, wall_time: bool, topics: Iterable[str], law: Controller, max_age: float) -> None:
+    def __init__(self, wall_time: bool, topics: Iterable[str], law: Controller, max_age: float,
+                 period: float) -> None:
         self.wall_time = wall_time
         self.topics = tuple(topics)
         self.set_age: Callable[[float], None] | None = law.set_sample_age if law.takes_sample_age else None
+        self.transport = UntoldTransport(period) if wall_time and self.set_age is not None else None
         self.max_age = max_age
         self.answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
         self.gc_pauses = GcPauses.install()
@@ -43,6 +47,7 @@ class AnswerTiming:
         self.compute = Histogram(resolution_us=1.0)
         self.latency = Histogram()
         self.input_age = Histogram()
+        self.untold = Histogram()  # the transport added to the ages the law was told [us]
         self.arrival = {topic: Histogram() for topic in self.topics}
         self.profile = PeriodProfile("answer", PHASES)
         self._cpu_start: int | None = None  # process CPU time at the first update
@@ -50,13 +55,20 @@ class AnswerTiming:
     def feed_age(self, stamp: int) -> None:
         """Give the law the age its command for sample ``stamp`` will have when it goes out."""
         if self.set_age is not None:
-            self.set_age(min(max((time.time_ns() - stamp) * 1e-9 + self.answer_s, 0.0), self.max_age))
+            extra = 0.0
+            if self.transport is not None:
+                extra = self.transport.extra_s()
+                self.untold.add(extra * 1e6)
+            self.set_age(min(max((time.time_ns() - stamp) * 1e-9 + self.answer_s + extra, 0.0), self.max_age))
 
-    def published(self, stamp: int, started: float) -> None:
-        """Wall clock: the command for ``stamp`` went out; ``started`` the ``perf_counter`` before the update."""
+    def published(self, stamp: int, started: float, command: np.ndarray) -> None:
+        """Wall clock: ``command``, for ``stamp``, went out; ``started`` the ``perf_counter`` before the update."""
         if self.wall_time:
-            self.latency.add((time.time_ns() - stamp) * 1e-3)
+            now = time.time_ns()
+            self.latency.add((now - stamp) * 1e-3)
             self.answer_s += 0.1 * (time.perf_counter() - started - self.answer_s)
+            if self.transport is not None:
+                self.transport.sent(now, command)
 
     def updated(self, compute_s: float) -> None:
         """One update answered, taking ``compute_s`` seconds."""
@@ -76,6 +88,9 @@ class AnswerTiming:
         if self.wall_time:
             values.update(self.latency.summary("latency"))
             values.update(self.input_age.summary("input_age"))
+            if self.transport is not None:
+                values.update(self.untold.summary("untold_transport"))
+                values["untold_reports"], values["untold_matched"] = self.transport.reports, self.transport.matched
             for topic, hist in self.arrival.items():
                 values.update(hist.summary(f"arrival_{topic}"))
         values.update(self.profile.summary())

@@ -44,6 +44,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import parse_params
+from hydro_common.signals import ValveState
 from hydro_controller.answer_timing import AnswerTiming, warm_up
 from hydro_controller.base import RejectedUpdateError
 from hydro_controller.factory import make_controller
@@ -129,7 +130,8 @@ class ControllerNode(ManagedHydroNode):
                                               self.get_logger().info)
         self.timing = AnswerTiming(not self.sim_time, (JOINT_STATES, ACTUATOR_PRESSURES)
                                    + ((VALVE_STATES,) if self.use_valves else ()), self.controller,
-                                   float(values["timing.max_step"]))
+                                   float(values["timing.max_step"]), 1.0 / values["control_rate_hz"])
+        self._acting_reported: int | None = None  # the stamp of the last valve_states told to the transport
         self.pairing = SamplePairing(not self.sim_time, self.use_valves, 2 * REFERENCE_SPAN_POINTS, MAX_HELD_BACK)
         decoders = {JOINT_STATES: JointStateCodec(names, JOINT_STATES),
                     ACTUATOR_PRESSURES: JointStateCodec(names, ACTUATOR_PRESSURES), VALVE_STATES: valve_states}
@@ -301,6 +303,7 @@ class ControllerNode(ManagedHydroNode):
             self.get_logger().warning(f"the plant started a new run (sample 0 at {run[0] * 1e-9:.6f} s): following "
                                       "it onto its grid, rejoining the trajectory")
             self.pairing.restart()
+            self._forget_transport()
         self.intake.take_held_back()
 
     def _on_joint_states(self, msg: bytes) -> None:
@@ -372,6 +375,8 @@ class ControllerNode(ManagedHydroNode):
         if followed is None:
             self._hold(stamp)
             return
+        if timing.transport is not None:
+            self._report_acting(stamp, valves)
         timing.feed_age(stamp)
         t0 = time.perf_counter()
         try:
@@ -396,7 +401,7 @@ class ControllerNode(ManagedHydroNode):
         if not self.publish_or_fail(self.cmd_pub, command, f"the command for sample {stamp}"):
             return
         self._last_command = command
-        timing.published(stamp, t0)
+        timing.published(stamp, t0, u)
         timing.profile.lap("publish")
         self.updates += 1
         timing.updated(compute)
@@ -410,12 +415,32 @@ class ControllerNode(ManagedHydroNode):
         sub = self.subs.get(TIME_REFERENCE)
         return sub is not None and sub.get_publisher_count() > 0
 
+    def _report_acting(self, stamp: int, valves: ValveState | None) -> None:
+        """Tell the transport estimate the command the plant reports acting: at this sample (``valves``,
+        with ``valve_states.use``), else at the newest ``valve_states`` not told yet."""
+        transport = self.timing.transport
+        assert transport is not None
+        if valves is not None:
+            transport.report(stamp, valves.applied, valves.locked)
+            return
+        newest = self.follow.hold.newest()
+        if newest is not None and newest[0] != self._acting_reported:
+            self._acting_reported = newest[0]
+            transport.report(*newest)
+
+    def _forget_transport(self) -> None:
+        """A hold or a new run: what the reports said of the commands before no longer holds."""
+        if self.timing.transport is not None:
+            self.timing.transport.reset()
+        self._acting_reported = None
+
     def _hold(self, stamp: int) -> None:
         """The plant has held (valves null, locked) for ``recovery.gap`` or more: send the null it holds,
         without running the law (nothing winds up against locked valves), and rejoin once it runs
         again. The plant takes the null as the end of a command timeout, or (re-activated) as its
         first command: either way its valves do not step."""
         self.pairing.forget(stamp)
+        self._forget_transport()
         self._last_command = self._cmd_codec.encode(self.pairing.answer_stamp(stamp), np.zeros(self.n))
         if not self.publish_or_fail(self.cmd_pub, self._last_command, f"the held null for sample {stamp}"):
             return

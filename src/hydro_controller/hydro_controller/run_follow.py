@@ -243,6 +243,16 @@ class PlantHold:
             return
         self.track(stamp, locked)
 
+    def newest(self) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """The newest noted ``valve_states`` as ``(stamp_ns, applied, locked)``; None before one, or if malformed."""
+        if self._newest is None:
+            return None
+        try:
+            stamp, _, applied, locked = self.codec.decode(self._newest)
+        except MessageError:
+            return None
+        return stamp, applied, locked
+
     def track(self, stamp: int, locked: bool) -> None:
         """Note whether any valve is locked at sample ``stamp``."""
         if not locked:

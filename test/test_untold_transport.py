@@ -1,0 +1,101 @@
+"""The controller's estimate of the transport its law is not told of, from the plant's reports (ROS-free).
+
+The loop with the plant is in test_robustness.py (``unseen_transport_max``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from minimal_law import minimal_law
+
+from hydro_controller.answer_timing import AnswerTiming
+from hydro_controller.transport import UntoldTransport
+
+DT_NS = 1_000_000  # 1 kHz
+FREE = np.zeros(3)
+
+
+def command(k: int) -> np.ndarray:
+    """A different command for every sample, as a law's are."""
+    return np.array([0.1, -0.2, 0.3]) * np.sin(0.01 * k) + 1e-3 * k
+
+
+def run(transport: UntoldTransport, delays_ns: list[int], departure_ns: int = 1_100_000) -> list[float]:
+    """Commands for samples 0.. leave ``departure_ns`` after their sample and act ``delays_ns[k]`` after
+    that (in order); the plant reports the command acting at every sample. Returns the estimate
+    after each report."""
+    acts: list[tuple[int, np.ndarray]] = []
+    last = -1
+    told = []
+    for k in range(len(delays_ns)):
+        stamp = k * DT_NS
+        acting = [u for t, u in acts if t <= stamp]
+        if acting:
+            transport.report(stamp, acting[-1], FREE)
+        told.append(transport.extra_s())
+        departed = stamp + departure_ns
+        last = max(departed + delays_ns[k], last + 1)  # in the order sent
+        acts.append((last, command(k)))
+        transport.sent(departed, command(k))
+    return told
+
+
+def test_no_delay_beyond_the_departure_is_told_nothing() -> None:
+    told = run(UntoldTransport(1e-3), [30_000] * 200)
+    assert max(told) == 0.0
+
+
+@pytest.mark.parametrize("delay_ms", [1.5, 3.0])
+def test_a_delay_that_lasts_is_told_within_half_a_period(delay_ms: float) -> None:
+    told = run(UntoldTransport(1e-3), [round(delay_ms * 1e6)] * 200)
+    settled = np.array(told[20:])
+    assert np.all(np.abs(settled - delay_ms * 1e-3) <= 0.5e-3 + 1e-9), settled
+    assert told.index(next(x for x in told if x > 0)) <= 8  # within a few periods of the first command
+
+
+def test_a_single_late_command_is_not_told() -> None:
+    delays = [30_000] * 200
+    delays[100] = 3_000_000  # one command 3 ms late; those behind it queue after it
+    assert max(run(UntoldTransport(1e-3), delays)) == 0.0
+
+
+def test_held_joints_are_not_compared_and_a_full_hold_forgets_the_commands() -> None:
+    transport = UntoldTransport(1e-3)
+    transport.sent(0, np.array([0.2, 0.3, 0.4]))
+    transport.report(DT_NS, np.array([0.2, 0.0, 0.4]), np.array([0.0, 1.0, 0.0]))  # joint 2 held at null
+    assert transport.matched == 1
+    transport.sent(DT_NS + 100, np.array([0.5, 0.5, 0.5]))
+    transport.report(2 * DT_NS, np.zeros(3), np.ones(3))  # every joint held
+    assert transport.matched == 1 and transport.extra_s() == 0.0
+    transport.report(3 * DT_NS, np.array([0.5, 0.5, 0.5]), FREE)  # the cleared command bounds nothing
+    assert transport.matched == 1
+
+
+def test_an_older_report_is_ignored_and_a_lost_command_bounds_nothing() -> None:
+    transport = UntoldTransport(1e-3)
+    transport.report(5 * DT_NS, np.zeros(3), FREE)
+    transport.report(4 * DT_NS, np.zeros(3), FREE)
+    assert transport.reports == 1
+    transport.sent(5 * DT_NS + 100, np.ones(3) * 0.1)
+    for k in range(6, 40):  # never acting: lost, dropped after 20 periods
+        transport.report(k * DT_NS, np.zeros(3), FREE)
+    assert transport.extra_s() == 0.0 and transport.matched == 0
+
+
+def test_the_law_is_told_the_transport_with_its_age() -> None:
+    law = minimal_law()
+    law.takes_sample_age = True
+    ages: list[float] = []
+    law.set_sample_age = ages.append  # type: ignore[method-assign]
+    timing = AnswerTiming(True, (), law, 0.01, 1e-3)
+    assert timing.transport is not None
+    assert AnswerTiming(False, (), law, 0.01, 1e-3).transport is None  # lockstep: the nominal delay, as before
+    run(timing.transport, [2_000_000] * 50)
+    extra = timing.transport.extra_s()
+    assert extra > 1e-3
+    timing.feed_age(time.time_ns())
+    assert extra <= ages[-1] <= extra + 0.005
+    assert int(timing.summary()["untold_transport_count"]) == 1

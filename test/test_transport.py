@@ -51,6 +51,22 @@ def test_a_users_own_profiles_file_is_left_alone() -> None:
         profiles_variant("shm")
 
 
+def test_a_variants_folder_not_this_users_falls_back_to_the_base_profiles_with_a_warning(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "theirs"
+    folder.mkdir(mode=0o777)
+    folder.chmod(0o777)  # as another user's world-writable folder in the way would be
+    monkeypatch.setattr(middleware, "variants_folder", lambda: folder)
+    with pytest.raises(PermissionError, match="not this user's alone"):
+        profiles_variant("udp")
+    env = {RANGE_VARIABLE: "LOCALHOST"}
+    assert use_hydro_profiles(env)
+    assert env[PROFILES_VARIABLE] == str(PROFILES_FILE) and env[RANGE_VARIABLE] == "LOCALHOST"
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not this user's alone" in err and "TMPDIR" in err, err
+    assert not list(folder.iterdir())  # nothing written into it
+
+
 #: a process as ``run_node`` starts one (the hydro profiles for the environment's range), its node NODE
 START = textwrap.dedent("""
     import os, signal, sys, time, rclpy

@@ -23,6 +23,7 @@ import ctypes
 import fcntl
 import hashlib
 import os
+import sys
 import tempfile
 from collections.abc import MutableMapping
 from pathlib import Path
@@ -93,12 +94,18 @@ def use_hydro_profiles(env: MutableMapping[str, str] | None = None) -> bool:
     if current or env.get("FASTDDS_DEFAULT_PROFILES_FILE"):
         return current is not None and is_hydro_profiles(Path(current))
     scope = env.get(RANGE_VARIABLE, "").strip().upper()
-    if scope == "LOCALHOST":
-        env[PROFILES_VARIABLE] = str(profiles_variant("loopback"))
-        env[RANGE_VARIABLE] = "SYSTEM_DEFAULT"
-    elif scope in ("", "SUBNET"):
-        env[PROFILES_VARIABLE] = str(profiles_variant("udp"))
-    else:
+    try:
+        if scope == "LOCALHOST":
+            env[PROFILES_VARIABLE] = str(profiles_variant("loopback"))
+            env[RANGE_VARIABLE] = "SYSTEM_DEFAULT"
+        elif scope in ("", "SUBNET"):
+            env[PROFILES_VARIABLE] = str(profiles_variant("udp"))
+        else:
+            env[PROFILES_VARIABLE] = str(PROFILES_FILE)
+    except OSError as exc:  # the variants' folder not this user's, or not writable: the base profiles
+        sys.stderr.write(f"hydro: warning: the UDP profiles could not be written ({exc}); Fast DDS keeps its "
+                         "shared memory, over which a restarted node hears its peers only after seconds "
+                         "(docs/safety.md); set TMPDIR to a folder of your own\n")
         env[PROFILES_VARIABLE] = str(PROFILES_FILE)
     env[USE_XML_VARIABLE] = "1"
     return True
@@ -135,8 +142,13 @@ def profiles_variant(transport: str, folder: Path | None = None) -> Path:
         head, head.removesuffix("\n        <builtin>") + rtps, 1)
     folder = folder or variants_folder()
     path = folder / f"profiles-{hashlib.sha256(text.encode()).hexdigest()[:12]}-{transport}.xml"
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    owner = folder.stat()
+    if owner.st_uid != os.getuid() or owner.st_mode & 0o022:
+        # another user's folder: it could swap the file this process's middleware reads
+        raise PermissionError(f"{folder} is not this user's alone (owner uid {owner.st_uid}, "
+                              f"mode {owner.st_mode & 0o777:o})")
     if not path.exists():
-        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
         scratch = folder / f".{path.name}.{os.getpid()}"
         scratch.write_text(text)
         scratch.replace(path)  # whole or not at all, for a process starting beside

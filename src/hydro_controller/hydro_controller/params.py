@@ -91,7 +91,8 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timing.delay_source", str, "nominal: every command acts timing.actuation_delay after its sample; "
               "measured (wall time; lockstep keeps nominal): each command's own delay, the age of its sample when "
               "the command goes out (on the stamps' clock, at most timing.max_step) plus what valve_states shows the "
-              "commands take beyond it to act (hydro_controller.transport) plus timing.actuation_delay", choices=("nominal", "measured"), default="measured"),
+              "commands take beyond it to act (hydro_controller.transport) plus timing.actuation_delay",
+              choices=("nominal", "measured"), default="measured"),
     ParamSpec("valve_states.use", bool, "read the plant's valve_states: the measured spool position feeds the "
               "valve compensation, and a joint's integrals stop while the plant holds its valve at null",
               default=False),

@@ -86,6 +86,14 @@ class ArmNode(ManagedHydroNode):
     def __init__(self, node_name: str, arm_specs: tuple[ParamSpec, ...], make_arm: ArmFactory,
                  **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
+        try:
+            self._build(node_name, arm_specs, make_arm)
+        except BaseException:
+            self.destroy_node()  # a node that could not be built leaves nothing in its context
+            raise
+
+    def _build(self, node_name: str, arm_specs: tuple[ParamSpec, ...], make_arm: ArmFactory) -> None:
+        """Read and check the parameters, make the arm and the codecs; start by itself with ``autostart``."""
         self.node_name = node_name
         values = declare_and_read(self, arm_specs + ARM_NODE_SPECS, node_name)
         arm_names = {s.name for s in arm_specs}

@@ -23,21 +23,23 @@ def command(k: int) -> np.ndarray:
     return np.array([0.1, -0.2, 0.3]) * np.sin(0.01 * k) + 1e-3 * k
 
 
-def run(transport: UntoldTransport, delays_ns: list[int], departure_ns: int = 1_100_000) -> list[float]:
+def run(transport: UntoldTransport, delays_ns: list[int | None], departure_ns: int = 1_100_000) -> list[float]:
     """Commands for samples 0.. leave ``departure_ns`` after their sample and act ``delays_ns[k]`` after
-    that (in order); the plant reports the command acting at every sample. Returns the estimate
-    after each report."""
+    that (in order; None: sample k is not answered, as a missed tick's); the plant reports the command
+    acting at every sample. Returns the estimate after each report."""
     acts: list[tuple[int, np.ndarray]] = []
     last = -1
     told = []
-    for k in range(len(delays_ns)):
+    for k, delay in enumerate(delays_ns):
         stamp = k * DT_NS
         acting = [u for t, u in acts if t <= stamp]
         if acting:
             transport.report(stamp, acting[-1], FREE)
         told.append(transport.extra_s())
+        if delay is None:
+            continue
         departed = stamp + departure_ns
-        last = max(departed + delays_ns[k], last + 1)  # in the order sent
+        last = max(departed + delay, last + 1)  # in the order sent
         acts.append((last, command(k)))
         transport.sent(departed, command(k))
     return told
@@ -56,10 +58,22 @@ def test_a_delay_that_lasts_is_told_within_half_a_period(delay_ms: float) -> Non
     assert told.index(next(x for x in told if x > 0)) <= 8  # within a few periods of the first command
 
 
-def test_a_single_late_command_is_not_told() -> None:
-    delays = [30_000] * 200
-    delays[100] = 3_000_000  # one command 3 ms late; those behind it queue after it
-    assert max(run(UntoldTransport(1e-3), delays)) == 0.0
+def late_alone(delays: list[int | None], k: int) -> None:
+    """Command ``k`` 1.5 ms late, and sample ``k + 1`` not answered: the plant shows ``k`` acting alone,
+    one report after it was due (a bound of 0.9 ms)."""
+    delays[k], delays[k + 1] = 1_500_000, None
+
+
+def test_a_single_late_command_is_not_told_and_two_in_a_row_are() -> None:
+    delays: list[int | None] = [30_000] * 200
+    late_alone(delays, 100)
+    transport = UntoldTransport(1e-3)
+    assert max(run(transport, delays)) == 0.0 and transport.matched > 150
+    late_alone(delays, 102)  # the next command late as well: a delay that lasts
+    told = run(UntoldTransport(1e-3), delays)
+    assert max(told[:104]) == 0.0
+    assert told[105] == pytest.approx(0.9e-3 + 0.5e-3), told[100:110]  # the bound plus half a period
+    assert max(told[110:]) == 0.0  # on time again: two bounds of 0 tell nothing
 
 
 def test_held_joints_are_not_compared_and_a_full_hold_forgets_the_commands() -> None:
@@ -80,9 +94,38 @@ def test_an_older_report_is_ignored_and_a_lost_command_bounds_nothing() -> None:
     transport.report(4 * DT_NS, np.zeros(3), FREE)
     assert transport.reports == 1
     transport.sent(5 * DT_NS + 100, np.ones(3) * 0.1)
-    for k in range(6, 40):  # never acting: lost, dropped after 20 periods
+    for k in range(6, 30):  # not acting for 24 periods: lost, dropped after 20
         transport.report(k * DT_NS, np.zeros(3), FREE)
+    transport.report(30 * DT_NS, np.ones(3) * 0.1, FREE)  # acting at last: not matched, bounds nothing
     assert transport.extra_s() == 0.0 and transport.matched == 0
+
+
+def test_equal_commands_give_no_bound_and_a_float32_report_matches() -> None:
+    transport = UntoldTransport(1e-3)
+    transport.report(0, np.zeros(3), FREE)
+    same = np.array([1.0, -1.0, 1.0])  # saturated twice: which of the two acts is not known
+    transport.sent(100, same)
+    transport.sent(DT_NS + 100, same)
+    transport.report(2 * DT_NS, same, FREE)
+    assert transport.matched == 1 and not transport._bounds
+    transport.sent(2 * DT_NS + 100, np.array([0.3, 0.1, -0.7]))
+    transport.report(3 * DT_NS, np.array([0.3, 0.1, -0.7], dtype=np.float32), FREE)
+    assert transport.matched == 2 and list(transport._bounds) == [(0.0, 1e-3)]
+
+
+def test_a_nominal_delay_the_law_adds_itself_is_not_told_twice() -> None:
+    law = minimal_law()
+    law.takes_sample_age = True
+    ages: list[float] = []
+    law.set_sample_age = ages.append  # type: ignore[method-assign]
+    timing = AnswerTiming(True, (), law, 0.01, 1e-3, nominal_delay=1.5e-3)
+    assert timing.transport is not None
+    run(timing.transport, [1_500_000] * 50)
+    assert timing.transport.extra_s() > 1e-3  # the plant's 1.5 ms, seen
+    timing.feed_age(time.time_ns())
+    assert ages[-1] < 0.5e-3  # the law adds its 1.5 ms itself: told twice it would be above 1 ms
+    timing.reset()
+    assert timing.transport.extra_s() == 0.0 and timing.transport.reports == 0
 
 
 def test_the_law_is_told_the_transport_with_its_age() -> None:

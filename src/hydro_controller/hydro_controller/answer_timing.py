@@ -28,16 +28,19 @@ class AnswerTiming:
     built for the wall clock) gets each sample's age when its command goes out: its age now plus
     the smoothed time of the update and the publish, plus what the plant's reports show its commands
     take beyond that to act (``transport``, :class:`~hydro_controller.transport.UntoldTransport`),
-    bounded by ``max_age`` (beyond it is a clock off, not a delay). ``period`` is the control period [s].
+    bounded by ``max_age`` (beyond it is a clock off, not a delay). ``period`` is the control period [s];
+    ``nominal_delay`` [s] (``timing.actuation_delay``) is what the law adds to every age itself, so only
+    the transport beyond it is added.
     """
 
     def __init__(self, wall_time: bool, topics: Iterable[str], law: Controller, max_age: float,
-                 period: float) -> None:
+                 period: float, nominal_delay: float = 0.0) -> None:
         self.wall_time = wall_time
         self.topics = tuple(topics)
         self.set_age: Callable[[float], None] | None = law.set_sample_age if law.takes_sample_age else None
         self.transport = UntoldTransport(period) if wall_time and self.set_age is not None else None
         self.max_age = max_age
+        self.nominal_delay = nominal_delay
         self.answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
         self.gc_pauses = GcPauses.install()
         self.reset()
@@ -51,13 +54,16 @@ class AnswerTiming:
         self.arrival = {topic: Histogram() for topic in self.topics}
         self.profile = PeriodProfile("answer", PHASES)
         self._cpu_start: int | None = None  # process CPU time at the first update
+        if self.transport is not None:
+            self.transport.reset()
+            self.transport.reports = self.transport.matched = 0
 
     def feed_age(self, stamp: int) -> None:
         """Give the law the age its command for sample ``stamp`` will have when it goes out."""
         if self.set_age is not None:
             extra = 0.0
             if self.transport is not None:
-                extra = self.transport.extra_s()
+                extra = max(self.transport.extra_s() - self.nominal_delay, 0.0)
                 self.untold.add(extra * 1e6)
             self.set_age(min(max((time.time_ns() - stamp) * 1e-9 + self.answer_s + extra, 0.0), self.max_age))
 

@@ -130,7 +130,8 @@ class ControllerNode(ManagedHydroNode):
                                               self.get_logger().info)
         self.timing = AnswerTiming(not self.sim_time, (JOINT_STATES, ACTUATOR_PRESSURES)
                                    + ((VALVE_STATES,) if self.use_valves else ()), self.controller,
-                                   float(values["timing.max_step"]), 1.0 / values["control_rate_hz"])
+                                   float(values["timing.max_step"]), 1.0 / values["control_rate_hz"],
+                                   float(values["timing.actuation_delay"]))
         self._acting_reported: int | None = None  # the stamp of the last valve_states told to the transport
         self.pairing = SamplePairing(not self.sim_time, self.use_valves, 2 * REFERENCE_SPAN_POINTS, MAX_HELD_BACK)
         decoders = {JOINT_STATES: JointStateCodec(names, JOINT_STATES),
@@ -231,6 +232,7 @@ class ControllerNode(ManagedHydroNode):
             self.enter_realtime(self.settings.thread_priority)  # the loop's threads, before the first answer
             self.pairing.drop_samples()
             self.follow.reactivate(self.updates > 0)
+            self._forget_transport()  # the plant held meanwhile
         self._start_timer = self.create_timer(0.005, self._try_start, clock=steady_clock())
 
     def deactivate(self) -> None:
@@ -423,16 +425,19 @@ class ControllerNode(ManagedHydroNode):
         if valves is not None:
             transport.report(stamp, valves.applied, valves.locked)
             return
-        newest = self.follow.hold.newest()
-        if newest is not None and newest[0] != self._acting_reported:
-            self._acting_reported = newest[0]
-            transport.report(*newest)
+        hold = self.follow.hold
+        if hold.newest_stamp is not None and hold.newest_stamp != self._acting_reported:
+            self._acting_reported = hold.newest_stamp
+            newest = hold.newest()
+            if newest is not None:
+                transport.report(*newest)
 
     def _forget_transport(self) -> None:
-        """A hold or a new run: what the reports said of the commands before no longer holds."""
+        """A hold, a re-activation or a new run: what the reports said of the commands before no longer
+        holds (the newest report noted is of then, and stays untold)."""
         if self.timing.transport is not None:
             self.timing.transport.reset()
-        self._acting_reported = None
+        self._acting_reported = self.follow.hold.newest_stamp
 
     def _hold(self, stamp: int) -> None:
         """The plant has held (valves null, locked) for ``recovery.gap`` or more: send the null it holds,

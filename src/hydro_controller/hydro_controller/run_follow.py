@@ -232,20 +232,22 @@ class PlantHold:
         self.commands = 0  # null commands the node sent while the plant held (the law not run)
         self.locked_since: int | None = None  # stamp of the first valve_states locked, in a row
         self._newest: bytes | None = None  # the newest valve_states noted
+        self.newest_stamp: int | None = None  # its stamp [ns]; None before one, or if it was malformed
 
     def note(self, msg: bytes) -> None:
         """The newest ``valve_states`` (not part of the sample): kept, its hold tracked. A malformed one
         is only ignored (the sample's own topics are the checked ones; this one informs a rejoin)."""
-        self._newest = msg
+        self._newest, self.newest_stamp = msg, None
         try:
             stamp, locked = self.codec.hold(msg)
         except MessageError:
             return
+        self.newest_stamp = stamp
         self.track(stamp, locked)
 
     def newest(self) -> tuple[int, np.ndarray, np.ndarray] | None:
         """The newest noted ``valve_states`` as ``(stamp_ns, applied, locked)``; None before one, or if malformed."""
-        if self._newest is None:
+        if self._newest is None or self.newest_stamp is None:
             return None
         try:
             stamp, _, applied, locked = self.codec.decode(self._newest)

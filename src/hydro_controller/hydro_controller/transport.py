@@ -1,15 +1,15 @@
 """How much later than the law was told its commands act, read from the plant's reports (ROS-free).
 
 A law that measures its delay is told each sample's age when its command goes out. What the
-publish, the delivery and the plant's take add after that is not in it; when that lasts (a slow
-link, a driver's own latency, a loaded host for a while), a compensation told too little falls into
-an oscillation between the valve stops (docs/robustness.md, "A transport the law is not told of").
-The plant reports the command acting at each sample (``valve_states.velocity``). A command first
-seen acting at one report was not acting at the report before, so it took longer than that report's
-stamp minus its departure: a lower bound, within a period of the truth. :class:`UntoldTransport`
-tells the law the largest of the last few such bounds, plus half a period, once the last two agree
-that commands are late: a delay that lasts is told within a few periods, and a single late
-command, which says nothing of the next, is not (telling it made the oscillation, not cured it).
+publish, the delivery, the plant's take and a driver's own latency add after that is not in it;
+when that lasts, a compensation told too little falls into an oscillation between the valve stops
+(docs/robustness.md, "A transport the law is not told of"). The plant reports the command acting at
+each sample (``valve_states.velocity``). A command first seen acting at one report was not acting
+at the report before, so it took longer than that report's stamp minus its departure: a lower
+bound, up to the time between the two reports short of the truth. :class:`UntoldTransport` tells
+the largest of the last few bounds plus half that time (the middle of the bracket), once the last
+two agree that commands are late: a delay that lasts is told within a few periods, and a single
+late command, which says nothing of the next, is not.
 """
 
 from __future__ import annotations
@@ -18,42 +18,46 @@ from collections import deque
 
 import numpy as np
 
-#: A command not seen acting within this many periods of its departure is lost, not late (the
-#: plant's command timeout is 20 periods): it is dropped and bounds nothing.
+#: A command not seen acting this many periods after its departure is taken as lost, not late (about
+#: the plant's default command timeout): it is dropped and bounds nothing.
 MAX_PENDING_PERIODS = 20
-#: The last bounds that must all be late before a delay is told: one is a single late command, which
-#: says nothing of the next; two in a row are a delay that lasts.
+#: The last bounds that must all be late before a delay is told: one late command says nothing of
+#: the next (those queued behind it arrive with it); two in a row are a delay that lasts.
 AGREEING_BOUNDS = 2
-#: Bounds kept; the largest of them is told (lower bounds: the largest is the closest).
+#: Bounds kept; the largest is told (each is a lower bound, so the largest is the closest).
 KEPT_BOUNDS = 4
+#: A reported command equal to a sent one within this [-] (a driver that reports it as float32).
+MATCH_TOLERANCE = 1e-6
 
 
 class UntoldTransport:
     """Lower bounds [s] on the time from each command's departure to its acting at the plant.
 
     Stamps and departures are on the sample stamps' clock [ns]; commands are the law's outputs, -1..1
-    after saturation, as the plant applies them. Joints the plant holds (locked) are not compared.
-    ``period_s`` is the control period [s].
+    (the plant refuses others). Joints the plant holds (locked) are not compared. ``period_s`` is
+    the control period [s].
     """
 
     def __init__(self, period_s: float) -> None:
         self.period_s = float(period_s)
         self.max_pending_ns = round(MAX_PENDING_PERIODS * period_s * 1e9)
-        self._bounds: deque[float] = deque(maxlen=KEPT_BOUNDS)  # of the commands last seen acting first
+        self._bounds: deque[tuple[float, float]] = deque(maxlen=KEPT_BOUNDS)  # of the commands first seen acting
         self._pending: deque[tuple[int, np.ndarray]] = deque()  # (departure ns, command), oldest first
         self._last_report: int | None = None
+        self._extra = 0.0
         self.reports = 0
         self.matched = 0
 
     def reset(self) -> None:
-        """Forget every command and report (a hold, a new run of the plant)."""
+        """Forget every command and report (a hold, a new run of the plant, a re-activation)."""
         self._bounds.clear()
         self._pending.clear()
         self._last_report = None
+        self._extra = 0.0
 
     def sent(self, departed_ns: int, command: np.ndarray) -> None:
         """A command left at ``departed_ns``."""
-        self._pending.append((int(departed_ns), np.clip(np.asarray(command, dtype=float), -1.0, 1.0)))
+        self._pending.append((int(departed_ns), np.array(command, dtype=float)))
         if len(self._pending) > MAX_PENDING_PERIODS:
             self._pending.popleft()
 
@@ -71,24 +75,33 @@ class UntoldTransport:
         if not free.any():
             pending.clear()  # every joint held: nothing the commands do shows
             return
-        acting = np.asarray(acting, dtype=float)[free]
-        found = None
-        for i, (_, command) in enumerate(pending):
-            if np.array_equal(command[free], acting):
-                found = i  # the newest equal one: an older equal one was superseded by it
-        if found is None:
+        if not pending:
             return
+        sent = np.array([command for _, command in pending])
+        equal = np.flatnonzero(np.all(np.abs(sent[:, free] - np.asarray(acting, dtype=float)[free])
+                                      <= MATCH_TOLERANCE, axis=1))
+        if not len(equal):
+            return
+        # the commands before the acting one were superseded; with several equal ones it is not known
+        # which acts, so only up to the oldest is forgotten and no bound is taken
+        found = int(equal[0])
         departed = pending[found][0]
         for _ in range(found + 1):
             pending.popleft()
         self.matched += 1
-        if previous is not None:
-            self._bounds.append(max(0.0, (previous - departed) * 1e-9))  # not acting at the previous report
+        if previous is not None and len(equal) == 1:
+            # not acting at the previous report, acting at this one: (lower bound, the gap between them) [s]
+            self._bounds.append((max(0.0, (previous - departed) * 1e-9), (stamp_ns - previous) * 1e-9))
+            self._extra = self._tell()
+
+    def _tell(self) -> float:
+        bounds = self._bounds
+        if len(bounds) < AGREEING_BOUNDS or min(lower for lower, _ in list(bounds)[-AGREEING_BOUNDS:]) <= 0.0:
+            return 0.0
+        return max(lower + 0.5 * gap for lower, gap in bounds)  # the middle of each bracket
 
     def extra_s(self) -> float:
         """The time to add to the next command's age [s]: 0 unless the last two bounds agree that commands
-        are late, then the largest of the last four plus half a period (each bound is up to a period short)."""
-        bounds = self._bounds
-        if len(bounds) < AGREEING_BOUNDS or min(bounds[i] for i in range(-AGREEING_BOUNDS, 0)) <= 0.0:
-            return 0.0
-        return max(bounds) + 0.5 * self.period_s
+        are late, then the largest of the last four plus half the time between the two reports that
+        bracket it (half a period, or more after a sample not published)."""
+        return self._extra

@@ -354,4 +354,5 @@ class RealtimeClock:
             "late_applied_commands": self.late_applied,
             "overload_trips": overload.trips, "overload_tripped": overload.tripped,
             "late_share_window": overload.late_share, "late_share_window_max": overload.worst_share,
+            "late_share_window_max_end_period": overload.worst_at,
         }

@@ -274,6 +274,8 @@ class OverloadMonitor:
         self.trips = 0
         self._since_trip = 0
         self.worst_share = 0.0
+        self.recorded = 0  # periods recorded since construction
+        self.worst_at = 0  # the period the worst full window ended at (its ``recorded`` count)
         self.reset()
 
     def reset(self) -> None:
@@ -291,6 +293,7 @@ class OverloadMonitor:
         """One period ended, late or not. Returns True when this period trips the monitor, False when
         it clears it, None when nothing changes."""
         flags, i = self._flags, self._i
+        self.recorded += 1
         self.late_in_window += int(late) - flags[i]
         flags[i] = 1 if late else 0
         self._i = (i + 1) % self.window
@@ -300,7 +303,7 @@ class OverloadMonitor:
                 return None
         share = self.late_in_window / self.window
         if share > self.worst_share:
-            self.worst_share = share
+            self.worst_share, self.worst_at = share, self.recorded
         if not self.tripped:
             if self.late_in_window > self.max_late:
                 self.tripped = True

@@ -135,9 +135,10 @@ def test_overload_monitor_reset_clears_the_trip_and_the_window() -> None:
 
 
 def test_the_plant_default_overload_rule_spares_a_loaded_loop_and_trips_a_starved_one() -> None:
-    """The plant's defaults (1 s window at 1 kHz, trip above 80 % late, resume at 50 %): a loop as late
-    as this 2-core machine makes it (up to 30 % of periods late, in bursts like the start-up's 58 %
-    second) never trips; a starved one (90 % late) does, and resumes within a window of keeping up again."""
+    """The plant's defaults (1 s window at 1 kHz, trip above 90 % late, resume at 50 %): a loop as late
+    as this 2-core machine makes it beside two CPU hogs (30 % of periods late over a run, in bursts up to
+    a second 82 % late) never trips; a starved one (97 % late) does, and resumes within a window of
+    keeping up again."""
     import numpy as np
 
     from hydro_plant.plant_node import PLANT_NODE_SPECS
@@ -151,10 +152,10 @@ def test_the_plant_default_overload_rule_spares_a_loaded_loop_and_trips_a_starve
 
     rng = np.random.default_rng(3)
     loaded = monitor()
-    lateness = [rng.random() < 0.58 for _ in range(1000)] + [rng.random() < 0.3 for _ in range(30_000)]
+    lateness = [rng.random() < 0.82 for _ in range(1000)] + [rng.random() < 0.3 for _ in range(30_000)]
     assert not any(loaded.record(late) for late in lateness) and loaded.trips == 0
     starved = monitor()
-    events = [starved.record(rng.random() < 0.9) for _ in range(3000)]
+    events = [starved.record(rng.random() < 0.97) for _ in range(3000)]
     assert events.count(True) == 1 and starved.tripped
     events = [starved.record(rng.random() < 0.3) for _ in range(2 * window)]
     assert events.count(False) == 1 and not starved.tripped and starved.trips == 1

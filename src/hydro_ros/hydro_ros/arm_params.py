@@ -42,7 +42,7 @@ ARM_NODE_SPECS: tuple[ParamSpec, ...] = (
               low=0.0, low_open=True, default=1.0),
     ParamSpec("overload.max_late_share", float, "realtime: the weakly-hard bound: more than this share of any "
               "window's periods late (no command within the period, or a tick missed) trips the plant to its "
-              "safe hold, reason overload (a starved loop); 1 turns the trip off", low=0.0, high=1.0, default=0.8),
+              "safe hold, reason overload (a starved loop); 1 turns the trip off", low=0.0, high=1.0, default=0.9),
     ParamSpec("overload.resume_late_share", float, "realtime: after an overload trip, commands are obeyed again "
               "once a whole window has passed since the trip with at most this share late (as a loaded machine "
               "keeps up: the hysteresis)", low=0.0, high=1.0, default=0.5),

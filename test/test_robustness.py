@@ -194,7 +194,7 @@ def unseen_transport_max(sections, extra: float, seed: int, reports: bool = Fals
         age = 1.2e-3 + rng.uniform(-0.6e-3, 0.6e-3) + (rng.exponential(1e-3) if rng.uniform() < 0.05 else 0.0)
         delay = max(age + level[k], last - t + 1e-6)  # in the order sent
         last = t + delay
-        law.set_sample_age(age + (transport.extra_s() if transport is not None else 0.0))
+        law.set_sample_age(age + (transport.extra_s(k * round(dt * 1e9)) if transport is not None else 0.0))
         u = law.update(t, measure(plant), traj.sample(t))
         if transport is not None:
             transport.sent(round((t + age) * 1e9), u)

@@ -23,19 +23,21 @@ def command(k: int) -> np.ndarray:
     return np.array([0.1, -0.2, 0.3]) * np.sin(0.01 * k) + 1e-3 * k
 
 
-def run(transport: UntoldTransport, delays_ns: list[int | None], departure_ns: int = 1_100_000) -> list[float]:
-    """Commands for samples 0.. leave ``departure_ns`` after their sample and act ``delays_ns[k]`` after
-    that (in order; None: sample k is not answered, as a missed tick's); the plant reports the command
-    acting at every sample. Returns the estimate after each report."""
+def run(transport: UntoldTransport, delays_ns: list[int | None], departure_ns: int = 1_100_000,
+        origin_ns: int = 0) -> list[float]:
+    """Commands for samples 0.. (stamped ``origin_ns + k`` periods) leave ``departure_ns`` after their
+    sample and act ``delays_ns[k]`` after that (in order; None: sample k is not answered, as a missed
+    tick's); the plant reports the command acting at every sample. Returns the estimate after each
+    report."""
     acts: list[tuple[int, np.ndarray]] = []
     last = -1
     told = []
     for k, delay in enumerate(delays_ns):
-        stamp = k * DT_NS
+        stamp = origin_ns + k * DT_NS
         acting = [u for t, u in acts if t <= stamp]
         if acting:
             transport.report(stamp, acting[-1], FREE)
-        told.append(transport.extra_s())
+        told.append(transport.extra_s(stamp))
         if delay is None:
             continue
         departed = stamp + departure_ns
@@ -83,7 +85,7 @@ def test_held_joints_are_not_compared_and_a_full_hold_forgets_the_commands() -> 
     assert transport.matched == 1
     transport.sent(DT_NS + 100, np.array([0.5, 0.5, 0.5]))
     transport.report(2 * DT_NS, np.zeros(3), np.ones(3))  # every joint held
-    assert transport.matched == 1 and transport.extra_s() == 0.0
+    assert transport.matched == 1 and transport.extra_s(2 * DT_NS) == 0.0
     transport.report(3 * DT_NS, np.array([0.5, 0.5, 0.5]), FREE)  # the cleared command bounds nothing
     assert transport.matched == 1
 
@@ -97,7 +99,19 @@ def test_an_older_report_is_ignored_and_a_lost_command_bounds_nothing() -> None:
     for k in range(6, 30):  # not acting for 24 periods: lost, dropped after 20
         transport.report(k * DT_NS, np.zeros(3), FREE)
     transport.report(30 * DT_NS, np.ones(3) * 0.1, FREE)  # acting at last: not matched, bounds nothing
-    assert transport.extra_s() == 0.0 and transport.matched == 0
+    assert transport.extra_s(30 * DT_NS) == 0.0 and transport.matched == 0
+
+
+def test_reports_that_stopped_or_went_back_tell_nothing() -> None:
+    transport = UntoldTransport(1e-3)
+    told = run(transport, [1_500_000] * 50)
+    assert told[-1] > 1e-3
+    assert transport.extra_s(49 * DT_NS + 21 * DT_NS) == 0.0  # no report for over 20 periods
+    taken = transport.reports
+    transport.report(10 * DT_NS, np.zeros(3), FREE)  # 39 periods back: another timeline, taken afresh
+    assert transport.reports == taken + 1 and transport.extra_s(10 * DT_NS) == 0.0
+    transport.report(9 * DT_NS, np.zeros(3), FREE)  # a period back from that: an old report, not taken
+    assert transport.reports == taken + 1
 
 
 def test_equal_commands_give_no_bound_and_a_float32_report_matches() -> None:
@@ -120,12 +134,15 @@ def test_a_nominal_delay_the_law_adds_itself_is_not_told_twice() -> None:
     law.set_sample_age = ages.append  # type: ignore[method-assign]
     timing = AnswerTiming(True, (), law, 0.01, 1e-3, nominal_delay=1.5e-3)
     assert timing.transport is not None
-    run(timing.transport, [1_500_000] * 50)
-    assert timing.transport.extra_s() > 1e-3  # the plant's 1.5 ms, seen
-    timing.feed_age(time.time_ns())
-    assert ages[-1] < 0.5e-3  # the law adds its 1.5 ms itself: told twice it would be above 1 ms
+    origin = time.time_ns() - 50 * DT_NS
+    run(timing.transport, [1_500_000] * 50, origin_ns=origin)
+    now = origin + 50 * DT_NS
+    assert timing.transport.extra_s(now) > 1e-3  # the plant's 1.5 ms, seen
+    timing.feed_age(now)
+    elapsed = (time.time_ns() - now) * 1e-9  # the sample's age itself
+    assert ages[-1] < elapsed + 0.5e-3  # the law adds its 1.5 ms itself: told twice it would be 1.5 ms more
     timing.reset()
-    assert timing.transport.extra_s() == 0.0 and timing.transport.reports == 0
+    assert timing.transport.extra_s(now) == 0.0 and timing.transport.reports == 0
 
 
 def test_the_law_is_told_the_transport_with_its_age() -> None:
@@ -136,9 +153,11 @@ def test_the_law_is_told_the_transport_with_its_age() -> None:
     timing = AnswerTiming(True, (), law, 0.01, 1e-3)
     assert timing.transport is not None
     assert AnswerTiming(False, (), law, 0.01, 1e-3).transport is None  # lockstep: the nominal delay, as before
-    run(timing.transport, [2_000_000] * 50)
-    extra = timing.transport.extra_s()
+    origin = time.time_ns() - 50 * DT_NS
+    run(timing.transport, [2_000_000] * 50, origin_ns=origin)
+    now = origin + 50 * DT_NS
+    extra = timing.transport.extra_s(now)
     assert extra > 1e-3
-    timing.feed_age(time.time_ns())
+    timing.feed_age(now)
     assert extra <= ages[-1] <= extra + 0.005
     assert int(timing.summary()["untold_transport_count"]) == 1

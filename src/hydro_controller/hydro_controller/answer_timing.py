@@ -63,7 +63,7 @@ class AnswerTiming:
         if self.set_age is not None:
             extra = 0.0
             if self.transport is not None:
-                extra = max(self.transport.extra_s() - self.nominal_delay, 0.0)
+                extra = max(self.transport.extra_s(stamp) - self.nominal_delay, 0.0)
                 self.untold.add(extra * 1e6)
             self.set_age(min(max((time.time_ns() - stamp) * 1e-9 + self.answer_s + extra, 0.0), self.max_age))
 

@@ -65,7 +65,10 @@ class UntoldTransport:
         """The plant reports ``acting`` acting at sample ``stamp_ns``, ``locked`` nonzero where it holds a joint."""
         previous = self._last_report
         if previous is not None and stamp_ns <= previous:
-            return  # no newer than one taken: it tells nothing new
+            if previous - stamp_ns <= self.max_pending_ns:
+                return  # no newer than one taken: it tells nothing new
+            self.reset()  # the stamps went back: another timeline, nothing of the last one holds
+            previous = None
         self._last_report = stamp_ns
         self.reports += 1
         pending = self._pending
@@ -100,8 +103,12 @@ class UntoldTransport:
             return 0.0
         return max(lower + 0.5 * gap for lower, gap in bounds)  # the middle of each bracket
 
-    def extra_s(self) -> float:
-        """The time to add to the next command's age [s]: 0 unless the last two bounds agree that commands
-        are late, then the largest of the last four plus half the time between the two reports that
-        bracket it (half a period, or more after a sample not published)."""
+    def extra_s(self, stamp_ns: int) -> float:
+        """The time to add to the age of the command for sample ``stamp_ns`` [s]: 0 unless the last two
+        bounds agree that commands are late, then the largest of the last four plus half the time
+        between the two reports that bracket it (half a period, or more after a sample not published);
+        0 as well when the last report is older than a lost command's (the reports stopped)."""
+        last = self._last_report
+        if last is None or stamp_ns - last > self.max_pending_ns:
+            return 0.0
         return self._extra

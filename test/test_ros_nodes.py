@@ -801,6 +801,8 @@ def test_parameters_are_declared_with_descriptors(ros: tuple[Any, LeanExecutor, 
     assert k1.type == ParameterType.PARAMETER_DOUBLE_ARRAY and not k1.read_only
     kind = controller.describe_parameter("controller_type")
     assert kind.read_only and "feedback_linearization" in kind.additional_constraints
+    controller.destroy_node()
+    plant.destroy_node()
 
 
 @pytest.mark.parametrize(("overrides", "named"), [

@@ -48,9 +48,9 @@ def _tracked_init(self: Node, *args: object, **kwargs: object) -> None:
 Node.__init__ = _tracked_init  # type: ignore[method-assign]
 
 
-def _destroy_left_nodes(context: Context) -> list[str]:
-    """Destroy the live nodes of ``context``; their names."""
-    left = []
+def live_nodes(context: Context) -> list[Node]:
+    """The nodes of ``context`` not destroyed yet."""
+    live = []
     for node in list(_NODES):
         if node.context is not context:
             continue
@@ -59,6 +59,14 @@ def _destroy_left_nodes(context: Context) -> list[str]:
                 pass
         except InvalidHandle:
             continue  # destroyed already
+        live.append(node)
+    return live
+
+
+def _destroy_left_nodes(context: Context) -> list[str]:
+    """Destroy the live nodes of ``context``; their names."""
+    left = []
+    for node in live_nodes(context):
         left.append(node.get_name())
         node.destroy_node()
     return left

@@ -52,7 +52,7 @@ from hydro_ros.msgs import (
 from hydro_ros.node import COMMAND_QOS, REFERENCE_QOS, STATE_QOS, DropCounter, Histogram, qos
 from hydro_ros.topics import REFERENCE_MAX_POINTS
 from hydro_trajectory.trajectory_node import TrajectoryNode
-from ros_helpers import CONFIG, PYTHON, ros_context, ros_domain, ros_env, ros_tester, spin_until
+from ros_helpers import CONFIG, PYTHON, live_nodes, ros_context, ros_domain, ros_env, ros_tester, spin_until
 
 NAMES = ["joint1", "joint2", "joint3"]
 DT_NS = 1_000_000
@@ -819,6 +819,19 @@ def test_a_bad_plant_parameter_stops_construction_naming_it(ros: tuple[Any, Lean
     with pytest.raises(ConfigError) as info:
         PlantNode(context=ctx, parameter_overrides=params(**overrides))
     assert info.value.key == named, info.value
+
+
+@pytest.mark.parametrize(("node", "overrides", "named"), [
+    (ControllerNode, {"gains.k1": [1.0, -1.0, 1.0]}, "controller.gains.k1"),
+    (TrajectoryNode, {"horizon": -1.0}, "trajectory.horizon"),
+])
+def test_a_node_that_cannot_be_built_leaves_nothing_behind(ros: tuple[Any, LeanExecutor, Any], node: Any,
+                                                           overrides: dict[str, Any], named: str) -> None:
+    ctx, _, _ = ros
+    with pytest.raises(ConfigError) as info:
+        node(context=ctx, parameter_overrides=params(**overrides))
+    assert named in str(info.value), info.value
+    assert [n.get_name() for n in live_nodes(ctx)] == ["tester"]  # the half-built node destroyed
 
 
 def test_bad_parameters_stop_the_node_processes_with_a_message() -> None:

@@ -105,6 +105,14 @@ class ControllerNode(ManagedHydroNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        try:
+            self._build()
+        except BaseException:
+            self.destroy_node()  # a node that could not be built leaves nothing in its context
+            raise
+
+    def _build(self) -> None:
+        """Read and check the parameters, build the law and the intake; start by itself with ``autostart``."""
         specs = controller_specs() + CONTROLLER_NODE_SPECS
         values = declare_and_read(self, specs, NODE_NAME, runtime=is_runtime_parameter)
         core_names = {s.name for s in controller_specs()}

@@ -100,6 +100,14 @@ class TrajectoryNode(HydroNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        try:
+            self._build()
+        except BaseException:
+            self.destroy_node()  # a node that could not be built leaves nothing in its context
+            raise
+
+    def _build(self) -> None:
+        """Read and check the parameters, build the trajectory, its subscriptions and timers."""
         specs = COMMON_SPECS + REFERENCE_SPECS + TRAJECTORY_NODE_SPECS
         # not strict: the /** section also holds the model parameters the other nodes read
         values = declare_and_read(self, specs, NODE_NAME, strict=False)

@@ -289,6 +289,8 @@ CANDIDATES: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
                     "against the system's 50 us (A)",
                     {"params": {"plant": {"timer_slack_ns": 0}, "controller": {"timer_slack_ns": 0}}},
                     {"params": {"plant": {"timer_slack_ns": 1}, "controller": {"timer_slack_ns": 1}}}),
+    "loop_nice": ("the plant and the controller at niceness -5 (B, hydro-stack's default) against the "
+                  "niceness they inherit, as `ros2 run` starts them (A)", {"loop_nice": False}, {"loop_nice": True}),
     "in_process": ("the three nodes in one process (B) against three processes (A)",
                    {"in_process": False}, {"in_process": True}),
     "handoff": ("in one process, the sample and the command handed over directly (B, hydro_ros.handoff) "

@@ -4,9 +4,11 @@
 from Python (pinocchio for the rigid body); :func:`run_compiled` does the same loop, in the same
 order (measure at ``t_k``, reference at ``t_k``, update, step), with the compiled plant period of
 :mod:`hydro_plant.fast` and the compiled law of :mod:`hydro_controller.fast` (PID's in
-:func:`_pid_loop`). The reference and
-the disturbances of eq. (43) are sampled up front by the same kernels the reference path calls
-(vectorised over the run). The metrics agree with the reference path to rounding (tests).
+:func:`_pid_loop`). The reference is sampled up front by the same kernels the reference path calls
+(vectorised over the run); the disturbances of eq. (43) in the loop, each period's stage times with
+the operations of :meth:`~hydro_model.disturbances.Disturbance.over` (equal bit for bit; tables of
+the run, about 10 MB at 40 s and several times that in numpy's temporaries, had cost 7 % of a run).
+The metrics agree with the reference path to rounding (tests).
 
 The backstepping laws run compensated too, with the state filter
 (:mod:`hydro_controller.fast_compensation`), and the sensors' noise is drawn up front from their
@@ -19,6 +21,7 @@ this engine does not know set away from its default (a feature added after it).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -32,9 +35,10 @@ from hydro_controller.fast_compensation import CompiledCompensation, compensated
 from hydro_controller.fast_compensation import unsupported as compensation_unsupported
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidArrays
+from hydro_model.disturbances import Disturbance
 from hydro_model.jit import compiled
 from hydro_model.kernels import joint_kinematics
-from hydro_model.trajectories import Trajectory
+from hydro_model.trajectories import PaperSine, Trajectory, paper_sine_shape
 from hydro_plant.fast import CompiledPlant, advance_period_into, period_workspace
 from hydro_plant.fast import unsupported as plant_unsupported
 from hydro_plant.plant import HydraulicManipulatorPlant, measure, plant_specs
@@ -90,6 +94,62 @@ def unsupported(plant: HydraulicManipulatorPlant, controller: Controller, plant_
     return reason
 
 
+def disturbance_arrays(disturbance: Disturbance) -> tuple[np.ndarray, np.ndarray] | None:
+    """What :func:`_disturbances_into` takes for ``disturbance``: its ``(8, n)`` table (torque offset,
+    amplitude, frequency, reference-velocity gain, force-rate offset, amplitude, frequency, then the
+    reference's amplitude) and its switches ``(6,)`` (enabled, torque sine, force-rate sine, with the
+    reference's velocity, the reference's frequency [rad/s] and ramp rate [1/s^3]); ``None`` where
+    the reference of its ``x1d_dot`` term is not eq. (44)'s (the loop then takes tables up front)."""
+    d = disturbance
+    reference = d.reference
+    if reference is not None and not isinstance(reference, PaperSine):
+        return None
+    zero = np.zeros_like(d.t_offset)
+    table = np.ascontiguousarray(np.vstack([d.t_offset, d.t_amp, d.t_freq, d.t_ref_gain, d.f_offset, d.f_amp,
+                                            d.f_freq, zero if reference is None else reference.amplitude]),
+                                 dtype=float)
+    switches = np.array([float(d.enabled), float(d._t_sine), float(d._f_sine), float(reference is not None),
+                         0.0 if reference is None else reference.frequency,
+                         0.0 if reference is None else reference.ramp_rate])
+    return table, switches
+
+
+@compiled
+def _disturbances_into(t0: float, offsets: np.ndarray, table: np.ndarray, switches: np.ndarray, d1: np.ndarray,
+                       d2: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``Delta_t1``, ``Delta_t2`` of eq. (43) at the times ``t0 + offsets[j]`` [s] into the rows of
+    ``d1``, ``d2`` ``(offsets.size, n)``: :meth:`~hydro_model.disturbances.Disturbance.over` with the
+    same operations in the same order (equal to it bit for bit), for the arrays of
+    :func:`disturbance_arrays`, without its tables of the whole run."""
+    n = d1.shape[1]
+    if switches[0] == 0.0:
+        d1[:] = 0.0
+        d2[:] = 0.0
+        return
+    for j in range(offsets.size):
+        t = t0 + offsets[j]
+        rate = paper_sine_shape(t, switches[4], switches[5])[1] if switches[3] != 0.0 else 0.0
+        for i in range(n):
+            a = table[0, i] + table[1, i] * math.sin(table[2, i] * t) if switches[1] != 0.0 else table[0, i]
+            if switches[3] != 0.0:
+                a = a + table[3, i] * (table[7, i] * rate)
+            d1[j, i] = a + 0.0
+            b = table[4, i] + table[5, i] * math.sin(table[6, i] * t) if switches[2] != 0.0 else table[4, i]
+            d2[j, i] = b + 0.0
+
+
+@compiled
+def _period_disturbances(k: int, dt: float, d1: np.ndarray, d2: np.ndarray, offsets: np.ndarray, table: np.ndarray,
+                         switches: np.ndarray, rows1: np.ndarray, rows2: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Period ``k``'s stage disturbances: the rows of the tables ``d1``, ``d2`` made up front, or,
+    where those have no periods, :func:`_disturbances_into` into ``rows1``, ``rows2``."""
+    if d1.shape[0] > 0:
+        return d1[k], d2[k]
+    _disturbances_into(k * dt, offsets, table, switches, rows1, rows2)
+    return rows1, rows2
+
+
 @compiled
 def _read(k: int, x: np.ndarray, noise: np.ndarray, resolution: np.ndarray, truth: np.ndarray, measured: np.ndarray,
           series: np.ndarray) -> None:  # pragma: no cover - compiled
@@ -119,7 +179,8 @@ def _record_and_advance(k: int, x: np.ndarray, u: np.ndarray, truth: np.ndarray,
                         pargs: tuple[Any, ...], ws: tuple[Any, ...]) -> bool:  # pragma: no cover - compiled
     """Record period ``k`` (:data:`SERIES` and the law's signals), then advance the plant over it, the
     command of period ``k - delay`` acting from substep ``switch`` (``acting`` until then, and after:
-    the command acting at the period's end); False, without advancing, if the state is not finite."""
+    the command acting at the period's end); False, without advancing, if the state is not finite.
+    ``d1``, ``d2`` are the period's stage disturbances ``(2 substeps + 1, n)``."""
     n = u.size
     table, is_cylinder = pargs[0], pargs[1]
     for i in range(n):
@@ -140,19 +201,19 @@ def _record_and_advance(k: int, x: np.ndarray, u: np.ndarray, truth: np.ndarray,
         if not np.isfinite(x[i]):
             return False
     if switch > 0:  # the substeps before the switch under the command acting until then
-        advance_period_into(x, acting, no_lag, h, switch, d1[k][:2 * switch + 1], d2[k][:2 * switch + 1], table,
+        advance_period_into(x, acting, no_lag, h, switch, d1[:2 * switch + 1], d2[:2 * switch + 1], table,
                             is_cylinder, pargs[2], pargs[3], pargs[4], pargs[5], pargs[6], ws)
     if k >= delay:
         for i in range(n):
             acting[i] = series[9, k - delay, i]
-    advance_period_into(x, acting, no_lag, h, substeps - switch, d1[k][2 * switch:], d2[k][2 * switch:], table,
+    advance_period_into(x, acting, no_lag, h, substeps - switch, d1[2 * switch:], d2[2 * switch:], table,
                         is_cylinder, pargs[2], pargs[3], pargs[4], pargs[5], pargs[6], ws)
     return True
 
 
 @compiled
 def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray, h: float, substeps: int,
-          d1: np.ndarray, d2: np.ndarray, ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray,
+          dist: tuple[Any, ...], ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray,
           signals: np.ndarray, pargs: tuple[Any, ...], cargs: tuple[Any, ...], dt: float, compensated: bool,
           use_valves: bool, comp: tuple[Any, ...], noise: np.ndarray, resolution: np.ndarray
           ) -> tuple[np.ndarray, int]:  # pragma: no cover - compiled
@@ -162,6 +223,7 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
     ``compensated``: the law is :func:`~hydro_controller.fast_compensation.compensated_update` with
     ``comp`` (``use_valves``: on the plant's spool and held valves, as ``valve_states``), else
     :func:`~hydro_controller.fast.update`.
+    ``dist`` is the disturbances' :func:`_period_disturbances` takes (``d1``, ``d2``, then the rest).
     ``noise`` is the sensors' ``(steps, 4 n)`` (:meth:`~hydro_plant.sensors.Sensors.draw_run`; 0 rows for
     ideal sensors), ``resolution`` each encoder's step [rad] (0: none). ``series`` is
     ``(len(SERIES), steps, n)``, or ``(len(SERIES) + len(MEASURED), steps, n)`` with the readings;
@@ -172,8 +234,10 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
     truth, measured, acting = np.empty((4, n)), np.empty((4, n)), np.zeros(n)
     spool, held = np.empty(n if use_valves else 0), np.zeros(n)
     x = x.copy()
+    d1, d2, offsets, dtable, switches, rows1, rows2 = dist
     for k in range(steps):
         _read(k, x, noise, resolution, truth, measured, series)
+        dk1, dk2 = _period_disturbances(k, dt, d1, d2, offsets, dtable, switches, rows1, rows2)
         if compensated:
             if use_valves:  # valve_states: the spool, and held where the command acting is 0 (ValveState.held)
                 for i in range(n):
@@ -184,7 +248,7 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
         else:
             u = update(measured[0], measured[1], measured[2], measured[3], ref[0, k], ref[1, k], ref[2, k],
                        ref[3, k], *cargs)
-        if not _record_and_advance(k, x, u, truth, acting, delay, switch, no_lag, h, substeps, d1, d2, ref, series,
+        if not _record_and_advance(k, x, u, truth, acting, delay, switch, no_lag, h, substeps, dk1, dk2, ref, series,
                                    signal_table, signals, pargs, ws):
             return x, k
     return x, -1
@@ -192,7 +256,7 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
 
 @compiled
 def _pid_loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray, h: float, substeps: int,
-              d1: np.ndarray, d2: np.ndarray, ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray,
+              dist: tuple[Any, ...], ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray,
               pargs: tuple[Any, ...], gains: np.ndarray, integral: np.ndarray, dt: float, use_valves: bool,
               noise: np.ndarray, resolution: np.ndarray) -> tuple[np.ndarray, int]:  # pragma: no cover - compiled
     """:func:`_loop` with :class:`~hydro_controller.pid.PidController`'s law: ``gains`` ``(5, n)`` are
@@ -204,8 +268,10 @@ def _pid_loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.nda
     signals = np.zeros((2, n))
     u = np.empty(n)
     x = x.copy()
+    d1, d2, offsets, dtable, switches, rows1, rows2 = dist
     for k in range(steps):
         _read(k, x, noise, resolution, truth, measured, series)
+        dk1, dk2 = _period_disturbances(k, dt, d1, d2, offsets, dtable, switches, rows1, rows2)
         for i in range(n):
             e = ref[0, k, i] - measured[0, i]
             held = use_valves and acting[i] == 0.0  # ValveState.held: nothing integrates
@@ -216,7 +282,7 @@ def _pid_loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.nda
             u[i] = min(max(u[i], -1.0), 1.0)
             signals[0, i] = -e
             signals[1, i] = integral[i]
-        if not _record_and_advance(k, x, u, truth, acting, delay, switch, no_lag, h, substeps, d1, d2, ref, series,
+        if not _record_and_advance(k, x, u, truth, acting, delay, switch, no_lag, h, substeps, dk1, dk2, ref, series,
                                    signal_table, signals, pargs, ws):
             return x, k
     return x, -1
@@ -248,18 +314,28 @@ def run_compiled(plant: HydraulicManipulatorPlant, controller: Controller, traje
         raise ValueError(f"the compiled engine does not support the {controller.name} controller")
     n, dt = plant.n, plant.control_period
     ref = np.ascontiguousarray(trajectory.samples(np.arange(steps) * dt))
-    # Delta_t1, Delta_t2 at every stage time t_k + j h / 2 of every period, as plant.advance asks them
-    stage_times = (np.arange(plant.steps, plant.steps + steps) * dt)[:, None] + cp.half_steps * cp.step
-    d1, d2 = plant.disturbance.over(stage_times.ravel())
-    d1 = np.ascontiguousarray(d1.reshape(steps, -1, n))
-    d2 = np.ascontiguousarray(d2.reshape(steps, -1, n))
+    # Delta_t1, Delta_t2 at every stage time t_k + j h / 2 of every period, as plant.advance asks them:
+    # made in the loop, or, for a reference of the x1d_dot term other than eq. (44)'s, tables up front
+    offsets = cp.half_steps * cp.step
+    stages = offsets.size
+    arrays_of = disturbance_arrays(plant.disturbance)
+    if arrays_of is None:
+        stage_times = (np.arange(plant.steps, plant.steps + steps) * dt)[:, None] + offsets
+        d1, d2 = plant.disturbance.over(stage_times.ravel())
+        d1 = np.ascontiguousarray(d1.reshape(steps, -1, n))
+        d2 = np.ascontiguousarray(d2.reshape(steps, -1, n))
+        arrays_of = (np.zeros((8, n)), np.zeros(6))
+    else:
+        d1 = d2 = np.zeros((0, stages, n))
+    dist = (d1, d2, offsets, *arrays_of, np.zeros((stages, n)), np.zeros((stages, n)))
     sensors = plant.sensors
     measured = not sensors.ideal
     series = np.zeros((len(SERIES) + (len(MEASURED) if measured else 0), steps, n))
     pargs = (*cp.args, cp.chain.arrays())
     noise = sensors.draw_run(steps) if measured else np.zeros((0, 4 * n))
     resolution = np.ascontiguousarray(sensors.resolution, dtype=float)
-    grid = (steps, cp.delay, cp.delay_substep, plant.x.copy(), cp.no_lag, cp.step, plant.substeps, d1, d2, ref, series)
+    grid = (steps, cp.delay, cp.delay_substep, plant.x.copy(), cp.no_lag, cp.step, plant.substeps, dist, ref,
+            series)
     if law is None:
         assert pid is not None
         signal_table = np.zeros((2, steps, n))

@@ -153,6 +153,23 @@ def test_compiled_engine_runs_pid_as_the_reference(over) -> None:
     _assert_series_agree(fast, ref)
 
 
+DISTURBANCES = [{"plant": {"disturbance.torque_amplitude": [20.0, 30.0, 10.0],
+                            "disturbance.torque_frequency": [3.0, 2.0, 2.0]}},
+                 {"plant": {"disturbance.enabled": False}},
+                 {"/**": {"reference.kind": "min_jerk", "reference.goal": [0.2, 0.1, -0.1],
+                          "reference.move_time": 0.5}}]
+
+
+@pytest.mark.parametrize("over", DISTURBANCES, ids=["torque_sine", "off", "min_jerk_tables"])
+def test_compiled_engine_makes_the_disturbances_as_the_reference(over) -> None:
+    """The disturbances of eq. (43) made in the loop (a torque sine, none) and, for a reference
+    other than eq. (44)'s in the x1d_dot term, from tables up front: every series to rounding."""
+    fast = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="auto")
+    ref = simulate(PAPER_CONFIG, "mrbfnn_rise", 1.0, overrides=over, engine="reference")
+    assert fast.engine == "compiled", fast.engine
+    _assert_series_agree(fast, ref)
+
+
 @pytest.mark.parametrize("over", GRID_DELAYS, ids=["0.5ms", "1.5ms", "0.5ms_valves_spool"])
 def test_compiled_engine_switches_commands_mid_period_as_the_reference(over) -> None:
     """A delay of whole substeps (0.5 ms with the default two): every series to rounding over 1 s,

@@ -86,11 +86,7 @@ class ArmNode(ManagedHydroNode):
     def __init__(self, node_name: str, arm_specs: tuple[ParamSpec, ...], make_arm: ArmFactory,
                  **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        try:
-            self._build(node_name, arm_specs, make_arm)
-        except BaseException:
-            self.destroy_node()  # a node that could not be built leaves nothing in its context
-            raise
+        self.build_or_destroy(lambda: self._build(node_name, arm_specs, make_arm))
 
     def _build(self, node_name: str, arm_specs: tuple[ParamSpec, ...], make_arm: ArmFactory) -> None:
         """Read and check the parameters, make the arm and the codecs; start by itself with ``autostart``."""

@@ -183,6 +183,15 @@ class HydroNode(Node):
         self.loop_share_max = float("nan")
         self.add_on_set_parameters_callback(_refuse_clock_change)
 
+    def build_or_destroy(self, build: Callable[[], None]) -> None:
+        """Run the subclass's ``build``; if it raises (a bad parameter), destroy the node first, so one that
+        could not be built leaves nothing in its context."""
+        try:
+            build()
+        except BaseException:
+            self.destroy_node()
+            raise
+
     def look_at_loop_load(self) -> None:
         """The loop thread's CPU share since the last call (a status timer calls it, in the loop's thread);
         warns once when a SCHED_FIFO loop is near the kernel's real-time budget (RT throttling)."""

@@ -100,11 +100,7 @@ class TrajectoryNode(HydroNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        try:
-            self._build()
-        except BaseException:
-            self.destroy_node()  # a node that could not be built leaves nothing in its context
-            raise
+        self.build_or_destroy(self._build)
 
     def _build(self) -> None:
         """Read and check the parameters, build the trajectory, its subscriptions and timers."""

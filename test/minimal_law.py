@@ -61,6 +61,11 @@ class Proportional(Controller):
         """Zeros: no estimates."""
         return np.zeros(self.n), np.zeros(self.n)
 
+    @property
+    def gain_scale(self) -> float:
+        """1.0: the gains act as set."""
+        return 1.0
+
     def gain(self, name: str) -> np.ndarray:
         """``kp`` [1/rad] or ``velocity_feedforward`` [s/rad]."""
         values = {"kp": self.kp, "velocity_feedforward": self.kv}

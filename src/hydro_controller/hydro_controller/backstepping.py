@@ -56,6 +56,7 @@ from hydro_model.rigid_body import RigidBodyModel, pin
 from hydro_model.trajectories import ReferenceSample
 
 GAIN_NAMES = GAIN_ROWS
+_K2 = GAIN_ROWS.index("k2")
 #: Rows of the signals that carry the law's state after an update: the estimates hat Delta_t1,
 #: hat Delta_t2, the weights' norms, the integrals alpha2s2 and u_s2, the filtered y_ddot.
 _STATE_NAMES = ("delta_t1_hat", "delta_t2_hat", "w1_norm", "w2_norm", "alpha2s2", "u_s2", "y_ddot_hat")
@@ -118,7 +119,15 @@ class BacksteppingController(Controller):
         self.dt = float(dt)
         self.use_nn = use_nn
         self.use_rise = use_rise
-        self.gains = np.empty((len(GAIN_NAMES), n))
+        self.gains_set = np.empty((len(GAIN_NAMES), n))  # as the parameters set them
+        self.gains = np.empty((len(GAIN_NAMES), n))  # in force: k2 paced (:meth:`pace`); the kernels share it
+        margin = float(params["timing.k2_interval_margin"])
+        if 0.0 < margin < 1.0:
+            raise ConfigError("timing.k2_interval_margin", f"{margin} would scale k2 down at the full rate; "
+                              "0 (off) or at least 1")
+        self.interval_margin = margin
+        self.k2_scale = 1.0
+        self._interval = self.dt
         self._apply_gains(params)
         grid = list(params["nn1.grid"])
         if int(np.prod(grid)) != params["nn1.nodes"]:
@@ -140,17 +149,48 @@ class BacksteppingController(Controller):
     # -- parameters ------------------------------------------------------------------------
     def _apply_gains(self, p: dict[str, Any]) -> None:
         for row, name in enumerate(GAIN_NAMES):
-            self.gains[row] = p[f"gains.{name}"]
+            self.gains_set[row] = p[f"gains.{name}"]
+        np.copyto(self.gains, self.gains_set)
+        self.gains[_K2] *= self.k2_scale
+
+    def pace(self, dt: float) -> tuple[float, float]:
+        """Set k2 in force for an update ``dt`` [s] after the previous one: scaled by
+        ``min(1, timing.k2_interval_margin * period / h)``, ``h`` the smoothed interval between updates.
+
+        A command holds until the next one acts; held for several periods, the velocity loop's gain k2
+        (hundreds of 1/s) times the hold passes its discrete stability bound. At one update a period
+        ``h`` is the period exactly and nothing changes (lockstep equals ``hydro-sim`` bit for bit).
+        Returns the pacing before, for :meth:`unpace`."""
+        before = (self._interval, self.k2_scale)
+        if self.interval_margin > 0.0:
+            self._interval += 0.2 * (dt - self._interval)
+            self._set_k2_scale(min(1.0, self.interval_margin * self.dt / self._interval))
+        return before
+
+    def unpace(self, before: tuple[float, float]) -> None:
+        """Put back the pacing :meth:`pace` returned (a rejected update)."""
+        self._interval = before[0]
+        self._set_k2_scale(before[1])
+
+    def _set_k2_scale(self, scale: float) -> None:
+        if scale != self.k2_scale:
+            self.k2_scale = scale
+            self.gains[_K2] = self.gains_set[_K2] * scale
+
+    @property
+    def gain_scale(self) -> float:
+        """The factor k2 acts with (:meth:`pace`)."""
+        return self.k2_scale
 
     def gain(self, name: str) -> np.ndarray:
         """Current value of gain ``name`` (``k1`` ... ``beta2``; ValueError for another)."""
-        row: np.ndarray = self.gains[GAIN_NAMES.index(name)]
+        row: np.ndarray = self.gains_set[GAIN_NAMES.index(name)]
         return row.copy()
 
     def set_gains(self, values: dict[str, Any]) -> None:
         """Change gains (``gains.k1`` ...) at run time; all are validated before any is applied."""
         specs = {s.name: s for s in GAIN_SPECS}
-        current = {f"gains.{g}": self.gains[i].copy() for i, g in enumerate(GAIN_NAMES)}
+        current = {f"gains.{g}": self.gains_set[i].copy() for i, g in enumerate(GAIN_NAMES)}
         for key, value in values.items():
             if key not in specs:
                 raise ConfigError(key, f"not a run-time gain of {self.name}; one of {', '.join(sorted(specs))}")
@@ -182,6 +222,8 @@ class BacksteppingController(Controller):
         self._kept = (self.integrals.copy(), self.w1.W.copy(), self.w2.W.copy(), self._signals.copy())
         self._retuned_from = None
         self.clock.reset()
+        self._interval, self.k2_scale = self.dt, 1.0
+        np.copyto(self.gains, self.gains_set)
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
@@ -276,6 +318,7 @@ class BacksteppingController(Controller):
         np.copyto(kept[3], self._signals)
         replaced = (self.delta_t1_hat, self._v_prev, self._a_filtered, self.clock.previous, self.clock.gap)
         dt = self.clock.step(t)
+        paced = self.pace(dt)
         self._scalars[3] = dt  # the integrals and weights advance by the real time since the last sample
         held = held_joints(valves, self.n)
         if held.any():
@@ -297,6 +340,7 @@ class BacksteppingController(Controller):
             if self._v_prev is not None and not sane(self._v_prev):
                 bad["velocity"] = self._v_prev.tolist()
             self._put_back(replaced)
+            self.unpace(paced)
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: "
                                  + (f"non-finite or absurd {bad}" if bad else f"non-finite command {u.tolist()}"))
         self._retuned_from = None  # handed over (a rejected update hands over at the next)

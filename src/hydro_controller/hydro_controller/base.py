@@ -107,6 +107,12 @@ class Controller(Protocol):
             ValueError: the law has no gain ``name``.
         """
 
+    @property
+    @abstractmethod
+    def gain_scale(self) -> float:
+        """The factor the law's fastest loop gain acts with at its current update interval (the
+        backstepping laws' k2, ``timing.k2_interval_margin``); 1.0: as set, and for a law without one."""
+
     @abstractmethod
     def set_gains(self, values: dict[str, Any]) -> None:
         """Change run-time gains (parameter names, ``gains.k1`` ...); all are validated before any is

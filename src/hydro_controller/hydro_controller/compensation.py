@@ -141,6 +141,11 @@ class CompensatedController(Controller):
         """The wrapped law's gain ``name`` (current: the compiled law shares the gains)."""
         return self._inner.gain(name)
 
+    @property
+    def gain_scale(self) -> float:
+        """The wrapped law's (current: the compiled law paces the law itself)."""
+        return self._inner.gain_scale
+
     def set_gains(self, values: dict[str, Any]) -> None:
         """The wrapped law's run-time gains."""
         self._leave_compiled()
@@ -245,6 +250,7 @@ class CompensatedController(Controller):
             clock.previous, clock.gap = before
             self._leave_compiled()
             return None
+        paced = law.pace(dt)  # k2 in force (the kernel shares the law's gains)
         fast.law.arrays.scalars[3] = dt  # the step the integrals and weights advance by
         held = np.zeros(self._predictor.n) if valves is None else valves.held().astype(float)
         spool = _NO_SPOOL if valves is None else _f(valves.spool)
@@ -259,6 +265,7 @@ class CompensatedController(Controller):
         if not (sane(law.signal_array[STATE_ROWS]) and finite(u) and (flag[0] == 0.0 or sane(memory[0]))):
             fast.restore(saved)
             clock.previous, clock.gap = before
+            law.unpace(paced)
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: non-finite or absurd signals "
                                       f"or command {u.tolist()}")
         return u

@@ -178,6 +178,8 @@ class ControllerNode(ManagedHydroNode):
         self._states_silence_ns = 0  # before it, since the one before
         self.bad_commands = 0
         self.rejected_updates = 0  # updates whose new state was non-finite or absurd (the state kept)
+        self.paced_updates = 0  # updates with k2 scaled down (timing.k2_interval_margin)
+        self.gain_scale_min = 1.0
         self.started = False
         self._last_command: bytes | None = None  # the last valve_command sent (lockstep: sent again on a re-send)
         self.repeated_commands = 0  # lockstep: commands sent again for a sample the plant sent again
@@ -397,6 +399,9 @@ class ControllerNode(ManagedHydroNode):
             return
         compute = time.perf_counter() - t0
         timing.profile.lap("update")
+        if (scale := self.controller.gain_scale) < 1.0:  # the updates come too far apart for k2 as set
+            self.paced_updates += 1
+            self.gain_scale_min = min(self.gain_scale_min, scale)
         self.pairing.forget(stamp)
         if not np.all(np.isfinite(u)):
             self.bad_commands += 1
@@ -493,6 +498,8 @@ class ControllerNode(ManagedHydroNode):
             "updates": self.updates,
             "unpaired_samples": self.pairing.unpaired, "non_finite_commands": self.bad_commands,
             "rejected_updates": self.rejected_updates,
+            "gain_scale": self.controller.gain_scale, "gain_scale_min": self.gain_scale_min,
+            "paced_updates": self.paced_updates,
             "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
             "plant_runs": follow.runs, "rejoins": follow.rejoins, "joining": follow.join is not None,
             "hold_commands": follow.hold.commands, "repeated_commands": self.repeated_commands,

@@ -77,6 +77,11 @@ class PidController(Controller):
         """None: the signals are kept by name only."""
         return None
 
+    @property
+    def gain_scale(self) -> float:
+        """1.0: the PID gains act as set at any update interval."""
+        return 1.0
+
     def gain(self, name: str) -> np.ndarray:
         """Current value of gain ``name`` (:data:`GAIN_NAMES`; ValueError for another)."""
         values = (self.kp, self.ki, self.kd, self.kv, self.integral_limit)

@@ -255,15 +255,10 @@ def test_lockstep_restart_resumes_bumpless(tmp_path: Path, victim: str) -> None:
 
 
 @pytest.mark.parametrize("victim", [
-    pytest.param("plant", marks=pytest.mark.xfail(strict=False, reason="after a restarted plant the compensated loop "
-                 "went into its oscillation under load (15-21 mrad 3-4 s later) in 3 of 10 trials on a slow machine "
-                 "(0 of 10 an hour before): docs/safety.md")),
-    pytest.param("trajectory", marks=pytest.mark.xfail(strict=False, reason="15 of 15 quiet trials passed "
-                 "(session 14), but on 2026-12-24 a fresh-clone CI run saw the loop oscillate after the restart "
-                 "(19 mrad against 0.7 before the fault): the oscillation under load, issue 20")),
-    pytest.param("controller", marks=pytest.mark.xfail(strict=False, reason="a restarted controller's rejoin peaked "
-                 "12.8 mrad above the error before the fault in 1 of 10 quiet trials (the others 0.1-2.3 mrad), and "
-                 "11-33 mrad on a slow machine: docs/safety.md"))])
+    "plant", "trajectory",
+    pytest.param("controller", marks=pytest.mark.xfail(strict=False, reason="a restarted controller's fresh law "
+                 "joins the moving trajectory from rest: its join peaked 15.7 and 19.5 mrad, and one trial was at "
+                 "13.3 mrad 3 s later, in 3 of 20 trials (docs/safety.md)"))])
 def test_realtime_restart_resumes_within_a_second(tmp_path: Path, victim: str) -> None:
     """Realtime: the plant applies commands again within 1 s (stamp time) of the restarted node
     being in the graph, the reference goes on at the plant's time, the controller rejoined, and the

@@ -123,4 +123,4 @@ controller:
       filter_time_constant: 0.002             # s
     timing:
       delay_source: measured                  # wall clock: each command's own delay (lockstep: the nominal one)
-      k2_interval_margin: 1.5                 # k2 scaled down where updates come further apart than 1.5 periods
+      k2_interval_margin: 1.0                 # k2 times the interval between updates kept at k2 times the period

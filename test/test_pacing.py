@@ -46,7 +46,7 @@ def run(sections: dict[str, Any], answered: list[bool], margin: float) -> tuple[
 
 def test_at_one_update_a_period_k2_acts_as_set(sections: dict[str, Any]) -> None:
     every = [True] * 400
-    paced, scales = run(sections, every, 1.5)
+    paced, scales = run(sections, every, 1.0)
     unpaced, _ = run(sections, every, 0.0)
     assert set(scales) == {1.0}
     assert np.array_equal(paced, unpaced)
@@ -54,20 +54,20 @@ def test_at_one_update_a_period_k2_acts_as_set(sections: dict[str, Any]) -> None
 
 def test_every_third_sample_answered_c1_holds_with_k2_paced(sections: dict[str, Any]) -> None:
     """Without the pacing the arm goes into the oscillation between the valve stops (23.6 mrad on
-    joint 3); with it, it tracks within 2.7 mrad."""
+    joint 3); with it, it tracks within 3.5 mrad."""
     third = [k % 3 == 0 for k in range(5000)]
-    paced, scales = run(sections, third, 1.5)
+    paced, scales = run(sections, third, 1.0)
     unpaced, _ = run(sections, third, 0.0)
-    assert scales[-1] == pytest.approx(0.5, rel=1e-6)  # 1.5 periods / 3 periods
+    assert scales[-1] == pytest.approx(1.0 / 3.0, rel=1e-6)  # one period / three
     assert paced[2] < 5e-3, paced
     assert unpaced[2] > 10e-3, unpaced
 
 
 def test_most_samples_skipped_at_random_c1_holds(sections: dict[str, Any]) -> None:
-    """60 % of the samples skipped at random: 18-25 mrad on joint 3 unpaced, 1.8-2.0 paced (3 seeds)."""
+    """60 % of the samples skipped at random: 18-25 mrad on joint 3 unpaced (3 seeds)."""
     rng = np.random.default_rng(2)
     answered = list(rng.uniform(size=5000) >= 0.6)
-    paced, scales = run(sections, answered, 1.5)
+    paced, scales = run(sections, answered, 1.0)
     unpaced, _ = run(sections, answered, 0.0)
     assert min(scales) < 1.0
     assert paced[2] < 5e-3, paced
@@ -78,7 +78,7 @@ def test_the_gain_reported_is_the_gain_set(sections: dict[str, Any]) -> None:
     p = node_params(sections, "controller")
     law = make_controller(p, "mrbfnn_rise", wall_time=True)
     inner = law.inner  # type: ignore[attr-defined]
-    inner.pace(0.004)  # one update four periods after the previous: smoothed 1.6 ms, scale 0.94
+    inner.pace(0.004)  # one update four periods after the previous: smoothed 1.6 ms, scale 0.625
     assert law.gain_scale < 1.0
     assert np.array_equal(law.gain("k2"), np.asarray(p["gains.k2"], dtype=float))
     assert np.allclose(inner.gains[1], np.asarray(p["gains.k2"]) * law.gain_scale)

@@ -18,6 +18,7 @@ class Proportional(Controller):
 
     uses_valve_states = False
     takes_sample_age = False
+    paced_by_host = False
     has_lumped_estimates = False
     compiled_updates = False
 
@@ -60,6 +61,13 @@ class Proportional(Controller):
     def lumped_estimates(self) -> tuple[np.ndarray, np.ndarray]:
         """Zeros: no estimates."""
         return np.zeros(self.n), np.zeros(self.n)
+
+    def pace(self, interval: float) -> tuple[float, float]:
+        """A no-op: the gains act as set."""
+        return (interval, 1.0)
+
+    def unpace(self, before: tuple[float, float]) -> None:
+        """A no-op."""
 
     @property
     def gain_scale(self) -> float:

@@ -107,6 +107,7 @@ class BacksteppingController(Controller):
     takes_sample_age = False  # the compensation wrapper takes the delay; the law answers for the instant given
     has_lumped_estimates = True
     compiled_updates = False  # no compiled update of its own: the wrapper's or hydro-sim's compiled engine runs it
+    paced_by_host = False  # the compensation wrapper sets it: it paces by the samples' times, not the law's
     #: The gains before a run-time change, until the next update hands over from them (:meth:`_hand_over`).
     _retuned_from: np.ndarray | None = None
 
@@ -153,17 +154,21 @@ class BacksteppingController(Controller):
         np.copyto(self.gains, self.gains_set)
         self.gains[_K2] *= self.k2_scale
 
-    def pace(self, dt: float) -> tuple[float, float]:
-        """Set k2 in force for an update ``dt`` [s] after the previous one: scaled by
-        ``min(1, timing.k2_interval_margin * period / h)``, ``h`` the smoothed interval between updates.
+    def pace(self, interval: float) -> tuple[float, float]:
+        """Set k2 in force for an update ``interval`` [s] of sample time after the previous one: scaled
+        by ``min(1, timing.k2_interval_margin * period / h)``, ``h`` the smoothed interval.
 
         A command holds until the next one acts; held for several periods, the velocity loop's gain k2
-        (hundreds of 1/s) times the hold passes its discrete stability bound. At one update a period
-        ``h`` is the period exactly and nothing changes (lockstep equals ``hydro-sim`` bit for bit).
+        (hundreds of 1/s) times the hold passes its discrete stability bound. An interval within 1e-6
+        of whole periods counts as them, and at most ``timing.max_step``: at one update a period ``h``
+        is the period exactly and nothing changes (lockstep equals ``hydro-sim`` bit for bit).
         Returns the pacing before, for :meth:`unpace`."""
         before = (self._interval, self.k2_scale)
         if self.interval_margin > 0.0:
-            self._interval += 0.2 * (dt - self._interval)
+            periods = round(interval / self.dt)
+            if periods >= 1 and abs(interval - periods * self.dt) <= 1e-6 * self.dt * periods:
+                interval = periods * self.dt
+            self._interval += 0.2 * (min(max(interval, 0.0), self.clock.max_step) - self._interval)
             self._set_k2_scale(min(1.0, self.interval_margin * self.dt / self._interval))
         return before
 
@@ -318,7 +323,7 @@ class BacksteppingController(Controller):
         np.copyto(kept[3], self._signals)
         replaced = (self.delta_t1_hat, self._v_prev, self._a_filtered, self.clock.previous, self.clock.gap)
         dt = self.clock.step(t)
-        paced = self.pace(dt)
+        paced = None if self.paced_by_host else self.pace(dt)
         self._scalars[3] = dt  # the integrals and weights advance by the real time since the last sample
         held = held_joints(valves, self.n)
         if held.any():
@@ -340,7 +345,8 @@ class BacksteppingController(Controller):
             if self._v_prev is not None and not sane(self._v_prev):
                 bad["velocity"] = self._v_prev.tolist()
             self._put_back(replaced)
-            self.unpace(paced)
+            if paced is not None:
+                self.unpace(paced)
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: "
                                  + (f"non-finite or absurd {bad}" if bad else f"non-finite command {u.tolist()}"))
         self._retuned_from = None  # handed over (a rejected update hands over at the next)

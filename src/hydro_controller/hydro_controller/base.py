@@ -52,6 +52,10 @@ class Controller(Protocol):
     #: False: the reference path, the one lockstep and ``hydro-sim`` equal bit for bit. A law without a
     #: compiled update of its own keeps it False (setting it changes nothing)
     compiled_updates: bool
+    #: the host paces the law (:meth:`pace`) by the time between the samples it answers (the
+    #: compensation wrapper, whose law answers for the instants its commands act); False: the law
+    #: paces itself by its own clock at each update
+    paced_by_host: bool
 
     @property
     @abstractmethod
@@ -112,6 +116,16 @@ class Controller(Protocol):
     def gain_scale(self) -> float:
         """The factor the law's fastest loop gain acts with at its current update interval (the
         backstepping laws' k2, ``timing.k2_interval_margin``); 1.0: as set, and for a law without one."""
+
+    @abstractmethod
+    def pace(self, interval: float) -> tuple[float, float]:
+        """Set the gains in force for an update ``interval`` [s] of sample time after the previous one
+        (see :attr:`gain_scale`); returns the pacing before, for :meth:`unpace`. A law without a
+        rate-bounded gain implements it as a no-op."""
+
+    @abstractmethod
+    def unpace(self, before: tuple[float, float]) -> None:
+        """Put back the pacing :meth:`pace` returned (the update was rejected)."""
 
     @abstractmethod
     def set_gains(self, values: dict[str, Any]) -> None:

@@ -98,6 +98,11 @@ class CompensatedController(Controller):
         self.compiled_updates = False
         self._fast: CompiledCompensation | None = None  # made at the first compiled update
         self._fast_live = False  # its arrays hold the state (the Python objects are behind)
+        # the law is paced by the time between the samples it answers, not between the instants its
+        # commands act (those move with each command's delay)
+        inner.paced_by_host = True
+        self.paced_by_host = False
+        self._last_sample: float | None = None
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
@@ -136,6 +141,7 @@ class CompensatedController(Controller):
         self._predictor.reset()
         self._predictor.delay = self.nominal_delay
         self._next_age = None
+        self._last_sample = None
 
     def gain(self, name: str) -> np.ndarray:
         """The wrapped law's gain ``name`` (current: the compiled law shares the gains)."""
@@ -145,6 +151,23 @@ class CompensatedController(Controller):
     def gain_scale(self) -> float:
         """The wrapped law's (current: the compiled law paces the law itself)."""
         return self._inner.gain_scale
+
+    def pace(self, interval: float) -> tuple[float, float]:
+        """The wrapped law's (this wrapper paces it at each update by the samples' times)."""
+        return self._inner.pace(interval)
+
+    def unpace(self, before: tuple[float, float]) -> None:
+        """The wrapped law's."""
+        self._inner.unpace(before)
+
+    def _pace(self, t: float) -> tuple[tuple[float, float], float | None]:
+        """Pace the wrapped law for the sample at ``t`` [s]; what to put back should the update be rejected."""
+        last, self._last_sample = self._last_sample, t
+        return self._inner.pace(self._predictor.period if last is None else t - last), last
+
+    def _unpace(self, t: float, paced: tuple[tuple[float, float], float | None]) -> None:
+        self._inner.unpace(paced[0])
+        self._last_sample = paced[1]
 
     def set_gains(self, values: dict[str, Any]) -> None:
         """The wrapped law's run-time gains."""
@@ -166,6 +189,7 @@ class CompensatedController(Controller):
         within what the prediction and the spool-lag inversion add)."""
         self._leave_compiled()
         self._predictor.reset()
+        self._last_sample = None
         self._inner.start_bumpless(t + self._predictor.delay, state,
                                    extrapolate_reference(reference, self._predictor.delay), valves, command)
 
@@ -209,7 +233,12 @@ class CompensatedController(Controller):
         measured = None if valves is None else np.asarray(valves.spool, dtype=float)
         predicted, spool = pred.predict(t, state, torque, force_rate, measured)
         t_act = t + pred.delay
-        u_d = self._inner.update(t_act, predicted, extrapolate_reference(reference, pred.delay), valves)
+        paced = self._pace(t)
+        try:
+            u_d = self._inner.update(t_act, predicted, extrapolate_reference(reference, pred.delay), valves)
+        except RejectedUpdateError:
+            self._unpace(t, paced)
+            raise
         u: np.ndarray = np.clip(spool + self._spool_gain * (u_d - spool), -1.0, 1.0)
         self.spool_hat = spool
         pred.push(t_act, u)
@@ -250,7 +279,7 @@ class CompensatedController(Controller):
             clock.previous, clock.gap = before
             self._leave_compiled()
             return None
-        paced = law.pace(dt)  # k2 in force (the kernel shares the law's gains)
+        paced = self._pace(t)  # k2 in force (the kernel shares the law's gains)
         fast.law.arrays.scalars[3] = dt  # the step the integrals and weights advance by
         held = np.zeros(self._predictor.n) if valves is None else valves.held().astype(float)
         spool = _NO_SPOOL if valves is None else _f(valves.spool)
@@ -265,7 +294,7 @@ class CompensatedController(Controller):
         if not (sane(law.signal_array[STATE_ROWS]) and finite(u) and (flag[0] == 0.0 or sane(memory[0]))):
             fast.restore(saved)
             clock.previous, clock.gap = before
-            law.unpace(paced)
+            self._unpace(t, paced)
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: non-finite or absurd signals "
                                       f"or command {u.tolist()}")
         return u

@@ -44,6 +44,7 @@ class PidController(Controller):
     name = "pid"
     uses_valve_states = False
     takes_sample_age = False  # the law answers for the instant it is given
+    paced_by_host = False
     has_lumped_estimates = False  # it estimates none
     compiled_updates = False  # no compiled update of its own (hydro-sim's compiled engine has one)
     #: The gains (kp, ki, kd, kv) before a run-time change, until the next update hands over from them.
@@ -76,6 +77,13 @@ class PidController(Controller):
     def signal_array(self) -> None:
         """None: the signals are kept by name only."""
         return None
+
+    def pace(self, interval: float) -> tuple[float, float]:
+        """A no-op: the PID gains act as set at any update interval."""
+        return (interval, 1.0)
+
+    def unpace(self, before: tuple[float, float]) -> None:
+        """A no-op."""
 
     @property
     def gain_scale(self) -> float:

@@ -99,11 +99,11 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("timing.max_step", float, "longest time step the integrals, adaptive laws and differentiator take "
               "between two samples; a longer gap (a stall) counts as this much", "s", low=0.0, low_open=True,
               default=0.01),
-    ParamSpec("timing.k2_interval_margin", float, "backstepping laws: k2 acts scaled by min(1, margin * period "
-              "/ h), h the interval between the samples the law answers, smoothed over about 5 of them. A loaded machine "
-              "answers only some samples, each command then acts for several periods, and k2 at its full value "
-              "drives the arm into an oscillation between the valve stops (docs/robustness.md); 0: k2 as set, "
-              "else at least 1", low=0.0, default=1.0),
+    ParamSpec("timing.k2_interval_margin", float, "backstepping laws: k2 acts scaled by min(1, margin * "
+              "period / h), h the interval between the samples the law answers, smoothed over about 5 of them. "
+              "A loaded machine answers only some samples, each command then acts for several periods, and k2 "
+              "at its full value drives the arm into an oscillation between the valve stops "
+              "(docs/robustness.md); 0: k2 as set, else at least 1", low=0.0, default=1.0),
     ParamSpec("timing.observer_time_constant", float, "time constant with which the delay prediction learns what "
               "its model misses from its own one-period prediction error; 0: off", "s", low=0.0, default=0.01),
     ParamSpec("timing.prediction_estimates", bool, "the delay prediction adds the law's estimate of the lumped "

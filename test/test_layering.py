@@ -97,3 +97,23 @@ def test_ros_free_modules_load_without_rclpy() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.startswith("ok")
+
+
+#: The loop's node modules, and the middleware tactics (hydro_ros.runtime's and the OS calls under them)
+#: that only hydro_ros.runtime applies to a node's process: a node never calls one itself.
+LOOP_NODE_MODULES = ("hydro_ros/hydro_ros/arm_node.py", "hydro_plant/hydro_plant/plant_node.py",
+                     "hydro_controller/hydro_controller/controller_node.py",
+                     "hydro_trajectory/hydro_trajectory/trajectory_node.py")
+TACTICS = {"ctypes", "gc", "freeze_heap", "prepare_loop", "set_timer_slack", "bound_received_memory",
+           "check_domain_id", "mallopt"}
+
+
+@pytest.mark.parametrize("module", LOOP_NODE_MODULES)
+def test_nodes_leave_the_middleware_tactics_to_the_runtime(module: str) -> None:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse((SRC / module).read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            names.update(a.name for a in node.names)
+    assert not names & TACTICS, f"{module} imports {sorted(names & TACTICS)}: hydro_ros.runtime applies them"

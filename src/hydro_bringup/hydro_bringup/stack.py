@@ -77,6 +77,7 @@ from hydro_ros.msgs import (
     CLOCK,
     JOINT_STATES,
 )
+from hydro_ros.runtime import prepare_loop
 
 __all__ = [
     "DEFAULT_FIFO_PRIORITY", "LOOP_NODES", "MANAGED_NODES", "MAX_SECONDS", "MODES", "MONITOR_NICE",
@@ -159,6 +160,7 @@ class StackRun:
         try:
             if self.opts.in_process:
                 nodes = self._make_nodes(context)
+                prepare_loop(nodes)
                 for node in nodes:
                     executor.add_node(node)
             else:

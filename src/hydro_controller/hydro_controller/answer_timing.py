@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hydro_common.signals import Measurement
+from hydro_common.signals import Measurement, ValveState
 from hydro_controller.base import Controller
 from hydro_controller.transport import UntoldTransport
 from hydro_model.trajectories import ReferenceSample
 from hydro_ros.looptime import GcPauses, Histogram, PeriodProfile
+
+if TYPE_CHECKING:
+    from hydro_controller.run_follow import PlantHold
 
 #: The phases of an answering callback: decode and pairing, the law's update, the command, the signals.
 PHASES = ("take", "update", "publish", "signals")
@@ -42,6 +45,7 @@ class AnswerTiming:
         self.max_age = max_age
         self.nominal_delay = nominal_delay
         self.answer_s = 0.0  # the law's update and the publish [s], smoothed: the rest of the sample's age
+        self._acting_reported: int | None = None  # the stamp of the last valve_states told to the transport
         self.gc_pauses = GcPauses.install()
         self.reset()
 
@@ -66,6 +70,28 @@ class AnswerTiming:
                 extra = max(self.transport.extra_s(stamp) - self.nominal_delay, 0.0)
                 self.untold.add(extra * 1e6)
             self.set_age(min(max((time.time_ns() - stamp) * 1e-9 + self.answer_s + extra, 0.0), self.max_age))
+
+    def report_acting(self, stamp: int, valves: ValveState | None, hold: PlantHold) -> None:
+        """Tell the transport estimate the command the plant reports acting: at sample ``stamp``
+        (``valves``, with ``valve_states.use``), else at the newest ``valve_states`` not told yet."""
+        transport = self.transport
+        if transport is None:
+            return
+        if valves is not None:
+            transport.report(stamp, valves.applied, valves.locked)
+            return
+        if hold.newest_stamp is not None and hold.newest_stamp != self._acting_reported:
+            self._acting_reported = hold.newest_stamp
+            newest = hold.newest()
+            if newest is not None:
+                transport.report(*newest)
+
+    def forget_transport(self, hold: PlantHold) -> None:
+        """A hold, a re-activation or a new run: what the reports said of the commands before no longer
+        holds (the newest report noted is of then, and stays untold)."""
+        if self.transport is not None:
+            self.transport.reset()
+        self._acting_reported = hold.newest_stamp
 
     def published(self, stamp: int, started: float, command: np.ndarray) -> None:
         """Wall clock: ``command``, for ``stamp``, went out; ``started`` the ``perf_counter`` before the update."""

@@ -1,30 +1,10 @@
-"""``controller_node``: the controller chosen by ``controller_type`` as a ROS 2 node.
+"""``controller_node``: the law chosen by ``controller_type`` as a managed ROS 2 node.
 
-It pairs ``joint_states``, ``actuator_pressures``, ``reference`` (and with ``valve_states.use`` the
-plant's ``valve_states``) by exact stamp, never mixing samples (:mod:`hydro_controller.pairing`: a
-malformed message, or one off the sample grid or older than the last sample answered, is dropped,
-counted and warned about, throttled). For each complete sample it calls the core controller's
-``update`` once and publishes exactly one ``valve_command`` (stamped with the sample it answers),
-then the update's internal signals on ``controller/signals``; nothing before. The first command goes
-out once ``valve_command`` (and ``controller/signals``) have the ``start.*`` subscribers matched.
-
-Managed node (lifecycle): ``configure`` creates the subscriptions and publishers, ``activate``
-starts answering (with wall time from a fresh law and empty buffers; with sim time the pending
-samples are answered, so lockstep goes on), ``deactivate`` stops answering (the plant's command
-timeout then puts it in its safe hold), ``cleanup`` releases the entities, ``shutdown`` ends the
-process. ``autostart`` (default true) configures and activates the node once built, as ``ros2 run``
-starts it; ``hydro-stack`` sets it false and drives the transitions through the standard services.
-
-Time and recovery (:mod:`hydro_controller.run_follow`): with ``use_sim_time`` (lockstep) the core
-sees ``t_k = k * dt`` with ``k`` recovered exactly from the stamp; with wall time (realtime) ``k``
-counts periods from the plant's sample 0 (``plant/time_reference``: nothing is answered before it
-came while its publisher is matched), or from the first sample answered for a plant that does not
-publish its run; only the newest sample is answered. A restarted controller, plant or trajectory, a
-wall-time re-activate or a plant that held starts a *rejoin* (docs/safety.md, "Recovery").
-
-``gains.*`` (backstepping laws) and ``pid.*`` can be changed at run time with ``set_parameters``:
-the controller's ``set_gains`` validates them, and a refused change returns its reason. Every other
-parameter is read-only.
+Each complete sample (``joint_states``, ``actuator_pressures`` and ``reference``, paired by stamp in
+:mod:`hydro_controller.pairing`) gets one law update and one ``valve_command`` naming that sample,
+then ``controller/signals``. Time, rejoins and restarts are :mod:`hydro_controller.run_follow`'s; the
+lifecycle, the parameters (``gains.*`` and ``pid.*`` change at run time) and the topics are in
+docs/ros_stack.md and docs/interfaces.md.
 """
 
 from __future__ import annotations
@@ -44,7 +24,6 @@ from trajectory_msgs.msg import JointTrajectory
 
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import parse_params
-from hydro_common.signals import ValveState
 from hydro_controller.answer_timing import AnswerTiming, warm_up
 from hydro_controller.base import RejectedUpdateError
 from hydro_controller.factory import make_controller
@@ -55,10 +34,9 @@ from hydro_controller.params import controller_specs
 from hydro_controller.run_follow import RunFollower
 from hydro_controller.setup_check import setup_warnings
 from hydro_model.rigid_body import RigidBodyModel, resolve_urdf
-from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsCodec, ValveStatesCodec
+from hydro_ros.cdr import CommandCodec, JointStateCodec, ReferenceCodec, SignalsWriter, ValveStatesCodec
 from hydro_ros.executor import make_passive
 from hydro_ros.handoff import LocalReader, LoopPublisher, local_topics
-from hydro_ros.looptime import set_timer_slack
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     COMPUTE_TIME,
@@ -90,13 +68,12 @@ from hydro_ros.node import (
     steady_clock,
 )
 from hydro_ros.params import declare_and_read, parameters_to_dict, set_result
-from hydro_ros.runtime import freeze_heap, run_node
+from hydro_ros.runtime import run_node
 from hydro_ros.source import SourcedSubscriptions, describe_intruders
 
 NODE_NAME = "controller"
-#: Messages kept that belong to no run known yet (off the grid, or older than the last answered
-#: sample): a restarted plant's first samples and their reference points can come before its
-#: ``plant/time_reference``; they are taken once it has come.
+#: Messages kept that belong to no run known yet: a restarted plant's first samples and their
+#: reference points can come before its ``plant/time_reference``; they are taken once it has come.
 MAX_HELD_BACK = 2 * REFERENCE_SPAN_POINTS
 
 
@@ -136,7 +113,6 @@ class ControllerNode(ManagedHydroNode):
                                    + ((VALVE_STATES,) if self.use_valves else ()), self.controller,
                                    float(values["timing.max_step"]), 1.0 / values["control_rate_hz"],
                                    float(values["timing.actuation_delay"]))
-        self._acting_reported: int | None = None  # the stamp of the last valve_states told to the transport
         self.pairing = SamplePairing(not self.sim_time, self.use_valves, 2 * REFERENCE_SPAN_POINTS, MAX_HELD_BACK)
         decoders = {JOINT_STATES: JointStateCodec(names, JOINT_STATES),
                     ACTUATOR_PRESSURES: JointStateCodec(names, ACTUATOR_PRESSURES), VALVE_STATES: valve_states}
@@ -144,7 +120,7 @@ class ControllerNode(ManagedHydroNode):
                                    sim_time=self.sim_time, clock_ns=lambda: self.get_clock().now().nanoseconds,
                                    drop=self._drop, again=self._send_again)
         self._cmd_codec = CommandCodec(names)
-        self._sig_codec: SignalsCodec | None = None
+        self._signal_writer = SignalsWriter(self.n, COMPUTE_TIME)
         warn = self.get_logger().warning
         self.drops = {topic: DropCounter(warn, topic) for topic in (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE)
                       + ((VALVE_STATES,) if self.use_valves else ())}
@@ -163,8 +139,7 @@ class ControllerNode(ManagedHydroNode):
                                + ("sim time" if self.sim_time else "wall time"))
         for line in setup_warnings(values):
             self.get_logger().warning(line)
-        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
-        set_timer_slack(own["timer_slack_ns"])
+        self.timer_slack_ns: int = own["timer_slack_ns"]  # set on the loop thread by hydro_ros.runtime
         if own["autostart"]:
             self.start_by_itself()
 
@@ -238,7 +213,7 @@ class ControllerNode(ManagedHydroNode):
             self.enter_realtime(self.settings.thread_priority)  # the loop's threads, before the first answer
             self.pairing.drop_samples()
             self.follow.reactivate(self.updates > 0)
-            self._forget_transport()  # the plant held meanwhile
+            self.timing.forget_transport(self.follow.hold)  # the plant held meanwhile
         self._start_timer = self.create_timer(0.005, self._try_start, clock=steady_clock())
 
     def deactivate(self) -> None:
@@ -268,8 +243,7 @@ class ControllerNode(ManagedHydroNode):
             self._start_timer = None
 
     # -- inputs ------------------------------------------------------------------------------
-    def _subscribe(self, msg_type: Any, topic: str, handle: Callable[[bytes], None], profile: Any,
-                   source: str) -> Any:
+    def _subscribe(self, msg_type: Any, topic: str, handle: Callable[[bytes], None], profile: Any, source: str) -> Any:
         """A raw subscription whose messages go to ``handle`` if the node ``source`` published them
         (hydro_ros.source; empty ``source``: any publisher's)."""
         return self._sources.create(msg_type, topic, handle, profile, source,
@@ -291,10 +265,9 @@ class ControllerNode(ManagedHydroNode):
 
     def _drop(self, topic: str, reason: str, message: str) -> None:
         """Count a dropped message of ``topic`` (its counter made on the first)."""
-        counter = self.drops.get(topic)
-        if counter is None:
-            counter = self.drops[topic] = DropCounter(self.get_logger().warning, topic)
-        counter.drop(reason, message)
+        if topic not in self.drops:
+            self.drops[topic] = DropCounter(self.get_logger().warning, topic)
+        self.drops[topic].drop(reason, message)
 
     def _on_run_bytes(self, msg: bytes) -> None:
         """The plant's run (``plant/time_reference``): the first one seen is taken as the current run; a
@@ -311,7 +284,7 @@ class ControllerNode(ManagedHydroNode):
             self.get_logger().warning(f"the plant started a new run (sample 0 at {run[0] * 1e-9:.6f} s): following "
                                       "it onto its grid, rejoining the trajectory")
             self.pairing.restart()
-            self._forget_transport()
+            self.timing.forget_transport(self.follow.hold)
         self.intake.take_held_back()
 
     def _on_joint_states(self, msg: bytes) -> None:
@@ -383,8 +356,7 @@ class ControllerNode(ManagedHydroNode):
         if followed is None:
             self._hold(stamp)
             return
-        if timing.transport is not None:
-            self._report_acting(stamp, valves)
+        timing.report_acting(stamp, valves, follow.hold)
         timing.feed_age(stamp)
         t0 = time.perf_counter()
         try:
@@ -426,35 +398,13 @@ class ControllerNode(ManagedHydroNode):
         sub = self.subs.get(TIME_REFERENCE)
         return sub is not None and sub.get_publisher_count() > 0
 
-    def _report_acting(self, stamp: int, valves: ValveState | None) -> None:
-        """Tell the transport estimate the command the plant reports acting: at this sample (``valves``,
-        with ``valve_states.use``), else at the newest ``valve_states`` not told yet."""
-        transport = self.timing.transport
-        assert transport is not None
-        if valves is not None:
-            transport.report(stamp, valves.applied, valves.locked)
-            return
-        hold = self.follow.hold
-        if hold.newest_stamp is not None and hold.newest_stamp != self._acting_reported:
-            self._acting_reported = hold.newest_stamp
-            newest = hold.newest()
-            if newest is not None:
-                transport.report(*newest)
-
-    def _forget_transport(self) -> None:
-        """A hold, a re-activation or a new run: what the reports said of the commands before no longer
-        holds (the newest report noted is of then, and stays untold)."""
-        if self.timing.transport is not None:
-            self.timing.transport.reset()
-        self._acting_reported = self.follow.hold.newest_stamp
-
     def _hold(self, stamp: int) -> None:
         """The plant has held (valves null, locked) for ``recovery.gap`` or more: send the null it holds,
         without running the law (nothing winds up against locked valves), and rejoin once it runs
         again. The plant takes the null as the end of a command timeout, or (re-activated) as its
         first command: either way its valves do not step."""
         self.pairing.forget(stamp)
-        self._forget_transport()
+        self.timing.forget_transport(self.follow.hold)
         self._last_command = self._cmd_codec.encode(self.pairing.answer_stamp(stamp), np.zeros(self.n))
         if not self.publish_or_fail(self.cmd_pub, self._last_command, f"the held null for sample {stamp}"):
             return
@@ -463,14 +413,8 @@ class ControllerNode(ManagedHydroNode):
             self.follow.resume = "hold"
 
     def _publish_signals(self, compute: float) -> None:
-        signals = self.controller.signals
-        if self._sig_codec is None or self._sig_codec.names[:-1] != list(signals):
-            self._sig_codec = SignalsCodec([*signals, COMPUTE_TIME], self.n)
-        rows = np.empty((len(signals) + 1, self.n))
-        for i, values in enumerate(signals.values()):
-            rows[i] = values
-        rows[-1] = compute
-        self.publish_or_fail(self.sig_pub, self._sig_codec.encode(rows), "controller/signals")
+        message = self._signal_writer.encode(self.controller.signals, compute)
+        self.publish_or_fail(self.sig_pub, message, "controller/signals")
 
     # -- parameters --------------------------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> Any:

@@ -32,7 +32,7 @@ from hydro_ros.arm_clock import LockstepClock, RealtimeClock
 from hydro_ros.arm_params import ARM_NODE_SPECS
 from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
 from hydro_ros.handoff import LocalReader, LoopPublisher, local_topics
-from hydro_ros.looptime import OverloadMonitor, set_timer_slack
+from hydro_ros.looptime import OverloadMonitor
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
     CLOCK,
@@ -63,7 +63,6 @@ from hydro_ros.node import (
 )
 from hydro_ros.owner import CommandOwner, LocalOwner
 from hydro_ros.params import declare_and_read
-from hydro_ros.runtime import freeze_heap
 from hydro_ros.source import attach
 from hydro_ros.supervisor import SafetySupervisor
 
@@ -151,8 +150,7 @@ class ArmNode(ManagedHydroNode):
         self.get_logger().info(
             f"{self.mode} {node_name}, {self.n} joints at {self._rate} Hz"
             + (f", {self.max_steps} steps" if self.max_steps else ""))
-        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
-        set_timer_slack(own["timer_slack_ns"])
+        self.timer_slack_ns: int = own["timer_slack_ns"]  # set on the loop thread by hydro_ros.runtime
         self._thread_priority: int = 0 if self._clock_type.sim_time else own["thread_priority"]
         if own["autostart"]:
             self.start_by_itself()

@@ -18,7 +18,7 @@ the type).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -188,3 +188,22 @@ class SignalsCodec:
     def encode(self, rows: np.ndarray) -> bytes:
         """``rows``: ``(len(names), n)`` values."""
         return self._t.pack(self._t.head, (np.asarray(rows, dtype=np.float64).reshape(-1),))
+
+
+class SignalsWriter:
+    """``controller/signals`` of a law whose set of signals may change between updates, and a last
+    row named ``last`` with one value for every joint."""
+
+    def __init__(self, n: int, last: str) -> None:
+        self.n, self.last = n, last
+        self._codec: SignalsCodec | None = None
+
+    def encode(self, signals: Mapping[str, np.ndarray], last_value: float) -> bytes:
+        """The message of ``signals`` (each ``n`` values), then ``last_value`` in the last row."""
+        if self._codec is None or self._codec.names[:-1] != list(signals):
+            self._codec = SignalsCodec([*signals, self.last], self.n)
+        rows = np.empty((len(signals) + 1, self.n))
+        for i, values in enumerate(signals.values()):
+            rows[i] = values
+        rows[-1] = last_value
+        return self._codec.encode(rows)

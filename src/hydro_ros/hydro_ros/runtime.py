@@ -1,8 +1,8 @@
 """The process side of every node: start-up checks, signals, the spin, the teardown, the exit.
 
 :func:`run_node` is each node executable's ``main()``: the middleware tactics of a node's process
-(the received-memory bound, the participant-id guard, the heap freeze, the real-time release, the
-exit without finalization) are applied here, not in the nodes.
+(the received-memory bound, the participant-id guard, the heap freeze, the loop thread's timer slack,
+the real-time release, the exit without finalization) are applied here, not in the nodes.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from hydro_common.errors import HydroError
 from hydro_common.params_file import read_params_file
 from hydro_ros import realtime
 from hydro_ros.executor import LeanExecutor
-from hydro_ros.looptime import GcPauses
+from hydro_ros.looptime import GcPauses, set_timer_slack
 from hydro_ros.middleware import bound_received_memory, check_domain_id
 from hydro_ros.params import describe_error
 
@@ -35,12 +35,21 @@ if TYPE_CHECKING:
 def freeze_heap() -> None:
     """Collect, then move every object so far out of the collector's generations (``gc.freeze``).
 
-    The nodes call it once their models are built, before they create their subscriptions: later
-    collections then only walk the objects of the loop, and the pause does not fall on a sample.
+    Called once the nodes are built, before the first spin: later collections then only walk the
+    objects of the loop, and the pause does not fall on a sample.
     """
     gc.collect()
     gc.freeze()
     GcPauses.restart()  # the pause statistics are the loop's, not the start-up's
+
+
+def prepare_loop(nodes: Sequence[object]) -> int | None:
+    """Set up the thread that will spin ``nodes``, once they are built: the heap frozen
+    (:func:`freeze_heap`) and the kernel timer slack the loop nodes ask for (their ``timer_slack_ns``,
+    the smallest one above 0). Returns the slack in force [ns], None where none was set."""
+    freeze_heap()
+    asked = [s for node in nodes if (s := int(getattr(node, "timer_slack_ns", 0) or 0)) > 0]
+    return set_timer_slack(min(asked)) if asked else None
 
 
 class StopSignals:
@@ -139,6 +148,7 @@ def serve_node(factory: Callable[[], HydroNode], args: list[str] | None, name: s
         except HydroError as exc:
             print(f"{name}: cannot start: {describe_error(exc)}", file=sys.stderr, flush=True)
             return 2
+        prepare_loop([node])
         executor = LeanExecutor()
         executor.add_node(node)
         done = node.done

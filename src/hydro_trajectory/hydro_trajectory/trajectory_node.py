@@ -68,7 +68,7 @@ from hydro_ros.node import (
     steady_clock,
 )
 from hydro_ros.params import declare_and_read
-from hydro_ros.runtime import freeze_heap, run_node
+from hydro_ros.runtime import run_node
 from hydro_ros.source import PLANT_SOURCE, SourcedSubscriptions, describe_intruders
 from hydro_ros.topics import REFERENCE_MAX_POINTS
 
@@ -134,7 +134,6 @@ class TrajectoryNode(HydroNode):
         self.max_points = (REFERENCE_SPAN_POINTS // 2 if self.sim_time
                            else max(2, math.ceil(2.0 * p["publish_period"] * 1e9 / self.grid.dt_ns)))
 
-        freeze_heap()  # before the subscriptions match: no collection pause when the first samples come
         # lockstep: keep-all (the oldest point acknowledged by every reader makes room), see hydro_ros.node.keep_all
         keep = self.sim_time and bool(p["lockstep_keep_all"])
         writer = reference_writer_qos(p["publish_period"])  # 5 s of messages, one per top-up

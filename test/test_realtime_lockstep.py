@@ -5,18 +5,18 @@ measured median latency (the plant's ``command_arrival_p50_us``: from a sample t
 acting at the plant). The lockstep run is ``hydro-sim`` with that delay, which equals
 ``hydro-stack --mode lockstep`` to the last bit (test_ros_stack.py).
 
-It runs when ``HYDRO_REALTIME_CRITERIA=1``: realtime tracking measures the host as much as the laws.
-On the 2-core VM this was written on it passes quiet (joint 2 at 2.0x, joint 3 at 1.06x), but beside
-one CPU hog the compensated loop can oscillate between the valve stops and fail (46x seen;
-docs/realtime.md, Status). A run whose plant tripped its overload hold is skipped, naming it: its
-error is the reference moving away from held valves, not tracking.
+It runs in every suite with a margin of 5x, which a quiet CI machine holds and the failure it
+guards against does not (the loop oscillating between the valve stops: 50-100x). The 3x of the
+criterion applies with ``HYDRO_REALTIME_CRITERIA=1``: on the 2-core VM this was written on, quiet,
+joint 2 is at 2.0-2.7x and joint 3 at 1.05x (docs/realtime.md, Status). A plant that tripped its
+overload hold fails the test: a quiet machine never trips it.
 
 The realtime run has the paper config's own settings: on the wall clock the controller measures
 each command's delay and estimates ``y_ddot`` from its nominal model (``timing.delay_source``,
 ``acceleration.realtime_source``); the lockstep run compensates its delay as a nominal one
 (``timing.actuation_delay`` = the latency). The plant's short safe holds (a command timeout) are
 part of the loop a machine has and stay in; only a run whose plant tripped its overload hold (the
-arm held for good) is skipped. Joint 1 is left out, as the issue asks.
+arm held for good) fails. Joint 1 is left out, as the issue asks.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from hydro_analysis.metrics import STARTUP_END_S
 from hydro_analysis.robustness import median_arrival
@@ -39,9 +38,13 @@ HYDRO_STACK = Path(sys.executable).parent / "hydro-stack"
 DURATION = STARTUP_END_S + 3.0
 
 
-@pytest.mark.skipif(os.environ.get("HYDRO_REALTIME_CRITERIA") != "1",
-                    reason="the realtime criterion: set HYDRO_REALTIME_CRITERIA=1 on a host that holds the loop")
-def test_realtime_tracks_within_3x_of_lockstep_at_its_median_latency(tmp_path: Path) -> None:
+#: RMS after start-up, realtime over lockstep at its median latency, on joints 2 and 3: the criterion
+#: (``HYDRO_REALTIME_CRITERIA=1``), and the margin of every suite.
+CRITERION, MARGIN = 3.0, 5.0
+
+
+def test_realtime_tracks_close_to_lockstep_at_its_median_latency(tmp_path: Path) -> None:
+    bound = CRITERION if os.environ.get("HYDRO_REALTIME_CRITERIA") == "1" else MARGIN
     path = CONFIG
     out = tmp_path / "realtime"
     cmd = [str(HYDRO_STACK)] if HYDRO_STACK.exists() else [PYTHON, "-m", "hydro_bringup.stack"]
@@ -51,9 +54,7 @@ def test_realtime_tracks_within_3x_of_lockstep_at_its_median_latency(tmp_path: P
     info = json.loads((out / "run.json").read_text())
     plant = info["diagnostics"]["plant"]
     assert plant["mode"] == "realtime" and plant["state"] == "finished", plant
-    if "overload" in str(plant.get("safe_holds", "")):
-        pytest.skip(f"the plant held its valves for overload ({plant['safe_holds']}; on time "
-                    f"{plant['on_time_share']}): the host did not hold the loop")
+    assert "overload" not in str(plant.get("safe_holds", "")), plant  # the arm held for good: no tracking
     latency = median_arrival(info)
     assert 0.0 < latency < 0.01, latency  # a command per sample, answered within a few periods
     realtime = np.array([j["rms_after_startup"] for j in json.loads((out / "metrics.json").read_text())["joints"]])
@@ -63,4 +64,4 @@ def test_realtime_tracks_within_3x_of_lockstep_at_its_median_latency(tmp_path: P
     assert np.all(np.isfinite(realtime)), realtime
     print(f"realtime {realtime * 1e3} mrad, lockstep at {latency * 1e6:.0f} us {reference * 1e3} mrad, "
           f"{plant['timeouts']} command timeouts, on time {plant['on_time_share']}")
-    assert np.all(realtime[1:] <= 3.0 * reference[1:]), (realtime, reference, latency, plant["on_time_share"])
+    assert np.all(realtime[1:] <= bound * reference[1:]), (realtime, reference, latency, plant["on_time_share"])

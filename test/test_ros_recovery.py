@@ -254,11 +254,7 @@ def test_lockstep_restart_resumes_bumpless(tmp_path: Path, victim: str) -> None:
     assert r.after_error <= r.pre_error + ERROR_MARGIN_RAD, r
 
 
-@pytest.mark.parametrize("victim", [
-    "plant", "trajectory",
-    pytest.param("controller", marks=pytest.mark.xfail(strict=False, reason="a restarted controller's fresh law "
-                 "joins the moving trajectory from rest: its join peaked 15.7 and 19.5 mrad, and one trial was at "
-                 "13.3 mrad 3 s later, in 3 of 20 trials (docs/safety.md)"))])
+@pytest.mark.parametrize("victim", ["plant", "trajectory", "controller"])
 def test_realtime_restart_resumes_within_a_second(tmp_path: Path, victim: str) -> None:
     """Realtime: the plant applies commands again within 1 s (stamp time) of the restarted node
     being in the graph, the reference goes on at the plant's time, the controller rejoined, and the

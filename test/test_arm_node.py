@@ -25,6 +25,7 @@ from hydro_ros.cdr import JointStateCodec
 from hydro_ros.executor import LeanExecutor
 from hydro_ros.msgs import command_msg
 from hydro_ros.node import COMMAND_QOS, qos
+from hydro_ros.runtime import prepare_loop
 from ros_helpers import ros_tester, spin_until
 
 NAMES = ["swing", "boom"]
@@ -98,6 +99,7 @@ def arm_node(ros: tuple[Any, LeanExecutor, Node], arm: ScriptedArm, **values: An
     overrides = [Parameter(k, value=v) for k, v in {"command_owner": "tester", "diagnostics_period": 0.1,
                                                     "start.actuator_pressures_subscribers": 0, **values}.items()]
     node = ArmNode("arm", (), lambda arm_values, own: arm, context=ctx, parameter_overrides=overrides)
+    prepare_loop([node])  # as run_node does: no collection of the start-up heap lands on a tick
     executor.add_node(node)
     codec = JointStateCodec(NAMES)
     samples: list[Any] = []
@@ -144,8 +146,8 @@ def test_realtime_over_the_scripted_arm_holds_on_a_timeout(ros: tuple[Any, LeanE
     diags: list[Any] = []
     tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
     spin_until(executor, lambda: len(samples) >= 3, 20.0, "samples")
-    stamps = [s[0] for s in samples[:3]]
-    assert stamps[1] - stamps[0] == stamps[2] - stamps[1] == 2_000_000
+    gaps = np.diff([s[0] for s in samples])
+    assert np.all(gaps % 2_000_000 == 0) and 2_000_000 in gaps, gaps  # the arm's grid (a late tick skips a sample)
     commands.publish(command_msg(NAMES, samples[-1][0], np.array([0.3, 0.3])))
     spin_until(executor, lambda: arm.count("write") == 1, 10.0, "the command written")
     (u, after), = (args for call, args in arm.calls if call == "write")

@@ -3,10 +3,10 @@
 
 A ROS-free loop as the realtime plant sees it. Each command acts 0.9 ms after its sample, and the
 law knows that delay. Every 0.3-0.9 s the controller's answers are held back for 6 periods and
-then come out together. Meanwhile the plant's 3-period command timeout nulls and locks the valves,
-as ``PlantNode`` does, and the next command releases them. With the differentiated estimate, C1
-falls into a full-travel chatter on joints 2 and 3 that it keeps between the holds. With the
-model's estimate it tracks as without holds.
+then come out together. Meanwhile a 3-period command timeout nulls and locks the valves (a short
+safe hold; the arm node's default timeout is 20 periods), and the next command releases them.
+With the differentiated estimate, C1 falls into a full-travel chatter on joints 2 and 3 that it
+keeps between the holds. With the model's estimate it tracks as without holds.
 """
 
 from __future__ import annotations

@@ -132,10 +132,9 @@ class AnswerTiming:
 
 def warm_up(law: Controller, n: int, mid_pressure: float, debug: Callable[[str], None]) -> None:
     """Updates on a resting state, a bumpless start and the delay prediction among them, then
-    ``reset()``: compiles and caches what the first samples and the first rejoin run. A cold
-    bumpless start took 4.1 ms (0.2 ms warm), more than the plant's 3-period command timeout, so a
-    restarted controller's first answers let the plant hold again right after it had resumed.
-    A failing update is only reported to ``debug``."""
+    ``reset()``: compiles and caches what the first samples and the first rejoin run (a cold
+    bumpless start takes about 4 ms, 0.2 ms warm: four periods late on a restarted controller's first
+    answer). A failing update is only reported to ``debug``."""
     zero = np.zeros(n)
     mid = np.full(n, mid_pressure)
     state, rest = Measurement(zero, zero, zero, mid, mid), ReferenceSample(zero, zero, zero, zero)

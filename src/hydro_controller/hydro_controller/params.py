@@ -81,7 +81,7 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
               choices=("differentiated", "model"), default="differentiated"),
     ParamSpec("acceleration.realtime_source", str, "the same for a node on the machine's clock (realtime); lockstep "
               "and hydro-sim use acceleration.source. 'model': with the differentiated estimate, a short safe hold of "
-              "the plant (3 periods of null valves) throws C1 into a full-travel chatter it keeps for seconds "
+              "the plant (a few periods of null valves) throws C1 into a full-travel chatter it keeps for seconds "
               "(docs/robustness.md, 'Short holds')", choices=("differentiated", "model"), default="model"),
     ParamSpec("acceleration.filter_time_constant", float, "low-pass of the differentiated velocity", "s",
               low=0.0, default=0.002),

@@ -99,16 +99,17 @@ def test_ros_free_modules_load_without_rclpy() -> None:
     assert out.stdout.startswith("ok")
 
 
-#: The loop's node modules, and the middleware tactics (hydro_ros.runtime's and the OS calls under them)
-#: that only hydro_ros.runtime applies to a node's process: a node never calls one itself.
-LOOP_NODE_MODULES = ("hydro_ros/hydro_ros/arm_node.py", "hydro_plant/hydro_plant/plant_node.py",
-                     "hydro_controller/hydro_controller/controller_node.py",
-                     "hydro_trajectory/hydro_trajectory/trajectory_node.py")
+#: The node modules, and the middleware tactics (hydro_ros.runtime's and the OS calls under them) that
+#: only hydro_ros.runtime applies to a node's process: a node never calls one itself.
+NODE_MODULES = ("hydro_ros/hydro_ros/arm_node.py", "hydro_plant/hydro_plant/plant_node.py",
+                "hydro_controller/hydro_controller/controller_node.py",
+                "hydro_trajectory/hydro_trajectory/trajectory_node.py", "hydro_bag/hydro_bag/recorder_node.py",
+                "hydro_bag/hydro_bag/replay_node.py")
 TACTICS = {"ctypes", "gc", "freeze_heap", "prepare_loop", "set_timer_slack", "bound_received_memory",
            "check_domain_id", "mallopt"}
 
 
-@pytest.mark.parametrize("module", LOOP_NODE_MODULES)
+@pytest.mark.parametrize("module", NODE_MODULES)
 def test_nodes_leave_the_middleware_tactics_to_the_runtime(module: str) -> None:
     names: set[str] = set()
     for node in ast.walk(ast.parse((SRC / module).read_text())):

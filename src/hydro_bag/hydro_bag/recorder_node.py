@@ -26,8 +26,7 @@ from hydro_bag.recorder_spin import drain, spin_recorder, take_available, take_o
 from hydro_bag.recorder_status import unmatched_topics
 from hydro_bag.recorder_subscriptions import GRAPH_POLL_MATCHED_S, GRAPH_POLL_S, TopicSubscriptions
 from hydro_common.errors import HydroError
-from hydro_ros.middleware import bound_received_memory, check_domain_id
-from hydro_ros.runtime import StopSignals
+from hydro_ros.runtime import StopSignals, start_process
 
 __all__ = ["GRAPH_POLL_MATCHED_S", "GRAPH_POLL_S", "NODE_NAME", "RECORDER_SPECS", "REORDER_MARGIN_NS",
            "RecorderConfig", "RecorderNode", "cli_main", "drain", "main", "spin_recorder", "take_available",
@@ -230,12 +229,8 @@ def main(args: list[str] | None = None) -> int:
     summary, ``metadata.yaml`` with per-topic counts) and says so (:meth:`RecorderNode.finish`).
     SIGKILL leaves the bag readable up to its last flush (every ``flush_interval`` seconds).
     """
-    try:
-        check_domain_id()
-    except HydroError as exc:
-        print(f"recorder_node: {exc}", file=sys.stderr, flush=True)
-        return 2
-    bound_received_memory()  # its readers keep nothing of a taken message (hydro_ros.middleware)
+    if (code := start_process("recorder_node", bound_memory=True)) is not None:  # its readers keep nothing taken
+        return code
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals()
     node: RecorderNode | None = None

@@ -48,8 +48,7 @@ from hydro_bag.msgtypes import message_class
 from hydro_bag.replay import CLOCK_MODES, CLOCK_TOPIC, Pacer, ReplayOptions, replay_plan, schedule
 from hydro_common.errors import BagError, ConfigError, HydroError, UnknownMessageTypeError
 from hydro_common.params import REQUIRED, ParamSpec, parse_params
-from hydro_ros.middleware import check_domain_id
-from hydro_ros.runtime import StopSignals
+from hydro_ros.runtime import StopSignals, start_process
 
 NODE_NAME = "replay"
 
@@ -203,11 +202,8 @@ class ReplayNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the replay node once through the bag; return the exit status (see the module doc)."""
-    try:
-        check_domain_id()
-    except HydroError as exc:
-        print(f"replay_node: {exc}", file=sys.stderr, flush=True)
-        return 2
+    if (code := start_process("replay_node", bound_memory=False)) is not None:
+        return code
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals()
     node: ReplayNode | None = None

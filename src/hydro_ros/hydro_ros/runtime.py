@@ -76,6 +76,21 @@ class StopSignals:
             signal.signal(s, handler)
 
 
+def start_process(name: str, bound_memory: bool) -> int | None:
+    """The process side of a node executable that spins by itself (the recorder, replay), before
+    ``rclpy.init``: the domain id checked, and with ``bound_memory`` what the middleware keeps of a
+    received message bounded (:func:`hydro_ros.middleware.bound_received_memory`). Returns 2, the
+    error printed on one line, if the process cannot start; None to go on."""
+    try:
+        check_domain_id()
+    except HydroError as exc:
+        print(f"{name}: {exc}", file=sys.stderr, flush=True)
+        return 2
+    if bound_memory:
+        bound_received_memory()
+    return None
+
+
 def params_files(argv: Sequence[str]) -> list[str]:
     """The ``--params-file`` paths of a command line's ``--ros-args`` sections."""
     files, in_ros = [], False

@@ -11,7 +11,7 @@ __all__ = ["CONTRACT_TOPICS", "MAX_MESSAGE_BYTES", "REPORT_REQUIRED_TOPICS", "TR
 #: contract's messages (a few kB, /diagnostics the largest) and far below a flood's 8 MiB.
 MAX_MESSAGE_BYTES = 1 << 20
 
-#: Topics whose publishers are transient-local (docs/ros_stack.md): ``reference`` is published ahead
+#: Topics whose publishers are transient-local (docs/interfaces.md): ``reference`` is published ahead
 #: of time, so a late subscriber gets its history.
 TRANSIENT_LOCAL_TOPICS: frozenset[str] = frozenset({"reference"})
 

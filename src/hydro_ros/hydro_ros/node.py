@@ -1,6 +1,6 @@
 """What every hydro node shares on the ROS side: QoS, drop counting, diagnostics, the main loop.
 
-QoS of the topic contract (docs/ros_stack.md has the table):
+QoS of the topic contract (docs/interfaces.md has the table):
 
 - ``joint_states``, ``actuator_pressures``: reliable, volatile, keep-last :data:`STATE_DEPTH`.
 - ``reference``: reliable, transient-local, keep-last :data:`REFERENCE_HISTORY` messages on the writer

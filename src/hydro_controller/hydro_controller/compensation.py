@@ -165,7 +165,7 @@ class CompensatedController(Controller):
         last, self._last_sample = self._last_sample, t
         return self._inner.pace(self._predictor.period if last is None else t - last), last
 
-    def _unpace(self, t: float, paced: tuple[tuple[float, float], float | None]) -> None:
+    def _unpace(self, paced: tuple[tuple[float, float], float | None]) -> None:
         self._inner.unpace(paced[0])
         self._last_sample = paced[1]
 
@@ -237,7 +237,7 @@ class CompensatedController(Controller):
         try:
             u_d = self._inner.update(t_act, predicted, extrapolate_reference(reference, pred.delay), valves)
         except RejectedUpdateError:
-            self._unpace(t, paced)
+            self._unpace(paced)
             raise
         u: np.ndarray = np.clip(spool + self._spool_gain * (u_d - spool), -1.0, 1.0)
         self.spool_hat = spool
@@ -294,7 +294,7 @@ class CompensatedController(Controller):
         if not (sane(law.signal_array[STATE_ROWS]) and finite(u) and (flag[0] == 0.0 or sane(memory[0]))):
             fast.restore(saved)
             clock.previous, clock.gap = before
-            self._unpace(t, paced)
+            self._unpace(paced)
             raise RejectedUpdateError(f"update at t = {t:.4f} s rejected, state kept: non-finite or absurd signals "
                                       f"or command {u.tolist()}")
         return u

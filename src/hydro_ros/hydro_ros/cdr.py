@@ -197,12 +197,14 @@ class SignalsWriter:
     def __init__(self, n: int, last: str) -> None:
         self.n, self.last = n, last
         self._codec: SignalsCodec | None = None
+        self._rows = np.empty((0, n))  # the rows of the current codec, filled in place
 
     def encode(self, signals: Mapping[str, np.ndarray], last_value: float) -> bytes:
         """The message of ``signals`` (each ``n`` values), then ``last_value`` in the last row."""
         if self._codec is None or self._codec.names[:-1] != list(signals):
             self._codec = SignalsCodec([*signals, self.last], self.n)
-        rows = np.empty((len(signals) + 1, self.n))
+            self._rows = np.empty((len(signals) + 1, self.n))
+        rows = self._rows
         for i, values in enumerate(signals.values()):
             rows[i] = values
         rows[-1] = last_value

@@ -1,8 +1,8 @@
 """The process side of every node: start-up checks, signals, the spin, the teardown, the exit.
 
 :func:`run_node` is each node executable's ``main()``: the middleware tactics of a node's process
-(the received-memory bound, the participant-id guard, the heap freeze, the loop thread's timer slack,
-the real-time release, the exit without finalization) are applied here, not in the nodes.
+(the domain check, the received-memory bound, the heap freeze, the loop thread's timer slack, the
+real-time release, the exit without finalization) are applied here, not in the nodes.
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ from hydro_controller.fast_compensation import unsupported as compensation_unsup
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidArrays
 from hydro_model.disturbances import Disturbance
-from hydro_model.jit import compiled
+from hydro_model.jit import compiled, inlined
 from hydro_model.kernels import joint_kinematics
 from hydro_model.trajectories import PaperSine, Trajectory, paper_sine_shape
 from hydro_plant.fast import CompiledPlant, advance_period_into, period_workspace
@@ -138,7 +138,7 @@ def _disturbances_into(t0: float, offsets: np.ndarray, table: np.ndarray, switch
             d2[j, i] = b + 0.0
 
 
-@compiled
+@inlined
 def _period_disturbances(k: int, dt: float, d1: np.ndarray, d2: np.ndarray, offsets: np.ndarray, table: np.ndarray,
                          switches: np.ndarray, rows1: np.ndarray, rows2: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
@@ -150,7 +150,7 @@ def _period_disturbances(k: int, dt: float, d1: np.ndarray, d2: np.ndarray, offs
     return rows1, rows2
 
 
-@compiled
+@inlined
 def _read(k: int, x: np.ndarray, noise: np.ndarray, resolution: np.ndarray, truth: np.ndarray, measured: np.ndarray,
           series: np.ndarray) -> None:  # pragma: no cover - compiled
     """The true ``[y, y_dot, p1, p2]`` of period ``k`` into ``truth`` ``(4, n)`` and what the sensors read
@@ -172,7 +172,7 @@ def _read(k: int, x: np.ndarray, noise: np.ndarray, resolution: np.ndarray, trut
             series[len(SERIES) + r, k, i] = value
 
 
-@compiled
+@inlined
 def _record_and_advance(k: int, x: np.ndarray, u: np.ndarray, truth: np.ndarray, acting: np.ndarray, delay: int,
                         switch: int, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray, d2: np.ndarray,
                         ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray, signals: np.ndarray,

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from hydro_controller.rbfnn import advanced_weight, gaussian_node, projected_rate
-from hydro_model.jit import compiled
+from hydro_model.jit import compiled, inlined
 from hydro_model.kernels import joint_force_terms
 
 #: Rows of the ``signals`` array ``control`` fills, in order.
@@ -67,7 +67,7 @@ def errors(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x
     return out[0], out[1], out[2], out[3], out[4]
 
 
-@compiled
+@inlined
 def errors_into(q: np.ndarray, v: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray, x1d_ddot: np.ndarray,
                 x1d_jerk: np.ndarray, y_ddot: np.ndarray, k1: np.ndarray, k2: np.ndarray, out: np.ndarray
                 ) -> None:  # pragma: no cover - compiled
@@ -124,7 +124,7 @@ def _sign(x: float) -> float:  # pragma: no cover - compiled
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-@compiled
+@inlined
 def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars: np.ndarray,
             net1: NetworkArrays, net2: NetworkArrays, use_nn: bool, use_rise: bool, integrals: np.ndarray,
             signals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
@@ -272,7 +272,7 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
     return out[0], out[1]
 
 
-@compiled
+@inlined
 def _saturate(rates: np.ndarray, start: int, count: int, norm2: float, bound: float) -> None:  # pragma: no cover
     """``sat_M`` of eq. (23) in place: ``rates[start:start + count]`` scaled down to norm ``bound``."""
     norm = math.sqrt(norm2)

@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from hydro_model.jit import compiled
+from hydro_model.jit import compiled, inlined
 from hydro_model.rigid_body import RigidBodyModel, pin
 from hydro_model.urdf import GRAVITY
 
@@ -176,30 +176,30 @@ def _sv(J: Sym, x: Vec) -> Vec:  # pragma: no cover - compiled
             J[4] * x[0] + J[5] * x[1] + J[2] * x[2])
 
 
-@compiled
+@inlined
 def _vec(a: np.ndarray, i: int, j: int) -> Vec:  # pragma: no cover - compiled
     return (a[i, j], a[i, j + 1], a[i, j + 2])
 
 
-@compiled
+@inlined
 def _mat(a: np.ndarray, i: int, j: int) -> Mat:  # pragma: no cover - compiled
     return (a[i, j], a[i, j + 1], a[i, j + 2], a[i, j + 3], a[i, j + 4], a[i, j + 5], a[i, j + 6], a[i, j + 7],
             a[i, j + 8])
 
 
-@compiled
+@inlined
 def _sym(a: np.ndarray, i: int, j: int) -> Sym:  # pragma: no cover - compiled
     return (a[i, j], a[i, j + 1], a[i, j + 2], a[i, j + 3], a[i, j + 4], a[i, j + 5])
 
 
-@compiled
+@inlined
 def _accumulate(a: np.ndarray, i: int, j: int, x: Vec) -> None:  # pragma: no cover - compiled
     a[i, j] += x[0]
     a[i, j + 1] += x[1]
     a[i, j + 2] += x[2]
 
 
-@compiled
+@inlined
 def _store(a: np.ndarray, i: int, j: int, x: Vec) -> None:  # pragma: no cover - compiled
     a[i, j] = x[0]
     a[i, j + 1] = x[1]
@@ -213,7 +213,7 @@ def _inertia_times(m: float, h: Vec, J: Sym, w: Vec, v: Vec) -> tuple[Vec, Vec]:
     return _add(_sv(J, w), _cross(h, v)), _add(_scale(m, v), _cross(w, h))
 
 
-@compiled
+@inlined
 def frames_into(x: np.ndarray, body: np.ndarray, work: np.ndarray) -> None:  # pragma: no cover - compiled
     """Each body's rotation to its parent at ``q = x[ROW_Q]``, ``R_i Rot(a_i, q_i)`` (Rodrigues), into
     the :data:`WORK_FRAME` columns of ``work``."""
@@ -234,7 +234,7 @@ def frames_into(x: np.ndarray, body: np.ndarray, work: np.ndarray) -> None:  # p
             work[i, WORK_FRAME + 3 * row + 2] = p0 * r02 + p1 * r12 + p2 * r22
 
 
-@compiled
+@inlined
 def rnea_into(x: np.ndarray, body: np.ndarray, work: np.ndarray, tangent: bool) -> None:  # pragma: no cover
     """Eq. (1) by RNEA, ``tau = M(q) a + C(q, v) v + G(q)`` [N*m], into ``x[ROW_TAU]``; with
     ``tangent`` also its derivative along the direction ``(x[ROW_DQ], x[ROW_DV], x[ROW_DA])`` into
@@ -312,7 +312,7 @@ def rnea_into(x: np.ndarray, body: np.ndarray, work: np.ndarray, tangent: bool) 
                                                         _cross(r, tRl)))
 
 
-@compiled
+@inlined
 def crba_into(body: np.ndarray, work: np.ndarray) -> None:  # pragma: no cover - compiled
     """``M(q)`` [kg*m^2], full, by the composite rigid body algorithm, into the
     :data:`WORK_MASS_MATRIX` columns of ``work``, whose frames must be at ``q`` (:func:`frames_into`
@@ -368,7 +368,7 @@ def crba_into(body: np.ndarray, work: np.ndarray) -> None:  # pragma: no cover -
             work[i, WORK_MASS_MATRIX + j - 1] = mji
 
 
-@compiled
+@inlined
 def forward_dynamics_into(x: np.ndarray, body: np.ndarray, work: np.ndarray) -> None:  # pragma: no cover - compiled
     """``a = M^-1 (torque - C v - G)`` [rad/s^2] (what pinocchio's ABA gives) into ``x[ROW_A]``, from
     ``x[ROW_Q]``, ``x[ROW_V]`` and ``x[ROW_TORQUE]``, by Cholesky of ``M``; ``work`` is

@@ -61,8 +61,9 @@ class Kernel:
     replaced by its dispatcher, so Python calls skip this wrapper too.
     """
 
-    def __init__(self, fn: Callable[..., Any]) -> None:
+    def __init__(self, fn: Callable[..., Any], inline: bool = False) -> None:
         self.py_func = fn
+        self.inline = inline
         self.name = f"{fn.__module__}.{fn.__qualname__}"
         self.dispatcher: Any = None
         self.__name__ = fn.__name__
@@ -120,13 +121,26 @@ def compiled(fn: F) -> F:
     return cast(F, kernel)
 
 
-def _njit(fn: Callable[..., Any]) -> Any:
+def inlined(fn: F) -> F:
+    """:func:`compiled`, and inlined into every kernel that calls it (numba's ``inline="always"``).
+
+    For the small accessors that take an array: a call that is not inlined counts a reference to
+    each array it takes in and out (two atomic operations), which costs more than the accessor.
+    """
+    if _active:
+        return cast(F, _njit(fn, inline=True))
+    kernel = Kernel(fn, inline=True)
+    _kernels.append(kernel)
+    return cast(F, kernel)
+
+
+def _njit(fn: Callable[..., Any], inline: bool = False) -> Any:
     import numba
     numba.config.__dict__["CACHE_DIR"] = str(_cache_dir())  # read when a dispatcher sets up its cache
     # error_model "numpy": a division by zero gives inf or nan (which the engines' finiteness checks
     # catch) instead of raising, so numba drops a zero test before every division (the plant's
     # stage rates: 0.30 -> 0.12 us)
-    return numba.njit(cache=True, error_model="numpy")(fn)
+    return numba.njit(cache=True, error_model="numpy", inline="always" if inline else "never")(fn)
 
 
 def kernel_sources() -> list[str]:
@@ -174,7 +188,7 @@ def activate() -> None:
     if _active:
         return
     for kernel in _kernels:
-        kernel.dispatcher = _njit(kernel.py_func)
+        kernel.dispatcher = _njit(kernel.py_func, kernel.inline)
     _active = True
     if _recording is not None:
         return

@@ -13,7 +13,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from hydro_model.jit import compiled
+from hydro_model.jit import compiled, inlined
 
 #: A scalar or a per-joint array (the kernels that serve both).
 Num = TypeVar("Num", float, np.ndarray)
@@ -177,7 +177,7 @@ def stage_rates(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: n
     return x, dx
 
 
-@compiled
+@inlined
 def stage_rates_into(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, table: np.ndarray,
                      is_cylinder: np.ndarray, ps: float, pr: float, beta: float, v_smooth: float, dt1: np.ndarray,
                      dt2: np.ndarray, x: np.ndarray, dx: np.ndarray) -> None:  # pragma: no cover - compiled
@@ -210,7 +210,7 @@ def stage_rates_into(x0: np.ndarray, k: np.ndarray, c: float, u: np.ndarray, tab
         dx[4 * n + i], dx[5 * n + i] = spool_rates(lag, u[i], xv, xw, table[12, i], table[14, i], table[15, i])
 
 
-@compiled
+@inlined
 def spool_stop(x: np.ndarray, n: int) -> None:  # pragma: no cover - compiled
     """The spool's end stops, in place on the state ``x``: ``xv`` kept within [-1, 1], and the
     spool velocity that would carry it further lost at the stop (an inelastic impact)."""
@@ -224,7 +224,7 @@ def spool_stop(x: np.ndarray, n: int) -> None:  # pragma: no cover - compiled
             x[5 * n + i] = max(x[5 * n + i], 0.0)
 
 
-@compiled
+@inlined
 def joint_stops(x: np.ndarray, table: np.ndarray) -> None:  # pragma: no cover - compiled
     """The joints' mechanical end stops (a cylinder's stroke ends, a slewing motor's stops), in place
     on the state ``x``: a joint past its stop (``table`` rows ``stop_lower``, ``stop_upper`` [rad]) is
@@ -250,7 +250,7 @@ def rk4_combine(x0: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, 
     return x
 
 
-@compiled
+@inlined
 def rk4_combine_into(x0: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray, h: float,
                      pr: float, ps: float, x: np.ndarray) -> None:  # pragma: no cover - compiled
     """:func:`rk4_combine` into ``x``, which may be ``x0`` itself."""

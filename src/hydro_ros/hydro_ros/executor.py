@@ -74,7 +74,7 @@ def make_passive(subscription: Subscription) -> Subscription:
 
     For a topic that only informs another one's handling, such as the controller's ``valve_states``
     hold tracking in realtime (a message per period, wanted only when a sample is answered). A
-    wake costs 90-100 us of CPU on this machine (docs/realtime.md); a take that finds nothing, a
+    wake costs 100-120 us of CPU on this machine (docs/realtime.md, "The floor"); a take that finds nothing, a
     few. Passive subscriptions are drained before the ready ones, so what they inform is current.
     Their history must hold what comes between two wakes.
     """

@@ -83,8 +83,7 @@ class Histogram:
         asked for: the nodes compute these on their own loop thread for ``/diagnostics``. Turning
         the 20000-bin list into an array for ``np.cumsum`` cost 0.5 ms per percentile, and a walk
         over the bins up to a far rank as much; a node's status of about ten histograms stalled its
-        loop by 3 ms on a quiet machine, more than the plant's 3-period command timeout
-        (docs/realtime.md).
+        loop by 3 ms on a quiet machine, three periods of its loop.
         """
         if self.count == 0:
             return [float("nan")] * len(qs)

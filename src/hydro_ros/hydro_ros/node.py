@@ -291,8 +291,8 @@ LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
 #: The parameter of the lockstep nodes' backpressure (the plant's samples and /clock, the controller's commands
 #: and signals).
 LOCKSTEP_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("lockstep_keep_all", bool, "lockstep: publish the loop's volatile topics reliable keep-all, so "
-              "a recorder or monitor that falls behind loses nothing and the loop waits for it (hydro_ros.node."
+    ParamSpec("lockstep_keep_all", bool, "lockstep: publish the loop's topics (and the trajectory's reference) "
+              "reliable keep-all, so a recorder or monitor that falls behind loses nothing and the loop waits for it (hydro_ros.node."
               "keep_all); false: keep-last as in realtime", default=True),
 )
 

@@ -109,6 +109,7 @@ def build(out_dir: Path, config: Path, verbose: bool = False) -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         calls = record(config, tmp)
+        jit.name_dispatchers()  # the build's kernels see their callees as numba does, and inline them
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # pycc's pending-deprecation notice
             pycc: Any = importlib.import_module("numba.pycc")

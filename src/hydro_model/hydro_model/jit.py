@@ -190,8 +190,14 @@ def activate() -> None:
     for kernel in _kernels:
         kernel.dispatcher = _njit(kernel.py_func, kernel.inline)
     _active = True
-    if _recording is not None:
-        return
+    if _recording is None:
+        name_dispatchers()
+
+
+def name_dispatchers() -> None:
+    """Make every module global that names a :class:`Kernel` name its dispatcher instead (numba
+    active): Python calls then skip the wrapper, and a kernel compiled afterwards sees its callees
+    as dispatchers, so numba inlines those marked :func:`inlined` (it does not through a wrapper)."""
     for name, module in list(sys.modules.items()):
         if not name.startswith("hydro_"):
             continue

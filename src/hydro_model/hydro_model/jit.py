@@ -88,6 +88,13 @@ class Kernel:
         activate()
         return self.dispatcher._numba_type_
 
+    @property
+    def targetoptions(self) -> dict[str, Any]:
+        """The dispatcher's options: numba's inliner reads ``inline`` here, so a kernel compiled while
+        its callees are still wrappers (the ahead-of-time build's recording) inlines them too."""
+        activate()
+        return cast(dict[str, Any], self.dispatcher.targetoptions)
+
     def __repr__(self) -> str:
         return f"<compiled kernel {self.name}>"
 

@@ -209,15 +209,15 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
                 spin_until(executor, lambda: plant.commands + plant.drops.total >= expect, 20.0, "the command")
 
             command(owner, 1)
-            assert plant.commands == 1 and plant.owner.owner == "/controller"
+            assert plant.commands == 1 and plant.topics.owner.owner == "/controller"
             stray = stray_node.create_publisher(JointState, "valve_command", COMMAND_QOS)
-            spin_until(executor, lambda: plant.cmd_sub.get_publisher_count() == 2
+            spin_until(executor, lambda: plant.topics.command.get_publisher_count() == 2
                        and len(plant.get_publishers_info_by_topic("/valve_command")) == 2, 20.0, "the second publisher")
             command(stray, 2)
             command(owner, 3)  # the owner drives on: a stranger can neither drive nor stop the arm
             assert plant.commands == 2 and plant.drops.counts == {"foreign_publisher": 1}, plant.drops.counts
             statuses: list[Any] = []
-            plant.diag_pub.publish = lambda msg: statuses.append(msg.status[0])  # type: ignore[method-assign]
+            plant.topics.diagnostics.publish = lambda msg: statuses.append(msg.status[0])  # type: ignore[method-assign]
             plant.publish_diagnostics()
             assert statuses[-1].level == DiagnosticStatus.ERROR and "/stray" in statuses[-1].message
             assert plant.stats()["foreign_publishers"] == "/stray"
@@ -232,7 +232,7 @@ def test_the_plant_obeys_one_publisher(tmp_path: Any) -> None:
                        "the first publisher to leave")
             time.sleep(LOOK_PERIOD)  # the plant asks the graph again at most this often
             command(second, 5)
-            assert plant.commands == 3 and plant.owner.successions == 1, (plant.commands, plant.drops.counts)
+            assert plant.commands == 3 and plant.topics.owner.successions == 1, (plant.commands, plant.drops.counts)
         finally:
             executor.shutdown()
             for node in (plant, owner_node, stray_node):

@@ -682,13 +682,13 @@ def test_realtime_sample_grid_starts_at_the_tick_timers_phase(ros: tuple[Any, Le
         mode="realtime", **{"start.joint_states_subscribers": 0, "start.actuator_pressures_subscribers": 0,
                             "start.command_publishers": 0}))
     executor.add_node(plant)
-    publish = plant.run_pub.publish
+    publish = plant.topics.run.publish
 
     def slow_publish(msg: Any) -> None:
         time.sleep(0.03)
         publish(msg)
 
-    plant.run_pub.publish = slow_publish
+    plant.topics.run.publish = slow_publish
     spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
     # the two clocks' offset, from the tightest of a few back-to-back reads
     offsets = []

@@ -34,9 +34,6 @@ RESEND_EVERY = 1_000_000_000
 class LockstepClock:
     """Sim time: sample ``k + 1`` goes out once the answer to sample ``k`` is in; ``/clock`` with it."""
 
-    #: Lockstep publishes ``/clock`` and keeps its writers keep-all (``lockstep_keep_all``).
-    sim_time = True
-
     def __init__(self, node: ArmNode) -> None:
         self.node = node
         self.stalls = 0
@@ -50,7 +47,7 @@ class LockstepClock:
     def start(self, started_ns: int) -> None:
         """Announce the run and publish sample 0."""
         node = self.node
-        node.run_pub.publish(run_reference(node.grid.origin_ns, started_ns))
+        node.topics.run.publish(run_reference(node.grid.origin_ns, started_ns))
         node._publish_sample(node.grid.stamp_ns(0))
         self.awaiting()
 
@@ -102,7 +99,7 @@ class LockstepClock:
             return
         waited = node._steady.now().nanoseconds - self._await_since
         self._resend_if_missed(waited)
-        if waited > node.warn_after_ns and not self.stalled:
+        if waited > node.settings.warn_after_ns and not self.stalled:
             self.stalled = True
             self.stalls += 1
             node.get_logger().warning(f"lockstep: no valve command for sample {node.k} "
@@ -114,10 +111,11 @@ class LockstepClock:
         a killed one's lease ends is still a change."""
         node = self.node
         ids: set[bytes] = set()
-        for topic, info in ((node.js_pub.topic_name, node.get_subscriptions_info_by_topic),
-                            (node.ap_pub.topic_name, node.get_subscriptions_info_by_topic),
-                            (node.clock_pub.topic_name, node.get_subscriptions_info_by_topic),
-                            (node.cmd_sub.topic_name, node.get_publishers_info_by_topic)):
+        t = node.topics
+        for topic, info in ((t.joint_states.topic_name, node.get_subscriptions_info_by_topic),
+                            (t.actuator_pressures.topic_name, node.get_subscriptions_info_by_topic),
+                            (t.clock.topic_name, node.get_subscriptions_info_by_topic),
+                            (t.command.topic_name, node.get_publishers_info_by_topic)):
             ids.update(bytes(i.endpoint_gid) for i in info(topic))
         return frozenset(ids)
 
@@ -161,8 +159,6 @@ class RealtimeClock:
     """The wall clock: a steady-clock timer at the control rate ends each period; a command acts from
     its arrival, late ones too (late is not lost)."""
 
-    sim_time = False
-
     def __init__(self, node: ArmNode) -> None:
         self.node = node
         self._tick_timer: Timer | None = None
@@ -195,7 +191,7 @@ class RealtimeClock:
         self._tick_timer = node.create_timer(node.grid.dt, self.tick, clock=node._steady)
         self.epoch_steady, origin = self._tick_epoch(self._tick_timer)
         node.grid = node.grid.with_origin(origin)
-        node.run_pub.publish(run_reference(node.grid.origin_ns, started_ns))
+        node.topics.run.publish(run_reference(node.grid.origin_ns, started_ns))
         self._cpu_start = process_time_ns()  # the process's CPU time per period, in stats()
         self.tick()
 

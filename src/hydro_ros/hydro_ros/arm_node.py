@@ -29,9 +29,10 @@ from hydro_common.arm import ArmInterface
 from hydro_common.errors import ConfigError, MessageError
 from hydro_common.params import ParamSpec, parse_params
 from hydro_ros.arm_clock import LockstepClock, RealtimeClock
-from hydro_ros.arm_params import ARM_NODE_SPECS
-from hydro_ros.cdr import CommandCodec, JointStateCodec, encode_clock
-from hydro_ros.handoff import LocalReader, LoopPublisher, local_topics
+from hydro_ros.arm_params import ARM_NODE_SPECS, ArmSettings
+from hydro_ros.arm_topics import ArmCodecs, ArmTopics
+from hydro_ros.cdr import encode_clock
+from hydro_ros.handoff import LoopPublisher, local_topics
 from hydro_ros.looptime import OverloadMonitor
 from hydro_ros.msgs import (
     ACTUATOR_PRESSURES,
@@ -94,77 +95,33 @@ class ArmNode(ManagedHydroNode):
         arm_names = {s.name for s in arm_specs}
         own = parse_params(ARM_NODE_SPECS, {k: v for k, v in values.items() if k not in arm_names},
                            None, node_name)
-        self.mode: str = own["mode"]
-        self._clock_type: type[LockstepClock] | type[RealtimeClock] = (
-            LockstepClock if self.mode == "lockstep" else RealtimeClock)
         self.arm: ArmInterface = make_arm({k: v for k, v in values.items() if k in arm_names}, own)
-        self.keep_all = self._clock_type.sim_time and bool(own["lockstep_keep_all"])
-        self.names = list(self.arm.joint_names)
-        self.n = len(self.names)
-        self._rate = self.arm.control_rate_hz
-        self.grid = SampleGrid(self._rate)
-        dt = 1.0 / self._rate
-        self.max_steps = max(1, round(own["duration"] / dt)) if own["duration"] > 0.0 else None
-        self.timeout_ns = own["command_timeout_periods"] * self.grid.dt_ns
-        self.warn_after_ns = int(own["lockstep_warn_after"] * 1e9)
-        self.start_counts = (own["start.joint_states_subscribers"], own["start.actuator_pressures_subscribers"],
-                             own["start.command_publishers"], own["start.clock_subscribers"])
-        self.truth_start, self.valve_start = own["start.true_joint_states_subscribers"], own[
-            "start.valve_states_subscribers"]
-        self._diagnostics_period = own["diagnostics_period"]
-        self._A1, self._A2 = self.arm.areas
-        self._has_truth = self.arm.truth() is not None
-        if own["overload.resume_late_share"] > own["overload.max_late_share"]:
-            raise ConfigError(f"{node_name}.overload.resume_late_share",
-                              f"{own['overload.resume_late_share']} is above overload.max_late_share "
-                              f"({own['overload.max_late_share']}): the trip would clear as it trips")
-        self._overload_args = (max(1, round(own["overload.window"] / dt)), own["overload.max_late_share"],
-                               own["overload.resume_late_share"], own["overload.auto_resume"])
-        self._js_codec = JointStateCodec(self.names, JOINT_STATES)
-        self._ap_codec = JointStateCodec(self.names, ACTUATOR_PRESSURES)
-        self._cmd_codec = CommandCodec(self.names)
-        self._valve_codec = JointStateCodec(self.names, VALVE_STATES)
-        self._truth_codec = JointStateCodec(self.names, TRUE_JOINT_STATES)
+        self.n = len(self.arm.joint_names)
+        grid = SampleGrid(self.arm.control_rate_hz)
+        self.settings = ArmSettings.read(own, 1.0 / self.arm.control_rate_hz, grid.dt_ns, node_name)
+        self.codecs = ArmCodecs.of(self.arm)
         self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
-        self._command_owner: str = own["command_owner"]
-        self._handoff: bool = own["loop_handoff"]
-        if self._handoff and self._clock_type.sim_time:
-            raise ConfigError(f"{node_name}.loop_handoff", "true needs mode realtime (lockstep's pairing and restarts "
-                              "go through the middleware)")
-        self._local_cmd: LocalReader | None = None
-        self._loop_pubs: list[LoopPublisher] = []
-        self.owner: Any = None  # CommandOwner of the valve_command subscription, made by configure
         self._steady = steady_clock()
         self._system = Clock(clock_type=ClockType.SYSTEM_TIME)
-        self._entities: list[Any] = []
-        # created by configure, released by cleanup (Any: the hot paths do not test them for None)
-        self.js_pub: Any = None
-        self.ap_pub: Any = None
-        self.clock_pub: Any = None
-        self.diag_pub: Any = None
-        self.cmd_sub: Any = None
-        self.valve_pub: Any = None
-        self.truth_pub: Any = None
-        self.run_pub: Any = None
+        self.topics = ArmTopics()  # made by configure, released by cleanup
         self._reset_run()
         self.get_logger().info(
-            f"{self.mode} {node_name}, {self.n} joints at {self._rate} Hz"
-            + (f", {self.max_steps} steps" if self.max_steps else ""))
+            f"{self.settings.mode} {node_name}, {self.n} joints at {self.arm.control_rate_hz} Hz"
+            + (f", {self.settings.max_steps} steps" if self.settings.max_steps else ""))
         self.timer_slack_ns: int = own["timer_slack_ns"]  # set on the loop thread by hydro_ros.runtime
-        self._thread_priority: int = 0 if self._clock_type.sim_time else own["thread_priority"]
         if own["autostart"]:
             self.start_by_itself()
 
     def _reset_run(self) -> None:
         """The run's state and counters as at construction (and after ``cleanup``)."""
         self.state = "unconfigured"  # unconfigured -> idle -> waiting -> running -> finished | failed
-        self.grid = SampleGrid(self._rate)
+        self.grid = SampleGrid(self.arm.control_rate_hz)
         self.k = 0  # index of the sample published last (or to publish next, before the start)
         self.u = np.zeros(self.n)  # the latest command accepted (null in the safe hold)
         log = self.get_logger()
         # throttled: on a loaded machine short timeouts may come and go many times a second
         self.supervisor = SafetySupervisor(
-            self.arm, self.timeout_ns, OverloadMonitor(*self._overload_args),
+            self.arm, self.settings.timeout_ns, OverloadMonitor(*self.settings.overload),
             lambda line: log.warning(line, throttle_duration_sec=1.0),
             lambda line: log.info(line, throttle_duration_sec=1.0), self._forget_command)
         self.published = 0
@@ -175,45 +132,46 @@ class ArmNode(ManagedHydroNode):
         # commands pair with samples by stamp: each names the sample it answers
         self._last_answered = -1  # the newest sample a command was taken for
         self._inactive_answer = -1  # the sample the last command refused while inactive answered
-        self.clock: LockstepClock | RealtimeClock = self._clock_type(self)
+        self.clock: LockstepClock | RealtimeClock = (LockstepClock if self.settings.sim_time else RealtimeClock)(self)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
         """Create the publishers, the command subscription and the timers; the plant is ``idle``."""
+        cfg, t = self.settings, ArmTopics()
+        self.topics = t
         # lockstep: keep-all, so a slow recorder or monitor loses nothing and the loop waits for it
         state_qos, valve_qos, clock_qos = ((keep_all(STATE_QOS), keep_all(VALVE_STATES_QOS), keep_all(CLOCK_QOS))
-                                           if self.keep_all else (STATE_QOS, VALVE_STATES_QOS, CLOCK_QOS))
-        self.js_pub = self.create_publisher(JointState, JOINT_STATES, state_qos)
-        self.ap_pub = self.create_publisher(JointState, ACTUATOR_PRESSURES, state_qos)
-        self.clock_pub = self.create_publisher(ClockMsg, CLOCK, clock_qos) if self._clock_type.sim_time else None
-        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.valve_pub = self.create_publisher(JointState, VALVE_STATES, valve_qos)
-        self.run_pub = self.create_publisher(TimeReference, TIME_REFERENCE, TIME_REFERENCE_QOS)
-        self.truth_pub = (self.create_publisher(JointState, TRUE_JOINT_STATES, state_qos) if self._has_truth
-                          else None)
-        self._entities = [e for e in (self.js_pub, self.ap_pub, self.clock_pub, self.diag_pub, self.valve_pub,
-                                      self.truth_pub, self.run_pub) if e is not None]
-        if self._handoff:  # the in-process controller's commands, and the sample to it, without the middleware
-            self._loop_pubs = [LoopPublisher(self, pub) for pub in (self.js_pub, self.ap_pub, self.valve_pub)]
-            self.js_pub, self.ap_pub, self.valve_pub = self._loop_pubs
-            if self.truth_pub is not None:
-                self.truth_pub = LoopPublisher(self, self.truth_pub)
-                self._loop_pubs.append(self.truth_pub)
-            self._local_cmd = local_topics(self).read(self, VALVE_COMMAND, self._on_local_command, COMMAND_QOS.depth)
-            self.owner = LocalOwner(self._command_owner)
+                                           if cfg.keep_all else (STATE_QOS, VALVE_STATES_QOS, CLOCK_QOS))
+        t.joint_states = self.create_publisher(JointState, JOINT_STATES, state_qos)
+        t.actuator_pressures = self.create_publisher(JointState, ACTUATOR_PRESSURES, state_qos)
+        t.clock = self.create_publisher(ClockMsg, CLOCK, clock_qos) if cfg.sim_time else None
+        t.diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        t.valve_states = self.create_publisher(JointState, VALVE_STATES, valve_qos)
+        t.run = self.create_publisher(TimeReference, TIME_REFERENCE, TIME_REFERENCE_QOS)
+        t.truth = (self.create_publisher(JointState, TRUE_JOINT_STATES, state_qos) if self.codecs.truth is not None
+                   else None)
+        t.entities = [e for e in (t.joint_states, t.actuator_pressures, t.clock, t.diagnostics, t.valve_states,
+                                  t.truth, t.run) if e is not None]
+        if cfg.handoff:  # the in-process controller's commands, and the sample to it, without the middleware
+            t.loop_pubs = [LoopPublisher(self, pub) for pub in (t.joint_states, t.actuator_pressures, t.valve_states)]
+            t.joint_states, t.actuator_pressures, t.valve_states = t.loop_pubs
+            if t.truth is not None:
+                t.truth = LoopPublisher(self, t.truth)
+                t.loop_pubs.append(t.truth)
+            t.local_command = local_topics(self).read(self, VALVE_COMMAND, self._on_local_command, COMMAND_QOS.depth)
+            t.owner = LocalOwner(cfg.command_owner)
         else:
             # the hot topics go as CDR bytes (hydro_ros.cdr): the same messages, without the object cost
             on_command: Any = self._on_command
-            self.cmd_sub = self.create_subscription(JointState, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
+            t.command = self.create_subscription(JointState, VALVE_COMMAND, on_command, COMMAND_QOS, raw=True)
             # each command with its publisher's GID (the owner is a publisher, not a name) and reception time
-            if not attach(self.cmd_sub, received=True):
+            if not attach(t.command, received=True):
                 raise ConfigError(f"{self.node_name}.command_owner", "rcl is not reachable through ctypes: the node "
                                   "cannot tell which publisher sent a command, and obeys none")
-            self.owner = CommandOwner(self, self.cmd_sub, self._command_owner)
-            self._entities.append(self.cmd_sub)
-        self._entities.append(self.create_timer(0.1, self._watchdog, clock=self._steady))
-        self._entities.append(self.create_timer(self._diagnostics_period, self.publish_diagnostics,
-                                                clock=self._steady))
+            t.owner = CommandOwner(self, t.command, cfg.command_owner)
+            t.entities.append(t.command)
+        t.entities.append(self.create_timer(0.1, self._watchdog, clock=self._steady))
+        t.entities.append(self.create_timer(cfg.diagnostics_period, self.publish_diagnostics, clock=self._steady))
         self.state = "idle"
 
     def activate(self) -> None:
@@ -221,11 +179,13 @@ class ArmNode(ManagedHydroNode):
         again (the safe hold ends with the first one; lockstep: a sample whose command was refused
         while inactive is stepped in the hold, so the loop goes on)."""
         if self.state == "idle":
-            self.enter_realtime(self._thread_priority)  # the loop's threads (mlockall takes ~0.5 s), realtime only
+            # the loop's threads (mlockall takes ~0.5 s), realtime only
+            self.enter_realtime(self.settings.thread_priority)
             self.state = "waiting"
+            counts = self.settings.start_counts
             self.get_logger().info(
-                f"waiting for subscribers (joint_states {self.start_counts[0]}, actuator_pressures "
-                f"{self.start_counts[1]}, valve_command publishers {self.start_counts[2]})")
+                f"waiting for subscribers (joint_states {counts[0]}, actuator_pressures "
+                f"{counts[1]}, valve_command publishers {counts[2]})")
             self._start_timer = self.create_timer(0.005, self._try_start, clock=self._steady)
             return
         self.overload.reset()  # an activation is the operator's reset of an overload trip
@@ -242,16 +202,16 @@ class ArmNode(ManagedHydroNode):
         """Release every entity and reset the arm (a simulator: to its initial state)."""
         self._stop_start_timer()
         self.clock.stop()
-        self.release_entities(self._entities)
-        self._entities = []
-        for pub in self._loop_pubs:
+        t = self.topics
+        self.release_entities(t.entities)
+        t.entities = []
+        for pub in t.loop_pubs:
             pub.close()
-        self._loop_pubs = []
-        if self._local_cmd is not None:
-            local_topics(self).unread(self._local_cmd)
-            self._local_cmd = None
-        self.js_pub = self.ap_pub = self.clock_pub = self.diag_pub = self.cmd_sub = None
-        self.valve_pub = self.truth_pub = self.run_pub = self.owner = None
+        t.loop_pubs = []
+        if t.local_command is not None:
+            local_topics(self).unread(t.local_command)
+            t.local_command = None
+        self.topics = ArmTopics()
         self.arm.reset()
         self._reset_run()
 
@@ -296,12 +256,13 @@ class ArmNode(ManagedHydroNode):
     # -- start -------------------------------------------------------------------------------
     def ready(self) -> bool:
         """True once the ``start.*`` subscribers and publishers have matched."""
-        js, ap, cmd, clock = self.start_counts
-        return (self.js_pub.get_subscription_count() >= js and self.ap_pub.get_subscription_count() >= ap
+        t, cfg = self.topics, self.settings
+        js, ap, cmd, clock = cfg.start_counts
+        return (t.joint_states.get_subscription_count() >= js and t.actuator_pressures.get_subscription_count() >= ap
                 and self.command_publishers() >= cmd
-                and (self.clock_pub is None or self.clock_pub.get_subscription_count() >= clock)
-                and self.valve_pub.get_subscription_count() >= self.valve_start
-                and (self.truth_pub is None or self.truth_pub.get_subscription_count() >= self.truth_start))
+                and (t.clock is None or t.clock.get_subscription_count() >= clock)
+                and t.valve_states.get_subscription_count() >= cfg.valve_start
+                and (t.truth is None or t.truth.get_subscription_count() >= cfg.truth_start))
 
     def _try_start(self) -> None:
         if self.state != "waiting" or not self.ready():
@@ -315,13 +276,13 @@ class ArmNode(ManagedHydroNode):
     def _publish_sample(self, stamp_ns: int) -> None:
         self.published += 1
         m = self.arm.read()
+        t, codecs = self.topics, self.codecs
         try:
-            self.js_pub.publish(self._js_codec.encode(stamp_ns, m.position, m.velocity, m.effort))
-            x3 = self._A1 * m.pressure_1 - self._A2 * m.pressure_2
-            self.ap_pub.publish(self._ap_codec.encode(stamp_ns, m.pressure_1, m.pressure_2, x3))
+            t.joint_states.publish(codecs.joint_states.encode(stamp_ns, m.position, m.velocity, m.effort))
+            t.actuator_pressures.publish(codecs.pressures(stamp_ns, m))
             self._publish_plant_states(stamp_ns)
-            if self.clock_pub is not None:
-                self.clock_pub.publish(encode_clock(stamp_ns))
+            if t.clock is not None:
+                t.clock.publish(encode_clock(stamp_ns))
         except RCLError as exc:  # keep-all: a reader took nothing for the writers' whole max_blocking_time
             self.state = "failed"
             self.fail(f"sample {self.k} could not be published ({str(exc).split(',')[0]}): a reliable subscriber "
@@ -331,10 +292,10 @@ class ArmNode(ManagedHydroNode):
     def _publish_plant_states(self, stamp_ns: int) -> None:
         """``valve_states`` of the sample (spool positions; the command acting at its instant, i.e.
         over the end of the period that led to it), and the truth where the arm has it."""
-        valves = self.arm.valves()
-        self.valve_pub.publish(self._valve_codec.encode(stamp_ns, valves.spool, valves.applied, valves.locked))
-        if self.truth_pub is not None and (t := self.arm.truth()) is not None:
-            self.truth_pub.publish(self._truth_codec.encode(stamp_ns, t.position, t.velocity, t.effort))
+        valves, topics, codecs = self.arm.valves(), self.topics, self.codecs
+        topics.valve_states.publish(codecs.valve_states.encode(stamp_ns, valves.spool, valves.applied, valves.locked))
+        if topics.truth is not None and codecs.truth is not None and (t := self.arm.truth()) is not None:
+            topics.truth.publish(codecs.truth.encode(stamp_ns, t.position, t.velocity, t.effort))
 
     def _advance(self) -> bool:
         """Advance the arm one period (lockstep: with the held command written first); False when the
@@ -346,7 +307,7 @@ class ArmNode(ManagedHydroNode):
             self.fail(fault)
             return False
         self.k += 1
-        if self.max_steps is not None and self.k >= self.max_steps:
+        if self.settings.max_steps is not None and self.k >= self.settings.max_steps:
             self._finish()
             return False
         return True
@@ -378,9 +339,10 @@ class ArmNode(ManagedHydroNode):
 
     def command_publishers(self) -> int:
         """The ``valve_command`` publishers matched (with ``loop_handoff``: those in this process)."""
-        if self._local_cmd is not None:
-            return local_topics(self).publisher_count(self._local_cmd.topic)
-        return self.cmd_sub.get_publisher_count() if self.cmd_sub is not None else 0
+        t = self.topics
+        if t.local_command is not None:
+            return local_topics(self).publisher_count(t.local_command.topic)
+        return t.command.get_publisher_count() if t.command is not None else 0
 
     def _on_local_command(self, msg: bytes, sender: str) -> None:
         """A command handed over in this process (``loop_handoff``): its sender's name stands for the GID."""
@@ -389,11 +351,11 @@ class ArmNode(ManagedHydroNode):
     def _on_command(self, msg: bytes, gid: bytes, received_ns: int = 0) -> None:
         t0 = perf_counter_ns()
         try:
-            stamp, u = self._cmd_codec.decode(msg)
+            stamp, u = self.codecs.command.decode(msg)
         except MessageError as exc:
             self.drops.drop(exc.reason, exc.message)
             return
-        if (refused := self.owner.admit(gid)) is not None:
+        if (refused := self.topics.owner.admit(gid)) is not None:
             self.drops.drop("foreign_publisher", f"{refused}; not applied")
             return
         try:
@@ -417,35 +379,37 @@ class ArmNode(ManagedHydroNode):
     # -- health ------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         """Counters and timing of the run so far (the values of the ``/diagnostics`` status)."""
+        owner, local = self.topics.owner, self.topics.local_command
         values: dict[str, Any] = {
-            "mode": self.mode, **self.arm.stats(), "state": self.state, "samples": self.published,
+            "mode": self.settings.mode, **self.arm.stats(), "state": self.state, "samples": self.published,
             "sim_time": self.grid.time(max(self.published - 1, 0)),
             "commands": self.commands, "dropped_commands": self.drops.total,
             "dropped_by_reason": self.drops.counts,
             "command_publishers": self.command_publishers(),
-            "command_owner": self.owner.owner if self.owner is not None else "",
-            "command_successions": self.owner.successions if self.owner is not None else 0,
-            "foreign_publishers": ",".join(self.owner.intruders) if self.owner is not None else "",
+            "command_owner": owner.owner if owner is not None else "",
+            "command_successions": owner.successions if owner is not None else 0,
+            "foreign_publishers": ",".join(owner.intruders) if owner is not None else "",
             "lifecycle_state": self.lifecycle_state, "safety_state": self.safety,
             "safety_reason": self.safety_reason or "none", "safe_holds": self.supervisor.holds,
             "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
             "loop_thread_cpu_share_max": self.loop_share_max,
-            "loop_handoff": self._handoff,
-            "handoff_overflows": self._local_cmd.overflows if self._local_cmd is not None else 0,
+            "loop_handoff": self.settings.handoff,
+            "handoff_overflows": local.overflows if local is not None else 0,
         }
         values.update(self.clock.stats())
         return values
 
     def publish_diagnostics(self) -> None:
-        if self.diag_pub is None:  # not configured
+        owner = self.topics.owner
+        if self.topics.diagnostics is None:  # not configured
             return
         self.look_at_loop_load()
-        self.owner.look()
+        owner.look()
         if self.failure is not None:
             level, message = ERROR, self.failure
-        elif self.owner.intruders:
-            level, message = ERROR, (f"valve_command: commands from {', '.join(self.owner.intruders)} refused; "
-                                     f"only {self.owner.owner}'s publisher is obeyed")
+        elif owner.intruders:
+            level, message = ERROR, (f"valve_command: commands from {', '.join(owner.intruders)} refused; "
+                                     f"only {owner.owner}'s publisher is obeyed")
         elif (stalled := self.clock.status()) is not None:
             level, message = WARN, stalled
         elif self.overload.tripped:
@@ -458,5 +422,5 @@ class ArmNode(ManagedHydroNode):
             level, message = OK, "waiting for subscribers"
         else:
             level, message = OK, self.state
-        self.diag_pub.publish(diagnostics(self, level, message, self.stats()))
+        self.topics.diagnostics.publish(diagnostics(self, level, message, self.stats()))
 

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
+from hydro_common.errors import ConfigError
 from hydro_common.params import ParamSpec
 from hydro_ros.node import LOCKSTEP_SPECS, LOOP_NODE_SPECS, MANAGED_NODE_SPECS
 
@@ -52,3 +56,56 @@ ARM_NODE_SPECS: tuple[ParamSpec, ...] = (
     *LOOP_NODE_SPECS,
     *LOCKSTEP_SPECS,
 )
+
+
+@dataclass(frozen=True)
+class ArmSettings:
+    """The arm node's own parameters as it uses them (:data:`ARM_NODE_SPECS`), read once at construction."""
+
+    mode: str  # lockstep or realtime (MODES)
+    keep_all: bool  # lockstep keep-all QoS of the sample's writers: see hydro_ros.node.keep_all
+    max_steps: int | None  # periods after which the run finishes (duration); None: until stopped
+    timeout_ns: int  # realtime: a command older than this [ns] puts the arm in the safe hold
+    warn_after_ns: int  # lockstep: a command awaited this long [ns] is warned about
+    #: matched joint_states, actuator_pressures subscriptions, valve_command publishers, /clock subscriptions
+    start_counts: tuple[int, int, int, int]
+    truth_start: int  # matched plant/true_joint_states subscriptions awaited
+    valve_start: int  # matched valve_states subscriptions awaited
+    diagnostics_period: float  # [s], wall clock
+    #: the overload rule's window [periods], max and resume late shares, auto resume (OverloadMonitor's args)
+    overload: tuple[int, float, float, bool]
+    command_owner: str  # the node whose valve_command is obeyed (empty: the first heard)
+    handoff: bool  # loop_handoff
+    thread_priority: int  # SCHED_FIFO priority of the loop's threads (0 in lockstep)
+
+    @property
+    def sim_time(self) -> bool:
+        """Lockstep: the node owns simulated time and publishes ``/clock``."""
+        return self.mode == "lockstep"
+
+    @classmethod
+    def read(cls, own: dict[str, Any], dt: float, dt_ns: int, section: str) -> ArmSettings:
+        """From the parsed :data:`ARM_NODE_SPECS` values and the control period ``dt`` [s] (``dt_ns``
+        [ns]); raises :class:`ConfigError` for an overload rule that would clear as it trips, or a
+        ``loop_handoff`` in lockstep."""
+        sim_time = own["mode"] == "lockstep"
+        if own["overload.resume_late_share"] > own["overload.max_late_share"]:
+            raise ConfigError(f"{section}.overload.resume_late_share",
+                              f"{own['overload.resume_late_share']} is above overload.max_late_share "
+                              f"({own['overload.max_late_share']}): the trip would clear as it trips")
+        handoff: bool = own["loop_handoff"]
+        if handoff and sim_time:
+            raise ConfigError(f"{section}.loop_handoff", "true needs mode realtime (lockstep's pairing and restarts "
+                              "go through the middleware)")
+        return cls(
+            mode=own["mode"], keep_all=sim_time and bool(own["lockstep_keep_all"]),
+            max_steps=max(1, round(own["duration"] / dt)) if own["duration"] > 0.0 else None,
+            timeout_ns=own["command_timeout_periods"] * dt_ns, warn_after_ns=int(own["lockstep_warn_after"] * 1e9),
+            start_counts=(own["start.joint_states_subscribers"], own["start.actuator_pressures_subscribers"],
+                          own["start.command_publishers"], own["start.clock_subscribers"]),
+            truth_start=own["start.true_joint_states_subscribers"], valve_start=own["start.valve_states_subscribers"],
+            diagnostics_period=own["diagnostics_period"],
+            overload=(max(1, round(own["overload.window"] / dt)), own["overload.max_late_share"],
+                      own["overload.resume_late_share"], own["overload.auto_resume"]),
+            command_owner=own["command_owner"], handoff=handoff,
+            thread_priority=0 if sim_time else own["thread_priority"])

@@ -58,9 +58,9 @@ class CompiledPlant:
             raise ValueError(f"the compiled plant does not support {reason}")
         h = plant.hydraulics
         self.chain = SerialChain(plant.rigid_body)
-        self.no_lag = plant._no_lag.astype(np.float64)
+        self.no_lag = plant.valves.no_lag.astype(np.float64)
         self.step = plant.control_period / plant.substeps
-        self.args = (plant._table, h.linkage.is_cylinder, h.ps, h.pr, h.beta, plant.smoothing_velocity)
+        self.args = (plant._table, h.linkage.is_cylinder, h.ps, h.pr, h.beta, plant.joint_friction.smoothing_velocity)
         self.half_steps = plant._half_steps
         #: the command handed over at period k acts from substep ``delay_substep`` of period k + delay
         #: (null before the first)
@@ -83,9 +83,10 @@ def compiled_period(plant: HydraulicManipulatorPlant) -> Callable[..., np.ndarra
     n, substeps = plant.n, plant.substeps
     chain = SerialChain(plant.rigid_body).arrays()
     hyd = plant.hydraulics
-    is_cylinder, ps, pr, beta, v_smooth = hyd.linkage.is_cylinder, hyd.ps, hyd.pr, hyd.beta, plant.smoothing_velocity
+    is_cylinder, ps, pr, beta = hyd.linkage.is_cylinder, hyd.ps, hyd.pr, hyd.beta
+    v_smooth = plant.joint_friction.smoothing_velocity
     ws = period_workspace(n)
-    no_lag = plant._no_lag.astype(np.float64)
+    no_lag = plant.valves.no_lag.astype(np.float64)
     h = plant.control_period / substeps
     grid = plant._half_steps * h  # the stage times of the substeps, after the period's start [s]
     # each kernel bound at its first call: the arguments' types are the same at every call

@@ -27,28 +27,14 @@ from hydro_model.chain import chain_of, gravity_torque, mass_matrix
 from hydro_model.common import COMMON_SPECS, joint_count
 from hydro_model.disturbances import DISTURBANCE_SPECS, Disturbance
 from hydro_model.hydraulics import MODEL_SPECS, HydraulicModel
-from hydro_model.kernels import (
-    NO_STOPS,
-    SAFETY_RELEASED,
-    TABLE_ROWS,
-    VALVE_FIRST_ORDER,
-    VALVE_PROPORTIONAL,
-    VALVE_SECOND_ORDER,
-    joint_stops,
-    rk4_combine,
-    stage_rates,
-)
+from hydro_model.kernels import NO_STOPS, SAFETY_RELEASED, TABLE_ROWS, joint_stops, rk4_combine, stage_rates
 from hydro_model.rigid_body import RigidBodyModel, pin, resolve_urdf
 from hydro_model.trajectories import REFERENCE_SPECS
 from hydro_plant.actuation import CommandSchedule, split_switches
+from hydro_plant.friction import Friction
+from hydro_plant.load_holding import LoadHolding
 from hydro_plant.sensors import SENSOR_SPECS, Sensors
-
-#: Largest |eigenvalue| * step of the valve dynamics the RK4 substep may see: RK4 is stable up to
-#: about 2.8 on the real and imaginary axes; the margin keeps the spool from ringing numerically.
-RK4_STABLE = 2.5
-#: Natural frequency of an engaged holding brake on the joint's inertia [rad/s] (2 pi 100 Hz: brake
-#: discs and shaft), critically damped; far below what the RK4 substeps resolve (0.3 / substep at 2 kHz).
-BRAKE_OMEGA = 2.0 * np.pi * 100.0
+from hydro_plant.valves import ValveDynamics
 
 PLANT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("payload.mass", float, "point mass carried at payload.frame", "kg", low=0.0, default=0.0),
@@ -147,59 +133,31 @@ class HydraulicManipulatorPlant:
         self.hydraulics = HydraulicModel(values, n, section)
         self.hydraulics.check_workspace(self.rigid_body.lower_limit, self.rigid_body.upper_limit, section)
         self.disturbance = Disturbance(values, n, section)
-        self.viscous = p["friction.viscous"]
-        self.coulomb = p["friction.coulomb"]
-        self.smoothing_velocity = p["friction.smoothing_velocity"]
-        self.valve_tau = p["valve.time_constant"]
-        self.valve_omega = p["valve.natural_frequency"]
-        self.valve_zeta = p["valve.damping"]
-        self.valve_model = self._valve_models(section)
-        self._lag = self.valve_model != VALVE_PROPORTIONAL
-        self._no_lag = ~self._lag
-        first = self.valve_model == VALVE_FIRST_ORDER
-        self._inv_tau = np.where(first, 1.0 / np.where(first, self.valve_tau, 1.0), 0.0)
+        self.joint_friction = Friction(p["friction.viscous"], p["friction.coulomb"], p["friction.smoothing_velocity"])
+        self.valves = ValveDynamics.from_params(p, self.control_period, self.substeps, section)
         self.actuation_delay: float = p["actuation.delay"]
         self.schedule = CommandSchedule(n, self.control_period, self.actuation_delay)
         self.sensors = Sensors(values, n, section)
-        h = self.hydraulics
+        h, f, va = self.hydraulics, self.joint_friction, self.valves
         lk = h.linkage
         columns = {"l1": lk.l1, "l2": lk.l2, "y0": lk.y0, "l0": lk.l0, "A1": h.A1, "A2": h.A2, "V01": h.V01,
-                   "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": self.viscous, "coulomb": self.coulomb,
-                   "inv_tau": self._inv_tau, "lag": self.valve_model, "omega": self.valve_omega,
-                   "zeta": self.valve_zeta, **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()},
+                   "V02": h.V02, "kt": h.kt, "Ct": h.Ct, "viscous": f.viscous, "coulomb": f.coulomb,
+                   "inv_tau": va.inv_tau, "lag": va.model, "omega": va.natural_frequency,
+                   "zeta": va.damping, **{row: np.full(n, v) for row, v in SAFETY_RELEASED.items()},
                    **({"stop_lower": self.rigid_body.lower_limit, "stop_upper": self.rigid_body.upper_limit}
                       if p["end_stops"] else {row: np.full(n, v) for row, v in NO_STOPS.items()})}
         self._table = np.ascontiguousarray([columns[r] for r in TABLE_ROWS], dtype=float)
         self._rows = {name: TABLE_ROWS.index(name) for name in TABLE_ROWS}
-        self._load_holding(p, section)
+        self.locked = False
+        # the brakes' spring-damper acts on each joint's effective inertia 1 / (M^-1)_ii at the start pose
+        inertia = 1.0 / np.diag(np.linalg.inv(self._mass_matrix(p["initial.position"])))
+        self.holding = LoadHolding(p, self.hydraulics, self.control_period, inertia, section)
         self._initial_position = p["initial.position"]
         self._initial_p2 = p["initial.pressure_2"]
         #: a period's integration, ``_integrate``'s signature: the realtime node swaps in the compiled
         #: one (:func:`hydro_plant.fast.compiled_period`); lockstep and hydro-sim's reference path keep this
         self.integrate: Callable[..., np.ndarray] = self._integrate
         self.reset()
-
-    def _load_holding(self, p: dict[str, Any], section: str) -> None:
-        """The load-holding valves, holding brakes and rod clamps of the safety layer (:meth:`lock`)."""
-        self.load_holding: bool = p["load_holding.enabled"]
-        self.locked = False
-        self._locked_leakage = p["load_holding.internal_leakage_share"] * self.hydraulics.Ct
-        self._brake_torque = p["load_holding.brake_torque"]
-        self._clamp_force = p["load_holding.rod_clamp_force"]
-        for i in np.flatnonzero((self._clamp_force > 0.0) & ~self.hydraulics.linkage.is_cylinder).tolist():
-            raise ConfigError(f"{section}.load_holding.rod_clamp_force[{i}]",
-                              "a rod clamp needs a cylinder's piston rod; a motor takes load_holding.brake_torque")
-        self._engage_periods = p["load_holding.engage_time"] / self.control_period
-        #: the brakes' and clamps' capacity [N*m] at the joint, set at the lock (a clamp's force times
-        #: the lever S(y) of eq. (13) where it clamps), and the period the lock began
-        self._brake_full = np.zeros(self.n)
-        self._locked_at = 0
-        # the spring-damper of an engaged brake or clamp acts on the joint's effective inertia
-        # 1 / (M^-1)_ii at the start pose
-        inertia = 1.0 / np.diag(np.linalg.inv(self._mass_matrix(p["initial.position"])))
-        braked = (self._brake_torque > 0.0) | (self._clamp_force > 0.0)
-        self._brake_k = np.where(braked, inertia * BRAKE_OMEGA**2, 0.0)
-        self._brake_b = np.where(braked, 2.0 * inertia * BRAKE_OMEGA, 0.0)
 
     def lock(self) -> None:
         """Close the load-holding valves (no-op unless ``load_holding.enabled``).
@@ -210,17 +168,18 @@ class HydraulicManipulatorPlant:
         cylinders with a rod clamp have it engaged where they are, its capacity rising to the full
         over ``load_holding.engage_time``. docs/safety.md derives what then holds the arm.
         """
-        if not self.load_holding or self.locked:
+        hold = self.holding
+        if not hold.enabled or self.locked:
             return
         t, r, n = self._table, self._rows, self.n
         t[r["ports_open"]] = 0.0
-        t[r["Ct"]] = self._locked_leakage
-        t[r["brake_k"]] = self._brake_k
-        t[r["brake_b"]] = self._brake_b
+        t[r["Ct"]] = hold.locked_leakage
+        t[r["brake_k"]] = hold.brake_k
+        t[r["brake_b"]] = hold.brake_b
         _, lever = self.hydraulics.linkage.displacement_and_lever(self.x[:n])
-        self._brake_full = self._brake_torque + self._clamp_force * np.abs(lever)
-        self._locked_at = self.steps
-        t[r["brake_cap"]] = self._brake_capacity()
+        hold.brake_full = hold.brake_torque + hold.clamp_force * np.abs(lever)
+        hold.locked_at = self.steps
+        t[r["brake_cap"]] = hold.capacity(self.steps)
         t[r["brake_anchor"]] = self.x[:n]
         self.locked = True
 
@@ -234,16 +193,6 @@ class HydraulicManipulatorPlant:
             t[r[name]] = value
         self.locked = False
 
-    def _brake_capacity(self) -> np.ndarray:
-        """Each brake's and clamp's capacity [N*m] over the coming period: full once its engage time
-        has passed since the lock, before that a linear share of it (the spring's force grows as the
-        release pressure vents), taken at the period's middle and held over the period."""
-        elapsed = self.steps + 0.5 - self._locked_at  # periods since the lock, mid-way through the coming one
-        engage = self._engage_periods
-        share = np.where(engage > elapsed, elapsed / np.where(engage > 0.0, engage, 1.0), 1.0)
-        capacity: np.ndarray = self._brake_full * share
-        return capacity
-
     def _brake_slip(self) -> None:
         """A brake whose spring would pass its capacity has slipped: its anchor follows the joint.
         Then the capacity of the coming period."""
@@ -253,34 +202,7 @@ class HydraulicManipulatorPlant:
         limit = np.where(braked, t[r["brake_cap"]] / np.where(braked, k, 1.0), 0.0)
         y = self.x[:n]
         anchor[braked] = (y - np.clip(y - anchor, -limit, limit))[braked]
-        t[r["brake_cap"]] = self._brake_capacity()
-
-    def _valve_models(self, section: str) -> np.ndarray:
-        """Per joint: proportional, first-order or second-order valve, checked against the RK4 step."""
-        h = self.control_period / self.substeps
-        model = np.full(self.n, VALVE_PROPORTIONAL)
-        for i in range(self.n):
-            tau, omega, zeta = self.valve_tau[i], self.valve_omega[i], self.valve_zeta[i]
-            if omega > 0.0:
-                if tau > 0.0:
-                    raise ConfigError(f"{section}.valve.time_constant[{i}]",
-                                      "set either a first-order lag or a second-order valve "
-                                      "(valve.natural_frequency), not both")
-                model[i] = VALVE_SECOND_ORDER
-                # the fastest eigenvalue of xv_ddot + 2 zeta omega xv_dot + omega^2 xv
-                fastest = omega * (zeta + np.sqrt(zeta * zeta - 1.0)) if zeta > 1.0 else omega
-                name, what = f"valve.natural_frequency[{i}]", f"{omega:g} rad/s (damping {zeta:g})"
-            elif tau > 0.0:
-                model[i] = VALVE_FIRST_ORDER
-                fastest = 1.0 / tau
-                name, what = f"valve.time_constant[{i}]", f"{tau:g} s"
-            else:
-                continue
-            if fastest * h > RK4_STABLE:
-                need = int(np.ceil(fastest * self.control_period / RK4_STABLE))
-                raise ConfigError(f"{section}.{name}", f"a valve of {what} is too fast for RK4 substeps of "
-                                  f"{h:g} s: set integration.substeps >= {need}")
-        return model
+        t[r["brake_cap"]] = self.holding.capacity(self.steps)
 
     def _gravity(self, q: np.ndarray) -> np.ndarray:
         """``G(q)`` for the initial equilibrium: by the compiled chain where the URDF is one (tested
@@ -323,15 +245,15 @@ class HydraulicManipulatorPlant:
         The realtime node integrates a period as soon as its command is in (the sample is then
         ready when the period ends) and goes back if anything else arrives before the period ends.
         """
-        return PlantCheckpoint(self.x.copy(), self.steps, self.t, self._table.copy(), self.locked, self._locked_at,
-                               self._brake_full.copy(),
+        return PlantCheckpoint(self.x.copy(), self.steps, self.t, self._table.copy(), self.locked,
+                               self.holding.locked_at, self.holding.brake_full.copy(),
                                self.schedule.snapshot(), self.sensors.snapshot())
 
     def restore(self, saved: PlantCheckpoint) -> None:
         """The plant exactly as at :meth:`checkpoint` (the same arithmetic follows from there)."""
         self.x = saved.x.copy()
         self.steps, self.t, self.locked = saved.steps, saved.t, saved.locked
-        self._locked_at, self._brake_full = saved.locked_at, saved.brake_full.copy()
+        self.holding.locked_at, self.holding.brake_full = saved.locked_at, saved.brake_full.copy()
         self._table[...] = saved.table  # in place: a compiled step reads this array
         self.schedule.restore(saved.schedule)
         self.sensors.restore(saved.sensors)
@@ -361,8 +283,7 @@ class HydraulicManipulatorPlant:
 
     def friction(self, v: np.ndarray) -> np.ndarray:
         """Viscous plus smooth Coulomb friction torque [N*m], opposing ``v`` [rad/s]."""
-        torque: np.ndarray = self.viscous * v + self.coulomb * np.tanh(v / self.smoothing_velocity)
-        return torque
+        return self.joint_friction.torque(v)
 
     # -- dynamics --------------------------------------------------------------------------
     def derivative(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -376,7 +297,7 @@ class HydraulicManipulatorPlant:
         n = self.n
         h = self.hydraulics
         x, dx = stage_rates(x0, k, c, u, self._table, h.linkage.is_cylinder, h.ps, h.pr, h.beta,
-                            self.smoothing_velocity, dt1, dt2)
+                            self.joint_friction.smoothing_velocity, dt1, dt2)
         dx[n:2 * n] = pin.aba(self.rigid_body.model, self.rigid_body.data, x[:n], x[n:2 * n], dx[n:2 * n])
         return dx
 
@@ -423,7 +344,7 @@ class HydraulicManipulatorPlant:
         # Delta_t1, Delta_t2 at every stage time t0 + j h / 2, j = 0 .. 2 substeps
         d1, d2 = self.disturbance.over(t0 + self._half_steps * h)
         on_grid, inside = split_switches(switches, h, self.substeps)
-        no_lag = self._no_lag
+        no_lag = self.valves.no_lag
         x[4 * self.n:5 * self.n][no_lag] = u[no_lag]  # a proportional valve follows at once
         for k in range(self.substeps):
             if k in on_grid:

@@ -21,6 +21,7 @@ from hydro_analysis.report import report, sample_gaps
 from hydro_analysis.sim import simulate
 from hydro_bag.recorder import BagRecorder, default_typestore
 from hydro_bringup import stack
+from hydro_bringup.monitor_intake import NodeStatuses
 from hydro_common.errors import StackError
 from ros_helpers import PYTHON, ros_domain, ros_env, run
 
@@ -53,7 +54,7 @@ def test_a_recorder_that_stops_short_fails_the_run_naming_the_loss(tmp_path: Pat
     run = stack.StackRun(stack.StackOptions(config=PAPER_CONFIG, duration=1.0, bag=tmp_path / "bag",
                                             stall_timeout=0.3))
     monitor = SimpleNamespace(lockstep=True, have_state=np.ones(1000, dtype=bool),
-                              diagnostics={"plant": {"samples": "1000"}},
+                              statuses=NodeStatuses(values={"plant": {"samples": "1000"}}),
                               recorded={"/joint_states": 1000, "/actuator_pressures": 990, "/clock": 1000})
     with pytest.raises(StackError, match=r"recorder lost messages: 10 of 1000 actuator_pressures are not in the bag"):
         run._wait_for_recorder(lambda _t: None, monitor, [], [])  # type: ignore[arg-type]

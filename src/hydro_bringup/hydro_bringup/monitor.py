@@ -15,11 +15,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
+from hydro_bringup.monitor_intake import HandOff, NodeStatuses, SourceChecks
 from hydro_bringup.plan import MONITOR_NAME, NODE_NAMES, RECORDER_STATUS
 from hydro_common.errors import MessageError
 from hydro_common.series import RunSeries
 from hydro_ros.cdr import JointStateCodec, ReferenceCodec
-from hydro_ros.handoff import LocalReader, local_topics
 from hydro_ros.msgs import (
     DIAGNOSTICS,
     JOINT_STATES,
@@ -28,10 +28,8 @@ from hydro_ros.msgs import (
     SampleGrid,
 )
 from hydro_ros.node import DIAGNOSTICS_QOS, REFERENCE_POINTS_PER_MESSAGE, STATE_DEPTH, keep_all, qos
-from hydro_ros.source import PublisherCheck, SourceFilter, attach
+from hydro_ros.source import SourceFilter, attach
 
-#: The plant's qualified name: the samples' one sender.
-PLANT = "/plant"
 #: Samples a hand-off queue holds between two drains (the executor drains after each callback).
 HANDOFF_DEPTH = 1000
 #: Realtime ``reference`` queue [messages]: the span of STATE_DEPTH samples (0.1 s) at the trajectory's
@@ -42,7 +40,7 @@ REFERENCE_QUEUE = max(1, STATE_DEPTH // REFERENCE_POINTS_PER_MESSAGE)
 def published_samples(monitor: Monitor) -> int:
     """Samples the plant published: its last status's count, or what the monitor received if more."""
     try:
-        said = int(monitor.diagnostics.get("plant", {}).get("samples", "0"))
+        said = int(monitor.statuses.of("plant").get("samples", "0"))
     except ValueError:
         said = 0
     return max(said, int(monitor.have_state.sum()))
@@ -81,28 +79,19 @@ class Monitor(Node):
         self.malformed = 0
         self.last_index = -1
         self._early_refs: list[bytes] = []
-        self.diagnostics: dict[str, dict[str, str]] = {}
-        self.diagnostic_messages: dict[str, str] = {}
-        self.diagnostic_count: dict[str, int] = {}
+        self.statuses = NodeStatuses()  # every node's latest /diagnostics status
         self._js_codec = JointStateCodec(self.names)
         self._ref_codec = ReferenceCodec(self.names)
         self.js_sub = self.ref_sub = self.truth_sub = None
-        #: per topic, the publisher checks (hydro_ros.source): samples only from the plant, points only from
-        #: the trajectory; what others sent is counted in ``foreign`` and never stored
-        self.checks: dict[str, PublisherCheck] = {}
-        self._filters: list[SourceFilter] = []
-        self.sources_checked = True
-        #: ``handoff``: the in-process plant's samples by hand-off (hydro_ros.handoff), kept as they come
-        #: (bytes, sender, reception) and decoded by :meth:`take_handed_over`, off the loop's chain
-        self._local: list[LocalReader] = []
-        self._handed: list[tuple[Callable[[bytes], None], bytes, str, float]] = []
-        self._local_foreign: dict[str, dict[str, int]] = {}
-        self._received: float | None = None
+        #: per topic, the publisher checks: samples only from the plant, points only from the trajectory;
+        #: what others sent is counted in ``foreign`` and never stored
+        self.sources = SourceChecks()
+        #: ``handoff``: the in-process plant's samples by hand-off, decoded by :meth:`take_handed_over`
+        self._handoff = HandOff()
         if measure and handoff:
-            table = local_topics(self)
-            self._local.append(table.read(self, JOINT_STATES, self._keep(self._on_state), HANDOFF_DEPTH))
+            self._handoff.read(self, JOINT_STATES, self._on_state, HANDOFF_DEPTH)
             if expect_truth:
-                self._local.append(table.read(self, TRUE_JOINT_STATES, self._keep(self._on_truth), HANDOFF_DEPTH))
+                self._handoff.read(self, TRUE_JOINT_STATES, self._on_truth, HANDOFF_DEPTH)
             self.ref_sub = self._sourced(JointTrajectory, REFERENCE, self._on_reference,
                                          qos(REFERENCE_QUEUE, transient_local=True), "trajectory")
         elif measure:
@@ -127,41 +116,23 @@ class Monitor(Node):
                  sender: str) -> Any:
         """A raw subscription whose messages are handled only if ``sender`` (a node name) published them."""
         source = SourceFilter(self, topic, (sender,), handle)
-        self.checks[topic] = source.check
-        self._filters.append(source)
         callback: Any = source  # two parameters: rclpy would pass its MessageInfo, the executor the GID
         sub = self.create_subscription(msg_type, topic, callback, profile, raw=True)
-        self.sources_checked = attach(sub) and self.sources_checked
+        self.sources.add(topic, source, attach(sub))
         return sub
-
-    def _keep(self, handle: Callable[[bytes], None]) -> Callable[[bytes, str], None]:
-        def keep(msg: bytes, sender: str) -> None:
-            self._handed.append((handle, msg, sender, time.perf_counter()))
-        return keep
 
     def take_handed_over(self) -> None:
         """Decode and store the samples handed over since the last call (another node's are counted)."""
-        handed, self._handed = self._handed, []
-        for handle, msg, sender, received in handed:
-            if sender != PLANT:
-                topic = JOINT_STATES if handle == self._on_state else TRUE_JOINT_STATES
-                strangers = self._local_foreign.setdefault(topic, {})
-                strangers[sender] = strangers.get(sender, 0) + 1
-                continue
-            self._received = received
-            handle(msg)
-        self._received = None
+        self._handoff.take()
 
     def release_held(self) -> None:
         """Handle or refuse the messages held while their sender was not named yet, as far as it is now."""
-        for source in self._filters:
-            source.release_held()
+        self.sources.release_held()
 
     @property
     def foreign(self) -> dict[str, dict[str, int]]:
         """Messages refused per topic and sender (a node other than the topic's publisher)."""
-        foreign = {topic: dict(check.strangers) for topic, check in self.checks.items() if check.strangers}
-        return {**foreign, **self._local_foreign}
+        return {**self.sources.strangers(), **self._handoff.foreign}
 
     @property
     def duplicates(self) -> int:
@@ -205,7 +176,8 @@ class Monitor(Node):
         k = self._index(stamp)
         if k is None or not self.filed.add_state(stamp, q, v, tau):
             return
-        self.arrival[k] = time.perf_counter() if self._received is None else self._received
+        received = self._handoff.received
+        self.arrival[k] = time.perf_counter() if received is None else received
         self.have_state[k] = True
         self.state_count += 1
         self.last_index = max(self.last_index, k)
@@ -254,25 +226,21 @@ class Monitor(Node):
                 self.have_reference[k] = True
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        for status in msg.status:
-            node = status.hardware_id or status.name
-            self.diagnostics[node] = {kv.key: kv.value for kv in status.values}
-            self.diagnostic_messages[node] = status.message
-            self.diagnostic_count[node] = self.diagnostic_count.get(node, 0) + 1
+        self.statuses.take(msg)
 
     def connected(self) -> bool:
         """The nodes are in the graph and their publishers matched our subscriptions."""
         names = {name for name, _ in self.get_node_names_and_namespaces()}
         if not all(n in names for n in NODE_NAMES):
             return False
-        if self._local:  # the plant in this process: its samples come by hand-off
+        if self._handoff.readers:  # the plant in this process: its samples come by hand-off
             return self.ref_sub is None or self.ref_sub.get_publisher_count() >= 1
         return self.js_sub is None or self.ref_sub is None or (
             self.js_sub.get_publisher_count() >= 1 and self.ref_sub.get_publisher_count() >= 1
             and (self.truth_sub is None or self.truth_sub.get_publisher_count() >= 1))
 
     def plant_finished(self) -> bool:
-        return self.diagnostics.get("plant", {}).get("state") == "finished"
+        return self.statuses.of("plant").get("state") == "finished"
 
     def progress(self) -> int:
         """Samples so far: received here, or (not measuring) as the plant's status counts them."""
@@ -281,7 +249,7 @@ class Monitor(Node):
             self.release_held()
             return self.state_count
         try:
-            return int(self.diagnostics.get("plant", {}).get("samples", "0"))
+            return int(self.statuses.of("plant").get("samples", "0"))
         except ValueError:
             return 0
 
@@ -302,7 +270,7 @@ class Monitor(Node):
         if self.lockstep:
             return bool(self.have_state.all() and self.have_reference.all()
                         and (not self.expect_truth or self.have_truth.all()))
-        return self.last_index >= self.steps - 1 or self.diagnostics.get("plant", {}).get("state") == "finished"
+        return self.last_index >= self.steps - 1 or self.statuses.of("plant").get("state") == "finished"
 
 
 # -- processes ---------------------------------------------------------------------------------

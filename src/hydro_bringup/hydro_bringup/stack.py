@@ -270,10 +270,10 @@ class StackRun:
         if opts.bag is not None:
             self._wait_for_recorder(spin, monitor, processes, nodes)
         # the plant's and controller's last status (published when the plant finishes / every second)
-        seen = dict(monitor.diagnostic_count)
+        seen = dict(monitor.statuses.counts)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and any(
-                monitor.diagnostic_count.get(n, 0) <= seen.get(n, 0) for n in ("plant", "controller")):
+                monitor.statuses.counts.get(n, 0) <= seen.get(n, 0) for n in ("plant", "controller")):
             spin(0.05)
             self._check(processes, nodes)
 
@@ -365,16 +365,16 @@ class StackRun:
             "references_received": int(monitor.have_reference.sum()), "samples_valid": int(valid.sum()),
             "duplicate_samples": monitor.duplicates, "resent_samples": monitor.resent,
             "malformed_messages": monitor.malformed,
-            "foreign_messages": monitor.foreign, "sources_checked": monitor.sources_checked,
+            "foreign_messages": monitor.foreign, "sources_checked": monitor.sources.checked,
             "wall_time_s": wall, "steps_per_wall_second": (arrivals.size - 1) / span if span > 0 else float("nan"),
             "exit_codes": exit_codes, "in_process": self.opts.in_process, "error": error,
             "domain_id": os.environ.get("ROS_DOMAIN_ID", "0"),
             "nodes": list(self.opts.nodes), "measured": monitor.measure,
-            "diagnostics": monitor.diagnostics, "diagnostic_messages": monitor.diagnostic_messages,
+            "diagnostics": monitor.statuses.values, "diagnostic_messages": monitor.statuses.messages,
             "samples_published": published_samples(monitor),
             "reference_off_trajectory_rad": off,
             # the real-time set-up each loop node put in force (hydro_ros.realtime)
-            "scheduler": {name: monitor.diagnostics.get(name, {}).get("scheduler") for name in LOOP_NODES},
+            "scheduler": {name: monitor.statuses.of(name).get("scheduler") for name in LOOP_NODES},
         }
         return StackResult(self.controller_name, self.opts.mode, self.names, t, series, valid,
                            exit_codes, run)

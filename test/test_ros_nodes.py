@@ -445,7 +445,7 @@ def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tupl
     spin_until(executor, lambda: len(commands) == 2, 10.0, "the command sent again")
     executor.spin_until(lambda: False, timeout_sec=0.2)
     assert len(commands) == 2 and np.array_equal(commands[1], commands[0])
-    assert controller.updates == 1 and controller.repeated_commands == 1
+    assert controller.updates == 1 and controller.counts.repeated_commands == 1
 
 
 def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, LeanExecutor, Any]) -> None:
@@ -887,7 +887,7 @@ def test_runtime_gain_changes_are_validated(ros: tuple[Any, LeanExecutor, Any]) 
         result = set_params(**values)
         assert not result.successful and why in result.reason, (values, result.reason)
     assert np.array_equal(controller.controller.gain("k1"), [50.0, 25.0, 20.0])  # nothing applied
-    assert controller.refused_gain_changes == 3 and controller.gain_changes == 1
+    assert controller.gain_changes.refused == 3 and controller.gain_changes.applied == 1
     assert list(controller.get_parameter("gains.k2").value) == node_params(read_params_file(CONFIG),
                                                                            "controller")["gains.k2"]
 

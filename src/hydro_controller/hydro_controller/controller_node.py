@@ -28,6 +28,7 @@ from hydro_controller.answer_timing import AnswerTiming, warm_up
 from hydro_controller.base import RejectedUpdateError
 from hydro_controller.factory import make_controller
 from hydro_controller.input_bounds import InputBounds
+from hydro_controller.node_counters import ArrivalGap, GainChanges, RunCounters
 from hydro_controller.node_params import CONTROLLER_NODE_SPECS, NodeSettings, is_runtime_parameter
 from hydro_controller.pairing import SampleIntake, SamplePairing
 from hydro_controller.params import controller_specs
@@ -124,8 +125,7 @@ class ControllerNode(ManagedHydroNode):
         warn = self.get_logger().warning
         self.drops = {topic: DropCounter(warn, topic) for topic in (JOINT_STATES, ACTUATOR_PRESSURES, REFERENCE)
                       + ((VALVE_STATES,) if self.use_valves else ())}
-        self.gain_changes = 0
-        self.refused_gain_changes = 0
+        self.gain_changes = GainChanges()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._entities: list[Any] = []
         # created by configure, released by cleanup (Any: the hot paths do not test them for None)
@@ -149,15 +149,10 @@ class ControllerNode(ManagedHydroNode):
         self.follow.reset()
         self.timing.reset()
         self.updates = 0
-        self._states_arrival_ns: int | None = None  # monotonic, the last joint_states message's
-        self._states_silence_ns = 0  # before it, since the one before
-        self.bad_commands = 0
-        self.rejected_updates = 0  # updates whose new state was non-finite or absurd (the state kept)
-        self.paced_updates = 0  # updates with k2 scaled down (timing.k2_interval_margin)
-        self.gain_scale_min = 1.0
+        self._states_gap = ArrivalGap()
+        self.counts = RunCounters()
         self.started = False
         self._last_command: bytes | None = None  # the last valve_command sent (lockstep: sent again on a re-send)
-        self.repeated_commands = 0  # lockstep: commands sent again for a sample the plant sent again
 
     # -- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> None:
@@ -288,8 +283,7 @@ class ControllerNode(ManagedHydroNode):
         self.intake.take_held_back()
 
     def _on_joint_states(self, msg: bytes) -> None:
-        now = time.monotonic_ns()  # the silence before it tells a plant gone (perhaps restarted) from a late reference
-        self._states_silence_ns, self._states_arrival_ns = now - (self._states_arrival_ns or now), now
+        self._states_gap.note(time.monotonic_ns())
         self._take(JOINT_STATES, msg, self._on_joint_states)
 
     def _on_pressures(self, msg: bytes) -> None:
@@ -319,7 +313,7 @@ class ControllerNode(ManagedHydroNode):
         if self._last_command is None:
             return False
         if self.publish_or_fail(self.cmd_pub, self._last_command, f"the command for sample {stamp} (again)"):
-            self.repeated_commands += 1
+            self.counts.repeated_commands += 1
         return True
 
     # -- the update --------------------------------------------------------------------------
@@ -347,7 +341,7 @@ class ControllerNode(ManagedHydroNode):
         if not self.sim_time:
             timing.input_age.add((time.time_ns() - stamp) * 1e-3)
             if self.pairing.last_stamp is not None and follow.awaits_run(
-                    self._states_silence_ns, time.monotonic_ns(), self._publishes_run):
+                    self._states_gap.silence_ns, time.monotonic_ns(), self._publishes_run):
                 # perhaps a restarted plant's sample, come before its run: unanswered (the plant stays in its
                 # hold, load-holding valves locked; a null would release them)
                 self.pairing.forget(stamp)
@@ -362,8 +356,9 @@ class ControllerNode(ManagedHydroNode):
         try:
             u = self.controller.update(t, state, followed, valves)
         except RejectedUpdateError as exc:  # its state is as before the update; no command comes of it
-            self.rejected_updates += 1
-            self.get_logger().warning(f"{exc} (rejected so far: {self.rejected_updates})", throttle_duration_sec=2.0)
+            self.counts.rejected_updates += 1
+            self.get_logger().warning(f"{exc} (rejected so far: {self.counts.rejected_updates})",
+                                      throttle_duration_sec=2.0)
             self.pairing.forget(stamp)
             return
         except Exception as exc:
@@ -372,11 +367,11 @@ class ControllerNode(ManagedHydroNode):
         compute = time.perf_counter() - t0
         timing.profile.lap("update")
         if (scale := self.controller.gain_scale) < 1.0:  # the updates come too far apart for k2 as set
-            self.paced_updates += 1
-            self.gain_scale_min = min(self.gain_scale_min, scale)
+            self.counts.paced_updates += 1
+            self.counts.gain_scale_min = min(self.counts.gain_scale_min, scale)
         self.pairing.forget(stamp)
         if not np.all(np.isfinite(u)):
-            self.bad_commands += 1
+            self.counts.non_finite_commands += 1
             self.get_logger().warning(f"non-finite valve command at t = {t:.4f} s not published: {u.tolist()}",
                                       throttle_duration_sec=2.0)
             return
@@ -424,29 +419,29 @@ class ControllerNode(ManagedHydroNode):
         try:
             self.controller.set_gains(gains)
         except ConfigError as exc:
-            self.refused_gain_changes += 1
+            self.gain_changes.refused += 1
             self.get_logger().warning(f"gain change refused: {exc}")
             return set_result(False, str(exc))
-        self.gain_changes += 1
+        self.gain_changes.applied += 1
         self.get_logger().info(f"gains changed: {', '.join(sorted(gains))}")
         return set_result(True)
 
     # -- health ------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         """Counters and timing (the values of the ``/diagnostics`` status)."""
-        follow, timing, clock = self.follow, self.timing, self.follow.clock
+        follow, timing, clock, counts = self.follow, self.timing, self.follow.clock, self.counts
         values: dict[str, Any] = {
             "controller_type": self.controller.name, "lifecycle_state": self.lifecycle_state,
             "scheduler": self.realtime_setup.scheduler, "loop_thread_cpu_share": self.loop_share,
             "loop_thread_cpu_share_max": self.loop_share_max,
             "updates": self.updates,
-            "unpaired_samples": self.pairing.unpaired, "non_finite_commands": self.bad_commands,
-            "rejected_updates": self.rejected_updates,
-            "gain_scale": self.controller.gain_scale, "gain_scale_min": self.gain_scale_min,
-            "paced_updates": self.paced_updates,
-            "gain_changes": self.gain_changes, "refused_gain_changes": self.refused_gain_changes,
+            "unpaired_samples": self.pairing.unpaired, "non_finite_commands": counts.non_finite_commands,
+            "rejected_updates": counts.rejected_updates,
+            "gain_scale": self.controller.gain_scale, "gain_scale_min": counts.gain_scale_min,
+            "paced_updates": counts.paced_updates,
+            "gain_changes": self.gain_changes.applied, "refused_gain_changes": self.gain_changes.refused,
             "plant_runs": follow.runs, "rejoins": follow.rejoins, "joining": follow.join is not None,
-            "hold_commands": follow.hold.commands, "repeated_commands": self.repeated_commands,
+            "hold_commands": follow.hold.commands, "repeated_commands": counts.repeated_commands,
             **timing.compute.summary("compute"),
             # every thread of the process (in-process: the other nodes' as well), per update after the first
             "cpu_per_update_us": timing.cpu_per_update_us(self.updates),
@@ -485,9 +480,10 @@ class ControllerNode(ManagedHydroNode):
             return OK, f"{self.lifecycle_state}: not commanding"
         if self.updates == 0:
             return OK, "waiting for a complete state and reference"
-        if dropped or self.bad_commands or self.rejected_updates:
-            return WARN, (f"{dropped} messages dropped, {self.bad_commands} non-finite commands, "
-                          f"{self.rejected_updates} updates rejected (state kept)")
+        counts = self.counts
+        if dropped or counts.non_finite_commands or counts.rejected_updates:
+            return WARN, (f"{dropped} messages dropped, {counts.non_finite_commands} non-finite commands, "
+                          f"{counts.rejected_updates} updates rejected (state kept)")
         return OK, "running"
 
 

@@ -53,11 +53,11 @@ def probe(law: Any, state: Any, reference: Any, saved: tuple[np.ndarray, ...], y
     """The law's unsaturated command on ``state`` with its integrals and weights set to ``saved``, the
     same acceleration estimate, and nothing advanced (a step of 0 s); the law is left as it was."""
     kept = (law.integrals.copy(), law.w1.W.copy(), law.w2.W.copy(), law.signal_array.copy(), law.delta_t1_hat)
-    step = law._scalars[3]
+    step = law._tables.scalars[3]
     np.copyto(law.integrals, saved[0])
     np.copyto(law.w1.W, saved[1])
     np.copyto(law.w2.W, saved[2])
-    law._scalars[3] = 0.0
+    law._tables.scalars[3] = 0.0
     try:
         xs, S, dS = law.hyd.linkage.kinematics(state.position)
         return np.array(law._law(state, reference, xs, S, dS, y_ddot), copy=True)
@@ -66,7 +66,7 @@ def probe(law: Any, state: Any, reference: Any, saved: tuple[np.ndarray, ...], y
         np.copyto(law.w1.W, kept[1])
         np.copyto(law.w2.W, kept[2])
         np.copyto(law.signal_array, kept[3])
-        law.delta_t1_hat, law._scalars[3] = kept[4], step
+        law.delta_t1_hat, law._tables.scalars[3] = kept[4], step
 
 
 def saturated_steps(sections: dict[str, Any], anti_windup: bool) -> Iterator[tuple[int, np.ndarray, np.ndarray,

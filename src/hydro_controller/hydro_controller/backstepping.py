@@ -38,6 +38,7 @@ import numpy as np
 from hydro_common.errors import ConfigError
 from hydro_common.params import check_value
 from hydro_common.signals import Measurement, ValveState
+from hydro_controller.backstepping_parts import AccelerationLowPass, K2Pacing, LawTables
 from hydro_controller.base import Controller, RejectedUpdateError, SampleClock, finite, held_joints, sane
 from hydro_controller.law import (
     GAIN_ROWS,
@@ -126,9 +127,7 @@ class BacksteppingController(Controller):
         if 0.0 < margin < 1.0:
             raise ConfigError("timing.k2_interval_margin", f"{margin} would scale k2 down at the full rate; "
                               "0 (off) or at least 1")
-        self.interval_margin = margin
-        self.k2_scale = 1.0
-        self._interval = self.dt
+        self.pacing = K2Pacing(margin, self.dt)
         self._apply_gains(params)
         grid = list(params["nn1.grid"])
         if int(np.prod(grid)) != params["nn1.nodes"]:
@@ -141,9 +140,8 @@ class BacksteppingController(Controller):
                                   params["nn2.width"])
         self._nn_params = params
         self.anti_windup = bool(params["anti_windup"])
-        self.acceleration_source = params["acceleration.source"]
-        self._filter_tau = params["acceleration.filter_time_constant"]
-        self._alpha = self.dt / (self._filter_tau + self.dt)  # the filter's gain over one period
+        self.acceleration = AccelerationLowPass.of(params["acceleration.source"],
+                                                   params["acceleration.filter_time_constant"], self.dt)
         self.clock = SampleClock(self.dt, params["timing.max_step"])
         self.reset()
 
@@ -152,7 +150,7 @@ class BacksteppingController(Controller):
         for row, name in enumerate(GAIN_NAMES):
             self.gains_set[row] = p[f"gains.{name}"]
         np.copyto(self.gains, self.gains_set)
-        self.gains[_K2] *= self.k2_scale
+        self.gains[_K2] *= self.pacing.scale
 
     def pace(self, interval: float) -> tuple[float, float]:
         """Set k2 in force for an update ``interval`` [s] of sample time after the previous one: scaled
@@ -163,29 +161,30 @@ class BacksteppingController(Controller):
         of whole periods counts as them, and at most ``timing.max_step``: at one update a period ``h``
         is the period exactly and nothing changes (lockstep equals ``hydro-sim`` bit for bit).
         Returns the pacing before, for :meth:`unpace`."""
-        before = (self._interval, self.k2_scale)
-        if self.interval_margin > 0.0:
+        pacing = self.pacing
+        before = (pacing.interval, pacing.scale)
+        if pacing.margin > 0.0:
             periods = round(interval / self.dt)
             if periods >= 1 and abs(interval - periods * self.dt) <= 1e-6 * self.dt * periods:
                 interval = periods * self.dt
-            self._interval += 0.2 * (min(max(interval, 0.0), self.clock.max_step) - self._interval)
-            self._set_k2_scale(min(1.0, self.interval_margin * self.dt / self._interval))
+            pacing.interval += 0.2 * (min(max(interval, 0.0), self.clock.max_step) - pacing.interval)
+            self._set_k2_scale(min(1.0, pacing.margin * self.dt / pacing.interval))
         return before
 
     def unpace(self, before: tuple[float, float]) -> None:
         """Put back the pacing :meth:`pace` returned (a rejected update)."""
-        self._interval = before[0]
+        self.pacing.interval = before[0]
         self._set_k2_scale(before[1])
 
     def _set_k2_scale(self, scale: float) -> None:
-        if scale != self.k2_scale:
-            self.k2_scale = scale
+        if scale != self.pacing.scale:
+            self.pacing.scale = scale
             self.gains[_K2] = self.gains_set[_K2] * scale
 
     @property
     def gain_scale(self) -> float:
         """The factor k2 acts with (:meth:`pace`)."""
-        return self.k2_scale
+        return self.pacing.scale
 
     def gain(self, name: str) -> np.ndarray:
         """Current value of gain ``name`` (``k1`` ... ``beta2``; ValueError for another)."""
@@ -216,18 +215,19 @@ class BacksteppingController(Controller):
         self._signals = np.zeros((len(SIGNAL_NAMES), n))
         # what control() reads besides the period's inputs, packed once; the weights by reference
         hyd = self.hyd
-        self._hydraulics = hydraulic_table(hyd.A1, hyd.A2, hyd.V01, hyd.V02, hyd.kt, hyd.Ct)
-        self._scalars = np.array([hyd.ps, hyd.pr, hyd.beta, self.dt, self.net1.inv_2b2, self.net2.inv_2b2,
-                                  1.0 if self.anti_windup else 0.0])
-        self._net1 = network_arrays(self.net1.centres, self.net1.ranges, self.w1.W, self.w1.gamma, self.w1.bound,
-                                    self.w1.rate_bound)
-        self._net2 = network_arrays(self.net2.centres, self.net2.ranges, self.w2.W, self.w2.gamma, self.w2.bound,
-                                    self.w2.rate_bound)
+        self._tables = LawTables(
+            hydraulic_table(hyd.A1, hyd.A2, hyd.V01, hyd.V02, hyd.kt, hyd.Ct),
+            np.array([hyd.ps, hyd.pr, hyd.beta, self.dt, self.net1.inv_2b2, self.net2.inv_2b2,
+                      1.0 if self.anti_windup else 0.0]),
+            network_arrays(self.net1.centres, self.net1.ranges, self.w1.W, self.w1.gamma, self.w1.bound,
+                           self.w1.rate_bound),
+            network_arrays(self.net2.centres, self.net2.ranges, self.w2.W, self.w2.gamma, self.w2.bound,
+                           self.w2.rate_bound))
         # copies of the state advanced in place, taken before each update (put back if it is rejected)
         self._kept = (self.integrals.copy(), self.w1.W.copy(), self.w2.W.copy(), self._signals.copy())
         self._retuned_from = None
         self.clock.reset()
-        self._interval, self.k2_scale = self.dt, 1.0
+        self.pacing.interval, self.pacing.scale = self.dt, 1.0
         np.copyto(self.gains, self.gains_set)
 
     @property
@@ -247,7 +247,7 @@ class BacksteppingController(Controller):
             self._v_prev = None
             self._a_filtered = self._a_filtered + self.filter_gain(dt) * (acceleration - self._a_filtered)
             return self._a_filtered
-        if self.acceleration_source == "model":
+        if self.acceleration.source == "model":
             # nominal model with the previous hat Delta_t1 (and, with RISE, the integral -alpha2s2,
             # which converges to the lumped torque uncertainty the model misses)
             lumped = self.delta_t1_hat - self.integrals[0] if self.use_rise else self.delta_t1_hat
@@ -276,10 +276,11 @@ class BacksteppingController(Controller):
     # -- the compiled law's view (hydro_controller.fast) -------------------------------------
     def state_arrays(self) -> BacksteppingArrays:
         """The law's tables and state as the compiled law takes them, shared (:class:`BacksteppingArrays`)."""
-        lk = self.hyd.linkage
+        lk, tables = self.hyd.linkage, self._tables
         return BacksteppingArrays(self, self.rb, (lk.is_cylinder, lk.l1, lk.l2, lk.y0, lk.l0), self.gains,
-                                  self._hydraulics, self._scalars, self._net1, self._net2, self.use_nn, self.use_rise,
-                                  self.integrals, self._signals, self.acceleration_source == "model", self._alpha)
+                                  tables.hydraulics, tables.scalars, tables.net1, tables.net2, self.use_nn,
+                                  self.use_rise, self.integrals, self._signals, self.acceleration.source == "model",
+                                  self.acceleration.alpha)
 
     def pack(self, memory: np.ndarray, flag: np.ndarray) -> None:
         """The state the arrays do not share into the compiled law's ``memory`` ``(4, n)``: rows the
@@ -301,7 +302,8 @@ class BacksteppingController(Controller):
 
     def filter_gain(self, dt: float) -> float:
         """The acceleration low-pass's gain over a step of ``dt`` [s] (the one-period value for one period)."""
-        gain: float = self._alpha if dt == self.dt else dt / (self._filter_tau + dt)
+        low_pass = self.acceleration
+        gain: float = low_pass.alpha if dt == self.dt else dt / (low_pass.time_constant + dt)
         return gain
 
     @property
@@ -324,7 +326,7 @@ class BacksteppingController(Controller):
         replaced = (self.delta_t1_hat, self._v_prev, self._a_filtered, self.clock.previous, self.clock.gap)
         dt = self.clock.step(t)
         paced = None if self.paced_by_host else self.pace(dt)
-        self._scalars[3] = dt  # the integrals and weights advance by the real time since the last sample
+        self._tables.scalars[3] = dt  # the integrals and weights advance by the real time since the last sample
         held = held_joints(valves, self.n)
         if held.any():
             frozen = (self.integrals[:, held].copy(), self.w1.W[held].copy(), self.w2.W[held].copy())
@@ -367,9 +369,10 @@ class BacksteppingController(Controller):
             return u
         hyd = self.hyd
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
-        signals, d1_hat, step = self._signals.copy(), self.delta_t1_hat, self._scalars[3]
+        scalars = self._tables.scalars
+        signals, d1_hat, step = self._signals.copy(), self.delta_t1_hat, scalars[3]
         alpha2 = SIGNAL_NAMES.index("alpha2")
-        self._scalars[3] = 0.0  # probes: nothing integrates
+        scalars[3] = 0.0  # probes: nothing integrates
         self._law(state, reference, xs, S, dS, y_ddot)
         self.integrals[0] += S * (signals[alpha2] - self._signals[alpha2])  # eq. (30): the same alpha2
         probe = self._law(state, reference, xs, S, dS, y_ddot)
@@ -377,7 +380,7 @@ class BacksteppingController(Controller):
         self.integrals[1] += (u * hyd.force_dynamics_terms(np.where(u == 0.0, 1.0, u), q, v, p1, p2)[0]
                               - probe * hyd.force_dynamics_terms(np.where(probe == 0.0, 1.0, probe), q, v, p1, p2)[0])
         np.copyto(self._signals, signals)
-        self.delta_t1_hat, self._scalars[3] = d1_hat, step
+        self.delta_t1_hat, scalars[3] = d1_hat, step
         return u
 
     def _put_back(self, replaced: tuple[Any, ...]) -> None:
@@ -392,16 +395,16 @@ class BacksteppingController(Controller):
     def _law(self, state: Measurement, reference: ReferenceSample, xs: np.ndarray, S: np.ndarray, dS: np.ndarray,
              y_ddot: np.ndarray) -> np.ndarray:
         """Eqs. (29)-(33) (``control``): the unsaturated command; the integrals and weights advance by
-        ``self._scalars[3]`` seconds."""
-        rb, g = self.rb, self.gains
+        ``self._tables.scalars[3]`` seconds."""
+        rb, g, tables = self.rb, self.gains, self._tables
         q, v, p1, p2 = state.position, state.velocity, state.pressure_1, state.pressure_2
         z1, z2, a_ref, z2_dot, a_ref_dot = errors(q, v, reference.position, reference.velocity,
                                                   reference.acceleration, reference.jerk, y_ddot, g[0], g[1])
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(rb.model, rb.data, q, v, a_ref)
         tau_ref_dot = tau_ref_rate(dtau_dq, dtau_dv, M, v, y_ddot, a_ref_dot)
         u, self.delta_t1_hat = control(
-            (q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, rb.data.tau, tau_ref_dot), g, self._hydraulics,
-            self._scalars, self._net1, self._net2, self.use_nn, self.use_rise, self.integrals, self._signals)
+            (q, v, p1, p2, xs, S, dS, y_ddot, z1, z2, z2_dot, rb.data.tau, tau_ref_dot), g, tables.hydraulics,
+            tables.scalars, tables.net1, tables.net2, self.use_nn, self.use_rise, self.integrals, self._signals)
         return u
 
     def start_bumpless(self, t: float, state: Measurement, reference: ReferenceSample,
@@ -426,7 +429,7 @@ class BacksteppingController(Controller):
         xs, S, dS = hyd.linkage.kinematics(q)
         x3 = hyd.A1 * p1 - hyd.A2 * p2
         alpha2 = self._signals[SIGNAL_NAMES.index("alpha2")]
-        self._scalars[3] = 0.0  # a probe: nothing integrates
+        self._tables.scalars[3] = 0.0  # a probe: nothing integrates
         self.integrals[:] = 0.0
         for _ in range(2):  # twice: with acceleration.source model the estimate depends on alpha2s2
             self.integrals[1] = 0.0
@@ -446,8 +449,8 @@ class BacksteppingController(Controller):
         a state filter's acceleration through one step of the low-pass, the model's, or the restarted
         differentiator's 0."""
         if state.acceleration is not None:
-            filtered: np.ndarray = self._alpha * np.asarray(state.acceleration, dtype=float)
+            filtered: np.ndarray = self.acceleration.alpha * np.asarray(state.acceleration, dtype=float)
             return filtered
-        if self.acceleration_source == "model":
+        if self.acceleration.source == "model":
             return self._acceleration(q, v, S, p1, p2, self.dt)
         return np.zeros(self.n)

@@ -445,7 +445,7 @@ def test_controller_drops_bad_input_and_answers_each_complete_set_once(ros: tupl
     spin_until(executor, lambda: len(commands) == 2, 10.0, "the command sent again")
     executor.spin_until(lambda: False, timeout_sec=0.2)
     assert len(commands) == 2 and np.array_equal(commands[1], commands[0])
-    assert controller.updates == 1 and controller.repeated_commands == 1
+    assert controller.updates == 1 and controller.counts.repeated_commands == 1
 
 
 def test_controller_measures_each_commands_delay_in_wall_time(ros: tuple[Any, LeanExecutor, Any]) -> None:
@@ -682,13 +682,13 @@ def test_realtime_sample_grid_starts_at_the_tick_timers_phase(ros: tuple[Any, Le
         mode="realtime", **{"start.joint_states_subscribers": 0, "start.actuator_pressures_subscribers": 0,
                             "start.command_publishers": 0}))
     executor.add_node(plant)
-    publish = plant.run_pub.publish
+    publish = plant.topics.run.publish
 
     def slow_publish(msg: Any) -> None:
         time.sleep(0.03)
         publish(msg)
 
-    plant.run_pub.publish = slow_publish
+    plant.topics.run.publish = slow_publish
     spin_until(executor, lambda: plant.state == "running", 10.0, "the realtime plant to start")
     # the two clocks' offset, from the tightest of a few back-to-back reads
     offsets = []
@@ -887,7 +887,7 @@ def test_runtime_gain_changes_are_validated(ros: tuple[Any, LeanExecutor, Any]) 
         result = set_params(**values)
         assert not result.successful and why in result.reason, (values, result.reason)
     assert np.array_equal(controller.controller.gain("k1"), [50.0, 25.0, 20.0])  # nothing applied
-    assert controller.refused_gain_changes == 3 and controller.gain_changes == 1
+    assert controller.gain_changes.refused == 3 and controller.gain_changes.applied == 1
     assert list(controller.get_parameter("gains.k2").value) == node_params(read_params_file(CONFIG),
                                                                            "controller")["gains.k2"]
 

@@ -292,8 +292,8 @@ LOOP_NODE_SPECS: tuple[ParamSpec, ...] = (
 #: and signals).
 LOCKSTEP_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("lockstep_keep_all", bool, "lockstep: publish the loop's topics (and the trajectory's reference) "
-              "reliable keep-all, so a recorder or monitor that falls behind loses nothing and the loop waits for it (hydro_ros.node."
-              "keep_all); false: keep-last as in realtime", default=True),
+              "reliable keep-all, so a recorder or monitor that falls behind loses nothing and the loop waits "
+              "for it (hydro_ros.node.keep_all); false: keep-last as in realtime", default=True),
 )
 
 #: Requests each lifecycle service queues: a burst of this many is answered whole.

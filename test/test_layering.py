@@ -105,7 +105,7 @@ NODE_MODULES = ("hydro_ros/hydro_ros/arm_node.py", "hydro_plant/hydro_plant/plan
                 "hydro_controller/hydro_controller/controller_node.py",
                 "hydro_trajectory/hydro_trajectory/trajectory_node.py", "hydro_bag/hydro_bag/recorder_node.py",
                 "hydro_bag/hydro_bag/replay_node.py")
-TACTICS = {"ctypes", "gc", "freeze_heap", "prepare_loop", "set_timer_slack", "bound_received_memory",
+TACTICS = {"ctypes", "gc", "freeze_heap", "prepare_loop", "set_timer_slack", "bound_received_memory", "enter_realtime",
            "check_domain_id", "mallopt"}
 
 
@@ -117,4 +117,6 @@ def test_nodes_leave_the_middleware_tactics_to_the_runtime(module: str) -> None:
             names.update(a.name.split(".")[0] for a in node.names)
         elif isinstance(node, ast.ImportFrom):
             names.update(a.name for a in node.names)
+        elif isinstance(node, ast.Attribute) and node.attr in TACTICS:  # a call through the base class
+            names.add(node.attr)
     assert not names & TACTICS, f"{module} imports {sorted(names & TACTICS)}: hydro_ros.runtime applies them"

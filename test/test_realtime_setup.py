@@ -117,3 +117,52 @@ def test_thread_load_measures_the_calling_threads_share() -> None:
     assert 0.5 < busy <= 1.05, busy
     time.sleep(0.25)
     assert load.share() < 0.5
+
+
+class _Logger:
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def info(self, text: str) -> None:
+        self.lines.append(text)
+
+    def warning(self, text: str) -> None:
+        self.lines.append(text)
+
+
+class _Node:
+    """What the runtime reads and writes of a node for the real-time set-up."""
+
+    def __init__(self, priority: int, on_activate: bool = False) -> None:
+        from hydro_ros import realtime
+
+        self.realtime_priority = priority
+        self.realtime_setup = realtime.RealtimeSetup(priority=0)
+        self.REALTIME_ON_ACTIVATE = on_activate
+        self.log = _Logger()
+
+    def get_logger(self) -> _Logger:
+        return self.log
+
+
+def test_the_runtime_applies_the_priority_a_node_asks_for(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hydro_ros import realtime, runtime
+
+    applied: list[int] = []
+
+    def fake_apply(priority: int) -> realtime.RealtimeSetup:
+        applied.append(priority)
+        return realtime.RealtimeSetup(priority=priority, fifo=True, memory_locked=True)
+
+    monkeypatch.setattr(realtime, "apply", fake_apply)
+    monkeypatch.setattr(realtime, "release", lambda: applied.append(-1))
+    monkeypatch.setattr(runtime, "freeze_heap", lambda: None)
+    plain, lifecycle, none = _Node(40), _Node(50, on_activate=True), _Node(0)
+    runtime.prepare_loop([plain, lifecycle, none])
+    assert applied == [40]  # the lifecycle node waits for its activation; priority 0 asks for nothing
+    assert plain.realtime_setup.fifo and "real-time set-up: SCHED_FIFO 40" in plain.log.lines[0]
+    runtime.enter_realtime(lifecycle)  # as HydroLifecycleNode.on_activate does
+    runtime.enter_realtime(lifecycle)  # a second activation: once is enough
+    assert applied == [40, 50]
+    runtime.leave_realtime(lifecycle)
+    assert applied == [40, 50, -1] and lifecycle.realtime_setup.priority == 0

@@ -100,6 +100,7 @@ class ControllerNode(ManagedHydroNode):
         own = parse_params(CONTROLLER_NODE_SPECS, {k: v for k, v in values.items() if k not in core_names},
                            self.n, NODE_NAME)
         self.settings = NodeSettings.read(own, self.sim_time, NODE_NAME)
+        self.realtime_priority = self.settings.thread_priority  # the loop's threads, from activation on
         self._local_readers: list[LocalReader] = []
         self._sources = SourcedSubscriptions(self, f"{NODE_NAME}.sources.plant")  # remade by configure
         urdf = RigidBodyModel(resolve_urdf(values["robot_description_file"]), names).model
@@ -205,7 +206,6 @@ class ControllerNode(ManagedHydroNode):
         samples are answered, so a lockstep loop goes on where it stopped (nothing moved meanwhile).
         """
         if not self.sim_time:
-            self.enter_realtime(self.settings.thread_priority)  # the loop's threads, before the first answer
             self.pairing.drop_samples()
             self.follow.reactivate(self.updates > 0)
             self.timing.forget_transport(self.follow.hold)  # the plant held meanwhile

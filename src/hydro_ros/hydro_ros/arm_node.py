@@ -99,6 +99,7 @@ class ArmNode(ManagedHydroNode):
         self.n = len(self.arm.joint_names)
         grid = SampleGrid(self.arm.control_rate_hz)
         self.settings = ArmSettings.read(own, 1.0 / self.arm.control_rate_hz, grid.dt_ns, node_name)
+        self.realtime_priority = self.settings.thread_priority  # the loop's threads, from activation on
         self.codecs = ArmCodecs.of(self.arm)
         self.drops = DropCounter(self.get_logger().warning, VALVE_COMMAND)
         self._steady = steady_clock()
@@ -179,8 +180,6 @@ class ArmNode(ManagedHydroNode):
         again (the safe hold ends with the first one; lockstep: a sample whose command was refused
         while inactive is stepped in the hold, so the loop goes on)."""
         if self.state == "idle":
-            # the loop's threads (mlockall takes ~0.5 s), realtime only
-            self.enter_realtime(self.settings.thread_priority)
             self.state = "waiting"
             counts = self.settings.start_counts
             self.get_logger().info(

@@ -175,6 +175,9 @@ class HydroNode(Node):
         self.done: Future = Future()
         self.failure: str | None = None
         self.realtime_setup = realtime.RealtimeSetup(priority=0)
+        #: the SCHED_FIFO priority this node asks for its process's loop threads (its ``thread_priority``
+        #: on the wall clock; 0: none); :func:`hydro_ros.runtime.enter_realtime` applies it
+        self.realtime_priority = 0
         self._loop_load: realtime.ThreadLoad | None = None  # from the first look on, in the loop's thread
         self._throttle_warned = False
         #: the loop thread's CPU share over the last status period (nan before the second status)
@@ -206,23 +209,10 @@ class HydroNode(Node):
             self._throttle_warned = True
             self.get_logger().warning(warning)
 
-    def enter_realtime(self, priority: int) -> None:
-        """The real-time set-up of :mod:`hydro_ros.realtime` for this process, once; warns if refused."""
-        if self.realtime_setup.priority or not priority:
-            return
-        self.realtime_setup = setup = realtime.apply(priority)
-        if setup.refused:
-            self.get_logger().warning(
-                f"thread_priority {priority}: {'; '.join(setup.refused)}; the loop runs with {setup.scheduler} "
-                "(grant CAP_SYS_NICE and CAP_IPC_LOCK, e.g. rtprio and memlock in /etc/security/limits.conf, "
-                "or set thread_priority: 0 for the default scheduler)")
-        else:
-            self.get_logger().info(f"real-time set-up: {setup.scheduler}")
-
     def destroy_node(self) -> None:
-        if self.realtime_setup.priority:
-            realtime.release()
-            self.realtime_setup = realtime.RealtimeSetup(priority=0)
+        from hydro_ros.runtime import leave_realtime
+
+        leave_realtime(self)
         super().destroy_node()
 
     def fail(self, message: str) -> None:
@@ -314,6 +304,9 @@ class ManagedHydroNode(LifecycleNodeMixin, HydroNode):
     checked in the constructor, so a bad one stops the node before any transition.
     """
 
+    #: the real-time set-up comes with activation (:meth:`on_activate`), not when the loop is prepared
+    REALTIME_ON_ACTIVATE = True
+
     def __init__(self, name: str, **kwargs: Any) -> None:
         HydroNode.__init__(self, name, **kwargs)
         # the services are made here, not by rcl_lifecycle, whose request queues (keep-last 10) lose a
@@ -403,6 +396,9 @@ class ManagedHydroNode(LifecycleNodeMixin, HydroNode):
         return self._transition("configure", self.configure)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        from hydro_ros.runtime import enter_realtime
+
+        enter_realtime(self)  # the node's realtime_priority, before its work starts
         ret = self._transition("activate", self.activate)
         self._active = ret == SUCCESS
         return ret

@@ -14,7 +14,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -43,11 +43,40 @@ def freeze_heap() -> None:
     GcPauses.restart()  # the pause statistics are the loop's, not the start-up's
 
 
+def enter_realtime(node: HydroNode) -> None:
+    """The real-time set-up of :mod:`hydro_ros.realtime` (SCHED_FIFO, mlockall) at the node's
+    ``realtime_priority``, once per node (none at 0); warns on the node's log if the OS refuses it.
+    A lifecycle node gets it when it activates (``HydroLifecycleNode.on_activate``), a plain node
+    in :func:`prepare_loop`."""
+    priority = node.realtime_priority
+    if node.realtime_setup.priority or not priority:
+        return
+    node.realtime_setup = setup = realtime.apply(priority)
+    if setup.refused:
+        node.get_logger().warning(
+            f"thread_priority {priority}: {'; '.join(setup.refused)}; the loop runs with {setup.scheduler} "
+            "(grant CAP_SYS_NICE and CAP_IPC_LOCK, e.g. rtprio and memlock in /etc/security/limits.conf, "
+            "or set thread_priority: 0 for the default scheduler)")
+    else:
+        node.get_logger().info(f"real-time set-up: {setup.scheduler}")
+
+
+def leave_realtime(node: HydroNode) -> None:
+    """Undo :func:`enter_realtime` for the node (when it is destroyed)."""
+    if node.realtime_setup.priority:
+        realtime.release()
+        node.realtime_setup = realtime.RealtimeSetup(priority=0)
+
+
 def prepare_loop(nodes: Sequence[object]) -> int | None:
     """Set up the thread that will spin ``nodes``, once they are built: the heap frozen
-    (:func:`freeze_heap`) and the kernel timer slack the loop nodes ask for (their ``timer_slack_ns``,
-    the smallest one above 0). Returns the slack in force [ns], None where none was set."""
+    (:func:`freeze_heap`), the kernel timer slack the loop nodes ask for (their ``timer_slack_ns``,
+    the smallest one above 0), and the real-time set-up of the plain nodes that ask for it
+    (:func:`enter_realtime`). Returns the slack in force [ns], None where none was set."""
     freeze_heap()
+    for node in nodes:
+        if getattr(node, "realtime_priority", 0) and not getattr(node, "REALTIME_ON_ACTIVATE", False):
+            enter_realtime(cast("HydroNode", node))
     asked = [s for node in nodes if (s := int(getattr(node, "timer_slack_ns", 0) or 0)) > 0]
     return set_timer_slack(min(asked)) if asked else None
 

@@ -164,8 +164,7 @@ class TrajectoryNode(HydroNode):
         self.create_timer(p["diagnostics_period"], self.publish_diagnostics, clock=steady)
         self.get_logger().info(f"{self.trajectory.__class__.__name__} reference, {p['horizon']} s ahead, "
                                + ("sim time from 0" if self.sim_time else "wall time from the first joint_states"))
-        if not self.sim_time:
-            self.enter_realtime(p["thread_priority"])
+        self.realtime_priority = 0 if self.sim_time else p["thread_priority"]  # applied by the runtime
 
     def _subscribe(self, msg_type: Any, topic: str, handle: Any, profile: Any) -> Any:
         """A raw subscription whose messages go to ``handle`` if the plant node (``sources.plant``)

@@ -98,8 +98,16 @@ def main() -> None:
     parser.add_argument("--reference-seconds", type=float, default=0.5,
                         help="seconds of the run solved with scipy for the ratio (default 0.5)")
     args = parser.parse_args()
+    print(f"(load {_load()})")
     bench_in_process(args.duration, args.reference_seconds)
     bench_updates()
+    print(f"(load {_load()})")
+
+
+def _load() -> str:
+    """The machine's load average (1, 5, 15 min): timings on a shared machine grow with it."""
+    path = Path("/proc/loadavg")
+    return " ".join(path.read_text().split()[:3]) if path.exists() else "n/a"
 
 
 if __name__ == "__main__":

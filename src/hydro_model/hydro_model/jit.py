@@ -61,9 +61,10 @@ class Kernel:
     replaced by its dispatcher, so Python calls skip this wrapper too.
     """
 
-    def __init__(self, fn: Callable[..., Any], inline: bool = False) -> None:
+    def __init__(self, fn: Callable[..., Any], inline: bool = False, counted: bool = True) -> None:
         self.py_func = fn
         self.inline = inline
+        self.counted = counted
         self.name = f"{fn.__module__}.{fn.__qualname__}"
         self.dispatcher: Any = None
         self.__name__ = fn.__name__
@@ -141,13 +142,26 @@ def inlined(fn: F) -> F:
     return cast(F, kernel)
 
 
-def _njit(fn: Callable[..., Any], inline: bool = False) -> Any:
+def uncounted(fn: F) -> F:
+    """:func:`compiled` without numba's reference counting of arrays (its NRT), for a hot kernel that
+    only reads and writes the arrays it is given and allocates none (numba refuses to compile one
+    that allocates): it and the kernels inlined into it count no references. Each array an
+    inlined or called kernel takes otherwise costs two atomic operations, in and out."""
+    if _active:
+        return cast(F, _njit(fn, counted=False))
+    kernel = Kernel(fn, counted=False)
+    _kernels.append(kernel)
+    return cast(F, kernel)
+
+
+def _njit(fn: Callable[..., Any], inline: bool = False, counted: bool = True) -> Any:
     import numba
     numba.config.__dict__["CACHE_DIR"] = str(_cache_dir())  # read when a dispatcher sets up its cache
     # error_model "numpy": a division by zero gives inf or nan (which the engines' finiteness checks
     # catch) instead of raising, so numba drops a zero test before every division (the plant's
     # stage rates: 0.30 -> 0.12 us)
-    return numba.njit(cache=True, error_model="numpy", inline="always" if inline else "never")(fn)
+    options: dict[str, Any] = {} if counted else {"_nrt": False}
+    return numba.njit(cache=True, error_model="numpy", inline="always" if inline else "never", **options)(fn)
 
 
 def kernel_sources() -> list[str]:
@@ -195,7 +209,7 @@ def activate() -> None:
     if _active:
         return
     for kernel in _kernels:
-        kernel.dispatcher = _njit(kernel.py_func, kernel.inline)
+        kernel.dispatcher = _njit(kernel.py_func, kernel.inline, kernel.counted)
     _active = True
     if _recording is None:
         name_dispatchers()

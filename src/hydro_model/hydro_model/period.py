@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from hydro_model.chain import ROW_A, ROW_Q, ROW_TORQUE, ROW_V, ROWS, chain_workspace, forward_dynamics_into
-from hydro_model.jit import compiled
+from hydro_model.jit import compiled, uncounted
 from hydro_model.kernels import joint_stops, rk4_combine_into, stage_rates_into
 
 
@@ -51,7 +51,7 @@ def advance_period(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, s
     return x
 
 
-@compiled
+@uncounted
 def advance_period_into(x: np.ndarray, u: np.ndarray, no_lag: np.ndarray, h: float, substeps: int, d1: np.ndarray,
                         d2: np.ndarray, table: np.ndarray, is_cylinder: np.ndarray, ps: float, pr: float, beta: float,
                         v_smooth: float, chain: tuple[np.ndarray], ws: tuple[Any, ...]

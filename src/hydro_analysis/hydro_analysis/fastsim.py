@@ -29,7 +29,7 @@ import numpy as np
 from hydro_common.params import ParamSpec, check_value
 from hydro_controller.base import Controller
 from hydro_controller.compensation import CompensatedController
-from hydro_controller.fast import CompiledBackstepping, update
+from hydro_controller.fast import CompiledBackstepping, update_into
 from hydro_controller.fast import unsupported as law_unsupported
 from hydro_controller.fast_compensation import CompiledCompensation, compensated_update, placeholder_args
 from hydro_controller.fast_compensation import unsupported as compensation_unsupported
@@ -222,7 +222,7 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
     first period whose state is not finite (``-1`` if none), where it stops.
     ``compensated``: the law is :func:`~hydro_controller.fast_compensation.compensated_update` with
     ``comp`` (``use_valves``: on the plant's spool and held valves, as ``valve_states``), else
-    :func:`~hydro_controller.fast.update`.
+    :func:`~hydro_controller.fast.update_into`.
     ``dist`` is the disturbances' :func:`_period_disturbances` takes (``d1``, ``d2``, then the rest).
     ``noise`` is the sensors' ``(steps, 4 n)`` (:meth:`~hydro_plant.sensors.Sensors.draw_run`; 0 rows for
     ideal sensors), ``resolution`` each encoder's step [rad] (0: none). ``series`` is
@@ -246,8 +246,9 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
             u = compensated_update(k * dt, measured[0], measured[1], measured[2], measured[3], ref[0, k], ref[1, k],
                                    ref[2, k], ref[3, k], spool, held, comp, cargs)
         else:
-            u = update(measured[0], measured[1], measured[2], measured[3], ref[0, k], ref[1, k], ref[2, k],
-                       ref[3, k], *cargs)
+            update_into(measured[0], measured[1], measured[2], measured[3], ref[0, k], ref[1, k], ref[2, k],
+                        ref[3, k], *cargs)
+            u = cargs[-1][0]  # the law's out rows: u, hat Delta_t1
         if not _record_and_advance(k, x, u, truth, acting, delay, switch, no_lag, h, substeps, dk1, dk2, ref, series,
                                    signal_table, signals, pargs, ws):
             return x, k

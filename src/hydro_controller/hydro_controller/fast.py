@@ -22,7 +22,7 @@ import numpy as np
 
 from hydro_controller.backstepping import BacksteppingArrays
 from hydro_controller.base import Controller
-from hydro_controller.law import NetworkArrays, control, errors_into
+from hydro_controller.law import NetworkArrays, control_into, errors_into
 from hydro_model.chain import (
     ROW_A,
     ROW_DA,
@@ -39,7 +39,7 @@ from hydro_model.chain import (
     forward_dynamics_into,
     rnea_into,
 )
-from hydro_model.jit import compiled
+from hydro_model.jit import compiled, uncounted
 from hydro_model.kernels import joint_kinematics
 
 
@@ -80,7 +80,8 @@ class CompiledBackstepping:
         self.args: tuple[Any, ...] = (
             a.linkage, a.gains, a.hydraulics, a.scalars, a.net1, a.net2, a.use_nn, a.use_rise, a.integrals, a.signals,
             a.model_acceleration, a.alpha, self.memory, self.flag, self.chain.body, np.zeros((ROWS, ctrl.n)),
-            self.chain.workspace(), np.zeros((8, ctrl.n)))
+            self.chain.workspace(), np.zeros((9, ctrl.n)), np.zeros(3 * a.net1[0].shape[0] + 2 * a.net2[0].shape[0]),
+            np.zeros((2, ctrl.n)))
         self.load()
 
     @classmethod
@@ -106,12 +107,28 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
            hydraulics: np.ndarray, scalars: np.ndarray, net1: NetworkArrays, net2: NetworkArrays, use_nn: bool,
            use_rise: bool, integrals: np.ndarray, signals: np.ndarray, model_acceleration: bool, alpha: float,
            memory: np.ndarray, flag: np.ndarray, body: np.ndarray, rows: np.ndarray, work: np.ndarray,
-           vectors: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``;
+           vectors: np.ndarray, scratch: np.ndarray, out: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``, in a
+    new array (:func:`update_into`)."""
+    update_into(q, v, p1, p2, x1d, x1d_dot, x1d_ddot, x1d_jerk, linkage, gains, hydraulics, scalars, net1, net2,
+                use_nn, use_rise, integrals, signals, model_acceleration, alpha, memory, flag, body, rows, work,
+                vectors, scratch, out)
+    return out[0].copy()
+
+
+@uncounted
+def update_into(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
+                x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, linkage: tuple[Any, ...], gains: np.ndarray,
+                hydraulics: np.ndarray, scalars: np.ndarray, net1: NetworkArrays, net2: NetworkArrays, use_nn: bool,
+                use_rise: bool, integrals: np.ndarray, signals: np.ndarray, model_acceleration: bool, alpha: float,
+                memory: np.ndarray, flag: np.ndarray, body: np.ndarray, rows: np.ndarray, work: np.ndarray,
+                vectors: np.ndarray, scratch: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``,
+    into ``out[0]`` (allocates nothing and counts no references: the compiled loop's law).
     ``linkage`` is ``(is_cylinder, l1, l2, y0, l0)``, ``body`` :attr:`SerialChain.body`, ``rows`` and
-    ``work`` the rigid body's vectors array and workspace, ``vectors`` ``(8, n)`` the law's (scratch,
-    allocated once: the update allocates only what ``control`` returns), the rest
-    :func:`~hydro_controller.law.control`'s tables and the acceleration estimate's memory."""
+    ``work`` the rigid body's vectors array and workspace, ``vectors`` ``(9, n)``, ``scratch`` and
+    ``out`` :func:`~hydro_controller.law.control_into`'s, the rest its tables and the acceleration
+    estimate's memory."""
     n = q.size
     # the period's vectors: x_s, S, dS/dy (eqs. 9-13), then law.errors' five rows
     for i in range(n):
@@ -131,7 +148,9 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
             lumped = memory[2, i] - integrals[0, i] if use_rise else memory[2, i]
             rows[ROW_TORQUE, i] = S[i] * (hydraulics[0, i] * p1[i] - hydraulics[1, i] * p2[i]) + lumped
         forward_dynamics_into(rows, body, work)
-        y_ddot = rows[ROW_A].copy()
+        for i in range(n):
+            vectors[8, i] = rows[ROW_A, i]
+        y_ddot = vectors[8]
     else:
         # backward difference of the measured velocity through a first-order low-pass
         dt = scalars[3]
@@ -152,10 +171,8 @@ def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np
         rows[ROW_DV, i] = y_ddot[i]
         rows[ROW_DA, i] = vectors[7, i]
     rnea_into(rows, body, work, True)
-    u, d1_hat = control((q, v, p1, p2, xs, S, dS, y_ddot, vectors[3], vectors[4], vectors[6], rows[ROW_TAU],
-                         rows[ROW_DTAU]), gains, hydraulics, scalars, net1, net2, use_nn, use_rise, integrals,
-                        signals)
+    control_into((q, v, p1, p2, xs, S, dS, y_ddot, vectors[3], vectors[4], vectors[6], rows[ROW_TAU], rows[ROW_DTAU]),
+                 gains, hydraulics, scalars, net1, net2, use_nn, use_rise, integrals, signals, scratch, out)
     for i in range(n):
-        memory[2, i] = d1_hat[i]
-        u[i] = min(max(u[i], -1.0), 1.0)
-    return u
+        memory[2, i] = out[1, i]
+        out[0, i] = min(max(out[0, i], -1.0), 1.0)

@@ -128,7 +128,20 @@ def _sign(x: float) -> float:  # pragma: no cover - compiled
 def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars: np.ndarray,
             net1: NetworkArrays, net2: NetworkArrays, use_nn: bool, use_rise: bool, integrals: np.ndarray,
             signals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Eqs. (21)-(24), (30), (33): the valve command ``u`` (unsaturated) for one period, and ``hat Delta_t1``.
+    """Eqs. (21)-(24), (30), (33): the valve command ``u`` (unsaturated) for one period, and ``hat Delta_t1``
+    (:func:`control_into` into new arrays)."""
+    out = np.empty((2, vectors[0].size))
+    scratch = np.empty(3 * net1[0].shape[0] + 2 * net2[0].shape[0])
+    control_into(vectors, gains, hydraulics, scalars, net1, net2, use_nn, use_rise, integrals, signals, scratch, out)
+    return out[0], out[1]
+
+
+@inlined
+def control_into(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars: np.ndarray,
+                 net1: NetworkArrays, net2: NetworkArrays, use_nn: bool, use_rise: bool, integrals: np.ndarray,
+                 signals: np.ndarray, scratch: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Eqs. (21)-(24), (30), (33): the valve command ``u`` (unsaturated) for one period into ``out[0]``,
+    and ``hat Delta_t1`` into ``out[1]``; ``scratch`` holds ``3 H1 + 2 H2`` values (allocates nothing).
 
     Inputs are packed (named in :data:`VECTOR_NAMES`, :data:`GAIN_ROWS`,
     :data:`HYDRAULIC_ROWS`, :data:`SCALAR_NAMES`, :data:`NETWORK_NAMES`): a few tuples and tables cost
@@ -146,9 +159,7 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
     centres2, ranges2, W2, adaptation2 = net2
     n = q.size
     H1, H2 = centres1.shape[0], centres2.shape[0]
-    out = np.empty((2, n))  # rows: u, hat Delta_t1 (the two results)
-    # one joint's network 1 activations, their rates and its weights' rates; network 2's
-    scratch = np.empty(3 * H1 + 2 * H2)
+    # scratch: one joint's network 1 activations, their rates and its weights' rates; network 2's
     h1, h1_dot, r1, h2, r2 = 0, H1, 2 * H1, 3 * H1, 3 * H1 + H2
     # each joint's law reads only its own entries, so one pass per joint does everything
     for i in range(n):
@@ -269,7 +280,6 @@ def control(vectors: Vectors, gains: np.ndarray, hydraulics: np.ndarray, scalars
         signals[10, i] = integrals[1, i]
         signals[11, i] = y_ddot[i]
         signals[12, i] = u
-    return out[0], out[1]
 
 
 @inlined

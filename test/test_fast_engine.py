@@ -95,6 +95,8 @@ COMPENSATED = [
     ("mrbfnn_rise", {"plant": {"actuation.delay": 0.001, "valve.time_constant": [0.005] * 3},
                      "controller": {"timing.actuation_delay": 0.001, "valve.time_constant": [0.005] * 3,
                                     "valve_states.use": True, "timing.observer_time_constant": 0.02}}),
+    # 5 ms: the prediction's span is longer than the compiled model's stage rows, so it runs in pieces
+    ("mrbfnn_rise", {"plant": {"actuation.delay": 0.005}, "controller": {"timing.actuation_delay": 0.005}}),
     ("feedback_linearization", {"plant": {"valve.time_constant": [0.004] * 3},
                                 "controller": {"timing.actuation_delay": 0.0005, "valve.time_constant": [0.004] * 3,
                                                "timing.observer_time_constant": 0.0,
@@ -102,7 +104,8 @@ COMPENSATED = [
 ]
 
 
-@pytest.mark.parametrize("controller,over", COMPENSATED, ids=["delay", "delay_valves_spool_observer", "c2_valves"])
+@pytest.mark.parametrize("controller,over", COMPENSATED,
+                         ids=["delay", "delay_valves_spool_observer", "long_delay", "c2_valves"])
 def test_compiled_engine_runs_the_compensated_laws_as_the_reference(controller, over) -> None:
     """The delay prediction, the spool-lag inversion and the observer compiled
     (hydro_controller.fast_compensation): every series to rounding over 2 s (these set-ups track, the
@@ -491,6 +494,6 @@ def test_the_wall_clock_node_runs_the_state_filter_compiled_as_the_reference_pat
     which turn the paths' 1e-14 of rounding into 1e-6 of the gain: after it they agree to 1e-6."""
     reference, _ = _wall_clock_loop(False, steps=900, sensed=True)
     compiled, law = _wall_clock_loop(True, steps=900, sensed=True)
-    assert law._fast is not None and law._fast.args[-3]  # the compiled law ran, filtered
+    assert law._fast is not None and law._fast.filtered  # the compiled law ran, filtered
     assert np.max(np.abs(compiled[:601] - reference[:601])) < 1e-9
     assert np.max(np.abs(compiled - reference)) < 1e-6

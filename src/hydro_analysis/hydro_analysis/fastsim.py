@@ -31,7 +31,7 @@ from hydro_controller.base import Controller
 from hydro_controller.compensation import CompensatedController
 from hydro_controller.fast import CompiledBackstepping, update_into
 from hydro_controller.fast import unsupported as law_unsupported
-from hydro_controller.fast_compensation import CompiledCompensation, compensated_update, placeholder_args
+from hydro_controller.fast_compensation import OUT_ROW, CompiledCompensation, compensated_update_into, placeholder_args
 from hydro_controller.fast_compensation import unsupported as compensation_unsupported
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidArrays
@@ -220,7 +220,7 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
     """``steps`` control periods of a backstepping law, the command of period ``k`` acting from substep
     ``switch`` of period ``k + delay`` (the one before it until then); returns the final state and the
     first period whose state is not finite (``-1`` if none), where it stops.
-    ``compensated``: the law is :func:`~hydro_controller.fast_compensation.compensated_update` with
+    ``compensated``: the law is :func:`~hydro_controller.fast_compensation.compensated_update_into` with
     ``comp`` (``use_valves``: on the plant's spool and held valves, as ``valve_states``), else
     :func:`~hydro_controller.fast.update_into`.
     ``dist`` is the disturbances' :func:`_period_disturbances` takes (``d1``, ``d2``, then the rest).
@@ -243,8 +243,9 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
                 for i in range(n):
                     spool[i] = x[4 * n + i]
                     held[i] = 1.0 if acting[i] == 0.0 else 0.0
-            u = compensated_update(k * dt, measured[0], measured[1], measured[2], measured[3], ref[0, k], ref[1, k],
-                                   ref[2, k], ref[3, k], spool, held, comp, cargs)
+            compensated_update_into(k * dt, measured[0], measured[1], measured[2], measured[3], ref[0, k], ref[1, k],
+                                    ref[2, k], ref[3, k], spool, held, comp, cargs)
+            u = comp[-1][0][OUT_ROW]  # the command out
         else:
             update_into(measured[0], measured[1], measured[2], measured[3], ref[0, k], ref[1, k], ref[2, k],
                         ref[3, k], *cargs)

@@ -36,7 +36,7 @@ from hydro_controller.fast_compensation import unsupported as compensation_unsup
 from hydro_controller.params import controller_specs
 from hydro_controller.pid import PidArrays
 from hydro_model.disturbances import Disturbance
-from hydro_model.jit import compiled, inlined
+from hydro_model.jit import compiled, inlined, uncounted
 from hydro_model.kernels import joint_kinematics
 from hydro_model.trajectories import PaperSine, Trajectory, paper_sine_shape
 from hydro_plant.fast import CompiledPlant, advance_period_into, period_workspace
@@ -228,12 +228,28 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
     ideal sensors), ``resolution`` each encoder's step [rad] (0: none). ``series`` is
     ``(len(SERIES), steps, n)``, or ``(len(SERIES) + len(MEASURED), steps, n)`` with the readings;
     ``signal_table`` ``(signals, steps, n)``: each series one contiguous block, as the files take it.
-    Nothing is allocated per period but what the law's update allocates."""
+    The periods run in :func:`_periods_into`, which allocates nothing."""
     n = no_lag.size
-    ws = period_workspace(n)
-    truth, measured, acting = np.empty((4, n)), np.empty((4, n)), np.zeros(n)
-    spool, held = np.empty(n if use_valves else 0), np.zeros(n)
+    work = (np.empty((4, n)), np.empty((4, n)), np.zeros(n), np.empty(n if use_valves else 0), np.zeros(n))
     x = x.copy()
+    failed = _periods_into(steps, delay, switch, x, no_lag, h, substeps, dist, ref, series, signal_table, signals,
+                           pargs, cargs, dt, compensated, use_valves, comp, noise, resolution, period_workspace(n),
+                           work)
+    return x, failed
+
+
+@uncounted
+def _periods_into(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray, h: float, substeps: int,
+                  dist: tuple[Any, ...], ref: np.ndarray, series: np.ndarray, signal_table: np.ndarray,
+                  signals: np.ndarray, pargs: tuple[Any, ...], cargs: tuple[Any, ...], dt: float, compensated: bool,
+                  use_valves: bool, comp: tuple[Any, ...], noise: np.ndarray, resolution: np.ndarray,
+                  ws: tuple[Any, ...], work: tuple[np.ndarray, ...]) -> int:  # pragma: no cover - compiled
+    """:func:`_loop`'s periods on ``x`` in place, in the plant's workspace ``ws`` and ``work`` (the true
+    and measured state ``(4, n)``, the command acting, the spool and held valves as ``valve_states``);
+    returns the first period whose state is not finite, or ``-1``. Allocates nothing and counts no
+    references."""
+    n = no_lag.size
+    truth, measured, acting, spool, held = work
     d1, d2, offsets, dtable, switches, rows1, rows2 = dist
     for k in range(steps):
         _read(k, x, noise, resolution, truth, measured, series)
@@ -252,8 +268,8 @@ def _loop(steps: int, delay: int, switch: int, x: np.ndarray, no_lag: np.ndarray
             u = cargs[-1][0]  # the law's out rows: u, hat Delta_t1
         if not _record_and_advance(k, x, u, truth, acting, delay, switch, no_lag, h, substeps, dk1, dk2, ref, series,
                                    signal_table, signals, pargs, ws):
-            return x, k
-    return x, -1
+            return k
+    return -1
 
 
 @compiled

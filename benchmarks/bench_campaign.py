@@ -10,7 +10,7 @@ Run: ``.venv/bin/python benchmarks/bench_campaign.py [--duration 40] [--repeats 
    gets it built there once, as its ``make setup`` would), the two alternating in the same run;
    then the reference engine (the Python loop with pinocchio). Real-time factors per core from the
    CPU time each process used (user + system: what one core takes; on a shared machine the wall
-   time also holds the waits for a core), the best and the median of ``--repeats``; target: >= 50x
+   time also holds the waits for a core), the best and the median of ``--repeats``; target: >= 100x
    real time on one core. A first run of each fills numba's cache (not counted). The byte-code of
    both trees is written first (``compileall``, as ``make setup`` does), so neither compiles its
    sources at each start.
@@ -112,7 +112,7 @@ def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> 
     """Real-time factors per core (best of ``repeats``) of this tree's engines and ``baseline``'s compiled one;
     returns this tree's simulated seconds per wall second and per CPU second (best of each), by engine."""
     print(f"== hydro-sim, paper scenario, C1, {duration:g} s at 1 kHz, new process each, process start and writing "
-          f"its files included (target: >= 50x real time per core)  (load {_load()})")
+          f"its files included (target: >= 100x real time per core)  (load {_load()})")
     new, old = Tree(tmp), Tree(tmp, baseline)
     for tree in (new, old):
         wall, _, out = tree.sim(0.01, "compiled", tmp / "warm")
@@ -138,7 +138,7 @@ def bench_hydro_sim(duration: float, tmp: Path, repeats: int, baseline: str) -> 
     print(f"   process start and set-up alone (a 1 ms run), CPU best: this tree {min(cpu['new_start']):.2f} s, "
           f"{baseline} {min(cpu['old_start']):.2f} s")
     print(f"   compiled, this tree / {baseline}: {min(cpu['old']) / min(cpu['new']):.1f}x faster (best CPU); "
-          f"{duration / min(cpu['new']):.1f}x real time per core against the 50x target  (load {_load()})")
+          f"{duration / min(cpu['new']):.1f}x real time per core against the 100x target  (load {_load()})")
     return {"compiled": (duration / min(wall["new"]), duration / min(cpu["new"])),
             "reference": (duration / min(wall["reference"]), duration / min(cpu["reference"]))}
 
@@ -170,7 +170,8 @@ COMPENSATED["all together"] = _all_together()
 
 def bench_compensated(duration: float, tmp: Path, repeats: int) -> None:
     """Real-time factors per core of the compensated rows, compiled (best of ``repeats``) and reference."""
-    print(f"== hydro-sim, compensated rows, C1, {duration:g} s, new process each, files included (load {_load()})")
+    print(f"== hydro-sim, compensated rows, C1, {duration:g} s, new process each, files included (target: all "
+          f"together >= 50x real time per core)  (load {_load()})")
     tree = Tree(tmp)
     for name, settings in COMPENSATED.items():
         extra = [arg for setting in settings for arg in ("--set", setting)]

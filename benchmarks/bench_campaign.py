@@ -215,7 +215,7 @@ def bench_kernels(periods: int = 20000) -> None:
 
     from hydro_common.params_file import node_params, read_params_file
     from hydro_controller.factory import make_controller
-    from hydro_controller.fast import CompiledBackstepping, update
+    from hydro_controller.fast import CompiledBackstepping, update_into
     from hydro_controller.law import control, errors
     from hydro_model.chain import (
         ROW_A,
@@ -256,8 +256,8 @@ def bench_kernels(periods: int = 20000) -> None:
     def law_update(N, x, ref, cargs):  # type: ignore[no-untyped-def]
         s = 0.0
         for _ in range(N):
-            s += update(x[:3].copy(), x[3:6].copy(), x[6:9].copy(), x[9:12].copy(), ref[0], ref[1], ref[2], ref[3],
-                        *cargs)[0]
+            update_into(x[:3], x[3:6], x[6:9], x[9:12], ref[0], ref[1], ref[2], ref[3], *cargs)
+            s += cargs[-1][0, 0]  # the command row
         return s
 
     @njit

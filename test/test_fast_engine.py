@@ -342,7 +342,8 @@ def test_the_kernel_digest_covers_every_module_that_defines_kernels() -> None:
     src = REPO / "src"
     defining = set()
     for path in src.glob("*/hydro_*/*.py"):
-        if "@compiled" in path.read_text():
+        text = path.read_text()
+        if any(f"@{kind}\n" in text for kind in ("compiled", "inlined", "uncounted")):
             defining.add(f"{path.parent.name}.{path.stem}")
     assert defining | {"hydro_model.jit"} == set(jit.KERNEL_MODULES)
     assert len(jit.kernel_sources()) == len(jit.KERNEL_MODULES)

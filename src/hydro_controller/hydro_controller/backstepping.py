@@ -68,7 +68,7 @@ assert SIGNAL_NAMES[_FIRST:_FIRST + len(_STATE_NAMES)] == _STATE_NAMES, "the sta
 
 @dataclass(frozen=True)
 class BacksteppingArrays:
-    """The backstepping law's tables and state as the compiled law (:func:`hydro_controller.fast.update`)
+    """The backstepping law's tables and state as the compiled law (:func:`hydro_controller.fast.update_into`)
     takes them, shared by reference with ``law``: a compiled update advances ``integrals``, the
     networks' weights (``net1[2]``, ``net2[2]``) and ``signals`` in place and the law sees them; a gain
     change and the step set in ``scalars`` act on the compiled update. The rest of the law's state is

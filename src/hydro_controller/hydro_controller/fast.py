@@ -2,11 +2,11 @@
 
 :meth:`BacksteppingController.update <hydro_controller.backstepping.BacksteppingController.update>`
 is the reference: it calls pinocchio's RNEA derivatives (and, for ``acceleration.source: model``,
-ABA) from Python, then the compiled law. :func:`update` does the same steps with the same kernels
+ABA) from Python, then the compiled law. :func:`update_into` does the same steps with the same kernels
 (:func:`~hydro_model.kernels.actuator_kinematics`, :func:`~hydro_controller.law.errors`,
 :func:`~hydro_controller.law.control`) and the compiled rigid body of :mod:`hydro_model.chain`,
 so a loop can call it without leaving machine code. Of the RNEA derivatives ``alpha2_dot`` needs
-one combination, ``d tau_ref/dt`` along ``(y_dot, y_ddot, a_ref_dot)``: :func:`update` takes it as
+one combination, ``d tau_ref/dt`` along ``(y_dot, y_ddot, a_ref_dot)``: :func:`update_into` takes it as
 one tangent of the RNEA pass, not the nine of the full Jacobians and ``M``.
 :class:`CompiledBackstepping` packs one controller's parameters and shares its state arrays
 (weights, integrals, signals: :meth:`BacksteppingController.state_arrays
@@ -39,12 +39,12 @@ from hydro_model.chain import (
     forward_dynamics_into,
     rnea_into,
 )
-from hydro_model.jit import compiled, uncounted
+from hydro_model.jit import uncounted
 from hydro_model.kernels import joint_kinematics
 
 
 def unsupported(controller: Controller) -> str | None:
-    """Why :func:`update` cannot stand in for ``controller.update``, or ``None`` when it can."""
+    """Why :func:`update_into` cannot stand in for ``controller.update``, or ``None`` when it can."""
     arrays = controller.state_arrays()
     if arrays is None or arrays.kernel != "backstepping":
         return f"the {controller.name} controller"
@@ -59,7 +59,7 @@ def chain_unsupported(arrays: BacksteppingArrays) -> str | None:
 
 
 class CompiledBackstepping:
-    """``args``: what :func:`update` takes after the measurement and the reference, for one
+    """``args``: what :func:`update_into` takes after the measurement and the reference, for one
     :class:`BacksteppingController`, sharing its weight, integral and signal arrays
     (:meth:`BacksteppingController.state_arrays`); the rest of its state is taken into :attr:`memory`
     and handed back by the law's :meth:`~BacksteppingController.pack` and
@@ -99,21 +99,6 @@ class CompiledBackstepping:
     def store(self) -> None:
         """Hand :attr:`memory` back to the controller (after a compiled run)."""
         self.controller.unpack(self.memory, self.flag)
-
-
-@compiled
-def update(q: np.ndarray, v: np.ndarray, p1: np.ndarray, p2: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
-           x1d_ddot: np.ndarray, x1d_jerk: np.ndarray, linkage: tuple[Any, ...], gains: np.ndarray,
-           hydraulics: np.ndarray, scalars: np.ndarray, net1: NetworkArrays, net2: NetworkArrays, use_nn: bool,
-           use_rise: bool, integrals: np.ndarray, signals: np.ndarray, model_acceleration: bool, alpha: float,
-           memory: np.ndarray, flag: np.ndarray, body: np.ndarray, rows: np.ndarray, work: np.ndarray,
-           vectors: np.ndarray, scratch: np.ndarray, out: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """The saturated valve command of one period (eqs. 29-33), as ``BacksteppingController.update``, in a
-    new array (:func:`update_into`)."""
-    update_into(q, v, p1, p2, x1d, x1d_dot, x1d_ddot, x1d_jerk, linkage, gains, hydraulics, scalars, net1, net2,
-                use_nn, use_rise, integrals, signals, model_acceleration, alpha, memory, flag, body, rows, work,
-                vectors, scratch, out)
-    return out[0].copy()
 
 
 @uncounted
